@@ -1,0 +1,111 @@
+"""User-facing errors as values: a location, a message, hints; rendered once at the edge.
+
+Every stage (parser, elaborator, unit checker, compiler, cycle reader, solver set-up)
+reports user mistakes by raising :class:`HessError` carrying one or more
+:class:`Diagnostic`. Only the CLI/TUI render them, with :func:`render`.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Span:
+    """A region of a source file; lines and columns are 1-based, end is inclusive-exclusive."""
+
+    path: str
+    line: int = 0
+    column: int = 0
+    end_line: int = 0
+    end_column: int = 0
+
+    def __str__(self) -> str:
+        if self.line <= 0:
+            return self.path
+        return f"{self.path}:{self.line}:{self.column}"
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    """One user error (or warning) with where it happened and how to fix it."""
+
+    span: Span
+    message: str
+    hints: tuple[str, ...] = ()
+    severity: str = "error"
+    source_line: str | None = None  # filled in when the text is not on disk (e.g. tests)
+
+
+class HessError(Exception):
+    """Raised for user errors; carries every diagnostic found, not just the first."""
+
+    def __init__(self, diagnostics: Diagnostic | list[Diagnostic]):
+        if isinstance(diagnostics, Diagnostic):
+            diagnostics = [diagnostics]
+        self.diagnostics: list[Diagnostic] = list(diagnostics)
+    source_line: str | None = None  # set when the text is not on disk (tests)
+
+
+def error(span: Span, message: str, *hints: str) -> HessError:
+    """Shorthand for a one-diagnostic error."""
+    return HessError(Diagnostic(span, message, tuple(h for h in hints if h)))
+
+
+def did_you_mean(name: str, candidates) -> str:
+    """A 'did you mean …' hint for a misspelt name, or '' when nothing is close."""
+    close = difflib.get_close_matches(name, sorted(set(candidates)), n=3, cutoff=0.6)
+    if not close:
+        lowered = {c.lower(): c for c in candidates}
+        if name.lower() in lowered:
+            close = [lowered[name.lower()]]
+    if not close:
+        return ""
+    return "did you mean " + " or ".join(f"'{c}'" for c in close) + "?"
+
+
+@dataclass
+class SourceCache:
+    """Source texts by path, so rendering can show the offending line without re-reading."""
+
+    texts: dict[str, str] = field(default_factory=dict)
+
+    def line(self, path: str, line: int) -> str | None:
+        text = self.texts.get(path)
+        if text is None:
+            try:
+                text = Path(path).read_text(encoding="utf-8", errors="replace")
+            except OSError:
+                return None
+            self.texts[path] = text
+        lines = text.splitlines()
+        if 1 <= line <= len(lines):
+            return lines[line - 1]
+        return None
+
+
+def render(diagnostic: Diagnostic, sources: SourceCache | None = None) -> str:
+    """`path:line:col: error: message`, the source line, a caret under the column, hints."""
+    sources = sources or SourceCache()
+    span = diagnostic.span
+    out = [f"{span}: {diagnostic.severity}: {diagnostic.message}"]
+    if span.line > 0:
+        text = diagnostic.source_line
+        if text is None:
+            text = sources.line(span.path, span.line)
+        if text is not None:
+            text = text.expandtabs(1)
+            out.append(f"  {text}")
+            width = 1
+            if span.end_line == span.line and span.end_column > span.column:
+                width = span.end_column - span.column
+            out.append("  " + " " * max(span.column - 1, 0) + "^" + "~" * max(width - 1, 0))
+    out.extend(f"  hint: {h}" for h in diagnostic.hints)
+    return "\n".join(out)
+
+
+def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None) -> str:
+    sources = sources or SourceCache()
+    return "\n".join(render(d, sources) for d in diagnostics)

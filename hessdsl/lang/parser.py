@@ -1,0 +1,427 @@
+"""Text → Lark parse tree → AST. Syntax errors become diagnostics with a location."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import lark
+from lark import Token, Transformer, v_args
+
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
+from hessdsl.lang import ast
+from hessdsl.resources import grammar_path
+
+KEYWORDS = (
+    "model record connector package study type end within import extends parameter constant "
+    "input output replaceable redeclare partial flow equation initial connect if then elseif "
+    "else and or not true false sweep in objective"
+).split()
+
+# What the user typed instead of a terminal name, for "expected …" messages.
+READABLE = {
+    "SEMICOLON": "';'", "COMMA": "','", "LPAR": "'('", "RPAR": "')'", "LBRACE": "'{'",
+    "RBRACE": "'}'", "EQUAL": "'='", "DOT": "'.'", "COLON": "':'", "CIRCUMFLEX": "'^'",
+    "NAME": "a name", "NUMBER": "a number", "STRING": "a string", "UNIT": "a unit like [V]",
+    "ADD_OP": "'+' or '-'", "MUL_OP": "'*' or '/'", "COMP_OP": "a comparison",
+    "WILDCARD": "'.*'", "MINUS": "'-'", "PLUS": "'+'", "$END": "end of file",
+}
+
+
+def _readable(terminal: str) -> str:
+    if terminal in READABLE:
+        return READABLE[terminal]
+    if terminal.isupper() and terminal.lower() in KEYWORDS:
+        return f"'{terminal.lower()}'"
+    return terminal
+
+
+@functools.cache
+def _lark() -> lark.Lark:
+    return lark.Lark(
+        grammar_path().read_text(encoding="utf-8"),
+        parser="lalr",
+        propagate_positions=True,
+        maybe_placeholders=True,
+    )
+
+
+def _span(path: str, meta) -> Span:
+    if getattr(meta, "empty", False) or not hasattr(meta, "line"):
+        return Span(path)
+    return Span(path, meta.line, meta.column, meta.end_line, meta.end_column)
+
+
+def _tok_span(path: str, tok: Token) -> Span:
+    return Span(path, tok.line or 0, tok.column or 0, tok.end_line or 0, tok.end_column or 0)
+
+
+def _unit_text(tok: Token | None) -> str | None:
+    return None if tok is None else str(tok)[1:-1].strip()
+
+
+def _unquote(tok: Token) -> str:
+    text = str(tok)[1:-1]
+    if "\\" not in text:
+        return text
+    return text.encode("latin-1", "backslashreplace").decode("unicode_escape")
+
+
+def _check_not_keyword(path: str, tok: Token) -> None:
+    if str(tok) in KEYWORDS:
+        raise HessError(Diagnostic(_tok_span(path, tok),
+                                   f"'{tok}' is a keyword and cannot be used as a name",
+                                   ("choose another name",)))
+
+
+def _previous_token_end(text: str, pos: int) -> tuple[int, int]:
+    """(line, column just after) the last non-blank character before ``pos``."""
+    i = pos - 1
+    while i >= 0 and text[i].isspace():
+        i -= 1
+    if i < 0:
+        return 1, 1
+    line = text.count("\n", 0, i) + 1
+    col = i - (text.rfind("\n", 0, i) + 1) + 2
+    return line, col
+
+
+class _ToAst(Transformer):
+    """Builds AST nodes; `self.path` stamps every span."""
+
+    def __init__(self, path: str):
+        super().__init__()
+        self.path = path
+
+    def sp(self, meta) -> Span:
+        return _span(self.path, meta)
+
+    # -- names and leaves
+    @v_args(meta=True)
+    def name(self, meta, parts):
+        for p in parts:
+            _check_not_keyword(self.path, p)
+        return ast.Ref(tuple(str(p) for p in parts), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def number(self, meta, children):
+        tok, unit = children
+        return ast.Num(float(tok), str(tok), _unit_text(unit), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def string(self, meta, children):
+        return ast.Str(_unquote(children[0]), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def true(self, meta, _):
+        return ast.Bool(True, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def false(self, meta, _):
+        return ast.Bool(False, span=self.sp(meta))
+
+    def ref(self, children):
+        return children[0]
+
+    def description(self, children):
+        return _unquote(children[0])
+
+    # -- expressions
+    @v_args(meta=True)
+    def call(self, meta, children):
+        func, *args = children
+        positional, named = [], []
+        for a in args:
+            if a is None:
+                continue
+            if isinstance(a, tuple):
+                named.append(a)
+            else:
+                positional.append(a)
+        return ast.Call(func.name, tuple(positional), tuple(named), span=self.sp(meta))
+
+    def named_arg(self, children):
+        return (str(children[0]), children[1])
+
+    @v_args(meta=True)
+    def binary(self, meta, children):
+        left, op, right = children
+        return ast.Binary(str(op), left, right, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def compare(self, meta, children):
+        left, op, right = children
+        return ast.Binary(str(op), left, right, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def pow_op(self, meta, children):
+        return ast.Binary("^", children[0], children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def and_op(self, meta, children):
+        return ast.Binary("and", children[0], children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def or_op(self, meta, children):
+        return ast.Binary("or", children[0], children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def not_op(self, meta, children):
+        return ast.Unary("not", children[0], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def neg(self, meta, children):
+        return ast.Unary("-", children[0], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def pos(self, meta, children):
+        return ast.Unary("+", children[0], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def if_expr(self, meta, children):
+        cond, then, *rest = children
+        otherwise = rest.pop()
+        branches = [(cond, then), *rest]
+        return ast.If(tuple(branches), otherwise, span=self.sp(meta))
+
+    def elseif_clause(self, children):
+        return (children[0], children[1])
+
+    @v_args(meta=True)
+    def set_literal(self, meta, children):
+        *items, unit = children
+        return ast.SetLit(tuple(i for i in items if i is not None), _unit_text(unit),
+                          span=self.sp(meta))
+
+    @v_args(meta=True)
+    def range_literal(self, meta, children):
+        start, step, stop, unit = children
+        return ast.Range(start, step, stop, _unit_text(unit), span=self.sp(meta))
+
+    def sweep_values(self, children):
+        return children[0]
+
+    # -- modifiers and declarations
+    def class_mod(self, children):
+        return tuple(c for c in children if c is not None)
+
+    def binding(self, children):
+        return children[0]
+
+    @v_args(meta=True)
+    def modification(self, meta, children):
+        name, mods, value, desc = children
+        return ast.Modification(name.name, value, mods or (), desc, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def redeclaration(self, meta, children):
+        cls, comp, mods = children
+        return ast.Redeclaration((str(comp),), cls.name, mods or (), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def component(self, meta, children):
+        name, mods, value, desc = children
+        _check_not_keyword(self.path, name)
+        return (str(name), mods or (), value, desc, self.sp(meta))
+
+    @v_args(meta=True)
+    def declaration(self, meta, children):
+        prefixes = []
+        i = 0
+        while isinstance(children[i], Token):
+            prefixes.append(str(children[i]))
+            i += 1
+        type_ref = children[i]
+        decls = []
+        for name, mods, value, desc, span in children[i + 1:]:
+            decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value, desc,
+                                         span=span))
+        return decls
+
+    @v_args(meta=True)
+    def extends_clause(self, meta, children):
+        base, mods = children
+        return ast.Extends(base.name, mods or (), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def import_name(self, meta, children):
+        return ast.Import(children[0].name, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def import_all(self, meta, children):
+        return ast.Import(children[0].name, wildcard=True, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def import_alias(self, meta, children):
+        return ast.Import(children[1].name, alias=str(children[0]), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def sweep_stmt(self, meta, children):
+        return ast.Sweep(children[0].name, children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def objective_stmt(self, meta, children):
+        return ast.Objective(str(children[0]), span=self.sp(meta))
+
+    @v_args(meta=True)
+    def equation(self, meta, children):
+        lhs, rhs, desc = children
+        return ast.Equation(lhs, rhs, desc, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def connect(self, meta, children):
+        return ast.Connect(children[0].name, children[1].name, span=self.sp(meta))
+
+    def equation_section(self, children):
+        return ("equation", tuple(children))
+
+    def initial_section(self, children):
+        return ("initial", tuple(children))
+
+    # -- classes
+    @v_args(meta=True)
+    def type_def(self, meta, children):
+        name, base, mods, desc = children
+        return ast.ClassDef("type", str(name), desc, type_base=base.name, type_mods=mods or (),
+                            span=self.sp(meta))
+
+    @v_args(meta=True)
+    def class_def(self, meta, children):
+        partial = children[0] is not None
+        i = 1
+        kind, name, desc = str(children[i]), children[i + 1], children[i + 2]
+        end_name = children[-1]
+        span = self.sp(meta)
+        if str(end_name) != str(name):
+            raise HessError(Diagnostic(
+                _tok_span(self.path, end_name),
+                f"'end {end_name};' closes {kind} '{name}'",
+                (f"write 'end {name};'",)))
+        buckets: dict[str, list] = {k: [] for k in
+                                    ("extends", "decl", "cls", "imp", "sweep", "obj")}
+        equations: list = []
+        initial: list = []
+        for el in children[i + 3:-1]:
+            if isinstance(el, list):
+                buckets["decl"].extend(el)
+            elif isinstance(el, ast.Extends):
+                buckets["extends"].append(el)
+            elif isinstance(el, ast.ClassDef):
+                buckets["cls"].append(el)
+            elif isinstance(el, ast.Import):
+                buckets["imp"].append(el)
+            elif isinstance(el, ast.Sweep):
+                buckets["sweep"].append(el)
+            elif isinstance(el, ast.Objective):
+                buckets["obj"].append(el)
+            elif isinstance(el, tuple) and el and el[0] == "equation":
+                equations.extend(el[1])
+            elif isinstance(el, tuple) and el and el[0] == "initial":
+                initial.extend(el[1])
+        return ast.ClassDef(
+            kind, str(name), desc, partial,
+            extends=tuple(buckets["extends"]), declarations=tuple(buckets["decl"]),
+            classes=tuple(buckets["cls"]), imports=tuple(buckets["imp"]),
+            equations=tuple(equations), initial_equations=tuple(initial),
+            sweeps=tuple(buckets["sweep"]), objectives=tuple(buckets["obj"]), span=span)
+
+    def within_clause(self, children):
+        return ("within", children[0].name)
+
+    def start(self, children):
+        within = None
+        imports, classes = [], []
+        for c in children:
+            if isinstance(c, tuple) and c[0] == "within":
+                within = c[1]
+            elif isinstance(c, ast.Import):
+                imports.append(c)
+            elif isinstance(c, ast.ClassDef):
+                classes.append(c)
+        return ast.File(self.path, within, tuple(imports), tuple(classes))
+
+
+def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagnostic:
+    line = getattr(err, "line", 0) or 0
+    column = getattr(err, "column", 0) or 0
+    if isinstance(err, lark.exceptions.UnexpectedToken):
+        tok = err.token
+        expected = sorted({_readable(t) for t in err.expected if not t.startswith("__")})
+        if tok.type == "$END":
+            lines = text.splitlines() or [""]
+            line, column = len(lines), len(lines[-1]) + 1
+            what = "unexpected end of file"
+        else:
+            what = f"unexpected {'keyword ' if str(tok) in KEYWORDS else ''}'{tok}'"
+        hints = []
+        pos = getattr(tok, "start_pos", None)
+        if "';'" in expected and pos is not None:
+            prev_line, prev_col = _previous_token_end(text, pos)
+            if tok.type == "$END" or prev_line < line:
+                return Diagnostic(
+                    Span(path, prev_line, prev_col, prev_line, prev_col + 1),
+                    "expected ';' at the end of the statement",
+                    (f"the next line starts with '{tok}', so this statement is unfinished"
+                     if tok.type != "$END" else "the file ends in the middle of a statement",))
+        if expected:
+            shown = expected if len(expected) <= 8 else expected[:8] + ["…"]
+            hints.append("expected " + ", ".join(shown))
+        if tok.type == "NAME":
+            hint = did_you_mean(str(tok), KEYWORDS)
+            if hint and "a name" not in expected:
+                hints.append(hint)
+        if str(tok) in KEYWORDS and "a name" in expected:
+            hints.append(f"'{tok}' is a keyword and cannot be used as a name")
+        end = column + max(len(str(tok)), 1) if tok.type != "$END" else column + 1
+        return Diagnostic(Span(path, line, column, line, end), what, tuple(hints))
+    if isinstance(err, lark.exceptions.UnexpectedCharacters):
+        ch = text[err.pos_in_stream] if 0 <= err.pos_in_stream < len(text) else "?"
+        hints = []
+        if ch == '"':
+            hints.append("strings must close on the same line")
+        elif ch == "[":
+            hints.append("a unit like [V] must close with ']' on the same line")
+        allowed = sorted({_readable(t) for t in (err.allowed or ()) if not t.startswith("__")})
+        if allowed:
+            hints.append("expected " + ", ".join(allowed[:8]))
+        return Diagnostic(Span(path, line, column, line, column + 1),
+                          f"unexpected character {ch!r}", tuple(hints))
+    return Diagnostic(Span(path, line, column), f"syntax error: {err}")
+
+
+def parse(text: str, path: str = "<string>") -> ast.File:
+    """Parse one .hess text; raises HessError with a located diagnostic on a syntax error."""
+    try:
+        tree = _lark().parse(text)
+    except lark.exceptions.UnexpectedInput as err:
+        raise HessError(_syntax_error(path, err, text)) from None
+    try:
+        return _ToAst(path).transform(tree)
+    except lark.exceptions.VisitError as err:
+        if isinstance(err.orig_exc, HessError):
+            raise err.orig_exc from None
+        raise
+
+
+def read_source(path: str | Path) -> str:
+    """Read a .hess file as UTF-8; unreadable or undecodable files are user errors."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as err:
+        raise HessError(Diagnostic(Span(str(path)), f"cannot read file: {err.strerror}")) from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        line = data[: err.start].count(b"\n") + 1
+        col = err.start - (data.rfind(b"\n", 0, err.start) + 1) + 1
+        raise HessError(Diagnostic(Span(str(path), line, col),
+                                   f"file is not valid UTF-8 (byte 0x{data[err.start]:02x})",
+                                   ("save the file as UTF-8",))) from None
+    if "\x00" in text:
+        raise HessError(Diagnostic(Span(str(path)), "file contains NUL bytes; is it a text file?"))
+    return text
+
+
+def parse_file(path: str | Path) -> ast.File:
+    return parse(read_source(path), str(path))

@@ -1,0 +1,739 @@
+"""Elaboration: classes + modifiers → a flat model with resolved names and checked units.
+
+Steps: instantiate the class tree (extends flattened, modifiers merged outer-first,
+replaceable components redeclared), then resolve every expression in the scope where it was
+written and check its dimensions. Independent errors are collected and raised together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
+from hessdsl.lang import ast
+from hessdsl.model import units
+from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
+from hessdsl.model.library import ClassEntry, Library
+
+ATTRIBUTES = ("start", "min", "max", "unit", "fixed", "nominal")
+FUNCTIONS_SAME_DIMS = ("abs", "min", "max", "ceil", "floor")
+FUNCTIONS_DIMENSIONLESS = ("exp", "log", "log10", "sin", "cos", "tan", "asin", "acos", "atan",
+                           "sinh", "cosh", "tanh")
+FUNCTIONS = ("der", "sqrt", "sign", *FUNCTIONS_SAME_DIMS, *FUNCTIONS_DIMENSIONLESS)
+ARITY = {"der": (1, 1), "min": (2, 2), "max": (2, 2)}
+ANY = "any"  # dims of a bare literal 0: fits every unit
+STRING = "string"
+BOOLEAN = "boolean"
+
+
+# ---- modifier trees ----------------------------------------------------------------------
+
+
+@dataclass
+class Bound:
+    """An expression and where its names are looked up."""
+
+    expr: ast.Expr
+    instance: Instance  # variable names
+    scope: ClassEntry  # class names
+
+
+@dataclass
+class ModNode:
+    value: Bound | None = None
+    redeclare: tuple[ClassEntry, ModTree] | None = None
+    sub: ModTree = field(default_factory=dict)
+    span: Span | None = None
+    used: bool = False
+
+
+ModTree = dict[str, ModNode]
+
+
+def merge(outer: ModTree, inner: ModTree) -> ModTree:
+    """Outer modifiers win; sub-modifiers merge recursively."""
+    out: ModTree = dict(inner)
+    for name, node in outer.items():
+        if name in out:
+            base = out[name]
+            out[name] = ModNode(
+                value=node.value if node.value is not None else base.value,
+                redeclare=node.redeclare if node.redeclare is not None else base.redeclare,
+                sub=merge(node.sub, base.sub),
+                span=node.span or base.span,
+            )
+        else:
+            out[name] = node
+    return out
+
+
+# ---- instances ---------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class Instance:
+    path: tuple[str, ...]
+    entry: ClassEntry
+    elements: dict[str, Instance | VarSlot] = field(default_factory=dict)
+    equations: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
+    initial: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
+    bases: list[ClassEntry] = field(default_factory=list)
+
+
+@dataclass(eq=False)
+class VarSlot:
+    decl: ast.Declaration
+    owner: Instance
+    scope: ClassEntry
+    base_type: str
+    unit_text: str
+    dims: units.Dims | None
+    binding: Bound | None
+    attrs: dict[str, Bound]
+    flat: FlatVar | None = None
+
+
+class Elaborator:
+    """Builds FlatModels from a Library; collects diagnostics instead of stopping at the first."""
+
+    def __init__(self, library: Library):
+        self.lib = library
+        self.errors: list[Diagnostic] = []
+
+    # -- error collection
+    def report(self, err: HessError) -> None:
+        for d in err.diagnostics:
+            if d not in self.errors:
+                self.errors.append(d)
+
+    def fail_if_errors(self) -> None:
+        if self.errors:
+            errors, self.errors = self.errors, []
+            raise HessError(errors)
+
+    # -- modifiers
+    def mod_tree(self, mods, instance: Instance, scope: ClassEntry) -> ModTree:
+        tree: ModTree = {}
+        for m in mods:
+            if isinstance(m, ast.Redeclaration):
+                target = self.lib.resolve(scope, m.class_name, m.span)
+                if not isinstance(target, ClassEntry):
+                    raise HessError(Diagnostic(m.span, "redeclare needs a model class"))
+                node = ModNode(redeclare=(target, self.mod_tree(m.mods, instance, scope)),
+                               span=m.span)
+            else:
+                node = ModNode(value=Bound(m.value, instance, scope) if m.value else None,
+                               sub=self.mod_tree(m.mods, instance, scope), span=m.span)
+            # a.b.c = v  →  a(b(c = v))
+            for name in reversed(m.path[1:]):
+                node = ModNode(sub={name: node}, span=m.span)
+            head = m.path[0]
+            tree = merge({head: node}, tree) if head not in tree else merge(tree, {head: node})
+        return tree
+
+    # -- instantiation
+    def instantiate(self, entry: ClassEntry, path: tuple[str, ...], mods: ModTree,
+                    depth: int = 0) -> Instance:
+        if depth > 64:
+            raise HessError(Diagnostic(entry.node.span if entry.node else Span(entry.name),
+                                       f"components nest more than 64 deep in '{entry.name}'",
+                                       ("does a model contain itself?",)))
+        inst = Instance(path, entry)
+        decls: list[tuple[ast.Declaration, ClassEntry]] = []
+        inherited_mods: ModTree = {}
+        self._collect(entry, inst, decls, (), lambda t: inherited_mods.update(
+            merge(inherited_mods, t)))
+        effective = merge(mods, inherited_mods)
+        seen: dict[str, ast.Declaration] = {}
+        for decl, scope in decls:
+            if decl.name in seen:
+                self.report(HessError(Diagnostic(
+                    decl.span, f"'{decl.name}' is declared twice in '{entry.name}'",
+                    (f"first declared at {seen[decl.name].span}",))))
+                continue
+            seen[decl.name] = decl
+            node = effective.get(decl.name)
+            if node is not None:
+                node.used = True
+            try:
+                inst.elements[decl.name] = self._element(decl, scope, inst, node, depth)
+            except HessError as err:
+                self.report(err)
+        for name, node in effective.items():
+            if not node.used and name not in inst.elements:
+                self.report(HessError(Diagnostic(
+                    node.span or Span(entry.name),
+                    f"'{entry.name}' has no element '{name}' to modify",
+                    (did_you_mean(name, list(seen)),))))
+        return inst
+
+    def _collect(self, entry: ClassEntry, inst: Instance, decls, chain, add_mods) -> None:
+        """Gather declarations and equations of ``entry`` and its bases (extends flattened)."""
+        node = entry.node
+        if node is None or node.kind == "package":
+            raise HessError(Diagnostic(node.span if node else Span(entry.name),
+                                       f"'{entry.name}' is a package, not a model"))
+        if entry.qname in chain:
+            cycle = " -> ".join(".".join(q) for q in (*chain, entry.qname))
+            raise HessError(Diagnostic(node.span, f"extends cycle: {cycle}",
+                                       ("a class cannot extend itself, directly or indirectly",)))
+        inst.bases.append(entry)
+        for ext in node.extends:
+            try:
+                base = self.lib.resolve(entry, ext.base, ext.span)
+                if not isinstance(base, ClassEntry):
+                    raise HessError(Diagnostic(ext.span, f"cannot extend builtin type "
+                                                         f"'{base.name}' in a model"))
+                # modifiers of this extends clause win over those deeper in the chain
+                own = self.mod_tree(ext.mods, inst, entry)
+                inner: ModTree = {}
+                self._collect(base, inst, decls, (*chain, entry.qname),
+                              lambda t, inner=inner: inner.update(merge(inner, t)))
+                add_mods(merge(own, inner))
+            except HessError as err:
+                self.report(err)
+        decls.extend((d, entry) for d in node.declarations)
+        inst.equations.extend((e, entry) for e in node.equations)
+        inst.initial.extend((e, entry) for e in node.initial_equations)
+
+    def _element(self, decl: ast.Declaration, scope: ClassEntry, owner: Instance,
+                 node: ModNode | None, depth: int):
+        own_mods = self.mod_tree(decl.mods, owner, scope)
+        outer_sub = node.sub if node else {}
+        mods = merge(outer_sub, own_mods)
+        binding = node.value if node and node.value else (
+            Bound(decl.value, owner, scope) if decl.value is not None else None)
+        declared = self.lib.resolve(scope, decl.type_name, decl.span)
+        cls = declared
+        if isinstance(declared, ClassEntry) and declared.kind != "type":
+            # a component: its class may be replaced by a modifier or binding
+            redeclared = node.redeclare if node else None
+            if redeclared is None and binding is not None:
+                redeclared = self._class_value(binding)
+                binding = None
+            if redeclared is not None:
+                new_cls, new_mods = redeclared
+                if "replaceable" not in decl.prefixes:
+                    raise HessError(Diagnostic(
+                        (node.span if node and node.span else decl.span),
+                        f"'{decl.name}' is not replaceable, so its class cannot be changed",
+                        (f"declare it 'replaceable {'.'.join(decl.type_name)} {decl.name}'",)))
+                if not self.lib.is_subclass(new_cls, declared):
+                    raise HessError(Diagnostic(
+                        (node.span if node and node.span else decl.span),
+                        f"'{new_cls.name}' does not extend '{declared.name}', so it cannot "
+                        f"replace '{decl.name}'"))
+                cls, mods = new_cls, merge(new_mods, mods)
+            if cls.node is not None and cls.node.partial and redeclared is None and \
+                    "replaceable" not in decl.prefixes:
+                raise HessError(Diagnostic(decl.span, f"'{cls.name}' is partial and cannot be "
+                                                      "instantiated",
+                                           ("use one of its subclasses",)))
+            return self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
+        return self._variable(decl, scope, owner, declared, mods, binding)
+
+    def _class_value(self, bound: Bound) -> tuple[ClassEntry, ModTree] | None:
+        expr = bound.expr
+        if isinstance(expr, ast.Ref):
+            target = self.lib.resolve(bound.scope, expr.name, expr.span)
+            return (target, {}) if isinstance(target, ClassEntry) else None
+        if isinstance(expr, ast.Call) and not expr.args:
+            target = self.lib.resolve(bound.scope, expr.func, expr.span)
+            if isinstance(target, ClassEntry):
+                mods = tuple(ast.Modification((k,), v, span=v.span) for k, v in expr.kwargs)
+                return target, self.mod_tree(mods, bound.instance, bound.scope)
+        raise HessError(Diagnostic(expr.span, "a component is set to a class, like "
+                                              "'Cells.NCA_M35A' or 'Cycles.WLTC3b(repeat = 5)'"))
+
+    def _variable(self, decl, scope, owner, declared, mods: ModTree, binding) -> VarSlot:
+        unit_text, base_type = "", None
+        type_cls = declared
+        chain_guard = 0
+        type_mods: ModTree = {}
+        while isinstance(type_cls, ClassEntry):
+            if type_cls.kind != "type":
+                raise HessError(Diagnostic(decl.span, f"'{type_cls.name}' is a {type_cls.kind}"))
+            type_mods = merge(type_mods, self.mod_tree(type_cls.node.type_mods, owner, type_cls))
+            type_cls = self.lib.resolve(type_cls.parent, type_cls.node.type_base,
+                                        type_cls.node.span, type_cls.file)
+            chain_guard += 1
+            if chain_guard > 32:
+                raise HessError(Diagnostic(decl.span, "type definitions form a cycle"))
+        base_type = type_cls.name
+        mods = merge(mods, type_mods)
+        attrs: dict[str, Bound] = {}
+        for name, node in mods.items():
+            if name not in ATTRIBUTES:
+                raise HessError(Diagnostic(node.span or decl.span,
+                                           f"'{name}' is not an attribute of a {base_type}",
+                                           (did_you_mean(name, ATTRIBUTES) or
+                                            "attributes are " + ", ".join(ATTRIBUTES),)))
+            node.used = True
+            if node.value is not None:
+                attrs[name] = node.value
+        if "unit" in attrs:
+            u = attrs.pop("unit").expr
+            if not isinstance(u, ast.Str):
+                raise HessError(Diagnostic(u.span, "unit must be a string like \"V\""))
+            unit_text = u.value
+        dims: units.Dims | None
+        if base_type in ("Real", "Integer"):
+            dims = units.unit(unit_text, decl.span).dims if unit_text else units.DIMENSIONLESS
+        else:
+            dims = None
+        return VarSlot(decl, owner, scope, base_type, unit_text, dims, binding, attrs)
+
+    # -- flattening
+    def flatten(self, entry: ClassEntry, mods: ModTree | None = None,
+                check_values: bool = True) -> FlatModel:
+        root = self.instantiate(entry, (), mods or {})
+        flat = FlatModel(entry.name, entry.kind, partial=bool(entry.node and entry.node.partial),
+                         span=entry.node.span if entry.node else None)
+        slots: list[VarSlot] = []
+        self._gather(root, flat, slots)
+        resolver = Resolver(self, flat)
+        for slot in slots:
+            resolver.finish_variable(slot)
+        self._collect_equations(root, flat, resolver)
+        if check_values and not flat.partial:
+            for v in flat.variables.values():
+                if v.is_parameter and v.value is None:
+                    self.report(HessError(Diagnostic(
+                        v.span, f"parameter '{v.name}' has no value",
+                        ("give it a default in its declaration or set it with a modifier",))))
+        self.fail_if_errors()
+        return flat
+
+    def _gather(self, inst: Instance, flat: FlatModel, slots: list[VarSlot]) -> None:
+        flat.components[".".join(inst.path)] = inst.entry.name
+        flat.component_bases[".".join(inst.path)] = tuple(b.name for b in inst.bases)
+        for name, el in inst.elements.items():
+            if isinstance(el, Instance):
+                self._gather(el, flat, slots)
+                continue
+            full = ".".join(inst.path + (name,))
+            d = el.decl
+            el.flat = FlatVar(full, d.variability, el.base_type, el.dims, el.unit_text,
+                              inst.path, d.span, d.description)
+            flat.variables[full] = el.flat
+            slots.append(el)
+
+    def _collect_equations(self, inst: Instance, flat: FlatModel, resolver: Resolver) -> None:
+        for items, target in ((inst.equations, flat.equations),
+                              (inst.initial, flat.initial_equations)):
+            for eq, scope in items:
+                try:
+                    target.extend(resolver.equation(eq, inst, scope))
+                except HessError as err:
+                    self.report(err)
+        for el in inst.elements.values():
+            if isinstance(el, Instance):
+                self._collect_equations(el, flat, resolver)
+
+
+class Resolver:
+    """Resolves names and converts literals to SI while checking dimensions."""
+
+    def __init__(self, elab: Elaborator, flat: FlatModel):
+        self.elab = elab
+        self.flat = flat
+
+    # -- variables
+    def finish_variable(self, slot: VarSlot) -> None:
+        v = slot.flat
+        try:
+            if slot.binding is not None:
+                b = slot.binding
+                if slot.base_type == "String":
+                    if not isinstance(b.expr, ast.Str):
+                        raise HessError(Diagnostic(b.expr.span, f"'{v.name}' is a String; "
+                                                                "write a quoted string"))
+                    v.value, v.value_file = b.expr, b.expr.span.path
+                else:
+                    v.value, dims = self.expr(b.expr, b.instance, b.scope)
+                    self.require(dims, v, b.expr, "value")
+            for key in ("start", "min", "max"):
+                if key in slot.attrs:
+                    b = slot.attrs[key]
+                    e, dims = self.expr(b.expr, b.instance, b.scope)
+                    self.require(dims, v, b.expr, key)
+                    setattr(v, key, e)
+        except HessError as err:
+            self.elab.report(err)
+
+    def require(self, dims, var: FlatVar, expr: ast.Expr, what: str) -> None:
+        if dims == ANY or var.dims is None:
+            return
+        if dims in (STRING, BOOLEAN):
+            raise HessError(Diagnostic(expr.span, f"{what} of '{var.name}' must be a number"))
+        if dims != var.dims:
+            hints = []
+            if isinstance(expr, ast.Num) and expr.unit is None:
+                hints.append(f"write {expr.text} [{var.unit or '…'}]")
+            raise HessError(Diagnostic(
+                expr.span,
+                f"{what} of '{var.name}' has unit {units.describe(dims)}, "
+                f"but '{var.name}' is declared in {var.unit or '1'} "
+                f"({units.describe(var.dims)})", tuple(hints)))
+
+    # -- equations
+    def equation(self, eq, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
+        if isinstance(eq, ast.Connect):
+            return self.connect(eq, inst)
+        lhs, dl = self.expr(eq.lhs, inst, scope)
+        rhs, dr = self.expr(eq.rhs, inst, scope)
+        if dl not in (ANY,) and dr not in (ANY,) and dl != dr:
+            raise HessError(Diagnostic(
+                eq.span, "equation is not unit-consistent: left side has unit "
+                         f"{units.describe(dl) if dl not in (STRING, BOOLEAN) else dl}, "
+                         f"right side has unit "
+                         f"{units.describe(dr) if dr not in (STRING, BOOLEAN) else dr}"))
+        return [FlatEquation(lhs, rhs, eq.span, inst.path, eq.description)]
+
+    def connect(self, eq: ast.Connect, inst: Instance) -> list[FlatEquation]:
+        """connect(a, b): equal potentials, flows summing to zero (connector variables)."""
+        a = self._lookup_instance(eq.a, inst, eq.span)
+        b = self._lookup_instance(eq.b, inst, eq.span)
+        if a.entry.kind != "connector" or b.entry.kind != "connector":
+            raise HessError(Diagnostic(eq.span, "connect() joins two connectors",
+                                       (f"'{'.'.join(eq.a)}' is a {a.entry.kind}",)))
+        out = []
+        for name, el in a.elements.items():
+            other = b.elements.get(name)
+            if not isinstance(el, VarSlot) or not isinstance(other, VarSlot):
+                raise HessError(Diagnostic(eq.span, f"connectors differ: '{name}' missing in "
+                                                    f"'{'.'.join(eq.b)}'"))
+            ra, rb = ast.Ref((el.flat.name,), span=eq.span), ast.Ref((other.flat.name,),
+                                                                      span=eq.span)
+            if "flow" in el.decl.prefixes:
+                out.append(FlatEquation(ast.Binary("+", ra, rb, span=eq.span),
+                                        ast.Num(0.0, "0", span=eq.span), eq.span, inst.path))
+            else:
+                out.append(FlatEquation(ra, rb, eq.span, inst.path))
+        return out
+
+    def _lookup_instance(self, name, inst: Instance, span) -> Instance:
+        cur = inst
+        for part in name:
+            el = cur.elements.get(part)
+            if not isinstance(el, Instance):
+                raise HessError(Diagnostic(span, f"'{'.'.join(name)}' is not a component",
+                                           (did_you_mean(part, list(cur.elements)),)))
+            cur = el
+        return cur
+
+    # -- expressions
+    def expr(self, e: ast.Expr, inst: Instance, scope: ClassEntry):
+        """(resolved expression, dims) — dims is a Dims, ANY, STRING or BOOLEAN."""
+        method = getattr(self, "_" + type(e).__name__.lower())
+        return method(e, inst, scope)
+
+    def _num(self, e: ast.Num, inst, scope):
+        if e.unit is None:
+            return ast.Num(e.value, e.text, span=e.span), (ANY if e.value == 0 else
+                                                           units.DIMENSIONLESS)
+        info = units.unit(e.unit, e.span)
+        return ast.Num(e.value * info.factor + info.offset, e.text, span=e.span), info.dims
+
+    def _str(self, e, inst, scope):
+        return e, STRING
+
+    def _bool(self, e, inst, scope):
+        return e, BOOLEAN
+
+    def _setlit(self, e, inst, scope):
+        raise HessError(Diagnostic(e.span, "a set {…} is only allowed in a sweep"))
+
+    def _range(self, e, inst, scope):
+        raise HessError(Diagnostic(e.span, "a range a:step:b is only allowed in a sweep"))
+
+    def _ref(self, e: ast.Ref, inst: Instance, scope: ClassEntry):
+        cur: Instance = inst
+        for i, part in enumerate(e.name):
+            el = cur.elements.get(part)
+            if el is None:
+                if i == 0:
+                    const = self._package_constant(e, scope)
+                    if const is not None:
+                        return const
+                raise HessError(Diagnostic(
+                    e.span, f"unknown name '{'.'.join(e.name[:i + 1])}'"
+                            + (f" in '{'.'.join(cur.path)}'" if i else ""),
+                    (did_you_mean(part, list(cur.elements)),)))
+            if isinstance(el, VarSlot):
+                if i != len(e.name) - 1:
+                    raise HessError(Diagnostic(e.span, f"'{part}' is a variable, not a component"))
+                return ast.Ref((el.flat.name,), span=e.span), self._var_dims(el)
+            cur = el
+        raise HessError(Diagnostic(e.span, f"'{'.'.join(e.name)}' is a component, not a value",
+                                   (did_you_mean("x", [])
+                                    or f"use one of its variables, e.g. "
+                                       f"{'.'.join(e.name)}.{next(iter(cur.elements), 'x')}",)))
+
+    def _var_dims(self, slot: VarSlot):
+        if slot.base_type == "String":
+            return STRING
+        if slot.base_type == "Boolean":
+            return BOOLEAN
+        return slot.dims
+
+    def _package_constant(self, e: ast.Ref, scope: ClassEntry):
+        """`Constants.g_n`: a constant declared in a package, inlined as its SI value."""
+        if len(e.name) < 2:
+            return None
+        try:
+            pkg = self.elab.lib.resolve(scope, e.name[:-1], e.span)
+        except HessError:
+            return None
+        if not isinstance(pkg, ClassEntry) or pkg.node is None:
+            return None
+        decl = pkg.node.declaration(e.name[-1])
+        if decl is None or "constant" not in decl.prefixes or decl.value is None:
+            return None
+        dummy = Instance(pkg.qname, pkg)
+        return self.expr(decl.value, dummy, pkg)
+
+    def _unary(self, e: ast.Unary, inst, scope):
+        operand, d = self.expr(e.operand, inst, scope)
+        if e.op == "not":
+            if d != BOOLEAN:
+                raise HessError(Diagnostic(e.span, "'not' needs a condition"))
+            return ast.Unary("not", operand, span=e.span), BOOLEAN
+        self._numeric(d, e.operand)
+        return ast.Unary(e.op, operand, span=e.span), d
+
+    def _numeric(self, d, e):
+        if d in (STRING, BOOLEAN):
+            raise HessError(Diagnostic(e.span, f"expected a number, found a {d}"))
+
+    def _binary(self, e: ast.Binary, inst, scope):
+        left, dl = self.expr(e.left, inst, scope)
+        right, dr = self.expr(e.right, inst, scope)
+        out = ast.Binary(e.op, left, right, span=e.span)
+        if e.op in ("and", "or"):
+            if dl != BOOLEAN or dr != BOOLEAN:
+                raise HessError(Diagnostic(e.span, f"'{e.op}' joins two conditions"))
+            return out, BOOLEAN
+        self._numeric(dl, e.left)
+        self._numeric(dr, e.right)
+        if e.op in ("+", "-", "<", "<=", ">", ">=", "==", "<>"):
+            d = self._same(dl, dr, e, f"'{e.op}'")
+            return out, (BOOLEAN if e.op not in ("+", "-") else d)
+        a = units.DIMENSIONLESS if dl == ANY else dl
+        b = units.DIMENSIONLESS if dr == ANY else dr
+        if e.op == "*":
+            return out, units.mul(a, b)
+        if e.op == "/":
+            return out, units.div(a, b)
+        # "^": a dimensional base needs a constant exponent
+        if b != units.DIMENSIONLESS:
+            raise HessError(Diagnostic(e.right.span, "an exponent must be dimensionless, "
+                                                     f"found {units.describe(b)}"))
+        if a == units.DIMENSIONLESS:
+            return out, a
+        exponent = _constant_value(right)
+        if exponent is None:
+            raise HessError(Diagnostic(e.right.span, "the exponent of a quantity with a unit "
+                                                     "must be a constant number"))
+        return out, units.power(a, Fraction(exponent).limit_denominator(1000))
+
+    def _same(self, dl, dr, e, what):
+        if dl == ANY:
+            return dr
+        if dr == ANY or dl == dr:
+            return dl
+        raise HessError(Diagnostic(e.span, f"{what} needs operands with the same unit, found "
+                                           f"{units.describe(dl)} and {units.describe(dr)}"))
+
+    def _if(self, e: ast.If, inst, scope):
+        branches = []
+        d = ANY
+        for cond, value in e.branches:
+            c, dc = self.expr(cond, inst, scope)
+            if dc != BOOLEAN:
+                raise HessError(Diagnostic(cond.span, "an if needs a condition, like x > 0"))
+            v, dv = self.expr(value, inst, scope)
+            d = self._same(d, dv, value, "the branches of an if")
+            branches.append((c, v))
+        other, do = self.expr(e.otherwise, inst, scope)
+        d = self._same(d, do, e.otherwise, "the branches of an if")
+        return ast.If(tuple(branches), other, span=e.span), d
+
+    def _call(self, e: ast.Call, inst, scope):
+        name = ".".join(e.func)
+        if name not in FUNCTIONS:
+            raise HessError(Diagnostic(e.span, f"unknown function '{name}'",
+                                       (did_you_mean(name, FUNCTIONS),)))
+        if e.kwargs:
+            raise HessError(Diagnostic(e.span, f"'{name}' takes no named arguments"))
+        lo, hi = ARITY.get(name, (1, 1))
+        if not lo <= len(e.args) <= hi:
+            raise HessError(Diagnostic(e.span, f"'{name}' takes {lo} argument"
+                                               f"{'s' if lo > 1 else ''}, found {len(e.args)}"))
+        args, dims = [], []
+        for a in e.args:
+            r, d = self.expr(a, inst, scope)
+            self._numeric(d, a)
+            args.append(r)
+            dims.append(d)
+        out = ast.Call((name,), tuple(args), span=e.span)
+        d0 = units.DIMENSIONLESS if dims[0] == ANY else dims[0]
+        if name == "der":
+            if not isinstance(args[0], ast.Ref):
+                raise HessError(Diagnostic(e.args[0].span, "der() takes a variable"))
+            var = self.flat.variables[args[0].name[0]]
+            if var.variability != "variable":
+                raise HessError(Diagnostic(e.args[0].span,
+                                           f"der() of {var.variability} '{var.name}' is always 0",
+                                           ("a state must be a plain variable",)))
+            var.is_state = True
+            return out, units.div(d0, units.unit("s", e.span).dims)
+        if name == "sqrt":
+            return out, units.power(d0, Fraction(1, 2))
+        if name == "sign":
+            return out, units.DIMENSIONLESS
+        if name in FUNCTIONS_DIMENSIONLESS:
+            if d0 != units.DIMENSIONLESS:
+                raise HessError(Diagnostic(e.args[0].span,
+                                           f"the argument of {name}() must be dimensionless, "
+                                           f"found {units.describe(d0)}"))
+            return out, units.DIMENSIONLESS
+        if name in ("min", "max"):
+            return out, self._same(dims[0], dims[1], e, f"{name}()")
+        return out, dims[0]
+
+
+def _constant_value(e: ast.Expr) -> float | None:
+    if isinstance(e, ast.Num):
+        return e.value
+    if isinstance(e, ast.Unary) and e.op == "-":
+        v = _constant_value(e.operand)
+        return None if v is None else -v
+    if isinstance(e, ast.Binary) and e.op in "+-*/":
+        a, b = _constant_value(e.left), _constant_value(e.right)
+        if a is None or b is None or (e.op == "/" and b == 0):
+            return None
+        return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if b else None}[e.op]
+    return None
+
+
+# ---- studies -----------------------------------------------------------------------------
+
+
+@dataclass
+class StudyDef:
+    """A study: its class, sweeps (class sweeps expand into separate flat models), objective."""
+
+    entry: ClassEntry
+    sweeps: list[Sweep]
+    objective: str | None
+    objective_span: Span | None
+
+
+def read_sweeps(elab: Elaborator, entry: ClassEntry) -> StudyDef:
+    node = entry.node
+    sweeps: list[Sweep] = []
+    for s in node.sweeps:
+        try:
+            sweeps.append(_sweep(elab, entry, s))
+        except HessError as err:
+            elab.report(err)
+    objective = node.objectives[-1] if node.objectives else None
+    if len(node.objectives) > 1:
+        elab.report(HessError(Diagnostic(node.objectives[1].span, "a study has one objective")))
+    return StudyDef(entry, sweeps, objective.name if objective else None,
+                    objective.span if objective else None)
+
+
+def _sweep(elab: Elaborator, entry: ClassEntry, s: ast.Sweep) -> Sweep:
+    path = ".".join(s.path)
+    vals = s.values
+    if isinstance(vals, ast.SetLit) and vals.items and all(
+            isinstance(i, (ast.Ref, ast.Call)) for i in vals.items) and vals.unit is None:
+        classes, labels = [], []
+        for item in vals.items:
+            name = item.name if isinstance(item, ast.Ref) else item.func
+            target = elab.lib.resolve(entry, name, item.span)
+            if not isinstance(target, ClassEntry):
+                raise HessError(Diagnostic(item.span, f"'{'.'.join(name)}' is not a class"))
+            classes.append((target, item))
+            labels.append(target.qname[-1])
+        return Sweep(path, "class", classes, labels, s.span)
+    unit_text = vals.unit
+    info = units.unit(unit_text, s.span) if unit_text else None
+
+    def num(e: ast.Expr) -> float:
+        v = _constant_value(e)
+        if v is None:
+            raise HessError(Diagnostic(e.span, "sweep values must be numbers"))
+        if isinstance(e, ast.Num) and e.unit:
+            raise HessError(Diagnostic(e.span, "write the unit once, after the set or range",
+                                       ("e.g. {50, 60, 75} [kW*h]",)))
+        return v
+
+    if isinstance(vals, ast.Range):
+        start, step, stop = num(vals.start), num(vals.step), num(vals.stop)
+        if step <= 0 or stop < start:
+            raise HessError(Diagnostic(vals.span, "a range start:step:stop needs step > 0 and "
+                                                  "stop >= start"))
+        count = int(round((stop - start) / step)) + 1
+        if start + (count - 1) * step > stop + 1e-9 * max(1.0, abs(stop)):
+            count -= 1
+        if count > 1_000_000:
+            raise HessError(Diagnostic(vals.span, f"the range has {count} points; the limit is "
+                                                  "1 000 000"))
+        raw = [start + i * step for i in range(count)]
+        raw = [round(x, 12) for x in raw]
+    else:
+        raw = [num(i) for i in vals.items]
+        if not raw:
+            raise HessError(Diagnostic(vals.span, "an empty sweep"))
+    labels = [f"{x:g}" for x in raw]
+    values = [x * info.factor + info.offset for x in raw] if info else raw
+    sweep = Sweep(path, "value", values, labels, s.span)
+    sweep.dims = info.dims if info else units.DIMENSIONLESS
+    return sweep
+
+
+def class_sweep_mods(study: StudyDef, choice: dict[str, tuple[ClassEntry, ast.Expr]],
+                     elab: Elaborator, root: Instance | None = None) -> ModTree:
+    """Modifiers that redeclare swept components: {'hess.hp.cell': (NMC_VTC4, expr)} → tree."""
+    tree: ModTree = {}
+    for path, (cls, item) in choice.items():
+        mods = {}
+        if isinstance(item, ast.Call):
+            tmp = Instance((), study.entry)
+            mods = elab.mod_tree(tuple(ast.Modification((k,), v, span=v.span)
+                                       for k, v in item.kwargs), tmp, study.entry)
+        node = ModNode(redeclare=(cls, mods), span=item.span)
+        parts = path.split(".")
+        for name in reversed(parts[1:]):
+            node = ModNode(sub={name: node}, span=item.span)
+        tree = merge({parts[0]: node}, tree)
+    return tree
+
+
+def check_value_sweeps(study: StudyDef, flat: FlatModel) -> list[Diagnostic]:
+    """Numeric sweeps must target a parameter with the same unit."""
+    problems = []
+    for s in study.sweeps:
+        if s.kind != "value":
+            continue
+        var = flat.variables.get(s.path)
+        if var is None:
+            prefix = s.path.rsplit(".", 1)[0] if "." in s.path else ""
+            names = [n.rsplit(".", 1)[-1] for n in flat.variables
+                     if n.rsplit(".", 1)[0] == prefix]
+            problems.append(Diagnostic(s.span, f"sweep: no parameter '{s.path}'",
+                                       (did_you_mean(s.path.rsplit(".", 1)[-1], names),)))
+        elif not var.is_parameter:
+            problems.append(Diagnostic(s.span, f"sweep: '{s.path}' is a {var.variability}, "
+                                               "only parameters can be swept"))
+        elif var.dims is not None and s.dims != var.dims:
+            problems.append(Diagnostic(
+                s.span, f"sweep values have unit {units.describe(s.dims)} but '{s.path}' is "
+                        f"in {var.unit or '1'} ({units.describe(var.dims)})",
+                (f"write the unit after the values, e.g. {{…}} [{var.unit}]",)
+                if var.unit else ()))
+    return problems

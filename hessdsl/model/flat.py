@@ -1,0 +1,73 @@
+"""The elaborated (flat) model: every name resolved to a dotted variable, every literal in SI.
+
+Expressions keep the AST node classes, with two conventions: a `Ref` names exactly one flat
+variable by its full dotted name (a 1-tuple), and a `Num` holds its SI value (its `unit` is
+dropped). Dimensions were checked on the way in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hessdsl.diagnostics import Span
+from hessdsl.lang import ast
+from hessdsl.model.units import Dims
+
+
+@dataclass
+class FlatVar:
+    name: str
+    variability: str  # constant | parameter | input | variable
+    base_type: str  # Real | Integer | Boolean | String
+    dims: Dims | None  # None for String/Boolean
+    unit: str  # declared display unit text ("" when dimensionless)
+    owner: tuple[str, ...]  # instance path that declares it ("hess", "hp")
+    span: Span
+    description: str | None = None
+    value: ast.Expr | None = None  # binding (resolved); strings stay ast.Str
+    value_file: str | None = None  # file the binding was written in (relative paths)
+    start: ast.Expr | None = None
+    min: ast.Expr | None = None
+    max: ast.Expr | None = None
+    is_state: bool = False
+
+    @property
+    def is_parameter(self) -> bool:
+        return self.variability in ("constant", "parameter")
+
+
+@dataclass
+class FlatEquation:
+    lhs: ast.Expr
+    rhs: ast.Expr
+    span: Span
+    owner: tuple[str, ...]
+    description: str | None = None
+
+
+@dataclass
+class Sweep:
+    path: str  # dotted
+    kind: str  # "class" or "value"
+    values: list  # ClassEntry list, or SI floats
+    labels: list[str]
+    span: Span
+
+
+@dataclass
+class FlatModel:
+    name: str  # qualified class name
+    kind: str  # model | study | record ...
+    variables: dict[str, FlatVar] = field(default_factory=dict)
+    equations: list[FlatEquation] = field(default_factory=list)
+    initial_equations: list[FlatEquation] = field(default_factory=list)
+    components: dict[str, str] = field(default_factory=dict)  # instance path -> class qname
+    component_bases: dict[str, tuple[str, ...]] = field(default_factory=dict)  # path -> all bases
+    partial: bool = False
+    span: Span | None = None
+
+    def parameters(self) -> list[FlatVar]:
+        return [v for v in self.variables.values() if v.is_parameter]
+
+    def states(self) -> list[FlatVar]:
+        return [v for v in self.variables.values() if v.is_state]

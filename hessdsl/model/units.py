@@ -1,0 +1,151 @@
+"""Units: pint parses unit text once per distinct string; the checker works on small dimension maps.
+
+Values are converted to SI at elaboration; from then on only dimensions matter, and they are
+plain sorted tuples so the checker is fast and hashable. pint (slow to start) is only loaded
+when a unit string is seen for the first time in a process.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from fractions import Fraction
+
+from hessdsl.diagnostics import Span, did_you_mean, error
+
+Dims = tuple[tuple[str, Fraction], ...]
+DIMENSIONLESS: Dims = ()
+
+# Names that engineers write and pint spells differently; and the currency the cost models use.
+_EXTRA_DEFINITIONS = (
+    "Ohm = ohm",
+    "USD = [currency]",
+    "EUR = [currency_eur]",
+)
+
+# For messages: dimensions shown with a familiar SI name when there is one.
+_NAMED = {
+    "V": "V", "A": "A", "W": "W", "J": "J", "Ohm": "Ohm", "C": "C", "N": "N", "kg": "kg",
+    "m": "m", "s": "s", "K": "K", "N*m": "N*m", "m/s": "m/s", "m/s^2": "m/s^2", "1/s": "1/s",
+    "W/K": "W/K", "J/K": "J/K", "J/(kg*K)": "J/(kg*K)", "USD": "USD", "USD/s": "USD/s",
+    "1/C": "1/C", "V/K": "V/K", "1/K": "1/K", "kg/m^3": "kg/m^3", "m^2": "m^2", "W/kg": "W/kg",
+    "J/kg": "J/kg", "USD/J": "USD/J",
+}
+
+
+@functools.cache
+def registry():
+    import pint
+
+    reg = pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
+    for definition in _EXTRA_DEFINITIONS:
+        reg.define(definition)
+    return reg
+
+
+def _to_dims(dimensionality) -> Dims:
+    return tuple(sorted((str(k), Fraction(v).limit_denominator(1000))
+                        for k, v in dict(dimensionality).items() if v != 0))
+
+
+@dataclass(frozen=True)
+class UnitInfo:
+    """How to turn a number written in this unit into SI: si = value*factor + offset."""
+
+    text: str
+    factor: float
+    offset: float
+    dims: Dims
+
+
+@functools.cache
+def _parse(text: str) -> UnitInfo | str:
+    """UnitInfo, or an error message string (cached either way)."""
+    import pint
+
+    reg = registry()
+    try:
+        one = reg.Quantity(1.0, text) if text.strip() not in ("", "1") else reg.Quantity(1.0)
+        zero = reg.Quantity(0.0, text) if text.strip() not in ("", "1") else reg.Quantity(0.0)
+        base_one = one.to_base_units()
+        base_zero = zero.to_base_units()
+    except pint.errors.UndefinedUnitError as err:
+        return f"unknown unit {err.unit_names[0] if err.unit_names else text!r}"
+    except (pint.errors.PintError, AttributeError, TypeError, ValueError, SyntaxError,
+            TokenizeErrorType, ZeroDivisionError, KeyError, IndexError) as err:
+        return f"cannot read unit {text!r} ({type(err).__name__})"
+    offset = float(base_zero.magnitude)
+    return UnitInfo(text, float(base_one.magnitude) - offset, offset,
+                    _to_dims(base_one.dimensionality))
+
+
+try:  # pint's tokenizer raises tokenize.TokenError on some garbage
+    from tokenize import TokenError as TokenizeErrorType
+except ImportError:  # pragma: no cover
+    TokenizeErrorType = SyntaxError
+
+
+_COMMON_UNITS = ("V", "mV", "kV", "A", "mA", "A*h", "mA*h", "Ohm", "mOhm", "W", "kW", "MW",
+                 "J", "kJ", "kW*h", "W*h", "kg", "g", "m", "km", "s", "h", "min", "K", "degC",
+                 "N", "N*m", "rad/s", "m/s", "km/h", "m/s^2", "USD")
+
+
+def unit(text: str, span: Span) -> UnitInfo:
+    """Parse a unit string (cached); an unknown unit is a user error at ``span``."""
+    result = _parse(text)
+    if isinstance(result, str):
+        bad = result.split("'")[1] if "'" in result else text
+        raise error(span, result, did_you_mean(bad, _COMMON_UNITS))
+    return result
+
+
+def mul(a: Dims, b: Dims) -> Dims:
+    acc: dict[str, Fraction] = dict(a)
+    for k, v in b:
+        acc[k] = acc.get(k, Fraction(0)) + v
+    return tuple(sorted((k, v) for k, v in acc.items() if v != 0))
+
+
+def power(a: Dims, exponent: Fraction) -> Dims:
+    return tuple((k, v * exponent) for k, v in a if v * exponent != 0)
+
+
+def div(a: Dims, b: Dims) -> Dims:
+    return mul(a, power(b, Fraction(-1)))
+
+
+_SYMBOL = {"[length]": "m", "[mass]": "kg", "[time]": "s", "[current]": "A",
+           "[temperature]": "K", "[substance]": "mol", "[luminosity]": "cd",
+           "[currency]": "USD", "[currency_eur]": "EUR"}
+
+
+def _base_text(d: Dims) -> str:
+    def term(k, v):
+        s = _SYMBOL.get(k, k)
+        return s if v == 1 else f"{s}^{v}"
+
+    num = [term(k, v) for k, v in d if v > 0]
+    den = [term(k, -v) for k, v in d if v < 0]
+    text = "*".join(num) or "1"
+    if den:
+        text += "/" + (den[0] if len(den) == 1 else "(" + "*".join(den) + ")")
+    return text
+
+
+@functools.cache
+def _named_dims() -> dict[Dims, str]:
+    out: dict[Dims, str] = {}
+    for text in _NAMED:
+        info = _parse(text)
+        if isinstance(info, UnitInfo) and info.dims not in out:
+            out[info.dims] = text
+    return out
+
+
+def describe(d: Dims) -> str:
+    """Human text for a dimension: 'V', or 'kg*m^2/(A*s^3)' when it has no common name."""
+    if not d:
+        return "1 (dimensionless)"
+    named = _named_dims().get(d)
+    base = _base_text(d)
+    return f"{named}" if named and named == base else (f"{named} = {base}" if named else base)

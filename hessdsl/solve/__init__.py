@@ -1,0 +1,1 @@
+"""Numeric methods over compiled models: drive cycles, vehicle, sizing, PMP, DP, sweeps."""

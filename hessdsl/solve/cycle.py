@@ -1,0 +1,462 @@
+"""Drive cycles: a strict CSV reader, repetition and time scaling, and discretisation.
+
+A drive cycle is a speed trace v_k at strictly increasing times t_k, with a road grade
+(rise over run) per sample. :func:`read_cycle_csv` reads one from a CSV file and reports
+every problem as a :class:`~hessdsl.diagnostics.HessError` whose span names the file and the
+1-based line; ``Span.column`` is the 1-based index of the offending cell (CSV field), or 1
+when the whole line is at fault. File-level problems (missing file, empty file) have line 0.
+
+:func:`intervals` turns samples into the intervals the vehicle model works on
+(paper-study §1): for k = 0..N-2, dt = t[k+1]-t[k], v̄ = (v[k]+v[k+1])/2,
+a = (v[k+1]-v[k])/dt.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
+
+DEFAULT_MAX_SAMPLES = 2_000_000
+"""Files with more samples than this are refused (about 23 days at 1 Hz)."""
+
+_MAX_REPORTED = 5
+"""At most this many diagnostics of one kind are reported; the last says how many more."""
+
+
+def _readonly(a) -> np.ndarray:
+    out = np.array(a, dtype=np.float64)  # always a copy: callers cannot alias our data
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class CycleSamples:
+    """A sampled drive cycle: times ``t`` (s), speeds ``v`` (m/s), ``grade`` (rise/run).
+
+    ``source`` says where it came from (a file path, or a description after
+    :func:`repeat` etc.). The arrays are read-only float64 copies. Equality is identity
+    (numpy arrays have no single truth value); compare the arrays to compare cycles.
+    """
+
+    name: str
+    t: np.ndarray
+    v: np.ndarray
+    grade: np.ndarray
+    source: str
+
+    def __post_init__(self) -> None:
+        t, v, grade = _readonly(self.t), _readonly(self.v), _readonly(self.grade)
+        if t.ndim != 1 or t.shape != v.shape or t.shape != grade.shape:
+            raise ValueError(
+                f"t, v and grade must be 1-D arrays of one length, got shapes "
+                f"{t.shape}, {v.shape}, {grade.shape}"
+            )
+        if t.size < 2:
+            raise ValueError(f"a drive cycle needs at least 2 samples, got {t.size}")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "v", v)
+        object.__setattr__(self, "grade", grade)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last sample, in s."""
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def distance_m(self) -> float:
+        """Distance driven, in m: the trapezoid rule of v over t (exact for the intervals)."""
+        return float(np.trapezoid(self.v, self.t))
+
+
+@dataclass(frozen=True, eq=False)
+class Intervals:
+    """The cycle as N-1 intervals: start time ``t0`` (s), length ``dt`` (s), mean speed
+    ``v_mean`` (m/s), constant acceleration ``accel`` (m/s²) and ``grade`` (mean of the two
+    endpoint grades)."""
+
+    t0: np.ndarray
+    dt: np.ndarray
+    v_mean: np.ndarray
+    accel: np.ndarray
+    grade: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of intervals (samples - 1)."""
+        return int(self.dt.size)
+
+
+def intervals(c: CycleSamples) -> Intervals:
+    """Discretise samples into intervals (paper-study §1), vectorised."""
+    t, v, g = c.t, c.v, c.grade
+    dt = np.diff(t)
+    return Intervals(
+        t0=_readonly(t[:-1]),
+        dt=_readonly(dt),
+        v_mean=_readonly(0.5 * (v[:-1] + v[1:])),
+        accel=_readonly(np.diff(v) / dt),
+        grade=_readonly(0.5 * (g[:-1] + g[1:])),
+    )
+
+
+# --------------------------------------------------------------------------- transforms
+
+
+def repeat(
+    c: CycleSamples,
+    n: int,
+    *,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+    span: Span | None = None,
+) -> CycleSamples:
+    """Drive ``c`` ``n`` times back to back.
+
+    Copy i (0-based) is shifted in time by i·(t[-1]-t[0]); every copy after the first drops
+    its first sample, which falls on the same instant as the last sample before it. So
+    5 × WLTC 3b (1801 samples, 1800 s) gives 9001 samples, 9000 intervals and 9000 s.
+
+    If the cycle does not end at the speed it starts with, the copies are still joined:
+    the dropped first sample is replaced by the previous copy's last one, so the first
+    interval of each later copy runs from v[-1] to v[1] (an acceleration the original
+    cycle does not have). Standard cycles start and end at standstill, where this is exact.
+
+    ``span`` locates the repeat count for error messages (e.g. ``repeat = 5`` in a study).
+    """
+    span = span or Span(c.source)
+    if isinstance(n, bool) or not isinstance(n, int | np.integer):
+        raise error(span, f"repeat count must be a whole number, got {n!r}")
+    n = int(n)
+    if n < 1:
+        raise error(span, f"repeat count must be at least 1, got {n}")
+    if n == 1:
+        return c
+    total = len(c) + (n - 1) * (len(c) - 1)
+    if total > max_samples:
+        raise error(
+            span,
+            f"repeating '{c.name}' {n} times gives {total} samples, more than the limit "
+            f"of {max_samples}",
+            "use a smaller repeat count",
+        )
+    period = c.t[-1] - c.t[0]
+    shifts = period * np.arange(1, n, dtype=np.float64)[:, None]
+    t = np.concatenate([c.t, (c.t[1:][None, :] + shifts).ravel()])
+    v = np.concatenate([c.v, np.tile(c.v[1:], n - 1)])
+    grade = np.concatenate([c.grade, np.tile(c.grade[1:], n - 1)])
+    return CycleSamples(f"{c.name} x{n}", t, v, grade, f"{c.source} (repeated {n}x)")
+
+
+def scale_time(c: CycleSamples, factor: float, *, span: Span | None = None) -> CycleSamples:
+    """Stretch the time axis by ``factor`` (> 0): t = t[0] + (t - t[0])·factor.
+
+    Speeds are kept as they are, so the distance and the duration both scale by
+    ``factor`` and the accelerations by 1/factor. (For a cycle starting at t = 0 this is
+    simply t *= factor.)
+    """
+    span = span or Span(c.source)
+    factor = float(factor)
+    if not np.isfinite(factor) or factor <= 0:
+        raise error(span, f"time scale factor must be a finite number > 0, got {factor!r}")
+    t = c.t[0] + (c.t - c.t[0]) * factor
+    return CycleSamples(c.name, t, c.v, c.grade, f"{c.source} (time x{factor:g})")
+
+
+def with_grade(c: CycleSamples, grade: float, *, span: Span | None = None) -> CycleSamples:
+    """Add a constant road grade (rise/run, dimensionless; 0.05 is 5 % uphill)."""
+    span = span or Span(c.source)
+    grade = float(grade)
+    if not np.isfinite(grade):
+        raise error(span, f"grade must be a finite number, got {grade!r}")
+    return CycleSamples(c.name, c.t, c.v, c.grade + grade, f"{c.source} (grade {grade:+g})")
+
+
+# --------------------------------------------------------------------------- CSV reader
+
+
+class _BadBytes(Exception):
+    """Raised inside the line generator for a line that is not UTF-8."""
+
+    def __init__(self, line: int, column: int, message: str):
+        super().__init__(message)
+        self.line = line
+        self.column = column
+        self.message = message
+
+
+def _decoded_lines(fh) -> Iterator[str]:
+    """The lines of a binary file as text, strict UTF-8; a BOM on line 1 is dropped."""
+    for lineno, raw in enumerate(fh, start=1):
+        if lineno == 1 and raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+            raise _BadBytes(1, 1, "the file is UTF-16 encoded; drive cycle files must be UTF-8")
+        try:
+            yield raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
+        except UnicodeDecodeError as exc:
+            bad = raw[exc.start]
+            cell = raw[: exc.start].count(b",") + 1
+            raise _BadBytes(
+                lineno,
+                cell,
+                f"not valid UTF-8: byte 0x{bad:02x} in cell {cell}",
+            ) from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+class _Collector:
+    """Diagnostics of one kind: keeps the first few, counts the rest."""
+
+    def __init__(self, what: str):
+        self.what = what
+        self.kept: list[Diagnostic] = []
+        self.count = 0
+
+    def add(self, span: Span, message: str, *hints: str) -> None:
+        self.count += 1
+        if len(self.kept) < _MAX_REPORTED:
+            self.kept.append(Diagnostic(span, message, hints))
+
+    def diagnostics(self) -> list[Diagnostic]:
+        """The kept diagnostics; the last one says how many were left out."""
+        kept = list(self.kept)
+        if self.count > len(kept):
+            last = kept[-1]
+            more = f"{self.count - len(kept)} more {self.what} not shown ({self.count} in all)"
+            kept[-1] = Diagnostic(last.span, last.message, (*last.hints, more))
+        return kept
+
+
+def read_cycle_csv(
+    path: str | os.PathLike[str],
+    time_column: str = "cycSecs",
+    speed_column: str = "cycMps",
+    grade_column: str | None = "cycGrade",
+    name: str | None = None,
+    *,
+    grade_required: bool = False,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+) -> CycleSamples:
+    """Read a drive cycle from a CSV file with a header row.
+
+    Accepts UTF-8 with or without a byte-order mark, CRLF or LF line ends, extra columns
+    (ignored), quoted cells and blank lines (skipped). Time is in s, speed in m/s, grade in
+    rise/run. ``grade_column=None``, or a grade column absent from the file while
+    ``grade_required`` is false (the default), means grade 0 everywhere.
+
+    Raises :class:`HessError` naming the file and line for: a missing or unreadable file,
+    an empty file, a missing header, missing columns (with the columns found and a
+    did-you-mean), ragged rows, bytes that are not UTF-8, empty or non-numeric cells,
+    NaN/inf, negative speeds, times that are not strictly increasing, fewer than 2 samples
+    and more than ``max_samples`` samples.
+    """
+    if max_samples < 2:
+        raise ValueError(f"max_samples must be at least 2, got {max_samples}")
+    spath = os.fspath(path)
+    file_span = Span(spath)
+    try:
+        fh = open(spath, "rb")  # noqa: SIM115 - opened apart from `with` to word its errors
+    except FileNotFoundError:
+        raise error(file_span, "drive cycle file not found") from None
+    except IsADirectoryError:
+        raise error(file_span, "drive cycle path is a directory, not a CSV file") from None
+    except OSError as exc:
+        raise error(file_span, f"cannot read drive cycle file: {exc.strerror or exc}") from None
+
+    try:
+        return _read_open_csv(
+            fh,
+            spath,
+            time_column,
+            speed_column,
+            grade_column,
+            name if name is not None else Path(spath).stem,
+            grade_required,
+            max_samples,
+        )
+    except _BadBytes as exc:
+        raise error(
+            Span(spath, exc.line, exc.column),
+            exc.message,
+            'save the file as UTF-8 ("CSV UTF-8" in spreadsheet programs)',
+        ) from None
+    except OSError as exc:
+        raise error(file_span, f"cannot read drive cycle file: {exc.strerror or exc}") from None
+    finally:
+        fh.close()
+
+
+def _read_open_csv(
+    fh,
+    path: str,
+    time_column: str,
+    speed_column: str,
+    grade_column: str | None,
+    name: str,
+    grade_required: bool,
+    max_samples: int,
+) -> CycleSamples:
+    reader = csv.reader(_decoded_lines(fh), strict=True)
+
+    def rows() -> Iterator[tuple[int, list[str]]]:
+        while True:
+            try:
+                row = next(reader)
+            except StopIteration:
+                return
+            except csv.Error as exc:
+                raise error(
+                    Span(path, max(reader.line_num, 1), 1),
+                    f"malformed CSV: {exc}",
+                ) from None
+            if all(not cell.strip() for cell in row):
+                continue  # blank line, or a row of empty cells left by a spreadsheet
+            yield reader.line_num, row
+
+    row_iter = rows()
+
+    # ---- header
+    first = next(row_iter, None)
+    if first is None:
+        raise error(
+            Span(path),
+            "drive cycle file is empty",
+            "expected a header row such as "
+            f"'{time_column},{speed_column}' followed by one row per sample",
+        )
+    header_line, header_cells = first
+    header = [cell.strip() for cell in header_cells]
+    if all(_is_number(cell) for cell in header):
+        raise error(
+            Span(path, header_line, 1),
+            "no header row: the first line holds numbers, not column names",
+            f"add a first line naming the columns, e.g. '{time_column},{speed_column}"
+            + (f",{grade_column}'" if grade_column else "'"),
+        )
+
+    def find(column: str, role: str, required: bool) -> int | None:
+        matches = [i for i, h in enumerate(header) if h == column]
+        if len(matches) > 1:
+            raise error(
+                Span(path, header_line, matches[1] + 1),
+                f"column '{column}' ({role}) appears {len(matches)} times in the header",
+            )
+        if matches:
+            return matches[0]
+        if not required:
+            return None
+        hints = ["columns found: " + ", ".join(f"'{h}'" for h in header)]
+        separators = [name for sep, name in ((";", "';'"), ("\t", "tabs")) if sep in header[0]]
+        if len(header) == 1 and separators:
+            hints.append(
+                f"the file seems to separate cells with {separators[0]}; only ',' is supported"
+            )
+        else:
+            hints.append(did_you_mean(column, header))
+        missing.append(
+            Diagnostic(
+                Span(path, header_line, 1),
+                f"column '{column}' ({role}) not found in the header",
+                tuple(h for h in hints if h),
+            )
+        )
+        return None
+
+    missing: list[Diagnostic] = []
+    i_t = find(time_column, "time", True)
+    i_v = find(speed_column, "speed", True)
+    i_g = find(grade_column, "grade", grade_required) if grade_column is not None else None
+    if missing:
+        raise HessError(missing)
+    assert i_t is not None and i_v is not None
+
+    # ---- data rows: parse the cells we use; checks on values are vectorised below
+    columns = [(i_t, time_column), (i_v, speed_column)]
+    if i_g is not None:
+        columns.append((i_g, grade_column))
+    width = len(header)
+    values: list[list[float]] = [[] for _ in columns]
+    lines: list[int] = []
+    ragged = _Collector("ragged rows")
+    bad_cells = _Collector("bad cells")
+    for line, row in row_iter:
+        if len(lines) >= max_samples:
+            raise error(
+                Span(path, line, 1),
+                f"too many samples: more than {max_samples} rows; refusing to read the file",
+                "resample the cycle, or pass a larger max_samples to read_cycle_csv",
+            )
+        lines.append(line)
+        if len(row) != width:
+            ragged.add(
+                Span(path, line, min(len(row), width) + 1),
+                f"ragged row: {len(row)} cells, but the header has {width} columns",
+            )
+            continue
+        for (col, col_name), out in zip(columns, values, strict=True):
+            cell = row[col].strip()
+            try:
+                out.append(float(cell))
+            except ValueError:
+                out.append(np.nan)
+                what = "empty cell" if not cell else f"not a number: '{cell}'"
+                bad_cells.add(Span(path, line, col + 1), f"{what} in column '{col_name}'")
+    if ragged.count or bad_cells.count:
+        raise HessError(ragged.diagnostics() + bad_cells.diagnostics())
+
+    n = len(lines)
+    if n < 2:
+        where = Span(path, lines[-1] if lines else header_line, 1)
+        got = "no data rows" if n == 0 else "only 1 sample"
+        raise error(where, f"{got}: a drive cycle needs at least 2 samples")
+
+    line_no = np.asarray(lines, dtype=np.int64)
+    arrays = [np.asarray(col, dtype=np.float64) for col in values]
+    t, v = arrays[0], arrays[1]
+    grade = arrays[2] if i_g is not None else np.zeros(n)
+
+    # ---- value checks, vectorised; only the first few offenders become diagnostics
+    non_finite = _Collector("non-finite values")
+    for (col, col_name), arr in zip(columns, arrays, strict=True):
+        for k in np.flatnonzero(~np.isfinite(arr)):
+            non_finite.add(
+                Span(path, int(line_no[k]), col + 1),
+                f"non-finite value {arr[k]} in column '{col_name}'",
+            )
+    if non_finite.count:
+        raise HessError(non_finite.diagnostics())
+
+    negative = _Collector("negative speeds")
+    for k in np.flatnonzero(v < 0):
+        negative.add(
+            Span(path, int(line_no[k]), i_v + 1),
+            f"negative speed {v[k]:g} m/s in column '{speed_column}'",
+            "speeds must be >= 0; a drive cycle has no reverse gear",
+        )
+    steps = np.diff(t)
+    not_increasing = _Collector("time steps <= 0")
+    for k in np.flatnonzero(steps <= 0):
+        kind = "duplicated" if steps[k] == 0 else "decreasing"
+        not_increasing.add(
+            Span(path, int(line_no[k + 1]), i_t + 1),
+            f"time not strictly increasing ({kind} time): {t[k + 1]:g} s follows "
+            f"{t[k]:g} s on line {int(line_no[k])}",
+        )
+    if negative.count or not_increasing.count:
+        raise HessError(negative.diagnostics() + not_increasing.diagnostics())
+
+    return CycleSamples(name, t, v, grade, path)
