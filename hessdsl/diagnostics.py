@@ -46,7 +46,7 @@ class HessError(Exception):
         if isinstance(diagnostics, Diagnostic):
             diagnostics = [diagnostics]
         self.diagnostics: list[Diagnostic] = list(diagnostics)
-    source_line: str | None = None  # set when the text is not on disk (tests)
+        super().__init__("\n".join(f"{d.span}: {d.message}" for d in self.diagnostics))
 
 
 def error(span: Span, message: str, *hints: str) -> HessError:
