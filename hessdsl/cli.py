@@ -1,0 +1,161 @@
+"""The `hess` command: argument parsing and rendering only; all work goes through the API.
+
+Exit codes: 0 success, 1 user error (rendered diagnostics), 2 bad command line,
+70 internal error (a bug: rerun with --debug for the traceback), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import traceback
+
+from hessdsl import __version__
+from hessdsl.diagnostics import HessError, SourceCache, render_all
+
+EXIT_USER, EXIT_INTERNAL, EXIT_INTERRUPTED = 1, 70, 130
+
+
+def _parse_range(text: str) -> list[float]:
+    """'0.3:0.05:0.6' (inclusive) or '0.1,0.5,0.9' or '0.64'."""
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            a, step, b = parts
+            if step <= 0 or b < a:
+                raise ValueError
+            n = int(round((b - a) / step)) + 1
+            if a + (n - 1) * step > b + 1e-9 * max(1.0, abs(b)):
+                n -= 1
+            if n > 1_000_000:
+                raise argparse.ArgumentTypeError(f"{n} points: the limit is 1 000 000")
+            return [round(a + i * step, 12) for i in range(n)]
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"'{text}' is not a range start:step:stop (step > 0) or a list a,b,c") from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hess", description="Design hybrid energy storage systems "
+                                "of electric vehicles from .hess models.")
+    p.add_argument("--version", action="version", version=f"hessdsl {__version__}")
+    p.add_argument("--debug", action="store_true", help="show Python tracebacks of internal "
+                                                        "errors")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp):
+        sp.add_argument("--lib", action="append", default=[], metavar="DIR",
+                        help="extra library root (also HESS_PATH)")
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help=argparse.SUPPRESS)
+
+    c = sub.add_parser("check", help="parse, elaborate, unit-check and sort .hess files")
+    c.add_argument("files", nargs="+")
+    common(c)
+
+    r = sub.add_parser("run", help="run a study: γ sweep × cell pairs, PMP power split")
+    r.add_argument("study")
+    r.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
+    r.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B",
+                   help="override the study's γ grid")
+    r.add_argument("--all", action="store_true", help="also print a per-γ table")
+    r.add_argument("--json", metavar="FILE", help="write results (results-json contract)")
+    r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
+    r.add_argument("--traces", metavar="DIR", help="write per-design time traces (CSV)")
+    r.add_argument("--quiet", action="store_true", help="no tables on stdout")
+    common(r)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    sources = SourceCache()
+    try:
+        if args.command == "check":
+            return _check(args, sources)
+        if args.command == "run":
+            return _run(args)
+    except HessError as err:
+        print(render_all(err.diagnostics, sources), file=sys.stderr)
+        return EXIT_USER
+    except KeyboardInterrupt:
+        print("interrupted; no output files were written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as err:  # noqa: BLE001 - the one place internal errors are turned into an exit code
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        print(f"hess: internal error: {type(err).__name__}: {err}. This is a bug; rerun with "
+              f"--debug for the traceback and report it.", file=sys.stderr)
+        return EXIT_INTERNAL
+    return 0
+
+
+def _check(args, sources: SourceCache) -> int:
+    from hessdsl.compile.check import check_file
+
+    failed = False
+    for path in args.files:
+        checked, problems, lib = check_file(path, args.lib)
+        sources.texts.update(lib.texts)
+        for c in checked:
+            print(f"{path}: {c.kind} {c.name}: {c.text}")
+        if problems:
+            failed = True
+            print(render_all(problems, sources), file=sys.stderr)
+    return EXIT_USER if failed else 0
+
+
+class _ProgressBar:
+    """A progress bar on stderr, shown only on a terminal and once a run exceeds a second."""
+
+    def __init__(self):
+        self.start = time.perf_counter()
+        self.shown = False
+        self.enabled = sys.stderr.isatty()
+
+    def __call__(self, p) -> None:
+        if not self.enabled or (not self.shown and p.elapsed_s < 1.0):
+            return
+        self.shown = True
+        width = 30
+        filled = int(width * p.done / max(p.total, 1))
+        eta = p.elapsed_s / p.done * (p.total - p.done) if p.done else float("nan")
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {p.done}/{p.total} "
+                         f"design points, ETA {eta:4.0f} s ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+
+
+def _run(args) -> int:
+    from hessdsl.results import export
+    from hessdsl.solve.study import load
+    from hessdsl.views.tables import pair_table, point_table
+
+    study = load(args.study, args.lib, args.objective, args.gamma)
+    bar = _ProgressBar()
+    try:
+        results = study.run(keep_traces=bool(args.traces), on_progress=bar)
+    finally:
+        bar.close()
+    if not args.quiet:
+        print(pair_table(results))
+        if args.all:
+            print(point_table(results))
+    if args.json:
+        export.write_atomic(args.json, export.json_text(results, __version__))
+    if args.csv:
+        export.write_atomic(args.csv, export.csv_text(results))
+    if args.traces:
+        export.write_traces(results, args.traces)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""On-disk cache of generated code, keyed by a hash of every source file that went into it.
+
+A hit returns the generated source and its metadata without importing SymPy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from hessdsl import __version__
+
+FORMAT = 1
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("HESS_CACHE_DIR")
+    if root:
+        return Path(root)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hessdsl"
+
+
+def _compiler_digest() -> str:
+    """The compiler's own source: changing how code is generated invalidates the cache."""
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def key(*parts: str) -> str:
+    h = hashlib.sha256()
+    for p in (f"hessdsl {__version__} format {FORMAT}", _compiler_digest(), *parts):
+        h.update(p.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:40]
+
+
+def load(k: str) -> dict | None:
+    if os.environ.get("HESS_NO_CACHE"):
+        return None
+    path = cache_dir() / f"{k}.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def store(k: str, payload: dict) -> None:
+    """Write atomically (temp file + rename); a read-only cache folder is not an error."""
+    if os.environ.get("HESS_NO_CACHE"):
+        return
+    folder = cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(payload, f)
+        os.replace(tmp, folder / f"{k}.json")
+    except OSError:
+        pass

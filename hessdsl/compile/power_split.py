@@ -1,0 +1,252 @@
+"""Compile a storage topology into the numeric functions the power-split solver calls.
+
+From the flat equations of the topology component (e.g. `hess`) and its control input
+(`P_dc`), SymPy derives:
+
+- ``pre``: everything that depends on the states only (OCV, resistance, SoC…), once per step;
+- ``forward``: everything else, given the motor power and the control;
+- ``rate``/``drate``/``d2rate`` per objective, as closed expressions of the control;
+- ``stationary_pos``/``stationary_neg``: the minimiser of the energy rate (with a constant
+  co-state ``lam`` on a chosen current) on each side of the converter's kink at P_dc = 0,
+  from the stationarity condition solved in closed form;
+- ``bound_<i>``: for every variable with `min`/`max`, the control at which it reaches a given
+  bound (an inverse problem: the same equations, sorted with that variable known and the
+  control unknown). Bounds on quantities of the states only (SoC) apply after the step.
+
+The result is Python source (cacheable) plus metadata naming each function's arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from hessdsl.compile.codegen import generate_function
+from hessdsl.compile.solve import causalize, inline, prune
+from hessdsl.compile.symbolic import symbol, to_sympy
+from hessdsl.compile.system import System, der_name
+from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.model.evaluate import evaluate
+from hessdsl.model.flat import FlatModel
+
+BOUND = "bound"  # argument: the bound value of a constrained variable
+DT = "dt"  # argument: the time step
+LAM = "lam"  # argument: co-state of the charge-sustaining objective
+
+
+@dataclass
+class Constraint:
+    variable: str
+    after_step: bool  # depends on states only: enforced on the value after the step
+    min_expr: object  # flat expression or None
+    max_expr: object
+    control: str  # this constraint's own copy of the control in the generated functions
+
+
+@dataclass
+class PowerSplitCode:
+    """Generated source and the argument lists of its functions (all JSON-serialisable)."""
+
+    source: str
+    args: dict[str, list[str]]
+    outputs: dict[str, list[str]]
+    constraints: list[dict] = field(default_factory=list)
+    states: list[str] = field(default_factory=list)
+    derivatives: dict[str, str] = field(default_factory=dict)  # state -> der name
+
+
+def _abstract(expr, var):
+    """Replace every maximal sub-expression free of ``var`` by a symbol (and the table to undo
+    it): the solver then sees a small equation in ``var``, e.g. k1/sqrt(k2 - k3*u) = k4."""
+    table: dict = {}
+    memo: dict = {}
+
+    def walk(e):
+        if e.is_Atom:
+            return e
+        if var not in e.free_symbols:
+            if e not in memo:
+                k = sp.Symbol(f"k_{len(memo)}", real=True)
+                memo[e] = k
+                table[k] = e
+            return memo[e]
+        if e.is_Add or e.is_Mul:
+            free = [a for a in e.args if var not in a.free_symbols]
+            dep = [walk(a) for a in e.args if var in a.free_symbols]
+            head = [walk(e.func(*free))] if free else []
+            return e.func(*head, *dep)
+        return e.func(*[walk(a) for a in e.args])
+
+    return walk(expr), table
+
+
+def residuals(system: System) -> list:
+    return [to_sympy(e.lhs) - to_sympy(e.rhs) for e in system.equations]
+
+
+def _free(expr) -> list[str]:
+    return sorted(str(s) for s in expr.free_symbols)
+
+
+def _depends(assignments, roots: set[str]) -> set[str]:
+    """Names whose value depends (transitively) on any of ``roots``."""
+    dep = set(roots)
+    for name, expr in assignments:
+        if {str(s) for s in expr.free_symbols} & dep:
+            dep.add(name)
+    return dep - roots
+
+
+def _strip_dirac(expr):
+    return expr.replace(sp.DiracDelta, lambda *a: sp.Integer(0))
+
+
+def _abs_as_piecewise(expr):
+    """|z| as a Piecewise, so derivatives stay real for expressions SymPy cannot prove real."""
+    return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
+
+
+def compile_power_split(flat: FlatModel, system: System, control: str, demand: str,
+                        objectives: dict[str, str], cs_current: str,
+                        nominal: dict) -> PowerSplitCode:
+    """``objectives`` maps an objective name to the variable holding its rate; the
+    charge-sustaining variant adds ``lam*cs_current`` to the energy rate."""
+    res = residuals(system)
+    spans = [e.span for e in system.equations]
+    env = dict(nominal)
+    start = {}
+    for name in system.unknowns:
+        var = flat.variables.get(name)
+        if var is not None and var.start is not None:
+            start[name] = evaluate(var.start, nominal)
+    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name)
+    forward_nominal = dict(env)
+    inputs = {control, demand}
+    control_dependent = _depends(assignments, inputs)
+    pre = [(n, e) for n, e in assignments if n not in control_dependent]
+    post = [(n, e) for n, e in assignments if n in control_dependent]
+    pre_names = [n for n, _ in pre]
+
+    sources: list[str] = []
+    args: dict[str, list[str]] = {}
+    outputs: dict[str, list[str]] = {}
+
+    def emit(fname: str, assigns, outs: list[str], extra_args: list[str] = ()):
+        computed = {n for n, _ in assigns}
+        needed = set()
+        for _, e in assigns:
+            needed |= {str(s) for s in e.free_symbols}
+        fargs = sorted((needed - computed) | set(extra_args))
+        sources.append(generate_function(fname, fargs, assigns, outs))
+        args[fname] = fargs
+        outputs[fname] = outs
+
+    emit("pre", pre, pre_names)
+    emit("forward", post, [n for n, _ in post])
+
+    c, u = symbol(control), sp.Symbol("u_side", positive=True)
+    lam = symbol(LAM)
+    keep = set(pre_names)
+    for objective, var in objectives.items():
+        rate = _abs_as_piecewise(inline(symbol(var), post, keep))
+        if objective == "energy":
+            rate = rate + lam * inline(symbol(cs_current), post, keep)
+        d1 = _strip_dirac(sp.diff(rate, c))
+        d2 = _strip_dirac(sp.diff(d1, c))
+        for fname, expr in ((f"rate_{objective}", rate), (f"drate_{objective}", d1),
+                            (f"d2rate_{objective}", d2)):
+            emit(fname, [("value", expr)], ["value"], [LAM] if objective == "energy" else [])
+        if objective == "energy":
+            for side, sign in (("pos", 1), ("neg", -1)):
+                d_side, coefficients = _abstract(sp.diff(rate.subs(c, sign * u), u), u)
+                try:
+                    # no checking: a spurious root of the squared equation is only one more
+                    # admissible candidate; the solver keeps the candidate with the least rate
+                    roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
+                except NotImplementedError:
+                    roots = []
+                roots = [r.xreplace(coefficients) for r in roots]
+                if not roots:
+                    raise HessError(Diagnostic(
+                        system.equations[0].span,
+                        f"the energy rate of '{system.name}' has no closed-form minimiser on "
+                        f"the {'positive' if sign > 0 else 'negative'} side of {control}",
+                        ("use the tco objective's numeric method instead",)))
+                cands = [(f"value_{i}", sign * r) for i, r in enumerate(roots)]
+                emit(f"stationary_{side}", cands, [n for n, _ in cands], [LAM])
+
+    # constraints: every variable of the topology with min/max
+    constraints = []
+    inverse_assigns, value_assigns = [], []
+    state_set = set(system.states)
+    names = sorted(v.name for v in flat.variables.values()
+                   if (v.min is not None or v.max is not None) and not v.is_parameter
+                   and v.owner[: len(system.root)] == system.root)
+    for name in names:
+        var = flat.variables[name]
+        i = len(constraints)
+        bound, own_control = symbol(f"{BOUND}_{i}"), symbol(f"{control}#{i}")
+        if name in control_dependent:
+            # inverse problem: `name` known (= bound), control unknown
+            r = [x.xreplace({symbol(name): bound}) for x in res]
+            unknowns = [x for x in system.unknowns if x != name] + [control]
+            after = False
+            value = inline(symbol(name), post, keep)
+        else:
+            expr = inline(symbol(name), pre, set()) if name in pre_names else symbol(name)
+            if not ({str(s) for s in expr.free_symbols} & state_set):
+                continue  # a limit on parameters only: a design constraint, checked elsewhere
+            shifted = expr.xreplace({symbol(s): symbol(s) + symbol(DT) * symbol(der_name(s))
+                                     for s in system.states})
+            r = res + [shifted - bound]
+            unknowns = list(system.unknowns) + [control]
+            after = True
+            ders = {symbol(der_name(s)): inline(symbol(der_name(s)), post, keep)
+                    for s in system.states}
+            value = inline(shifted.xreplace(ders), post, keep)
+        inv_env = dict(forward_nominal)
+        inv_env[str(bound)] = forward_nominal.get(name, np.nan)
+        inv_env[DT] = 1.0
+        inv_env.pop(control, None)
+        inv = causalize_for(r, spans + [var.span] * (len(r) - len(spans)), unknowns, inv_env,
+                            {control: 0.0}, f"{system.name} (limit on {name})", control)
+        # rename this inverse's intermediate names so all inverses share one function
+        rename = {symbol(n): symbol(f"{n}#{i}") for n, _ in inv}
+        inverse_assigns += [(f"{n}#{i}", e.xreplace(rename)) for n, e in inv]
+        # the variable as a function of the control, to validate the inverse (a bound may lie
+        # beyond the solution branch, e.g. a current past the maximum-power point)
+        value_assigns.append((f"value#{i}", value.xreplace({c: own_control})))
+        constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}"))
+    emit("bounds", inverse_assigns, [k.control for k in constraints])
+    emit("values", value_assigns, [f"value#{i}" for i in range(len(constraints))])
+
+    return PowerSplitCode(
+        source="\n".join(sources), args=args, outputs=outputs,
+        constraints=[{"variable": k.variable, "after_step": k.after_step,
+                      "control": k.control, "bound": f"{BOUND}_{i}"}
+                     for i, k in enumerate(constraints)],
+        states=list(system.states),
+        derivatives={s: der_name(s) for s in system.states})
+
+
+def causalize_for(res, spans, unknowns, env, start, model, target):
+    """Like causalize, but only the blocks that ``target`` needs are solved."""
+    from hessdsl.compile.causal import sort_equations
+
+    unknown_set = set(unknowns)
+    incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in res]
+    blocks = sort_equations(incidence, unknowns, spans, model)
+    needed = {target}
+    keep_eqs: list[int] = []
+    for block in reversed(blocks):
+        if needed & set(block.unknowns):
+            keep_eqs.extend(block.equations)
+            for i in block.equations:
+                needed |= incidence[i]
+    keep_eqs.sort()
+    sub_res = [res[i] for i in keep_eqs]
+    sub_unknowns = [u for u in unknowns if u in needed]
+    assigns = causalize(sub_res, [spans[i] for i in keep_eqs], sub_unknowns, env, start, model)
+    return prune(assigns, [target])

@@ -1,0 +1,248 @@
+"""Compile a study file: elaborate every class-sweep combination, find the components by role,
+and produce (or load from cache) the numeric functions of the vehicle and the storage topology.
+
+Roles are found by base class, so a user's own vehicle or cell models work as long as they
+extend the standard ones:
+
+- vehicle:  extends HESS.Vehicles.Vehicle        (inputs v, a, grade, m_cells → P_em …)
+- cycle:    extends HESS.Cycles.Cycle            (parameters naming a CSV file)
+- topology: extends HESS.Topologies.SemiActiveHESS (packs hp/he, DC-DC, control P_dc)
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hessdsl.compile import cache
+from hessdsl.compile.codegen import load_functions
+from hessdsl.compile.system import System, build_system
+from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.model.elaborate import (
+    Elaborator,
+    StudyDef,
+    check_value_sweeps,
+    class_sweep_mods,
+    read_sweeps,
+)
+from hessdsl.model.evaluate import evaluate, evaluate_parameters
+from hessdsl.model.flat import FlatModel
+from hessdsl.model.library import ClassEntry, Library, library_roots
+
+ROLE_BASES = {
+    "vehicle": "HESS.Vehicles.Vehicle",
+    "cycle": "HESS.Cycles.Cycle",
+    "topology": "HESS.Topologies.SemiActiveHESS",
+}
+SUPPORTED_TOPOLOGIES = ("HESS.Topologies.SemiActiveHESS",)
+OBJECTIVES = ("energy", "tco", "energy_cs")
+
+# The SemiActiveHESS contract: names inside the topology component the solver relies on.
+CONTROL, DEMAND = "P_dc", "P_em"
+RATE_VARIABLES = {"energy": "P_ec", "tco": "cost_rate"}
+CS_CURRENT = "hp.I"
+VEHICLE_OUTPUTS = ("P_em", "P_shaft", "P_loss_em")
+
+
+@dataclass
+class Group:
+    """One class-sweep combination (e.g. hp cell = NMC_VTC4) with all its value-sweep designs."""
+
+    labels: dict[str, str]
+    flat: FlatModel
+    params: dict  # parameter arrays over the designs of this group
+    value_points: list[dict[str, float]]  # the swept values of each design
+    roles: dict[str, str]
+    vehicle: dict  # {"source", "args", "outputs"}
+    split: dict  # PowerSplitCode as a dict
+    functions: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.value_points)
+
+
+@dataclass
+class CompiledStudy:
+    name: str
+    path: str
+    study: StudyDef
+    groups: list[Group]
+    objective: str
+    library: Library
+    timings: dict[str, float]
+    cache_hits: int = 0
+
+
+def find_study(lib: Library, path: str, name: str | None = None) -> ClassEntry:
+    f = lib.load_file(path)
+    entries = lib.entries_of_file(f)
+    studies = [e for e in entries if e.kind == "study"]
+    if name:
+        for e in entries:
+            if e.qname[-1] == name:
+                return e
+        raise HessError(Diagnostic(Span(path), f"no class '{name}' in this file"))
+    if not studies:
+        raise HessError(Diagnostic(Span(path, 1, 1), "this file declares no study",
+                                   ("a study starts with 'study Name' and lists the vehicle, "
+                                    "the cycle, the storage system, sweeps and an objective",)))
+    return studies[-1]
+
+
+def find_roles(flat: FlatModel, span: Span) -> dict[str, str]:
+    roles: dict[str, str] = {}
+    problems = []
+    for role, base in ROLE_BASES.items():
+        hits = [p for p, bases in flat.component_bases.items()
+                if p and "." not in p and base in bases]
+        if len(hits) == 1:
+            roles[role] = hits[0]
+        elif not hits:
+            if role == "topology":
+                others = [f"'{p}' ({flat.components[p]})" for p in flat.components
+                          if p and "." not in p and "Topolog" in flat.components[p]]
+                problems.append(Diagnostic(
+                    span, "the study has no supported storage topology" +
+                          (f"; found {', '.join(others)}" if others else ""),
+                    ("supported topologies: " + ", ".join(SUPPORTED_TOPOLOGIES),)))
+            else:
+                problems.append(Diagnostic(span, f"the study has no {role}: declare a component "
+                                                 f"whose class extends {base}"))
+        else:
+            problems.append(Diagnostic(span, f"the study has several {role}s: {', '.join(hits)}"))
+    if problems:
+        raise HessError(problems)
+    return roles
+
+
+def _value_points(study: StudyDef, overrides: dict[str, list[float]]) -> list[dict[str, float]]:
+    sweeps = [(s.path, overrides.get(s.path, s.values)) for s in study.sweeps if s.kind == "value"]
+    for path, vals in overrides.items():
+        if path not in [p for p, _ in sweeps]:
+            sweeps.append((path, vals))
+    if not sweeps:
+        return [{}]
+    names = [p for p, _ in sweeps]
+    total = int(np.prod([len(v) for _, v in sweeps]))
+    if total > 1_000_000:
+        raise HessError(Diagnostic(study.entry.node.span, f"the sweep has {total} design points;"
+                                                          " the limit is 1 000 000"))
+    return [dict(zip(names, combo, strict=True))
+            for combo in itertools.product(*[v for _, v in sweeps])]
+
+
+def elaborate_study(path: str, lib_paths=(), study_name: str | None = None):
+    """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`."""
+    lib = Library(library_roots(path, list(lib_paths)))
+    elab = Elaborator(lib)
+    entry = find_study(lib, path, study_name)
+    study = read_sweeps(elab, entry)
+    elab.fail_if_errors()
+    class_sweeps = [s for s in study.sweeps if s.kind == "class"]
+    combos = itertools.product(*[s.values for s in class_sweeps]) if class_sweeps else [()]
+    flats = []
+    for combo in combos:
+        choice = {s.path: c for s, c in zip(class_sweeps, combo, strict=True)}
+        mods = class_sweep_mods(study, choice, elab)
+        flat = elab.flatten(entry, mods)
+        problems = check_value_sweeps(study, flat)
+        if problems:
+            raise HessError(problems)
+        labels = {s.path: c[0].qname[-1] for s, c in zip(class_sweeps, combo, strict=True)}
+        flats.append((labels, flat))
+    return lib, study, flats
+
+
+def compile_study(path: str, lib_paths=(), objective: str | None = None,
+                  gamma_override: list[float] | None = None, study_name: str | None = None,
+                  value_overrides: dict[str, list[float]] | None = None) -> CompiledStudy:
+    t0 = time.perf_counter()
+    lib, study, flats = elaborate_study(path, lib_paths, study_name)
+    objective = objective or study.objective or "energy"
+    if objective not in OBJECTIVES:
+        raise HessError(Diagnostic(study.objective_span or Span(path),
+                                   f"unknown objective '{objective}'",
+                                   ("objectives: " + ", ".join(OBJECTIVES),)))
+    t_parse = time.perf_counter() - t0
+    groups: list[Group] = []
+    hits = 0
+    overrides = dict(value_overrides or {})
+    for labels, flat in flats:
+        roles = find_roles(flat, study.entry.node.span)
+        if gamma_override is not None:
+            overrides[f"{roles['topology']}.gamma"] = gamma_override
+        for p in overrides:
+            var = flat.variables.get(p)
+            if var is None or not var.is_parameter:
+                raise HessError(Diagnostic(Span(path), f"cannot sweep '{p}': no such parameter"))
+        points = _value_points(study, overrides)
+        params = evaluate_parameters(
+            flat, {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})},
+            len(points))
+        k = cache.key(lib.source_digest(), repr(sorted(labels.items())),
+                      repr(sorted(roles.items())))
+        payload = cache.load(k)
+        if payload is None:
+            payload = _generate(flat, roles, params)
+            cache.store(k, payload)
+        else:
+            hits += 1
+        group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"])
+        group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
+                                         payload["split"]["source"])
+        groups.append(group)
+    t_total = time.perf_counter() - t0
+    return CompiledStudy(study.entry.qname[-1], path, study, groups, objective, lib,
+                         {"parse": t_parse, "compile": t_total - t_parse}, hits)
+
+
+def nominal_env(flat: FlatModel, system: System, params: dict) -> dict:
+    """Knowns at their start values (inputs 0) over all designs: where roots are chosen."""
+    env = dict(params)
+    for s in system.states:
+        env[s] = evaluate(flat.variables[s].start, env) if flat.variables[s].start else 0.0
+    for i in system.inputs:
+        var = flat.variables[i]
+        env[i] = evaluate(var.start, env) if var.start is not None else 0.0
+    return env
+
+
+def _generate(flat: FlatModel, roles: dict[str, str], params: dict) -> dict:
+    """Cache miss: SymPy derives and codegen writes the functions."""
+    from hessdsl.compile.codegen import generate_function
+    from hessdsl.compile.power_split import compile_power_split, residuals
+    from hessdsl.compile.solve import causalize, prune
+
+    topo = roles["topology"]
+    hess = build_system(flat, (topo,))
+    for missing, span in [(s, flat.variables[s].span) for s in hess.states
+                          if flat.variables[s].start is None]:
+        raise HessError(Diagnostic(span, f"state '{missing}' needs a start value",
+                                   ("write e.g. 'Real x(start = 0)'",)))
+    split = compile_power_split(
+        flat, hess, f"{topo}.{CONTROL}", f"{topo}.{DEMAND}",
+        {k: f"{topo}.{v}" for k, v in RATE_VARIABLES.items()}, f"{topo}.{CS_CURRENT}",
+        nominal_env(flat, hess, params))
+    car = build_system(flat, (roles["vehicle"],))
+    env = nominal_env(flat, car, params)
+    assigns = causalize(residuals(car), [e.span for e in car.equations], list(car.unknowns), env,
+                        {}, car.name)
+    outs = [f"{roles['vehicle']}.{o}" for o in VEHICLE_OUTPUTS]
+    for o in outs:
+        if o not in dict(assigns):
+            raise HessError(Diagnostic(flat.span or Span(flat.name),
+                                       f"the vehicle model must compute '{o}'"))
+    assigns = prune(assigns, outs)
+    computed = {n for n, _ in assigns}
+    needed = sorted({str(s) for _, e in assigns for s in e.free_symbols} - computed)
+    vehicle_src = generate_function("vehicle", needed, assigns, outs)
+    return {
+        "vehicle": {"source": vehicle_src, "args": needed, "outputs": outs},
+        "split": {"source": split.source, "args": split.args, "outputs": split.outputs,
+                  "constraints": split.constraints, "states": split.states,
+                  "derivatives": split.derivatives},
+    }

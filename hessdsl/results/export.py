@@ -1,0 +1,69 @@
+"""Writing results: JSON (the results-json contract), CSV tables, per-design trace files.
+
+Every file is written to a temporary name in the target folder and renamed when complete,
+so an interrupted run never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from hessdsl.results.store import METRICS, Results, efficiencies
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def json_text(results: Results, version: str) -> str:
+    return json.dumps(results.to_json(version), indent=1, allow_nan=False) + "\n"
+
+
+def csv_text(results: Results) -> str:
+    """One row per design point, every metric of the JSON contract plus the efficiencies."""
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    eff_names = ("eff_hp", "eff_he", "eff_dc", "eff_em")
+    w.writerow(["he", "hp", "gamma", "feasible", "reason", *METRICS, *eff_names])
+    for p in results.points:
+        eff = efficiencies(p) if p.feasible else {}
+        w.writerow([p.pair[0], p.pair[1], repr(p.gamma), int(p.feasible), p.reason or "",
+                    *[repr(p.metrics[m]) if p.feasible else "" for m in METRICS],
+                    *["" if eff.get(e) is None else repr(eff[e]) for e in eff_names]])
+    return out.getvalue()
+
+
+def write_traces(results: Results, folder: str | Path) -> list[Path]:
+    """CSV per design point: t, v, P_em, P_dc, P_hp, P_he, then I, V, SoC, T, δ per pack."""
+    folder = Path(folder)
+    written = []
+    columns = ["P_em", "P_dc", "P_hp", "P_he", "I_hp", "V_hp", "SoC_hp", "T_hp", "delta_hp",
+               "I_he", "V_he", "SoC_he", "T_he", "delta_he"]
+    units = {"P": "W", "I": "A", "V": "V", "S": "1", "T": "K", "d": "1"}
+    for p in results.points:
+        tr = results.trace(p)
+        out = io.StringIO()
+        w = csv.writer(out, lineterminator="\n")
+        w.writerow(["t_s", "v_mps", *[f"{c}_{units[c[0]]}" for c in columns]])
+        for k in range(len(results.time)):
+            w.writerow([f"{results.time[k]:.6g}", f"{tr['v'][k]:.6g}",
+                        *[f"{tr[c][k]:.7g}" for c in columns]])
+        name = f"{p.pair[0]}-{p.pair[1]}_gamma_{p.gamma:.4f}.csv"
+        write_atomic(folder / name, out.getvalue())
+        written.append(folder / name)
+    return written

@@ -1,0 +1,134 @@
+"""The one result store: finished design points, optima per pair, traces; every view reads it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+KWH = 3.6e6  # J per kWh
+
+METRICS = ("J_E_kWh", "J_TCO_usd", "E_ec_hp_kWh", "E_ec_he_kWh", "E_t_hp_kWh", "E_t_he_kWh",
+           "E_shaft_kWh", "E_em_kWh", "E_loss_em_kWh", "E_loss_dc_kWh", "E_loss_hp_kWh",
+           "E_loss_he_kWh", "mass_cells_kg", "Ns_hp", "Np_hp", "Ns_he", "Np_he", "dSoC_hp",
+           "dSoC_he", "delta_hp", "delta_he", "T_peak_hp_K", "T_peak_he_K")
+
+
+@dataclass
+class Point:
+    """One design point: a pair of cells, the swept values, and every reported quantity."""
+
+    pair: tuple[str, str]  # (he model, hp model)
+    chemistry: tuple[str, str]
+    gamma: float
+    values: dict[str, float]  # swept values (all value sweeps, by path)
+    feasible: bool
+    reason: str | None
+    metrics: dict[str, float]
+    extra: dict[str, float] = field(default_factory=dict)  # E_he_abs_kWh, lam, …
+    group: int = 0
+    index: int = 0  # design index within the group
+
+    def as_json(self) -> dict:
+        out = {"gamma": self.gamma, "feasible": self.feasible, "reason": self.reason}
+        for k in METRICS:
+            v = self.metrics.get(k)
+            out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
+        if len(self.values) > 1:
+            out["sweep"] = {k: _json_number(v) for k, v in self.values.items()}
+        if "lam_V" in self.extra:
+            out["lam_V"] = _json_number(self.extra["lam_V"])
+        return out
+
+
+def _json_number(v):
+    if v is None:
+        return None
+    v = float(v)
+    if not math.isfinite(v):
+        return None
+    if v.is_integer() and abs(v) < 2**53:
+        return int(v) if abs(v) >= 1 or v == 0 else v
+    return v
+
+
+def efficiencies(p: Point) -> dict[str, float | None]:
+    """Paper Table IV (paper-study §7) at a design point."""
+    m = p.metrics
+
+    def ratio(a, b):
+        return a / b if b and math.isfinite(a) and math.isfinite(b) and b != 0 else None
+
+    he_abs = p.extra.get("E_he_abs_kWh", 0.0)
+    return {
+        "eff_hp": ratio(m["E_t_hp_kWh"], m["E_ec_hp_kWh"]),
+        "eff_he": ratio(m["E_t_he_kWh"], m["E_ec_he_kWh"]),
+        "eff_dc": (1 - m["E_loss_dc_kWh"] / he_abs) if he_abs else None,
+        "eff_em": ratio(m["E_shaft_kWh"], m["E_em_kWh"]),
+    }
+
+
+@dataclass
+class Results:
+    study: str
+    source: str
+    objective: str
+    cycle: dict
+    points: list[Point] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    traces: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)  # group -> (N, D)
+    time: np.ndarray | None = None  # start time of each interval
+
+    def pairs(self) -> list[tuple[str, str]]:
+        seen: list[tuple[str, str]] = []
+        for p in self.points:
+            if p.pair not in seen:
+                seen.append(p.pair)
+        return seen
+
+    def points_of(self, pair) -> list[Point]:
+        return [p for p in self.points if p.pair == pair]
+
+    def key_metric(self) -> str:
+        return "J_TCO_usd" if self.objective == "tco" else "J_E_kWh"
+
+    def optimum(self, pair) -> Point | None:
+        """The feasible point of least objective (ties: the smaller γ)."""
+        key = self.key_metric()
+        best = None
+        for p in self.points_of(pair):
+            if p.feasible and (best is None or p.metrics[key] < best.metrics[key]):
+                best = p
+        return best
+
+    def trace(self, point: Point) -> dict[str, np.ndarray]:
+        """Time traces of one point (requires a run with keep_traces=True)."""
+        group = self.traces.get(point.group)
+        if group is None:
+            raise KeyError("this run kept no traces; run with keep_traces=True")
+        return {k: np.asarray(v[:, point.index], dtype=float) for k, v in group.items()}
+
+    def to_json(self, version: str) -> dict:
+        pairs = []
+        for pair in self.pairs():
+            pts = self.points_of(pair)
+            best = self.optimum(pair)
+            entry = {"he": pair[0], "hp": pair[1], "he_chemistry": pts[0].chemistry[0],
+                     "hp_chemistry": pts[0].chemistry[1],
+                     "points": [p.as_json() for p in pts], "optimum": None}
+            if best is not None:
+                entry["optimum"] = {"gamma": best.gamma,
+                                    "J_E_kWh": _json_number(best.metrics["J_E_kWh"]),
+                                    "J_TCO_usd": _json_number(best.metrics["J_TCO_usd"]),
+                                    **{k: _json_number(v)
+                                       for k, v in efficiencies(best).items()}}
+            else:
+                reasons = sorted({p.reason for p in pts if p.reason})
+                entry["no_feasible_design"] = reasons[0] if reasons else "no design points"
+            pairs.append(entry)
+        return {
+            "hessdsl_version": version, "study": self.study, "source": self.source,
+            "objective": self.objective, "cycle": self.cycle, "pairs": pairs,
+            "timing_s": {k: round(v, 6) for k, v in self.timings.items()},
+        }

@@ -1,0 +1,283 @@
+"""The public API: load a study, run it (outer γ/cell sweep over the vectorised inner layer),
+stream finished points, get the result store. The CLI, TUI and recordings all use this."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from hessdsl.compile.study import CompiledStudy, Group, compile_study
+from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.results.store import KWH, Point, Results
+from hessdsl.solve import cycle as cycles
+from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate
+
+CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
+CS_ITERATIONS = 30
+
+
+@dataclass
+class Progress:
+    done: int
+    total: int
+    elapsed_s: float
+
+
+def _scalar(group: Group, name: str, span: Span):
+    value = group.params[name]
+    if isinstance(value, str):
+        return value
+    arr = np.asarray(value)
+    if arr.ndim and not np.all(arr == arr.flat[0]):
+        raise HessError(Diagnostic(span, f"'{name}' must be the same for every design point"))
+    return float(arr.flat[0])
+
+
+def load_cycle(group: Group, span: Span) -> cycles.CycleSamples:
+    """Samples of the study's cycle component (file relative to the .hess that named it)."""
+    c = group.roles["cycle"]
+    var = group.flat.variables[f"{c}.file"]
+    if var.value is None:
+        raise HessError(Diagnostic(var.span, f"cycle '{c}' has no file",
+                                   ("set file = \"my_cycle.csv\" or use a shipped cycle",)))
+    path = Path(var.value_file).parent / _scalar(group, f"{c}.file", span)
+    grade_col = _scalar(group, f"{c}.grade_column", span) or None
+    samples = cycles.read_cycle_csv(path, _scalar(group, f"{c}.time_column", span),
+                                    _scalar(group, f"{c}.speed_column", span), grade_col,
+                                    name=group.flat.components[c].rsplit(".", 1)[-1])
+    scale = _scalar(group, f"{c}.time_scale", span)
+    if scale != 1:
+        samples = cycles.scale_time(samples, scale, span=span)
+    grade = _scalar(group, f"{c}.grade", span)
+    if grade:
+        samples = cycles.with_grade(samples, grade, span=span)
+    n = _scalar(group, f"{c}.repeat", span)
+    if n != int(n):
+        raise HessError(Diagnostic(span, f"repeat must be a whole number, found {n:g}"))
+    return cycles.repeat(samples, int(n), span=span) if n != 1 else samples
+
+
+def subset(group: Group, idx: np.ndarray) -> Group:
+    """The designs ``idx`` of a group (arrays sliced, everything else shared)."""
+    params = {k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (group.n,) else v)
+              for k, v in group.params.items()}
+    return replace(group, params=params, value_points=[group.value_points[i] for i in idx])
+
+
+def merge_groups(groups: list[Group]) -> list[tuple[Group, list[tuple[int, int]]]]:
+    """Batches of groups sharing generated code, as one group over all their designs, with
+    (group index, design index) for every design of the batch."""
+    batches: dict[str, list[int]] = {}
+    for gi, g in enumerate(groups):
+        batches.setdefault(g.split["source"] + g.vehicle["source"], []).append(gi)
+    out = []
+    for members in batches.values():
+        first = groups[members[0]]
+        params = {}
+        for k, v in first.params.items():
+            if isinstance(v, np.ndarray) and v.shape[:1] == (first.n,):
+                params[k] = np.concatenate([groups[gi].params[k] for gi in members])
+            else:
+                params[k] = v
+        points = [pt for gi in members for pt in groups[gi].value_points]
+        merged = replace(first, params=params, value_points=points)
+        out.append((merged, [(gi, d) for gi in members for d in range(groups[gi].n)]))
+    return out
+
+
+class Study:
+    """A compiled study plus its cycle: run it as often as you like, any objective."""
+
+    def __init__(self, compiled: CompiledStudy):
+        self.compiled = compiled
+        span = compiled.study.entry.node.span
+        first = compiled.groups[0]
+        self.samples = load_cycle(first, span)
+        self.intervals = cycles.intervals(self.samples)
+        self.name = compiled.name
+
+    @property
+    def objective(self) -> str:
+        return self.compiled.objective
+
+    @property
+    def total_points(self) -> int:
+        return sum(g.n for g in self.compiled.groups)
+
+    def cycle_info(self) -> dict:
+        group = self.compiled.groups[0]
+        c = group.roles["cycle"]
+        return {"name": group.flat.components[c].rsplit(".", 1)[-1],
+                "repeat": int(_scalar(self.compiled.groups[0], f"{c}.repeat", Span(""))),
+                "distance_km": self.samples.distance_m / 1e3,
+                "duration_s": self.samples.duration_s, "steps": self.intervals.n}
+
+    def points(self, objective: str | None = None, keep_traces: bool = False,
+               chunk: int | None = None, results: Results | None = None,
+               on_progress: Callable[[Progress], None] | None = None) -> Iterator[Point]:
+        """Yield design points as they finish. Groups with the same compiled code (e.g. the
+        three chemistry pairs) are solved together, ``chunk`` designs at a time."""
+        objective = objective or self.objective
+        t0 = time.perf_counter()
+        done, total = 0, self.total_points
+        groups = self.compiled.groups
+        for batch, members in merge_groups(groups):
+            size = chunk or batch.n
+            for start in range(0, batch.n, size):
+                idx = np.arange(start, min(batch.n, start + size))
+                part = subset(batch, idx) if len(idx) != batch.n else batch
+                drive = drive_for(part, self.intervals, self.samples.distance_m)
+
+                width = len(idx)
+
+                def step_progress(k, steps, base=done, width=width):
+                    if on_progress is not None and (k % 500 == 0 or k == steps):
+                        on_progress(Progress(base + width * k // steps, total,
+                                             time.perf_counter() - t0))
+
+                sim, lam = self._solve(part, drive, objective, keep_traces, step_progress)
+                for j, m in enumerate(idx):
+                    gi, d = members[m]
+                    if results is not None and keep_traces:
+                        store = results.traces.setdefault(gi, {
+                            k: np.zeros((self.intervals.n, groups[gi].n), dtype=np.float32)
+                            for k in sim.traces})
+                        for k, v in sim.traces.items():
+                            store[k][:, d] = v[:, j]
+                    yield self._point(gi, groups[gi], part, sim, drive, j, d, lam)
+                done += len(idx)
+                if on_progress is not None:
+                    on_progress(Progress(done, total, time.perf_counter() - t0))
+
+    def run(self, objective: str | None = None, keep_traces: bool = False,
+            chunk: int | None = None,
+            on_progress: Callable[[Progress], None] | None = None,
+            on_point: Callable[[Point], None] | None = None) -> Results:
+        objective = objective or self.objective
+        results = Results(self.name, self.compiled.path, objective, self.cycle_info(),
+                          time=np.asarray(self.intervals.t0))
+        t0 = time.perf_counter()
+        for p in self.points(objective, keep_traces, chunk, results, on_progress):
+            results.points.append(p)
+            if on_point is not None:
+                on_point(p)
+        solve = time.perf_counter() - t0
+        results.timings = {"parse": self.compiled.timings["parse"],
+                           "compile": self.compiled.timings["compile"], "solve": solve,
+                           "total": self.compiled.timings["parse"] +
+                           self.compiled.timings["compile"] + solve}
+        return results
+
+    # -- inner problem per objective
+    def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool, progress):
+        if objective != "energy_cs":
+            return simulate(group, drive, objective, keep_traces=keep_traces,
+                            on_step=progress), None
+        return charge_sustaining(group, drive, keep_traces, progress)
+
+    def _point(self, gi, group: Group, part: Group, sim: Simulation, drive: Drive, j: int,
+               d: int, lam) -> Point:
+        topo = group.roles["topology"]
+        P = part.params
+        tot = {k: float(v[j]) for k, v in sim.totals.items()}
+
+        def param(name):
+            v = P[f"{topo}.{name}"]
+            return v if isinstance(v, str) else float(np.asarray(v)[j] if np.ndim(v) else v)
+
+        d_c = drive.distance_m
+        J_E = tot["E_ec_hp"] + tot["E_ec_he"]
+        J_TCO = (param("hp.J_b") * (param("d_l") * tot["delta_hp"] / d_c + 1)
+                 + param("he.J_b") * (param("d_l") * tot["delta_he"] / d_c + 1)
+                 + param("J_Q") * J_E * param("d_l") / d_c)
+        metrics = {
+            "J_E_kWh": J_E / KWH, "J_TCO_usd": J_TCO,
+            "E_ec_hp_kWh": tot["E_ec_hp"] / KWH, "E_ec_he_kWh": tot["E_ec_he"] / KWH,
+            "E_t_hp_kWh": tot["E_t_hp"] / KWH, "E_t_he_kWh": tot["E_t_he"] / KWH,
+            "E_shaft_kWh": tot["E_shaft"] / KWH, "E_em_kWh": tot["E_em"] / KWH,
+            "E_loss_em_kWh": tot["E_loss_em"] / KWH, "E_loss_dc_kWh": tot["E_loss_dc"] / KWH,
+            "E_loss_hp_kWh": tot["E_loss_hp"] / KWH, "E_loss_he_kWh": tot["E_loss_he"] / KWH,
+            "mass_cells_kg": param("m_cells"),
+            "Ns_hp": param("hp.Ns") if param("hp.Np") > 0 else 0, "Np_hp": param("hp.Np"),
+            "Ns_he": param("he.Ns") if param("he.Np") > 0 else 0, "Np_he": param("he.Np"),
+            "dSoC_hp": tot["dSoC_hp"], "dSoC_he": tot["dSoC_he"],
+            "delta_hp": tot["delta_hp"], "delta_he": tot["delta_he"],
+            "T_peak_hp_K": tot["T_peak_hp"], "T_peak_he_K": tot["T_peak_he"],
+        }
+        extra = {"E_he_abs_kWh": tot["E_he_abs"] / KWH,
+                 "P_avail_kW": param("P_avail") / 1e3,
+                 "E_hp_kWh": param("hp.E_rated") / KWH, "E_he_kWh": param("he.E_rated") / KWH}
+        if lam is not None:
+            extra["lam_V"] = float(lam[j])
+        he = group.flat.components[f"{topo}.he.cell"].rsplit(".", 1)[-1]
+        hp = group.flat.components[f"{topo}.hp.cell"].rsplit(".", 1)[-1]
+        chem = (str(group.params[f"{topo}.he.cell.chemistry"]),
+                str(group.params[f"{topo}.hp.cell.chemistry"]))
+        return Point((he, hp), chem, param("gamma"), dict(part.value_points[j]),
+                     bool(sim.feasible[j]), sim.reasons[j], metrics, extra, gi, d)
+
+
+def charge_sustaining(group: Group, drive: Drive, keep_traces: bool, progress=None):
+    """Shoot the constant co-state λ on the hp current so the hp pack ends at its start SoC.
+
+    Vectorised over designs: every iteration simulates all designs with their own λ; a
+    bracket is grown from λ = 0 and closed by the Illinois variant of regula falsi."""
+    topo = group.roles["topology"]
+    n = group.n
+    both = (np.asarray(group.params[f"{topo}.hp.Np"]) > 0) & \
+        (np.asarray(group.params[f"{topo}.he.Np"]) > 0)
+    lam = np.zeros(n)
+    sim = simulate(group, drive, "energy_cs", lam, keep_traces)
+    f0 = sim.totals["dSoC_hp"].copy()
+    if not both.any():
+        return sim, lam
+    scale = np.asarray(group.params[f"{topo}.hp.Ns"], dtype=float) * 0.05  # ~ V per cell step
+    a, fa = lam.copy(), f0.copy()
+    b = np.where(f0 < 0, scale, -scale)
+    fb = simulate(group, drive, "energy_cs", b).totals["dSoC_hp"]
+    for _ in range(8):  # widen until the sign changes
+        grow = both & (np.sign(fa) == np.sign(fb)) & (np.abs(fb) > CS_TOLERANCE)
+        if not grow.any():
+            break
+        a, fa = np.where(grow, b, a), np.where(grow, fb, fa)
+        b = np.where(grow, b * 4, b)
+        fb = np.where(grow, simulate(group, drive, "energy_cs", b).totals["dSoC_hp"], fb)
+    side = 0
+    lam = np.where(np.abs(fa) < np.abs(fb), a, b)
+    for _ in range(CS_ITERATIONS):
+        best = np.where(np.abs(fa) < np.abs(fb), fa, fb)
+        if np.all(~both | (np.abs(best) <= CS_TOLERANCE)):
+            break
+        denom = np.where(fb != fa, fb - fa, 1.0)
+        c = b - fb * (b - a) / denom
+        fc = simulate(group, drive, "energy_cs", c).totals["dSoC_hp"]
+        left = np.sign(fc) == np.sign(fa)
+        # Illinois: halve the stale end's value so the bracket shrinks from both sides
+        fb_new = np.where(left, fb * 0.5 if side == 1 else fb, fc)
+        fa_new = np.where(left, fc, fa * 0.5 if side == -1 else fa)
+        a, b = np.where(left, c, a), np.where(left, b, c)
+        side = 1 if left.mean() > 0.5 else -1
+        fa, fb = np.where(both, fa_new, fa), np.where(both, fb_new, fb)
+        lam = np.where(both, c, 0.0)
+    sim = simulate(group, drive, "energy_cs", lam, keep_traces, on_step=progress)
+    off = both & (np.abs(sim.totals["dSoC_hp"]) > CS_TOLERANCE) & sim.feasible
+    for d in np.flatnonzero(off):
+        sim.reasons[d] = (f"charge-sustaining shooting did not reach |dSoC_hp| <= {CS_TOLERANCE}"
+                          f" (got {sim.totals['dSoC_hp'][d]:.2e} with lam = {lam[d]:.4g} V)")
+    sim.feasible &= ~off
+    single = ~both & (np.asarray(group.params[f"{topo}.hp.Np"]) > 0)
+    for d in np.flatnonzero(single & sim.feasible):
+        if abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
+            sim.reasons[d] = "charge-sustaining is impossible with the hp pack alone"
+            sim.feasible[d] = False
+    return sim, lam
+
+
+def load(path: str | Path, lib_paths=(), objective: str | None = None,
+         gamma: list[float] | None = None, study_name: str | None = None) -> Study:
+    """Parse, check and compile a study file (compiled code is cached on disk)."""
+    return Study(compile_study(str(path), lib_paths, objective, gamma, study_name))

@@ -1,0 +1,62 @@
+"""Plain-text tables for the terminal, read from the result store."""
+
+from __future__ import annotations
+
+from hessdsl.results.store import Results, efficiencies
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def pair_table(results: Results) -> str:
+    """One block per cell pair: optimum γ*, J_E*, J_TCO*, masses, Table IV efficiencies."""
+    c = results.cycle
+    lines = [f"{results.study}: objective {results.objective}, cycle {c['name']} x{c['repeat']}"
+             f" ({c['distance_km']:.1f} km, {c['duration_s']:.0f} s, {c['steps']} steps)", ""]
+    head = (f"{'pair':<28} {'γ*':>5} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} "
+            f"{'Np hp/he':>9} {'ΔSoC hp':>8} {'ΔSoC he':>8} {'eff hp':>7} {'eff he':>7} "
+            f"{'eff dc':>7} {'eff em':>7} {'feasible γ':>12}")
+    lines += [head, "-" * len(head)]
+    for pair in results.pairs():
+        pts = results.points_of(pair)
+        best = results.optimum(pair)
+        name = f"{pair[0]} + {pair[1]}"
+        feasible = [p.gamma for p in pts if p.feasible]
+        span = f"{min(feasible):g}..{max(feasible):g}" if feasible else "none"
+        if best is None:
+            reasons = sorted({p.reason for p in pts if p.reason})
+            lines.append(f"{name:<28} no feasible design: {reasons[0] if reasons else '?'}")
+            continue
+        m, e = best.metrics, efficiencies(best)
+        lines.append(
+            f"{name:<28} {best.gamma:>5.2f} {m['J_E_kWh']:>9.4f} {m['J_TCO_usd']:>10.0f} "
+            f"{m['mass_cells_kg']:>8.1f} {int(m['Np_hp']):>4}/{int(m['Np_he']):<4} "
+            f"{m['dSoC_hp']:>8.3f} {m['dSoC_he']:>8.3f} {_fmt(e['eff_hp'], '7.4f')} "
+            f"{_fmt(e['eff_he'], '7.4f')} {_fmt(e['eff_dc'], '7.4f')} "
+            f"{_fmt(e['eff_em'], '7.4f')} {span:>12}")
+    t = results.timings
+    if t:
+        lines += ["", f"timing: parse {t['parse']:.2f} s, compile {t['compile']:.2f} s, "
+                      f"solve {t['solve']:.2f} s"]
+    return "\n".join(lines)
+
+
+def point_table(results: Results) -> str:
+    """Every design point, compact: γ, feasibility, J_E, J_TCO, mass, ΔSoC."""
+    lines = []
+    for pair in results.pairs():
+        lines += ["", f"{pair[0]} + {pair[1]}",
+                  f"{'γ':>6} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} {'ΔSoC hp':>8} "
+                  f"{'ΔSoC he':>8}  note"]
+        for p in results.points_of(pair):
+            if p.feasible:
+                m = p.metrics
+                lines.append(f"{p.gamma:>6.3f} {m['J_E_kWh']:>9.4f} {m['J_TCO_usd']:>10.0f} "
+                             f"{m['mass_cells_kg']:>8.1f} {m['dSoC_hp']:>8.3f} "
+                             f"{m['dSoC_he']:>8.3f}")
+            else:
+                mass = p.metrics["mass_cells_kg"]
+                lines.append(f"{p.gamma:>6.3f} {'-':>9} {'-':>10} {mass:>8.1f} {'-':>8} "
+                             f"{'-':>8}  infeasible: {p.reason}")
+    return "\n".join(lines)
