@@ -113,6 +113,11 @@ def _fmt(arr, d, var) -> str:
 def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | None = None,
              keep_traces: bool = False, on_step=None) -> Simulation:
     """Run the power split over the whole drive for every design of ``group``."""
+    with np.errstate(all="ignore"):  # absent packs divide by Np = 0; they are masked out
+        return _simulate(group, drive, objective, lam, keep_traces, on_step)
+
+
+def _simulate(group, drive, objective, lam, keep_traces, on_step) -> Simulation:
     fx = Compiled(group)
     topo = group.roles["topology"]
     n, steps = group.n, len(drive.dt)
@@ -137,7 +142,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
                                     "E_loss_em", "J_rate")}
     peak = {"hp": np.zeros(n), "he": np.zeros(n)}
     soc0 = {}
-    traces = {k: np.zeros((steps, n), dtype=np.float32) for k in TRACE_NAMES} if keep_traces \
+    traces = {k: np.zeros((steps, n)) for k in TRACE_NAMES} if keep_traces \
         else {}
     rate_fn = "rate_energy" if objective in ("energy", "energy_cs") else f"rate_{objective}"
     fx.update("pre", env)
@@ -145,51 +150,50 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
         soc0[b] = np.where(exists[b], env[f"{P}{b}.cell.SoC"], 0.0)
         peak[b] = np.where(exists[b], env[f"{P}{b}.cell.T"], 0.0)
 
-    with np.errstate(all="ignore"):
-        for k in range(steps):
-            dt = float(drive.dt[k])
-            env[demand] = drive.P_em[k]
-            env[DT] = dt
-            fx.update("pre", env)
-            lo, hi, lo_by, hi_by = _admissible(fx, env, constraints, limits, pack_on, control)
-            # a pack that does not exist carries no power
-            only_he = ~exists["hp"]
-            only_hp = ~exists["he"]
-            lo = np.where(only_he, drive.P_em[k], np.where(only_hp, 0.0, lo))
-            hi = np.where(only_he, drive.P_em[k], np.where(only_hp, 0.0, hi))
-            empty = lo > hi + INTERVAL_TOLERANCE * (1.0 + np.abs(drive.P_em[k]))
-            newly = empty & feasible
-            if newly.any():
-                for d in np.flatnonzero(newly):
-                    reasons[d] = _step_reason(k, d, drive, lo[d], hi[d], constraints, lo_by[d],
-                                              hi_by[d])
-                feasible &= ~empty
-            hi = np.fmax(hi, lo)
-            u = _choose(fx, env, objective, rate_fn, control, lo, hi)
-            env[control] = u
-            fx.update("forward", env)
-            # bookkeeping (pack level); a missing pack contributes nothing
-            for b in ("hp", "he"):
-                on = exists[b]
-                Ib, Vb, Vocb = (env[f"{P}{b}.I"], env[f"{P}{b}.V"], env[f"{P}{b}.Voc"])
-                tot[f"E_ec_{b}"] += np.where(on, Vocb * Ib, 0.0) * dt
-                tot[f"E_t_{b}"] += np.where(on, Vb * Ib, 0.0) * dt
-                tot[f"E_loss_{b}"] += np.where(on, (Vocb - Vb) * Ib, 0.0) * dt
-            tot["E_loss_dc"] += np.where(exists["he"], env[f"{P}dcdc.P_loss"], 0.0) * dt
-            tot["E_he_abs"] += np.where(exists["he"], np.abs(env[f"{P}dcdc.P_bat"]), 0.0) * dt
-            tot["E_em"] += drive.P_em[k] * dt
-            tot["E_shaft"] += drive.P_shaft[k] * dt
-            tot["E_loss_em"] += drive.P_loss_em[k] * dt
-            if keep_traces:
-                _trace(traces, k, env, P, drive, exists)
-            for s in states:
-                b = "hp" if s.startswith(P + "hp.") else "he"
-                env[s] = np.where(exists[b], env[s] + dt * env[f"der({s})"], env[s])
-            for b in ("hp", "he"):
-                peak[b] = np.where(exists[b], np.fmax(peak[b], env[f"{P}{b}.cell.T"]), 0.0)
-            if on_step is not None:
-                on_step(k + 1, steps)
+    for k in range(steps):
+        dt = float(drive.dt[k])
+        env[demand] = drive.P_em[k]
+        env[DT] = dt
         fx.update("pre", env)
+        lo, hi, lo_by, hi_by = _admissible(fx, env, constraints, limits, pack_on, control)
+        # a pack that does not exist carries no power
+        only_he = ~exists["hp"]
+        only_hp = ~exists["he"]
+        lo = np.where(only_he, drive.P_em[k], np.where(only_hp, 0.0, lo))
+        hi = np.where(only_he, drive.P_em[k], np.where(only_hp, 0.0, hi))
+        empty = lo > hi + INTERVAL_TOLERANCE * (1.0 + np.abs(drive.P_em[k]))
+        newly = empty & feasible
+        if newly.any():
+            for d in np.flatnonzero(newly):
+                reasons[d] = _step_reason(k, d, drive, lo[d], hi[d], constraints, lo_by[d],
+                                          hi_by[d])
+            feasible &= ~empty
+        hi = np.fmax(hi, lo)
+        u = _choose(fx, env, objective, rate_fn, control, lo, hi)
+        env[control] = u
+        fx.update("forward", env)
+        # bookkeeping (pack level); a missing pack contributes nothing
+        for b in ("hp", "he"):
+            on = exists[b]
+            Ib, Vb, Vocb = (env[f"{P}{b}.I"], env[f"{P}{b}.V"], env[f"{P}{b}.Voc"])
+            tot[f"E_ec_{b}"] += np.where(on, Vocb * Ib, 0.0) * dt
+            tot[f"E_t_{b}"] += np.where(on, Vb * Ib, 0.0) * dt
+            tot[f"E_loss_{b}"] += np.where(on, (Vocb - Vb) * Ib, 0.0) * dt
+        tot["E_loss_dc"] += np.where(exists["he"], env[f"{P}dcdc.P_loss"], 0.0) * dt
+        tot["E_he_abs"] += np.where(exists["he"], np.abs(env[f"{P}dcdc.P_bat"]), 0.0) * dt
+        tot["E_em"] += drive.P_em[k] * dt
+        tot["E_shaft"] += drive.P_shaft[k] * dt
+        tot["E_loss_em"] += drive.P_loss_em[k] * dt
+        if keep_traces:
+            _trace(traces, k, env, P, drive, exists)
+        for s in states:
+            b = "hp" if s.startswith(P + "hp.") else "he"
+            env[s] = np.where(exists[b], env[s] + dt * env[f"der({s})"], env[s])
+        for b in ("hp", "he"):
+            peak[b] = np.where(exists[b], np.fmax(peak[b], env[f"{P}{b}.cell.T"]), 0.0)
+        if on_step is not None:
+            on_step(k + 1, steps)
+    fx.update("pre", env)
     final = {s: env[s] for s in states}
     for b in ("hp", "he"):
         final[f"SoC_{b}"] = np.where(exists[b], env[f"{P}{b}.cell.SoC"], 0.0)

@@ -144,7 +144,7 @@ class Study:
                     gi, d = members[m]
                     if results is not None and keep_traces:
                         store = results.traces.setdefault(gi, {
-                            k: np.zeros((self.intervals.n, groups[gi].n), dtype=np.float32)
+                            k: np.zeros((self.intervals.n, groups[gi].n))
                             for k in sim.traces})
                         for k, v in sim.traces.items():
                             store[k][:, d] = v[:, j]
