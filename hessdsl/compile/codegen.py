@@ -51,15 +51,38 @@ def _printer():
                 out = f"{fn}({out}, {self._print(a)})"
             return out
 
-    return Printer({"fully_qualified_modules": True, "allow_unknown_functions": False})
+    class ScalarPrinter(Printer):
+        """Scalar code for the compiled (numba) kernel: conditional expressions, max/min."""
+
+        def _print_Max(self, expr):
+            return self._nested("max", expr.args)
+
+        def _print_Min(self, expr):
+            return self._nested("min", expr.args)
+
+        def _print_Piecewise(self, expr):
+            import sympy as sp
+
+            out = "numpy.nan"
+            for value, cond in reversed(expr.args):
+                if cond == sp.true:
+                    out = self._print(value)
+                else:
+                    out = f"(({self._print(value)}) if ({self._print(cond)}) else ({out}))"
+            return out
+
+    settings = {"fully_qualified_modules": True, "allow_unknown_functions": False}
+    return Printer(settings), ScalarPrinter(settings)
 
 
-def generate_function(fname: str, args: list[str], assignments, outputs: list[str]) -> str:
+def generate_function(fname: str, args: list[str], assignments, outputs: list[str],
+                      scalar: bool = False) -> str:
     """Source of `def fname(args...)` computing ``assignments`` [(name, expr)] in order and
-    returning the ``outputs`` as a tuple. Common subexpressions are shared."""
+    returning the ``outputs`` as a tuple. Common subexpressions are shared. ``scalar``
+    writes code for one design point (for the compiled kernel) instead of numpy arrays."""
     import sympy as sp
 
-    printer = _printer()
+    printer = _printer()[1 if scalar else 0]
     identifier = _Identifiers()
     rename = {sp.Symbol(a, real=True): sp.Symbol(identifier[a], real=True) for a in args}
     names = [n for n, _ in assignments]

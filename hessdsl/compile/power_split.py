@@ -139,7 +139,7 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
         for _, e in assigns:
             needed |= {str(s) for s in e.free_symbols}
         fargs = sorted((needed - computed) | set(extra_args))
-        sources.append(generate_function(fname, fargs, assigns, outs))
+        sources.append(generate_function(fname, fargs, assigns, outs, scalar=True))
         args[fname] = fargs
         outputs[fname] = outs
 

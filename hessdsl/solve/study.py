@@ -132,14 +132,7 @@ class Study:
                 part = subset(batch, idx) if len(idx) != batch.n else batch
                 drive = drive_for(part, self.intervals, self.samples.distance_m)
 
-                width = len(idx)
-
-                def step_progress(k, steps, base=done, width=width):
-                    if on_progress is not None and (k % 500 == 0 or k == steps):
-                        on_progress(Progress(base + width * k // steps, total,
-                                             time.perf_counter() - t0))
-
-                sim, lam = self._solve(part, drive, objective, keep_traces, step_progress)
+                sim, lam = self._solve(part, drive, objective, keep_traces)
                 for j, m in enumerate(idx):
                     gi, d = members[m]
                     if results is not None and keep_traces:
@@ -173,11 +166,10 @@ class Study:
         return results
 
     # -- inner problem per objective
-    def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool, progress):
+    def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool):
         if objective != "energy_cs":
-            return simulate(group, drive, objective, keep_traces=keep_traces,
-                            on_step=progress), None
-        return charge_sustaining(group, drive, keep_traces, progress)
+            return simulate(group, drive, objective, keep_traces=keep_traces), None
+        return charge_sustaining(group, drive, keep_traces)
 
     def _point(self, gi, group: Group, part: Group, sim: Simulation, drive: Drive, j: int,
                d: int, lam) -> Point:
@@ -221,7 +213,7 @@ class Study:
                      bool(sim.feasible[j]), sim.reasons[j], metrics, extra, gi, d)
 
 
-def charge_sustaining(group: Group, drive: Drive, keep_traces: bool, progress=None):
+def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):
     """Shoot the constant co-state λ on the hp current so the hp pack ends at its start SoC.
 
     Vectorised over designs: every iteration simulates all designs with their own λ; a
@@ -263,7 +255,7 @@ def charge_sustaining(group: Group, drive: Drive, keep_traces: bool, progress=No
         side = 1 if left.mean() > 0.5 else -1
         fa, fb = np.where(both, fa_new, fa), np.where(both, fb_new, fb)
         lam = np.where(both, c, 0.0)
-    sim = simulate(group, drive, "energy_cs", lam, keep_traces, on_step=progress)
+    sim = simulate(group, drive, "energy_cs", lam, keep_traces)
     off = both & (np.abs(sim.totals["dSoC_hp"]) > CS_TOLERANCE) & sim.feasible
     for d in np.flatnonzero(off):
         sim.reasons[d] = (f"charge-sustaining shooting did not reach |dSoC_hp| <= {CS_TOLERANCE}"

@@ -1,0 +1,297 @@
+"""The inner layer as one compiled kernel: the power split of every design over the cycle.
+
+The generated scalar functions of a topology (pre, bounds, values, stationary_*, rate_*,
+forward) are wrapped with numba and called from a loop over designs (in parallel) and time
+steps. Per step, with the states frozen at the step's start (explicit Euler):
+
+1. the admissible control interval: every limited variable's bounds are inverted; an inverse
+   that the forward model does not reproduce is a bound the solution branch never reaches
+   (that side is open, or closed when the whole branch violates it); the side each bound
+   closes follows from the variable's slope between the two probes;
+2. the control minimising the objective's rate on that interval: the closed-form stationary
+   points on each side of the converter's kink (energy objectives), or a bisection-guarded
+   Newton iteration on each side (TCO), plus the interval ends and 0, compared by rate;
+3. the forward model at that control, bookkeeping, and the state update.
+
+The module source is written to the cache folder and imported from there, so numba's own
+cache makes a second run start without recompiling.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import sys
+
+from hessdsl.compile import cache
+from hessdsl.compile.power_split import DT, LAM
+
+TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E_loss_dc",
+          "E_he_abs", "SoC0_hp", "SoC0_he", "SoC_hp", "SoC_he", "delta_hp", "delta_he",
+          "T_peak_hp", "T_peak_he")
+TRACES = ("P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he", "SoC_hp", "SoC_he", "T_hp",
+          "T_he", "delta_hp", "delta_he")
+FAIL = ("step", "lo", "hi", "lo_by", "hi_by")
+OBJECTIVE_CODES = {"energy": 0, "energy_cs": 0, "tco": 1}
+INTERVAL_TOLERANCE = 1e-9
+NEWTON_ITERATIONS = 40
+
+
+class _Names(dict):
+    def __missing__(self, name):
+        ident = f"x{len(self)}"
+        self[name] = ident
+        return ident
+
+
+def parameter_names(split: dict, states: list[str]) -> list[str]:
+    """Every argument of the generated functions that is neither computed nor a state."""
+    computed = {o for outs in split["outputs"].values() for o in outs}
+    special = {DT, LAM} | {c["bound"] for c in split["constraints"]} | \
+        {c["control"] for c in split["constraints"]}
+    names = set()
+    for fargs in split["args"].values():
+        names |= set(fargs)
+    return sorted(names - computed - set(states) - special)
+
+
+def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
+    """Python source of the kernel module (numba-compiled on import)."""
+    states = split["states"]
+    params = parameter_names(split, states)
+    params = [p for p in params if p not in (control, demand)]
+    L = _Names()
+    P = f"{topo}."
+    constraints = split["constraints"]
+
+    def call(fname, subs=None, out=None):
+        subs = subs or {}
+        args = ", ".join(subs.get(a, L[a]) for a in split["args"][fname])
+        outs = out if out is not None else [L[o] for o in split["outputs"][fname]]
+        return f"({', '.join(outs)},) = {fname}({args})"
+
+    def pack_of(name):
+        for b in ("hp", "he"):
+            if name.startswith(f"{P}{b}."):
+                return b
+        return None
+
+    n_pos = len(split["outputs"]["stationary_pos"])
+    n_neg = len(split["outputs"]["stationary_neg"])
+    body: list[str] = []
+    add = body.append
+    add("    D = PAR.shape[0]")
+    add("    N = PEM.shape[0]")
+    add("    for d in numba.prange(D):")
+    for j, p in enumerate(params):
+        add(f"        {L[p]} = PAR[d, {j}]")
+    for j, s in enumerate(states):
+        add(f"        {L[s]} = S0[d, {j}]")
+    add("        on_hp = EX[d, 0]")
+    add("        on_he = EX[d, 1]")
+    add(f"        {L[LAM]} = LAM[d]")
+    for i in range(len(constraints)):
+        add(f"        b0_{i} = LIM[{i}, 0, d]")
+        add(f"        b1_{i} = LIM[{i}, 1, d]")
+        add(f"        f0_{i} = numpy.isfinite(b0_{i})")
+        add(f"        f1_{i} = numpy.isfinite(b1_{i})")
+        add(f"        a0_{i} = b0_{i} if f0_{i} else 0.0")
+        add(f"        a1_{i} = b1_{i} if f1_{i} else 0.0")
+        add(f"        t0_{i} = 1e-6 * (1.0 + abs(a0_{i}))")
+        add(f"        t1_{i} = 1e-6 * (1.0 + abs(a1_{i}))")
+        pk = pack_of(constraints[i]["variable"])
+        add(f"        c_on_{i} = {'on_' + pk if pk else 'True'}")
+    add(f"        {L[demand]} = PEM[0, d]")
+    add(f"        {L[DT]} = DT[0]")
+    add("        " + call("pre"))
+    for b in ("hp", "he"):
+        add(f"        TOT[d, {TOTALS.index('SoC0_' + b)}] = "
+            f"{L[P + b + '.cell.SoC']} if on_{b} else 0.0")
+        add(f"        peak_{b} = {L[P + b + '.cell.T']} if on_{b} else 0.0")
+    add("        failed = False")
+    add("        for k in range(N):")
+    add(f"            {L[demand]} = PEM[k, d]")
+    add(f"            {L[DT]} = DT[k]")
+    add("            dt = DT[k]")
+    add("            " + call("pre"))
+    # 1. admissible interval
+    add("            " + call("bounds", {c["bound"]: f"a0_{i}" for i, c in enumerate(constraints)},
+                              [f"e0_{i}" for i in range(len(constraints))]))
+    add("            " + call("bounds", {c["bound"]: f"a1_{i}" for i, c in enumerate(constraints)},
+                              [f"e1_{i}" for i in range(len(constraints))]))
+    for i in range(len(constraints)):
+        add(f"            p0_{i} = e0_{i} if numpy.isfinite(e0_{i}) else 0.0")
+        add(f"            p1_{i} = e1_{i} if numpy.isfinite(e1_{i}) else 0.0")
+    add("            " + call("values", {c["control"]: f"p0_{i}"
+                                         for i, c in enumerate(constraints)},
+                              [f"y0_{i}" for i in range(len(constraints))]))
+    add("            " + call("values", {c["control"]: f"p1_{i}"
+                                         for i, c in enumerate(constraints)},
+                              [f"y1_{i}" for i in range(len(constraints))]))
+    add("            lo = -numpy.inf")
+    add("            hi = numpy.inf")
+    add("            lo_by = -1")
+    add("            hi_by = -1")
+    for i in range(len(constraints)):
+        for j in (0, 1):
+            add(f"            v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
+                f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
+        add(f"            sl = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i})")
+        add("            up = sl >= 0.0")
+        add("            lower = -numpy.inf")
+        add("            upper = numpy.inf")
+        add("            if v0:")
+        add(f"                if up:\n                    lower = e0_{i}\n"
+            f"                else:\n                    upper = e0_{i}")
+        add("            if v1:")
+        add(f"                if up:\n                    upper = min(upper, e1_{i})\n"
+            f"                else:\n                    lower = max(lower, e1_{i})")
+        add(f"            if ((not v0) and f0_{i} and y0_{i} < b0_{i} - t0_{i}) or "
+            f"((not v1) and f1_{i} and y1_{i} > b1_{i} + t1_{i}):")
+        add("                lower = numpy.inf")
+        add(f"            if c_on_{i}:")
+        add(f"                if lower > lo:\n                    lo = lower\n"
+            f"                    lo_by = {i}")
+        add(f"                if upper < hi:\n                    hi = upper\n"
+            f"                    hi_by = {i}")
+    add("            if not on_hp:")
+    add(f"                lo = {L[demand]}")
+    add(f"                hi = {L[demand]}")
+    add("            elif not on_he:")
+    add("                lo = 0.0")
+    add("                hi = 0.0")
+    add(f"            if lo > hi + {INTERVAL_TOLERANCE} * (1.0 + abs({L[demand]})) "
+        "and not failed:")
+    add("                failed = True")
+    add("                FAIL[d, 0] = k")
+    add("                FAIL[d, 1] = lo")
+    add("                FAIL[d, 2] = hi")
+    add("                FAIL[d, 3] = lo_by")
+    add("                FAIL[d, 4] = hi_by")
+    add("            if hi < lo:")
+    add("                hi = lo")
+    # 2. the minimiser
+    add("            pos_lo = max(lo, 0.0)")
+    add("            pos_hi = max(pos_lo, hi)")
+    add("            neg_hi = min(hi, 0.0)")
+    add("            neg_lo = min(lo, neg_hi)")
+    add("            best = lo")
+    add("            best_rate = numpy.inf")
+    add("            if OBJ == 0:")
+    add("                " + call("stationary_pos", None, [f"sp{i}" for i in range(n_pos)]))
+    add("                " + call("stationary_neg", None, [f"sn{i}" for i in range(n_neg)]))
+    cands = [f"min(max(sp{i}, pos_lo), pos_hi)" for i in range(n_pos)] + \
+            [f"min(max(sn{i}, neg_lo), neg_hi)" for i in range(n_neg)] + \
+            ["lo", "hi", "min(max(0.0, lo), hi)"]
+    for c in cands:
+        add(f"                cand = {c}")
+        _rate_check(add, call, "rate_energy", L, control, "                ")
+    add("            else:")
+    for a, b in (("pos_lo", "pos_hi"), ("neg_lo", "neg_hi")):
+        add(f"                na = {a}")
+        add(f"                nb = {b}")
+        add("                x = 0.5 * (na + nb)")
+        add(f"                for _ in range({NEWTON_ITERATIONS}):")
+        add("                    " + call("drate_tco", {control: "x"}, ["g"]))
+        add("                    " + call("d2rate_tco", {control: "x"}, ["h"]))
+        add("                    if g > 0:\n                        nb = x\n"
+            "                    else:\n                        na = x")
+        add("                    step = x - g / h if h > 0 else numpy.nan")
+        add("                    new = step if (step > na and step < nb) else 0.5 * (na + nb)")
+        add("                    if abs(new - x) <= 1e-9 * (1.0 + abs(x)):")
+        add("                        x = new")
+        add("                        break")
+        add("                    x = new")
+        add("                cand = x")
+        _rate_check(add, call, "rate_tco", L, control, "                ")
+    for c in ("lo", "hi", "min(max(0.0, lo), hi)"):
+        add("                cand = " + c)
+        _rate_check(add, call, "rate_tco", L, control, "                ")
+    add(f"            {L[control]} = best")
+    # 3. forward, bookkeeping, update
+    add("            " + call("forward"))
+    for b in ("hp", "he"):
+        Ib, Vb, Vocb = L[f"{P}{b}.I"], L[f"{P}{b}.V"], L[f"{P}{b}.Voc"]
+        add(f"            if on_{b}:")
+        add(f"                TOT[d, {TOTALS.index('E_ec_' + b)}] += {Vocb} * {Ib} * dt")
+        add(f"                TOT[d, {TOTALS.index('E_t_' + b)}] += {Vb} * {Ib} * dt")
+        add(f"                TOT[d, {TOTALS.index('E_loss_' + b)}] += ({Vocb} - {Vb}) * {Ib} * dt")
+    add("            if on_he:")
+    add(f"                TOT[d, {TOTALS.index('E_loss_dc')}] += {L[P + 'dcdc.P_loss']} * dt")
+    add(f"                TOT[d, {TOTALS.index('E_he_abs')}] += abs({L[P + 'dcdc.P_bat']}) * dt")
+    add("            if KEEP:")
+    trace_src = {"P_dc": L[control]}
+    for b in ("hp", "he"):
+        trace_src.update({f"P_{b}": L[f"{P}{b}.P"], f"I_{b}": L[f"{P}{b}.I"],
+                          f"V_{b}": L[f"{P}{b}.V"], f"SoC_{b}": L[f"{P}{b}.cell.SoC"],
+                          f"T_{b}": L[f"{P}{b}.cell.T"], f"delta_{b}": L[f"{P}{b}.cell.delta"]})
+    for t, name in enumerate(TRACES):
+        b = name.rsplit("_", 1)[-1]
+        gate = f" if on_{b} else 0.0" if b in ("hp", "he") and name != "P_dc" else ""
+        add(f"                TR[{t}, k, d] = {trace_src[name]}{gate}")
+    for s in states:
+        b = pack_of(s)
+        add(f"            if on_{b}:")
+        add(f"                {L[s]} = {L[s]} + dt * {L['der(' + s + ')']}")
+    add("            " + call("pre"))
+    for b in ("hp", "he"):
+        add(f"            if on_{b} and {L[P + b + '.cell.T']} > peak_{b}:")
+        add(f"                peak_{b} = {L[P + b + '.cell.T']}")
+    for j, s in enumerate(states):
+        add(f"        S0[d, {j}] = {L[s]}")
+    for b in ("hp", "he"):
+        add(f"        if on_{b}:")
+        add(f"            TOT[d, {TOTALS.index('SoC_' + b)}] = {L[P + b + '.cell.SoC']}")
+        add(f"            TOT[d, {TOTALS.index('delta_' + b)}] = {L[P + b + '.cell.delta']}")
+        add(f"        TOT[d, {TOTALS.index('T_peak_' + b)}] = peak_{b}")
+    header = [
+        '"""Generated by hessdsl: the power-split kernel of one topology. Do not edit."""',
+        "import numba",
+        "import numpy",
+        "",
+        split["source"],
+    ]
+    jit = "numba.njit(cache=True, error_model='numpy', nogil=True)"
+    for fname in split["args"]:
+        header.append(f"{fname} = {jit}({fname})")
+    header.append("")
+    header.append(f"PARAMETERS = {params!r}")
+    header.append(f"STATES = {states!r}")
+    header.append("")
+    header.append("@numba.njit(parallel=True, cache=True, error_model='numpy')")
+    header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, OBJ, KEEP, TOT, TR, FAIL):")
+    return "\n".join(header + body) + "\n"
+
+
+def _rate_check(add, call, rate_fn, L, control, indent):
+    add(f"{indent}if not numpy.isfinite(cand):")
+    add(f"{indent}    cand = lo")
+    add(f"{indent}cand = min(max(cand, lo), hi)")
+    add(indent + call(rate_fn, {control: "cand"}, ["r"]))
+    add(f"{indent}if numpy.isfinite(r) and r < best_rate:")
+    add(f"{indent}    best_rate = r")
+    add(f"{indent}    best = cand")
+
+
+_LOADED: dict[str, object] = {}
+
+
+def load_kernel(source: str):
+    """Import the kernel module from the cache folder (numba caches its machine code there)."""
+    digest = hashlib.sha256(source.encode()).hexdigest()[:24]
+    if digest in _LOADED:
+        return _LOADED[digest]
+    folder = cache.cache_dir() / "kernels"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"hess_kernel_{digest}.py"
+    if not path.exists() or path.read_text(encoding="utf-8") != source:
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(source, encoding="utf-8")
+        tmp.replace(path)
+    name = f"hess_kernel_{digest}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _LOADED[digest] = module
+    return module
