@@ -38,6 +38,10 @@ class Diagnostic:
     severity: str = "error"
     source_line: str | None = None  # filled in when the text is not on disk (e.g. tests)
 
+    def __post_init__(self):
+        # an empty did-you-mean ('' when nothing is close) is no hint: drop it
+        object.__setattr__(self, "hints", tuple(h for h in self.hints if h))
+
 
 class HessError(Exception):
     """Raised for user errors; carries every diagnostic found, not just the first."""

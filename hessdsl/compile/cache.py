@@ -27,9 +27,14 @@ def cache_dir() -> Path:
 def _compiler_digest() -> str:
     """The compiler's own source: changing how code is generated invalidates the cache."""
     h = hashlib.sha256()
-    for f in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(f.read_bytes())
+    for name in _GENERATORS:
+        h.update((Path(__file__).parent / name).read_bytes())
     return h.hexdigest()
+
+
+# The modules whose code decides what is generated.
+_GENERATORS = ("causal.py", "codegen.py", "power_split.py", "solve.py", "study.py",
+               "symbolic.py", "system.py")
 
 
 def key(*parts: str) -> str:

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hessdsl.compile.study import elaborate_study, find_roles
+from hessdsl.compile.study import OBJECTIVES, elaborate_study, find_roles
 from hessdsl.compile.system import build_system, summary
-from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.library import Library, library_roots
 
@@ -33,6 +33,7 @@ def check_file(path: str, lib_paths=()) -> tuple[list[Checked], list[Diagnostic]
         entries = lib.entries_of_file(f)
     except HessError as err:
         return out, err.diagnostics, lib
+    problems.extend(lib.check_imports(f))
     for entry in entries:
         try:
             if entry.kind == "study":
@@ -63,6 +64,10 @@ def _check_model(lib: Library, entry) -> Checked:
 
 def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
     _, study, flats = elaborate_study(path, lib_paths, name)
+    if study.objective is not None and study.objective not in OBJECTIVES:
+        raise HessError(Diagnostic(study.objective_span, f"unknown objective '{study.objective}'",
+                                   (did_you_mean(study.objective, OBJECTIVES),
+                                    "objectives: " + ", ".join(OBJECTIVES))))
     out = []
     for labels, flat in flats:
         roles = find_roles(flat, study.entry.node.span)

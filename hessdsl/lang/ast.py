@@ -128,6 +128,7 @@ class Declaration:
     value: Expr | None = None
     description: str | None = None
     span: Span = field(default=NO_SPAN, compare=False)
+    type_span: Span = field(default=NO_SPAN, compare=False)  # where the type name is written
 
     @property
     def variability(self) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import re
 from pathlib import Path
 
 import lark
@@ -60,11 +61,30 @@ def _unit_text(tok: Token | None) -> str | None:
     return None if tok is None else str(tok)[1:-1].strip()
 
 
-def _unquote(tok: Token) -> str:
+_SIMPLE_ESCAPES = {"\\": "\\", '"': '"', "'": "'", "?": "?", "n": "\n", "t": "\t",
+                   "r": "\r", "a": "\a", "b": "\b", "f": "\f", "v": "\v"}
+_ESCAPE = re.compile(r"\\(?:x([0-9A-Fa-f]{2})|u([0-9A-Fa-f]{4})|U([0-9A-Fa-f]{8})|(.))")
+
+
+def _unquote(tok: Token, path: str = "<string>") -> str:
+    """The value of a string literal; an unknown escape is a located user error."""
     text = str(tok)[1:-1]
     if "\\" not in text:
         return text
-    return text.encode("latin-1", "backslashreplace").decode("unicode_escape")
+
+    def replace(m: re.Match) -> str:
+        code = m.group(1) or m.group(2) or m.group(3)
+        if code is not None and int(code, 16) <= 0x10FFFF:
+            return chr(int(code, 16))
+        if m.group(4) in _SIMPLE_ESCAPES:
+            return _SIMPLE_ESCAPES[m.group(4)]
+        column = (tok.column or 0) + 1 + m.start()
+        raise HessError(Diagnostic(
+            Span(path, tok.line or 0, column, tok.line or 0, column + len(m.group(0))),
+            f"unknown escape '{m.group(0)}' in a string",
+            ("escapes are \\\\ \\\" \\n \\t \\r \\xNN \\uNNNN; write \\\\ for a backslash",)))
+
+    return _ESCAPE.sub(replace, text)
 
 
 def _check_not_keyword(path: str, tok: Token) -> None:
@@ -110,7 +130,7 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def string(self, meta, children):
-        return ast.Str(_unquote(children[0]), span=self.sp(meta))
+        return ast.Str(_unquote(children[0], self.path), span=self.sp(meta))
 
     @v_args(meta=True)
     def true(self, meta, _):
@@ -124,7 +144,7 @@ class _ToAst(Transformer):
         return children[0]
 
     def description(self, children):
-        return _unquote(children[0])
+        return _unquote(children[0], self.path)
 
     # -- expressions
     @v_args(meta=True)
@@ -235,7 +255,7 @@ class _ToAst(Transformer):
         decls = []
         for name, mods, value, desc, span in children[i + 1:]:
             decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value, desc,
-                                         span=span))
+                                         span=span, type_span=type_ref.span))
         return decls
 
     @v_args(meta=True)

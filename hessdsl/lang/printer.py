@@ -94,8 +94,9 @@ def _expr(e: ast.Expr) -> str:
             return f"{expr(e.left, ATOM)}^{expr(e.right, UNARY)}"
         if lvl == COMPARE:  # comparisons do not chain: both sides are arithmetic
             return f"{expr(e.left, ADD)} {e.op} {expr(e.right, ADD)}"
-        right_level = UNARY if lvl == MUL else lvl + 1
-        return f"{expr(e.left, lvl)} {e.op} {expr(e.right, right_level)}"
+        if lvl == MUL:  # written tight, as in the standard library: m*a + 0.5*rho*v^2
+            return f"{expr(e.left, MUL)}{e.op}{expr(e.right, UNARY)}"
+        return f"{expr(e.left, lvl)} {e.op} {expr(e.right, lvl + 1)}"
     if isinstance(e, ast.If):
         (cond, value), *rest = e.branches
         out = f"if {expr(cond)} then {expr(value)}"
@@ -175,10 +176,10 @@ def file(f: ast.File) -> str:
     parts = []
     if f.within is not None:
         parts.append(f"within {name(f.within)};")
-    parts += [import_clause(i) for i in f.imports]
-    head = "\n".join(parts)
-    body = "\n\n".join(class_def(c) for c in f.classes)
-    return "\n\n".join(p for p in (head, body) if p) + "\n"
+    if f.imports:
+        parts.append("\n".join(import_clause(i) for i in f.imports))
+    parts += [class_def(c) for c in f.classes]
+    return "\n\n".join(parts) + "\n"
 
 
 def unparse(node) -> str:

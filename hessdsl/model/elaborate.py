@@ -79,6 +79,7 @@ class Instance:
     equations: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
     initial: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
     bases: list[ClassEntry] = field(default_factory=list)
+    broken: set[str] = field(default_factory=set)  # elements that failed (already reported)
 
 
 @dataclass(eq=False)
@@ -160,6 +161,7 @@ class Elaborator:
                 inst.elements[decl.name] = self._element(decl, scope, inst, node, depth)
             except HessError as err:
                 self.report(err)
+                inst.broken.add(decl.name)
         for name, node in effective.items():
             if not node.used and name not in inst.elements:
                 self.report(HessError(Diagnostic(
@@ -204,7 +206,8 @@ class Elaborator:
         mods = merge(outer_sub, own_mods)
         binding = node.value if node and node.value else (
             Bound(decl.value, owner, scope) if decl.value is not None else None)
-        declared = self.lib.resolve(scope, decl.type_name, decl.span)
+        declared = self.lib.resolve(scope, decl.type_name,
+                                    decl.type_span if decl.type_span.line else decl.span)
         cls = declared
         if isinstance(declared, ClassEntry) and declared.kind != "type":
             # a component: its class may be replaced by a modifier or binding
@@ -453,6 +456,8 @@ class Resolver:
         for i, part in enumerate(e.name):
             el = cur.elements.get(part)
             if el is None:
+                if part in cur.broken:  # its declaration failed and was reported: no cascade
+                    raise HessError([])
                 if i == 0:
                     const = self._package_constant(e, scope)
                     if const is not None:

@@ -71,6 +71,7 @@ class Library:
         self.files: dict[str, ast.File] = {}
         self.texts: dict[str, str] = {}
         self._top: dict[str, ClassEntry | None] = {}
+        self._file_entries: dict[tuple[str, str], ClassEntry] = {}
 
     # -- files
     def load_file(self, path: str | Path) -> ast.File:
@@ -108,16 +109,52 @@ class Library:
                                            ("check the package path and the library roots",)))
         out = []
         for c in f.classes:
+            key = (f.path, c.name)
+            if key in self._file_entries:
+                out.append(self._file_entries[key])
+                continue
             qname = (parent.qname if parent else ()) + (c.name,)
-            directory = None
-            if parent is not None and parent.directory is not None:
-                d = parent.directory / c.name
-                directory = d if d.is_dir() else None
-            entry = ClassEntry(qname, c, f, parent, directory)
-            if parent is not None:
-                parent._children.setdefault(c.name, entry)
+            existing = parent._children.get(c.name) if parent is not None else None
+            if existing is not None and existing.node is c:
+                entry = existing  # already found through its package folder
+            else:
+                directory = None
+                if parent is not None and parent.directory is not None:
+                    d = parent.directory / c.name
+                    directory = d if d.is_dir() else None
+                elif parent is None and Path(f.path).name == "package.hess":
+                    directory = Path(f.path).parent  # a root package: its folder holds the rest
+                entry = ClassEntry(qname, c, f, parent, directory)
+                if parent is not None:
+                    parent._children.setdefault(c.name, entry)
+            self._file_entries[key] = entry
             out.append(entry)
         return out
+
+    def _in_file(self, f: ast.File, name: str) -> ClassEntry | None:
+        """A top-level class of file ``f``: the classes of one file see each other."""
+        if not any(c.name == name for c in f.classes):
+            return None
+        if (f.path, name) not in self._file_entries:
+            self.entries_of_file(f)
+        return self._file_entries.get((f.path, name))
+
+    def check_imports(self, f: ast.File) -> list[Diagnostic]:
+        """Every import of a file (and of its classes) must name an existing class or package,
+        whether or not a lookup goes through it."""
+        problems: list[Diagnostic] = []
+        imports = list(f.imports)
+        todo = list(f.classes)
+        while todo:
+            c = todo.pop(0)
+            imports.extend(c.imports)
+            todo.extend(c.classes)
+        for imp in imports:
+            try:
+                self._import_target(imp, imp.path)
+            except HessError as err:
+                problems.extend(d for d in err.diagnostics if d not in problems)
+        return problems
 
     # -- qualified lookup
     def find(self, qname: tuple[str, ...]) -> ClassEntry | None:
@@ -234,6 +271,10 @@ class Library:
                 hit = self._via_imports(s.file.imports, name, candidates)
                 if hit is not None:
                     return hit, candidates
+                hit = self._in_file(s.file, name)
+                if hit is not None:
+                    return hit, candidates
+                candidates += [c.name for c in s.file.classes]
             if s.directory is not None or s.node is None:
                 hit = self.child(s, name)
                 if hit is not None:
@@ -242,6 +283,8 @@ class Library:
             s = s.parent
         if file is not None and file not in files_seen:
             hit = self._via_imports(file.imports, name, candidates)
+            if hit is None:
+                hit = self._in_file(file, name)
             if hit is not None:
                 return hit, candidates
             candidates += [c.name for c in file.classes]

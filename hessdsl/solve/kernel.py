@@ -21,7 +21,11 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
 
 from hessdsl.compile import cache
 from hessdsl.compile.power_split import DT, LAM
@@ -82,7 +86,7 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     add = body.append
     add("    D = PAR.shape[0]")
     add("    N = PEM.shape[0]")
-    add("    for d in numba.prange(D):")
+    add("    for d in range(D):")
     for j, p in enumerate(params):
         add(f"        {L[p]} = PAR[d, {j}]")
     for j, s in enumerate(states):
@@ -258,7 +262,8 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     header.append(f"PARAMETERS = {params!r}")
     header.append(f"STATES = {states!r}")
     header.append("")
-    header.append("@numba.njit(parallel=True, cache=True, error_model='numpy')")
+    # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
+    header.append(f"@{jit}")
     header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, OBJ, KEEP, TOT, TR, FAIL):")
     return "\n".join(header + body) + "\n"
 
@@ -274,6 +279,40 @@ def _rate_check(add, call, rate_fn, L, control, indent):
 
 
 _LOADED: dict[str, object] = {}
+
+
+def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None:
+    """Run the kernel on chunks of designs in threads (it releases the GIL).
+
+    Every array is passed C-contiguous so that one compiled specialisation serves all."""
+    workers = workers or min(os.cpu_count() or 1, max(1, n // 8))
+    edges = np.linspace(0, n, workers + 1).astype(int)
+
+    def part(a, b):
+        sl = slice(a, b)
+        tr = arrays["TR"]
+        tr_part = np.zeros((tr.shape[0], tr.shape[1], b - a)) if tr.shape[2] > 1 else tr.copy()
+        args = (arrays["PAR"][sl], arrays["S0"][sl], arrays["EX"][sl],
+                np.ascontiguousarray(arrays["LIM"][:, :, sl]),
+                np.ascontiguousarray(arrays["PEM"][:, sl]), arrays["DT"], arrays["LAM"][sl],
+                arrays["OBJ"], arrays["KEEP"], arrays["TOT"][sl], tr_part, arrays["FAIL"][sl])
+        s0 = np.ascontiguousarray(args[1])
+        tot = np.ascontiguousarray(args[9])
+        fail = np.ascontiguousarray(args[11])
+        module.kernel(np.ascontiguousarray(args[0]), s0, np.ascontiguousarray(args[2]),
+                      args[3], args[4], args[5], np.ascontiguousarray(args[6]), args[7],
+                      args[8], tot, tr_part, fail)
+        arrays["S0"][sl] = s0
+        arrays["TOT"][sl] = tot
+        arrays["FAIL"][sl] = fail
+        if tr.shape[2] > 1:
+            tr[:, :, sl] = tr_part
+
+    if workers == 1:
+        part(0, n)
+        return
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(lambda ab: part(*ab), zip(edges[:-1], edges[1:], strict=True)))
 
 
 def load_kernel(source: str):

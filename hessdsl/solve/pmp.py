@@ -15,7 +15,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hessdsl.model.evaluate import evaluate
-from hessdsl.solve.kernel import FAIL, OBJECTIVE_CODES, TOTALS, TRACES, kernel_source, load_kernel
+from hessdsl.solve.kernel import (
+    FAIL,
+    OBJECTIVE_CODES,
+    TOTALS,
+    TRACES,
+    kernel_source,
+    load_kernel,
+    run_kernel,
+)
 
 
 @dataclass
@@ -109,9 +117,10 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     fail = np.zeros((n, len(FAIL)))
     fail[:, 0] = -1
     lam = np.zeros(n) if lam is None else np.ascontiguousarray(lam, dtype=float)
-    module.kernel(par, s0, np.ascontiguousarray(exists), limits,
-                  np.ascontiguousarray(drive.P_em), np.ascontiguousarray(drive.dt, dtype=float),
-                  lam, OBJECTIVE_CODES[objective], keep_traces, tot, tr, fail)
+    run_kernel(module, {"PAR": par, "S0": s0, "EX": exists, "LIM": limits, "PEM": drive.P_em,
+                        "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
+                        "OBJ": OBJECTIVE_CODES[objective], "KEEP": keep_traces, "TOT": tot,
+                        "TR": tr, "FAIL": fail}, n)
     totals = {k: tot[:, i] for i, k in enumerate(TOTALS)}
     dt = np.asarray(drive.dt, dtype=float)[:, None]
     totals["E_em"] = (drive.P_em * dt).sum(axis=0)
