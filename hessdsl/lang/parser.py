@@ -216,7 +216,13 @@ class _ToAst(Transformer):
     @v_args(meta=True)
     def range_literal(self, meta, children):
         start, step, stop, unit = children
-        return ast.Range(start, step, stop, _unit_text(unit), span=self.sp(meta))
+        unit = _unit_text(unit)
+        if unit is None and isinstance(stop, ast.Num) and stop.unit is not None:
+            # `300:50:500 [V]`: the number before the unit takes it first (LALR shifts); the
+            # unit written after a range belongs to the whole range
+            unit = stop.unit
+            stop = ast.Num(stop.value, stop.text, span=stop.span)
+        return ast.Range(start, step, stop, unit, span=self.sp(meta))
 
     def sweep_values(self, children):
         return children[0]

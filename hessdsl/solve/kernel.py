@@ -34,7 +34,7 @@ TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E
           "E_he_abs", "SoC0_hp", "SoC0_he", "SoC_hp", "SoC_he", "delta_hp", "delta_he",
           "T_peak_hp", "T_peak_he")
 TRACES = ("P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he", "SoC_hp", "SoC_he", "T_hp",
-          "T_he", "delta_hp", "delta_he")
+          "T_he", "delta_hp", "delta_he", "P_dc_min", "P_dc_max")
 FAIL = ("step", "lo", "hi", "lo_by", "hi_by")
 OBJECTIVE_CODES = {"energy": 0, "energy_cs": 0, "tco": 1}
 INTERVAL_TOLERANCE = 1e-9
@@ -224,14 +224,14 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     add(f"                TOT[d, {TOTALS.index('E_loss_dc')}] += {L[P + 'dcdc.P_loss']} * dt")
     add(f"                TOT[d, {TOTALS.index('E_he_abs')}] += abs({L[P + 'dcdc.P_bat']}) * dt")
     add("            if KEEP:")
-    trace_src = {"P_dc": L[control]}
+    trace_src = {"P_dc": L[control], "P_dc_min": "lo", "P_dc_max": "hi"}
     for b in ("hp", "he"):
         trace_src.update({f"P_{b}": L[f"{P}{b}.P"], f"I_{b}": L[f"{P}{b}.I"],
                           f"V_{b}": L[f"{P}{b}.V"], f"SoC_{b}": L[f"{P}{b}.cell.SoC"],
                           f"T_{b}": L[f"{P}{b}.cell.T"], f"delta_{b}": L[f"{P}{b}.cell.delta"]})
     for t, name in enumerate(TRACES):
         b = name.rsplit("_", 1)[-1]
-        gate = f" if on_{b} else 0.0" if b in ("hp", "he") and name != "P_dc" else ""
+        gate = f" if on_{b} else 0.0" if b in ("hp", "he") and not name.startswith("P_dc") else ""
         add(f"                TR[{t}, k, d] = {trace_src[name]}{gate}")
     for s in states:
         b = pack_of(s)

@@ -18,6 +18,7 @@ from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate
 
 CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
 CS_ITERATIONS = 30
+CS_LAMBDA_PER_CELL = 0.1  # V per series cell: first guess of the co-state's bracket
 
 
 @dataclass
@@ -216,57 +217,77 @@ class Study:
 def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):
     """Shoot the constant co-state λ on the hp current so the hp pack ends at its start SoC.
 
-    Vectorised over designs: every iteration simulates all designs with their own λ; a
-    bracket is grown from λ = 0 and closed by the Illinois variant of regula falsi."""
+    ΔSoC_hp grows monotonically with λ. Per design, a bracket [λ_lo, λ_hi] around the root is
+    grown from λ = 0, then closed by regula falsi with the Illinois modification; every
+    iteration re-simulates only the designs that have not converged (vectorised over them)."""
     topo = group.roles["topology"]
     n = group.n
     both = (np.asarray(group.params[f"{topo}.hp.Np"]) > 0) & \
         (np.asarray(group.params[f"{topo}.he.Np"]) > 0)
-    lam = np.zeros(n)
-    sim = simulate(group, drive, "energy_cs", lam, keep_traces)
-    f0 = sim.totals["dSoC_hp"].copy()
-    if not both.any():
-        return sim, lam
-    scale = np.asarray(group.params[f"{topo}.hp.Ns"], dtype=float) * 0.05  # ~ V per cell step
-    a, fa = lam.copy(), f0.copy()
-    b = np.where(f0 < 0, scale, -scale)
-    fb = simulate(group, drive, "energy_cs", b).totals["dSoC_hp"]
-    for _ in range(8):  # widen until the sign changes
-        grow = both & (np.sign(fa) == np.sign(fb)) & (np.abs(fb) > CS_TOLERANCE)
-        if not grow.any():
+
+    def dsoc(lam, idx):
+        sim = simulate(subset(group, idx), _drive_subset(drive, idx), "energy_cs", lam[idx])
+        return np.nan_to_num(sim.totals["dSoC_hp"], nan=1.0)
+
+    everyone = np.arange(n)
+    lo = np.zeros(n)
+    f_lo = dsoc(lo, everyone)
+    scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[f"{topo}.hp.Ns"], dtype=float)
+    hi = np.where(f_lo < 0, scale, -scale)
+    f_hi = np.zeros(n)
+    todo = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE))
+    for _ in range(6):  # grow the bracket until ΔSoC changes sign
+        if todo.size == 0:
             break
-        a, fa = np.where(grow, b, a), np.where(grow, fb, fa)
-        b = np.where(grow, b * 4, b)
-        fb = np.where(grow, simulate(group, drive, "energy_cs", b).totals["dSoC_hp"], fb)
-    side = 0
-    lam = np.where(np.abs(fa) < np.abs(fb), a, b)
+        f_hi[todo] = dsoc(hi, todo)
+        same = todo[np.sign(f_hi[todo]) == np.sign(f_lo[todo])]
+        lo[same], f_lo[same] = hi[same], f_hi[same]
+        hi[same] *= 4
+        todo = same
+    unbracketed = np.zeros(n, dtype=bool)
+    unbracketed[todo] = True
+    lam = np.where(np.abs(f_lo) <= CS_TOLERANCE, lo, hi)
+    active = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE) & (np.abs(f_hi) > CS_TOLERANCE)
+                            & (np.sign(f_lo) != np.sign(f_hi)))
+    kept = np.zeros(n, dtype=int)  # which end survived last time: Illinois halves a stale end
     for _ in range(CS_ITERATIONS):
-        best = np.where(np.abs(fa) < np.abs(fb), fa, fb)
-        if np.all(~both | (np.abs(best) <= CS_TOLERANCE)):
+        if active.size == 0:
             break
-        denom = np.where(fb != fa, fb - fa, 1.0)
-        c = b - fb * (b - a) / denom
-        fc = simulate(group, drive, "energy_cs", c).totals["dSoC_hp"]
-        left = np.sign(fc) == np.sign(fa)
-        # Illinois: halve the stale end's value so the bracket shrinks from both sides
-        fb_new = np.where(left, fb * 0.5 if side == 1 else fb, fc)
-        fa_new = np.where(left, fc, fa * 0.5 if side == -1 else fa)
-        a, b = np.where(left, c, a), np.where(left, b, c)
-        side = 1 if left.mean() > 0.5 else -1
-        fa, fb = np.where(both, fa_new, fa), np.where(both, fb_new, fb)
-        lam = np.where(both, c, 0.0)
+        a, b, fa, fb = lo[active], hi[active], f_lo[active], f_hi[active]
+        c = b - fb * (b - a) / (fb - fa)
+        lam[active] = c
+        fc = dsoc(lam, active)
+        left = np.sign(fc) == np.sign(fa)  # root lies between c and b
+        lo[active] = np.where(left, c, a)
+        f_lo[active] = np.where(left, fc, np.where(kept[active] == -1, fa / 2, fa))
+        hi[active] = np.where(left, b, c)
+        f_hi[active] = np.where(left, np.where(kept[active] == 1, fb / 2, fb), fc)
+        kept[active] = np.where(left, 1, -1)
+        active = active[np.abs(fc) > CS_TOLERANCE]
+    lam = np.where(both, lam, 0.0)
     sim = simulate(group, drive, "energy_cs", lam, keep_traces)
-    off = both & (np.abs(sim.totals["dSoC_hp"]) > CS_TOLERANCE) & sim.feasible
-    for d in np.flatnonzero(off):
-        sim.reasons[d] = (f"charge-sustaining shooting did not reach |dSoC_hp| <= {CS_TOLERANCE}"
-                          f" (got {sim.totals['dSoC_hp'][d]:.2e} with lam = {lam[d]:.4g} V)")
-    sim.feasible &= ~off
-    single = ~both & (np.asarray(group.params[f"{topo}.hp.Np"]) > 0)
-    for d in np.flatnonzero(single & sim.feasible):
-        if abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
+    for d in range(n):
+        if not sim.feasible[d]:
+            continue
+        if both[d] and unbracketed[d]:
+            sim.reasons[d] = (f"charge-sustaining is out of reach: the hp pack still ends at "
+                              f"dSoC_hp = {sim.totals['dSoC_hp'][d]:.3g} with lam = "
+                              f"{lam[d]:.4g} V (the he pack cannot carry the cycle alone)")
+        elif both[d] and abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
+            sim.reasons[d] = (f"charge-sustaining shooting did not reach |dSoC_hp| <= "
+                              f"{CS_TOLERANCE} (got {sim.totals['dSoC_hp'][d]:.2e} with "
+                              f"lam = {lam[d]:.4g} V)")
+        elif not both[d] and abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
             sim.reasons[d] = "charge-sustaining is impossible with the hp pack alone"
-            sim.feasible[d] = False
+        else:
+            continue
+        sim.feasible[d] = False
     return sim, lam
+
+
+def _drive_subset(drive: Drive, idx) -> Drive:
+    return replace(drive, P_em=drive.P_em[:, idx], P_shaft=drive.P_shaft[:, idx],
+                   P_loss_em=drive.P_loss_em[:, idx])
 
 
 def load(path: str | Path, lib_paths=(), objective: str | None = None,

@@ -1,0 +1,123 @@
+"""Time the paper study (3 pairs × 101 γ × 9000 steps) against a naive baseline, same process.
+
+    python benchmarks/paper_study.py [--designs 3] [--steps 300]
+
+The product solves all designs at once in the compiled kernel. The naive baseline is what one
+would write first: for each design and each step, scipy's bounded scalar minimiser on the
+objective's rate over the admissible interval, calling the same compiled-from-.hess functions
+as plain Python. It runs on a few designs and steps and is extrapolated per design; the
+admissible interval for the baseline comes from the product's own trace (so only the
+minimisation differs), and the baseline's controls are compared with the product's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+import hessdsl
+from hessdsl.compile.codegen import load_functions
+from hessdsl.model.evaluate import evaluate
+from hessdsl.solve.pmp import drive_for
+from hessdsl.solve.study import merge_groups, subset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def timed(fn, repeat=1):
+    best = np.inf
+    out = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def naive_baseline(study, objective: str, designs: int, steps: int):
+    """Seconds per design of the naive method (extrapolated to the full cycle) and the largest
+    |ΔP_dc| against the product on the steps it ran."""
+    batch, _ = merge_groups(study.compiled.groups)[0]
+    feasible_gamma = np.asarray(batch.params[f"{batch.roles['topology']}.gamma"])
+    pick = np.flatnonzero((feasible_gamma > 0.3) & (feasible_gamma < 0.9))[:: 17][:designs]
+    part = subset(batch, pick)
+    drive = drive_for(part, study.intervals, study.samples.distance_m)
+    sim = hessdsl.solve.pmp.simulate(part, drive, objective, keep_traces=True)
+    fns = load_functions(part.split["source"])  # the same generated code, plain Python
+    args, outs = part.split["args"], part.split["outputs"]
+    topo = part.roles["topology"]
+    control, demand = f"{topo}.P_dc", f"{topo}.P_em"
+    rate_name = "rate_energy" if objective != "tco" else "rate_tco"
+    worst = 0.0
+    t0 = time.perf_counter()
+    for j in range(len(pick)):
+        env = {k: (float(np.asarray(v)[j]) if isinstance(v, np.ndarray) else v)
+               for k, v in part.params.items()}
+        env["lam"] = 0.0
+        for s in part.split["states"]:
+            env[s] = float(evaluate(part.flat.variables[s].start, env))
+        for k in range(steps):
+            env[demand] = float(drive.P_em[k, j])
+            env["dt"] = float(drive.dt[k])
+            env.update(zip(outs["pre"], fns["pre"](*[env[a] for a in args["pre"]]), strict=True))
+            lo, hi = float(sim.traces["P_dc_min"][k, j]), float(sim.traces["P_dc_max"][k, j])
+
+            def rate(u, env=env):
+                env[control] = u
+                return fns[rate_name](*[env[a] for a in args[rate_name]])[0]
+
+            if hi > lo:
+                u = minimize_scalar(rate, bounds=(lo, hi), method="bounded",
+                                    options={"xatol": 1e-3}).x
+            else:
+                u = lo
+            worst = max(worst, abs(u - sim.traces["P_dc"][k, j]))
+            env[control] = u
+            env.update(zip(outs["forward"], fns["forward"](*[env[a] for a in args["forward"]]),
+                           strict=True))
+            for s in part.split["states"]:
+                env[s] = env[s] + env["dt"] * env[f"der({s})"]
+    per_step = (time.perf_counter() - t0) / (len(pick) * steps)
+    return per_step * study.intervals.n, worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--designs", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--study", default=str(ROOT / "models" / "paper_study.hess"))
+    opts = ap.parse_args()
+
+    t_load, study = timed(lambda: hessdsl.load(opts.study))
+    print(f"load (parse + check + compile, cached code if present): {t_load:.2f} s")
+    n = study.total_points
+    t_first, _ = timed(lambda: study.run("energy"))
+    print(f"first energy run (includes loading/compiling the kernel): {t_first:.2f} s")
+    rows = []
+    times = {}
+    for objective in ("energy", "tco", "energy_cs"):
+        t, res = timed(lambda objective=objective: study.run(objective), repeat=2)
+        times[objective] = t
+        feasible = sum(p.feasible for p in res.points)
+        rows.append((objective, t, t / n, feasible))
+    print(f"\nfull study: {n} design points x {study.intervals.n} steps")
+    print(f"{'objective':<10} {'solve s':>8} {'s/design':>10} {'feasible':>9} {'vs energy':>10}")
+    for objective, t, per, feasible in rows:
+        print(f"{objective:<10} {t:>8.3f} {per:>10.2e} {feasible:>9} "
+              f"{t / times['energy']:>9.1f}x")
+    print(f"\nnaive baseline: scipy minimize_scalar(bounded) per step per design, "
+          f"{opts.designs} designs x {opts.steps} steps, extrapolated to {study.intervals.n} "
+          "steps")
+    for objective in ("energy", "tco"):
+        per_design, worst = naive_baseline(study, objective, opts.designs, opts.steps)
+        ours = times[objective] / n
+        print(f"{objective:<10} naive {per_design:8.3f} s/design, product {ours:.2e} s/design:"
+              f" ratio {per_design / ours:,.0f}x (max |dP_dc| vs product {worst:.3g} W)")
+
+
+if __name__ == "__main__":
+    main()

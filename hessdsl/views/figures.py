@@ -1,0 +1,264 @@
+"""The paper's result figures, drawn with matplotlib from the result store (no physics here).
+
+- ``fig4``: per cell pair, the energy breakdown (paper Table I elements, stacked; they add up to
+  J_E) over the feasible γ with the power-constraint line, and the SoC each pack used over γ.
+- ``fig5``: energy density against power density of every feasible design, the optimum of each
+  pair circled and the optimum with a lossless DC-DC converter as a triangle.
+- ``fig_tco``: J_TCO over γ per pair with its minimum.
+
+Every function returns ``(figure, data)``: ``data`` holds exactly the numbers drawn, so tests
+and users can check a figure against the results. Figures are built with
+``matplotlib.figure.Figure`` (Agg canvas, no pyplot state), which is safe in worker threads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from hessdsl.results.store import Point, Results
+
+BREAKDOWN = (("E_shaft_kWh", "$E_\\mathrm{s,em}$ motor shaft"),
+             ("E_loss_em_kWh", "$E_\\mathrm{l,em}$ motor loss"),
+             ("E_loss_dc_kWh", "$E_\\mathrm{l,dc}$ DC-DC loss"),
+             ("E_loss_hp_kWh", "$E_\\mathrm{l,hp}$ hp battery loss"),
+             ("E_loss_he_kWh", "$E_\\mathrm{l,he}$ he battery loss"))
+COLORS = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860")
+DESIGN_CONSTRAINT = "design constraint"  # how the solver starts the reason of a sizing failure
+
+
+@dataclass
+class FigureSet:
+    """Files written per figure and the data each one shows."""
+
+    files: dict[str, list[Path]] = field(default_factory=dict)
+    data: dict[str, dict] = field(default_factory=dict)
+
+
+def pair_title(points: list[Point]) -> str:
+    """'NCA-NMC (NCA_M35A + NMC_VTC4)' from the pair's points."""
+    p = points[0]
+    return f"{p.chemistry[0]}-{p.chemistry[1]} ({p.pair[0]} + {p.pair[1]})"
+
+
+def meets_power_constraint(p: Point) -> bool:
+    """Whether the sizing (design) constraint holds; other failures do not count here."""
+    return p.feasible or not (p.reason or "").startswith(DESIGN_CONSTRAINT)
+
+
+def power_constraint_gamma(points: list[Point]) -> float | None:
+    """The smallest γ of the sweep whose sizing meets the power constraint."""
+    ok = [p.gamma for p in points if meets_power_constraint(p)]
+    return min(ok) if ok else None
+
+
+def _feasible(results: Results, pair) -> list[Point]:
+    return sorted((p for p in results.points_of(pair) if p.feasible), key=lambda p: p.gamma)
+
+
+def _grid_step(results: Results) -> float:
+    g = sorted({p.gamma for p in results.points})
+    return float(min(np.diff(g))) if len(g) > 1 else 0.1
+
+
+# -- Fig. 4 ---------------------------------------------------------------------------------
+
+def fig4_data(results: Results) -> dict:
+    out = {}
+    for pair in results.pairs():
+        pts = _feasible(results, pair)
+        opt = results.optimum(pair)
+        out[pair] = {
+            "title": pair_title(results.points_of(pair)),
+            "gamma": np.array([p.gamma for p in pts]),
+            **{k: np.array([p.metrics[k] for p in pts]) for k, _ in BREAKDOWN},
+            "J_E_kWh": np.array([p.metrics["J_E_kWh"] for p in pts]),
+            "soc_used_hp": np.array([-p.metrics["dSoC_hp"] for p in pts]),
+            "soc_used_he": np.array([-p.metrics["dSoC_he"] for p in pts]),
+            "constraint_gamma": power_constraint_gamma(results.points_of(pair)),
+            "optimum_gamma": None if opt is None else opt.gamma,
+        }
+    return out
+
+
+def fig4(results: Results) -> tuple[Figure, dict]:
+    data = fig4_data(results)
+    n = max(len(data), 1)
+    fig = Figure(figsize=(4.6 * n, 7.2), layout="constrained")
+    axes = fig.subplots(2, n, squeeze=False, sharex="col")
+    width = 0.8 * _grid_step(results)
+    for col, d in enumerate(data.values()):
+        top, bottom = axes[0][col], axes[1][col]
+        base = np.zeros(len(d["gamma"]))
+        for (key, label), color in zip(BREAKDOWN, COLORS, strict=False):
+            top.bar(d["gamma"], d[key], width, bottom=base, label=label, color=color)
+            base = base + d[key]
+        if len(d["gamma"]):
+            lo = 0.97 * float(np.min(d["E_shaft_kWh"]))
+            top.set_ylim(lo, lo + 1.15 * (float(np.max(base)) - lo))
+        bottom.plot(d["gamma"], d["soc_used_hp"], "o-", ms=3, label="hp pack", color=COLORS[3])
+        bottom.plot(d["gamma"], d["soc_used_he"], "s-", ms=3, label="he pack", color=COLORS[0])
+        for ax in (top, bottom):
+            if d["constraint_gamma"] is not None:
+                ax.axvline(d["constraint_gamma"], color="k", ls="--", lw=1,
+                           label="power constraint")
+            ax.grid(True, alpha=0.3)
+        if d["optimum_gamma"] is not None:
+            i = int(np.flatnonzero(d["gamma"] == d["optimum_gamma"])[0])
+            star, = top.plot([d["gamma"][i]], [base[i]], marker="*", ms=12, color="gold",
+                             mec="k", ls="none", label=f"optimum γ = {d['optimum_gamma']:g}")
+            top.legend(handles=[star], fontsize=7, loc="upper left")
+        top.set_title(f"{d['title']}: energy breakdown", fontsize=9)
+        bottom.set_title(f"{d['title']}: SoC used", fontsize=9)
+        top.set_ylabel("energy [kWh] (axis not from 0)")
+        bottom.set_ylabel("SoC used  −ΔSoC [-]")
+        bottom.set_xlabel("γ  (energy share of the hp pack)")
+        bottom.legend(fontsize=7)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    keep = [i for i, lab in enumerate(labels) if not lab.startswith("optimum")]
+    fig.legend([handles[i] for i in keep], [labels[i] for i in keep], loc="outside lower center",
+               ncols=6, fontsize=8)
+    fig.suptitle(f"{results.study}: energy breakdown and ΔSoC over γ "
+                 f"(objective {results.objective}, cycle {results.cycle.get('name', '?')})")
+    return fig, data
+
+
+# -- Fig. 5 ---------------------------------------------------------------------------------
+
+def densities(p: Point) -> tuple[float, float]:
+    """(power density W/kg, energy density Wh/kg) of a design's cells: P_avail and rated
+    E_hp + E_he over the cell mass."""
+    mass = p.metrics["mass_cells_kg"]
+    energy = (p.extra["E_hp_kWh"] + p.extra["E_he_kWh"]) * 1000.0
+    return p.extra["P_avail_kW"] * 1000.0 / mass, energy / mass
+
+
+def fig5_data(results: Results, lossless: Results | None = None) -> dict:
+    out = {}
+    for pair in results.pairs():
+        pts = _feasible(results, pair)
+        dens = np.array([densities(p) for p in pts]).reshape(-1, 2)
+        opt = results.optimum(pair)
+        ideal = lossless.optimum(pair) if lossless is not None else None
+        if ideal is not None:  # drawn on the curve: the same design with the real converter
+            ideal = next((p for p in pts if p.gamma == ideal.gamma), ideal)
+        out[pair] = {
+            "title": pair_title(results.points_of(pair)),
+            "gamma": np.array([p.gamma for p in pts]),
+            "power_density_W_per_kg": dens[:, 0], "energy_density_Wh_per_kg": dens[:, 1],
+            "optimum": None if opt is None else densities(opt),
+            "optimum_gamma": None if opt is None else opt.gamma,
+            "lossless_optimum": None if ideal is None else densities(ideal),
+            "lossless_optimum_gamma": None if ideal is None else ideal.gamma,
+        }
+    return out
+
+
+def fig5(results: Results, lossless: Results | None = None) -> tuple[Figure, dict]:
+    data = fig5_data(results, lossless)
+    fig = Figure(figsize=(7.5, 5.6), layout="constrained")
+    ax = fig.subplots()
+    for (_, d), color in zip(data.items(), COLORS, strict=False):
+        ax.plot(d["power_density_W_per_kg"], d["energy_density_Wh_per_kg"], ".-", ms=4, lw=0.8,
+                color=color, label=d["title"])
+        if d["optimum"] is not None:
+            ax.plot(*d["optimum"], "o", ms=13, mfc="none", mec=color, mew=2,
+                    label=f"optimum γ = {d['optimum_gamma']:g}")
+        if d["lossless_optimum"] is not None:
+            ax.plot(*d["lossless_optimum"], "^", ms=10, color=color, mec="k",
+                    label=f"optimum, lossless DC-DC γ = {d['lossless_optimum_gamma']:g}")
+    ax.set_xlabel("power density  P_avail / cell mass [W/kg]")
+    ax.set_ylabel("energy density  (E_hp + E_he) / cell mass [Wh/kg]")
+    ax.set_title(f"{results.study}: energy vs power density of the feasible designs")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig, data
+
+
+# -- J_TCO ----------------------------------------------------------------------------------
+
+def tco_data(results: Results) -> dict:
+    out = {}
+    for pair in results.pairs():
+        pts = _feasible(results, pair)
+        cost = np.array([p.metrics["J_TCO_usd"] for p in pts])
+        i = int(np.argmin(cost)) if len(cost) else None
+        out[pair] = {"title": pair_title(results.points_of(pair)),
+                     "gamma": np.array([p.gamma for p in pts]), "J_TCO_usd": cost,
+                     "minimum": None if i is None else (pts[i].gamma, float(cost[i])),
+                     "constraint_gamma": power_constraint_gamma(results.points_of(pair))}
+    return out
+
+
+def fig_tco(results: Results) -> tuple[Figure, dict]:
+    data = tco_data(results)
+    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
+    ax = fig.subplots()
+    for (_, d), color in zip(data.items(), COLORS, strict=False):
+        ax.plot(d["gamma"], d["J_TCO_usd"], ".-", ms=4, color=color, label=d["title"])
+        if d["minimum"] is not None:
+            ax.plot(*d["minimum"], "o", ms=11, mfc="none", mec=color, mew=2,
+                    label=f"minimum γ = {d['minimum'][0]:g}")
+        if d["constraint_gamma"] is not None:
+            ax.axvline(d["constraint_gamma"], color=color, ls=":", lw=1)
+    ax.set_xlabel("γ  (energy share of the hp pack)")
+    ax.set_ylabel("J_TCO [USD]")
+    ax.set_title(f"{results.study}: total cost of ownership over γ "
+                 f"(control objective {results.objective}; dotted: power constraint)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig, data
+
+
+# -- writing --------------------------------------------------------------------------------
+
+FIGURES: dict[str, Callable] = {"fig4_energy_breakdown": fig4, "fig5_density": fig5,
+                                "fig_tco": fig_tco}
+
+
+def write_figures(results: Results, out_dir: str | Path, lossless: Results | None = None,
+                  formats=("png", "svg"), dpi: int = 150) -> FigureSet:
+    """Write every figure as PNG and SVG into ``out_dir``; return the files and the data."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = FigureSet()
+    for name, draw in FIGURES.items():
+        fig, data = draw(results, lossless) if draw is fig5 else draw(results)
+        written.data[name] = data
+        written.files[name] = []
+        for fmt in formats:
+            target = out_dir / f"{name}.{fmt}"
+            tmp = out_dir / f".{name}.tmp.{fmt}"
+            fig.savefig(tmp, format=fmt, dpi=dpi)
+            tmp.replace(target)
+            written.files[name].append(target)
+    return written
+
+
+def lossless_study(study, lib_paths=(), gamma: list[float] | None = None):
+    """The same study with the DC-DC converter's efficiency set to 1 (paper Fig. 5 triangle).
+
+    ``study`` is a loaded :class:`hessdsl.solve.study.Study`; its γ grid is reused unless
+    ``gamma`` is given."""
+    from hessdsl.compile.study import compile_study
+    from hessdsl.solve.study import Study
+
+    compiled = study.compiled
+    topo = compiled.groups[0].roles["topology"]
+    if gamma is None:
+        gamma = sorted({pt[f"{topo}.gamma"] for g in compiled.groups for pt in g.value_points
+                        if f"{topo}.gamma" in pt}) or None
+    return Study(compile_study(compiled.path, lib_paths, compiled.objective, gamma,
+                               compiled.name, value_overrides={f"{topo}.dcdc.eta": [1.0]}))
+
+
+def study_figures(study, out_dir: str | Path, objective: str | None = None, lib_paths=(),
+                  results: Results | None = None) -> tuple[FigureSet, Results, Results]:
+    """Run ``study`` (unless ``results`` are given) and its lossless twin, write the figures."""
+    results = results or study.run(objective=objective)
+    lossless = lossless_study(study, lib_paths).run(objective=results.objective)
+    return write_figures(results, out_dir, lossless), results, lossless

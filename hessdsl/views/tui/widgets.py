@@ -1,0 +1,335 @@
+"""The widgets of the study screen; each one draws from the result store only."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+from rich.text import Text
+from textual.containers import VerticalScroll
+from textual.widgets import DataTable, Static
+from textual_plotext import PlotextPlot
+
+from hessdsl.results.store import Point, Results, efficiencies
+
+LOCATION = re.compile(r"\s*\(([^()]*?)([^/\\()]+):(\d+):(\d+)\)\s*$")
+PLOT_COLORS = ("cyan", "orange", "green", "magenta", "red", "blue")
+BREAKDOWN = (("E_shaft_kWh", "E_shaft", "blue"), ("E_loss_em_kWh", "E_loss_em", "dark_orange"),
+             ("E_loss_dc_kWh", "E_loss_dc", "green"), ("E_loss_hp_kWh", "E_loss_hp", "red"),
+             ("E_loss_he_kWh", "E_loss_he", "magenta"))
+
+
+def short_reason(reason: str | None) -> str:
+    """A reason without the trailing '(/abs/path/File.hess:20:19)' of the model it cites."""
+    return LOCATION.sub("", reason or "")
+
+
+def reason_with_file(reason: str | None) -> str:
+    """A reason citing the model by file name only: '... (SemiActiveHESS.hess:20:19)'."""
+    return LOCATION.sub(lambda m: f" ({m.group(2)}:{m.group(3)}:{m.group(4)})", reason or "")
+
+
+def pair_names(results: Results | None, pairs) -> dict:
+    """Short pair labels: 'NCA-NMC' when chemistries tell the pairs apart, else cell names."""
+    chem = {}
+    for pair in pairs:
+        pts = results.points_of(pair) if results is not None else []
+        chem[pair] = f"{pts[0].chemistry[0]}-{pts[0].chemistry[1]}" if pts else None
+    if None not in chem.values() and len(set(chem.values())) == len(chem):
+        return chem
+    return {pair: f"{pair[0]}+{pair[1]}" for pair in pairs}
+
+
+def _num(x, spec: str) -> str:
+    return "-" if x is None or not math.isfinite(float(x)) else format(float(x), spec)
+
+
+class Cell:
+    """A table cell that renders as text and sorts by its value (None sorts last)."""
+
+    __slots__ = ("value", "text")
+
+    def __init__(self, value, text: str, style: str = ""):
+        self.value = value
+        self.text = Text(text, style=style, justify="right" if value is not None and
+                         not isinstance(value, str) else "left")
+
+    def sort_key(self):
+        v = self.value
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return (2, 0)
+        return (0, v) if not isinstance(v, str) else (1, v)
+
+    def __rich__(self) -> Text:
+        return self.text
+
+    def __str__(self) -> str:
+        return self.text.plain
+
+
+COLUMNS = (("pair", "pair"), ("gamma", "γ"), ("feasible", "feasible"), ("J_E", "J_E kWh"),
+           ("J_TCO", "J_TCO USD"), ("mass", "cells kg"), ("dSoC_hp", "ΔSoC hp"),
+           ("dSoC_he", "ΔSoC he"), ("eff_hp", "η hp"), ("eff_he", "η he"), ("eff_dc", "η dc"),
+           ("eff_em", "η em"), ("note", "note"))
+
+
+def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
+    m = point.metrics
+    ok = point.feasible
+    style = "" if ok else "dim"
+    eff = efficiencies(point) if ok else {}
+
+    def metric(key, spec):
+        v = m.get(key) if ok else None
+        return Cell(v, _num(v, spec), style)
+
+    def ratio(key):
+        v = eff.get(key)
+        return Cell(v, _num(v, ".4f"), style)
+
+    feasible = Cell("★ best" if best else ("yes" if ok else "no"), "★ best" if best else
+                    ("yes" if ok else "no"), "bold yellow" if best else style)
+    return [Cell(pair_name, pair_name, style), Cell(point.gamma, f"{point.gamma:g}", style),
+            feasible, metric("J_E_kWh", ".5f"), metric("J_TCO_usd", ".1f"),
+            Cell(m["mass_cells_kg"], _num(m["mass_cells_kg"], ".1f"), style),
+            metric("dSoC_hp", ".4f"), metric("dSoC_he", ".4f"), ratio("eff_hp"),
+            ratio("eff_he"), ratio("eff_dc"), ratio("eff_em"),
+            Cell(short_reason(point.reason), short_reason(point.reason), style)]
+
+
+def row_key(point: Point) -> str:
+    return f"{point.group}:{point.index}"
+
+
+class SweepTable(DataTable):
+    """Every finished design point; click a header to sort by it (again: reversed)."""
+
+    DEFAULT_CSS = "SweepTable { height: 1fr; }"
+
+    def __init__(self, **kwargs):
+        super().__init__(cursor_type="row", zebra_stripes=True, **kwargs)
+        self.points: dict[str, Point] = {}
+        self.sorted_by: tuple[str, bool] | None = None
+
+    def on_mount(self) -> None:
+        for key, label in COLUMNS:
+            self.add_column(label, key=key)
+
+    def reset(self) -> None:
+        self.clear()
+        self.points.clear()
+        self.sorted_by = None
+
+    def add_point(self, point: Point, pair_name: str, best: bool) -> None:
+        key = row_key(point)
+        self.points[key] = point
+        self.add_row(*row_cells(point, pair_name, best), key=key)
+
+    def set_best(self, point: Point, best: bool) -> None:
+        key = row_key(point)
+        if key in self.points:
+            self.update_cell(key, "feasible", row_cells(point, "", best)[2])
+
+    def point_at_cursor(self) -> Point | None:
+        if not self.row_count:
+            return None
+        key = self.coordinate_to_cell_key((self.cursor_row, 0)).row_key.value
+        return self.points.get(key)
+
+    def sort_by(self, column: str, reverse: bool | None = None) -> None:
+        if reverse is None:
+            reverse = self.sorted_by == (column, False)
+        self.sort(column, key=lambda cell: cell.sort_key(), reverse=reverse)
+        self.sorted_by = (column, reverse)
+
+    def on_data_table_header_selected(self, event: DataTable.HeaderSelected) -> None:
+        event.stop()
+        self.sort_by(event.column_key.value)
+
+
+class SweepPlot(PlotextPlot):
+    """One metric over γ per pair: feasible points, the optimum (◆) and the power-constraint
+    boundary (dashed vertical line at the smallest γ meeting the design constraint)."""
+
+    DEFAULT_CSS = "SweepPlot { height: 1fr; min-height: 8; }"
+
+    def __init__(self, metric: str, title: str, **kwargs):
+        super().__init__(**kwargs)
+        self.metric = metric
+        self.title = title
+        self.data: dict = {}  # what is drawn, by pair (tests read it)
+
+    def draw(self, results: Results | None, optimum_metric: str | None = None) -> None:
+        from hessdsl.views.figures import power_constraint_gamma
+
+        plt = self.plt
+        plt.clear_figure()
+        plt.title(self.title)
+        plt.xlabel("γ")
+        self.data = {}
+        if results is None or not results.points:
+            self.refresh()
+            return
+        names = pair_names(results, results.pairs())
+        for k, pair in enumerate(results.pairs()):
+            pts = sorted((p for p in results.points_of(pair) if p.feasible),
+                         key=lambda p: p.gamma)
+            color = PLOT_COLORS[k % len(PLOT_COLORS)]
+            x = [p.gamma for p in pts]
+            y = [p.metrics[self.metric] for p in pts]
+            boundary = power_constraint_gamma(results.points_of(pair))
+            if optimum_metric == self.metric:
+                opt = results.optimum(pair)
+            else:  # the least of this metric over the feasible points
+                opt = min(pts, key=lambda p: p.metrics[self.metric]) if pts else None
+            self.data[pair] = {"gamma": x, "value": y, "boundary": boundary,
+                               "optimum": None if opt is None else
+                               (opt.gamma, opt.metrics[self.metric])}
+            if x:
+                plt.plot(x, y, label=names[pair], color=color, marker="braille")
+            if opt is not None:
+                plt.scatter([opt.gamma], [opt.metrics[self.metric]], color=color, marker="◆")
+            if boundary is not None:
+                plt.vline(boundary, color=color)
+        self.refresh()
+
+
+def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 1500):
+    """Every k-th sample, for drawing only (a terminal has far fewer columns)."""
+    step = max(1, int(math.ceil(len(t) / limit)))
+    return (t[::step], *[y[::step] for y in ys])
+
+
+class TracePlot(PlotextPlot):
+    """Time traces of the selected design (series: (trace key, label, scale))."""
+
+    DEFAULT_CSS = "TracePlot { width: 1fr; height: 1fr; }"
+
+    def __init__(self, title: str, series: tuple[tuple[str, str, float], ...], **kwargs):
+        super().__init__(**kwargs)
+        self.title = title
+        self.series = series
+        self.keys: tuple[str, ...] = ()
+
+    def draw(self, time: np.ndarray | None, traces: dict | None) -> None:
+        plt = self.plt
+        plt.clear_figure()
+        plt.title(self.title)
+        self.keys = ()
+        if traces is not None and time is not None:
+            plt.xlabel("t [s]")
+            cols = decimate(np.asarray(time), *[np.asarray(traces[k]) * s
+                                                for k, _, s in self.series])
+            for (key, label, _), y, color in zip(self.series, cols[1:], PLOT_COLORS,
+                                                 strict=False):
+                plt.plot(cols[0].tolist(), y.tolist(), label=label, color=color,
+                         marker="braille")
+            self.keys = tuple(k for k, _, _ in self.series)
+        self.refresh()
+
+
+class EnergyBar(Static):
+    """The energy breakdown of a design (paper Table I) as one stacked bar plus its legend."""
+
+    DEFAULT_CSS = "EnergyBar { height: auto; padding: 0 1; }"
+
+    def __init__(self, **kwargs):
+        super().__init__("", **kwargs)
+        self.values: dict[str, float] = {}
+
+    def show_point(self, point: Point | None, width: int = 44) -> None:
+        self.values = {}
+        if point is None:
+            self.update("")
+            return
+        m = point.metrics
+        self.values = {key: float(m[key]) for key, _, _ in BREAKDOWN}
+        total = sum(self.values.values())
+        text = Text()
+        text.append("energy breakdown", style="bold")
+        text.append(f"   J_E = {_num(m['J_E_kWh'], '.5f')} kWh\n")
+        parts = [max(v, 0.0) for v in self.values.values()]
+        whole = sum(parts) or 1.0
+        cells = [int(round(width * v / whole)) for v in parts]
+        cells[0] += width - sum(cells)
+        for n, (_, _, color) in zip(cells, BREAKDOWN, strict=True):
+            text.append("█" * max(n, 0), style=color)
+        text.append("\n")
+        for key, label, color in BREAKDOWN:
+            v = self.values[key]
+            share = 100 * v / total if total else float("nan")
+            text.append("■ ", style=color)
+            text.append(f"{label:<10} {_num(v, '9.5f')} kWh {_num(share, '5.1f')} %\n")
+        self.update(text)
+
+
+class PointInfo(Static):
+    """Headline facts of the selected design."""
+
+    DEFAULT_CSS = "PointInfo { height: auto; padding: 0 1; }"
+
+    def __init__(self, **kwargs):
+        super().__init__("select a row to see its traces", **kwargs)
+        self.point: Point | None = None
+        self.text = ""
+
+    def show_point(self, point: Point | None, pair_name: str = "") -> None:
+        self.point = point
+        if point is None:
+            self.text = "select a row to see its traces"
+            self.update(self.text)
+            return
+        m, e = point.metrics, point.extra
+        lines = [f"{pair_name}  γ = {point.gamma:g}",
+                 f"{point.pair[0]} (he) + {point.pair[1]} (hp)",
+                 f"hp {int(m['Ns_hp'])}s×{int(m['Np_hp'])}p {_num(e.get('E_hp_kWh'), '.1f')} kWh"
+                 f"  he {int(m['Ns_he'])}s×{int(m['Np_he'])}p "
+                 f"{_num(e.get('E_he_kWh'), '.1f')} kWh",
+                 f"cells {_num(m['mass_cells_kg'], '.1f')} kg  P_avail "
+                 f"{_num(e.get('P_avail_kW'), '.0f')} kW"]
+        if point.feasible:
+            lines.append(f"J_E {_num(m['J_E_kWh'], '.5f')} kWh  J_TCO "
+                         f"{_num(m['J_TCO_usd'], '.1f')} USD")
+            lines.append(f"T peak hp {_num(m['T_peak_hp_K'], '.2f')} K  he "
+                         f"{_num(m['T_peak_he_K'], '.2f')} K")
+        else:
+            lines.append(f"infeasible: {reason_with_file(point.reason)}")
+        self.text = "\n".join(lines)
+        self.update(Text(self.text, style="" if point.feasible else "dim"))
+
+
+class ErrorPanel(VerticalScroll):
+    """`hess check` diagnostics of a broken study file: path:line:col, the line, a caret."""
+
+    DEFAULT_CSS = """
+    ErrorPanel { height: auto; max-height: 60%; border: heavy $error; display: none; }
+    ErrorPanel.shown { display: block; }
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.text = ""
+
+    def compose(self):
+        yield Static("", id="error-text")
+
+    def show_text(self, title: str, body: str) -> None:
+        self.text = f"{title}\n{body}"
+        self.border_title = title
+        rendered = Text()
+        for line in body.splitlines():
+            if ": error:" in line or ": warning:" in line:
+                loc, _, msg = line.partition(": ")
+                rendered.append(loc, style="bold")
+                rendered.append(": " + msg + "\n", style="red")
+            elif line.lstrip().startswith("hint:"):
+                rendered.append(line + "\n", style="cyan")
+            else:
+                rendered.append(line + "\n")
+        self.query_one("#error-text", Static).update(rendered)
+        self.add_class("shown")
+
+    def hide(self) -> None:
+        self.text = ""
+        self.remove_class("shown")
