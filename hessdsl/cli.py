@@ -7,6 +7,7 @@ Exit codes: 0 success, 1 user error (rendered diagnostics), 2 bad command line,
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import traceback
@@ -82,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     except HessError as err:
         print(render_all(err.diagnostics, sources), file=sys.stderr)
         return EXIT_USER
+    except BrokenPipeError:  # `hess run … | head`: the reader left, nothing is wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("interrupted; no output files were written", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -275,14 +275,16 @@ class Elaborator:
             node.used = True
             if node.value is not None:
                 attrs[name] = node.value
+        unit_span = decl.span
         if "unit" in attrs:
             u = attrs.pop("unit").expr
             if not isinstance(u, ast.Str):
                 raise HessError(Diagnostic(u.span, "unit must be a string like \"V\""))
             unit_text = u.value
+            unit_span = u.span if u.span.line else decl.span
         dims: units.Dims | None
         if base_type in ("Real", "Integer"):
-            dims = units.unit(unit_text, decl.span).dims if unit_text else units.DIMENSIONLESS
+            dims = units.unit(unit_text, unit_span).dims if unit_text else units.DIMENSIONLESS
         else:
             dims = None
         return VarSlot(decl, owner, scope, base_type, unit_text, dims, binding, attrs)
@@ -301,7 +303,7 @@ class Elaborator:
         self._collect_equations(root, flat, resolver)
         if check_values and not flat.partial:
             for v in flat.variables.values():
-                if v.is_parameter and v.value is None:
+                if v.is_parameter and v.value is None and v.name not in resolver.failed:
                     self.report(HessError(Diagnostic(
                         v.span, f"parameter '{v.name}' has no value",
                         ("give it a default in its declaration or set it with a modifier",))))
@@ -341,6 +343,7 @@ class Resolver:
     def __init__(self, elab: Elaborator, flat: FlatModel):
         self.elab = elab
         self.flat = flat
+        self.failed: set[str] = set()  # variables whose binding failed (already reported)
 
     # -- variables
     def finish_variable(self, slot: VarSlot) -> None:
@@ -364,6 +367,7 @@ class Resolver:
                     setattr(v, key, e)
         except HessError as err:
             self.elab.report(err)
+            self.failed.add(v.name)
 
     def require(self, dims, var: FlatVar, expr: ast.Expr, what: str) -> None:
         if dims == ANY or var.dims is None:
@@ -698,6 +702,7 @@ def _sweep(elab: Elaborator, entry: ClassEntry, s: ast.Sweep) -> Sweep:
     values = [x * info.factor + info.offset for x in raw] if info else raw
     sweep = Sweep(path, "value", values, labels, s.span)
     sweep.dims = info.dims if info else units.DIMENSIONLESS
+    sweep.unit = unit_text
     return sweep
 
 

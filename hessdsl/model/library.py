@@ -127,6 +127,8 @@ class Library:
                 entry = ClassEntry(qname, c, f, parent, directory)
                 if parent is not None:
                     parent._children.setdefault(c.name, entry)
+                elif self._top.get(c.name) is None:
+                    self._top[c.name] = entry  # a top-level class of a loaded file: global
             self._file_entries[key] = entry
             out.append(entry)
         return out

@@ -122,7 +122,7 @@ _SYMBOL = {"[length]": "m", "[mass]": "kg", "[time]": "s", "[current]": "A",
 def _base_text(d: Dims) -> str:
     def term(k, v):
         s = _SYMBOL.get(k, k)
-        return s if v == 1 else f"{s}^{v}"
+        return s if v == 1 else (f"{s}^{v}" if v.denominator == 1 else f"{s}^({v})")
 
     num = [term(k, v) for k, v in d if v > 0]
     den = [term(k, -v) for k, v in d if v < 0]

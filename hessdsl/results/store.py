@@ -19,7 +19,7 @@ METRICS = ("J_E_kWh", "J_TCO_usd", "E_ec_hp_kWh", "E_ec_he_kWh", "E_t_hp_kWh", "
 class Point:
     """One design point: a pair of cells, the swept values, and every reported quantity."""
 
-    pair: tuple[str, str]  # (he model, hp model)
+    pair: tuple[str, ...]  # (he model, hp model, labels of other swept values …)
     chemistry: tuple[str, str]
     gamma: float
     values: dict[str, float]  # swept values (all value sweeps, by path)
@@ -117,6 +117,8 @@ class Results:
             entry = {"he": pair[0], "hp": pair[1], "he_chemistry": pts[0].chemistry[0],
                      "hp_chemistry": pts[0].chemistry[1],
                      "points": [p.as_json() for p in pts], "optimum": None}
+            if len(pair) > 2:
+                entry["sweep"] = list(pair[2:])
             if best is not None:
                 entry["optimum"] = {"gamma": best.gamma,
                                     "J_E_kWh": _json_number(best.metrics["J_E_kWh"]),

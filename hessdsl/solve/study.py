@@ -166,6 +166,16 @@ class Study:
                            self.compiled.timings["compile"] + solve}
         return results
 
+    def _other_sweeps(self, values: dict, gamma: str) -> list[str]:
+        """Labels of the swept values other than γ: each combination has its own optimum."""
+        out = []
+        for s in self.compiled.study.sweeps:
+            if s.kind == "value" and s.path != gamma and s.path in values:
+                label = dict(zip(s.values, s.labels, strict=True)).get(values[s.path])
+                unit = f" {s.unit}" if getattr(s, "unit", None) else ""
+                out.append(f"{s.path.rsplit('.', 1)[-1]}={label}{unit}")
+        return out
+
     # -- inner problem per objective
     def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool):
         if objective != "energy_cs":
@@ -210,7 +220,9 @@ class Study:
         hp = group.flat.components[f"{topo}.hp.cell"].rsplit(".", 1)[-1]
         chem = (str(group.params[f"{topo}.he.cell.chemistry"]),
                 str(group.params[f"{topo}.hp.cell.chemistry"]))
-        return Point((he, hp), chem, param("gamma"), dict(part.value_points[j]),
+        values = dict(part.value_points[j])
+        pair = (he, hp, *self._other_sweeps(values, f"{topo}.gamma"))
+        return Point(pair, chem, param("gamma"), values,
                      bool(sim.feasible[j]), sim.reasons[j], metrics, extra, gi, d)
 
 

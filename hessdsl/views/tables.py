@@ -17,20 +17,22 @@ def pair_table(results: Results) -> str:
     head = (f"{'pair':<28} {'γ*':>5} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} "
             f"{'Np hp/he':>9} {'ΔSoC hp':>8} {'ΔSoC he':>8} {'eff hp':>7} {'eff he':>7} "
             f"{'eff dc':>7} {'eff em':>7} {'feasible γ':>12}")
+    width = max([28] + [len(" ".join([f"{p[0]} + {p[1]}", *p[2:]])) for p in results.pairs()])
+    head = head.replace(f"{'pair':<28}", f"{'combination':<{width}}")
     lines += [head, "-" * len(head)]
     for pair in results.pairs():
         pts = results.points_of(pair)
         best = results.optimum(pair)
-        name = f"{pair[0]} + {pair[1]}"
+        name = " ".join([f"{pair[0]} + {pair[1]}", *pair[2:]])
         feasible = [p.gamma for p in pts if p.feasible]
         span = f"{min(feasible):g}..{max(feasible):g}" if feasible else "none"
         if best is None:
             reasons = sorted({p.reason for p in pts if p.reason})
-            lines.append(f"{name:<28} no feasible design: {reasons[0] if reasons else '?'}")
+            lines.append(f"{name:<{width}} no feasible design: {reasons[0] if reasons else '?'}")
             continue
         m, e = best.metrics, efficiencies(best)
         lines.append(
-            f"{name:<28} {best.gamma:>5.2f} {m['J_E_kWh']:>9.4f} {m['J_TCO_usd']:>10.0f} "
+            f"{name:<{width}} {best.gamma:>5.2f} {m['J_E_kWh']:>9.4f} {m['J_TCO_usd']:>10.0f} "
             f"{m['mass_cells_kg']:>8.1f} {int(m['Np_hp']):>4}/{int(m['Np_he']):<4} "
             f"{m['dSoC_hp']:>8.3f} {m['dSoC_he']:>8.3f} {_fmt(e['eff_hp'], '7.4f')} "
             f"{_fmt(e['eff_he'], '7.4f')} {_fmt(e['eff_dc'], '7.4f')} "
@@ -46,7 +48,7 @@ def point_table(results: Results) -> str:
     """Every design point, compact: γ, feasibility, J_E, J_TCO, mass, ΔSoC."""
     lines = []
     for pair in results.pairs():
-        lines += ["", f"{pair[0]} + {pair[1]}",
+        lines += ["", " ".join([f"{pair[0]} + {pair[1]}", *pair[2:]]),
                   f"{'γ':>6} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} {'ΔSoC hp':>8} "
                   f"{'ΔSoC he':>8}  note"]
         for p in results.points_of(pair):
