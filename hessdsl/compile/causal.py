@@ -6,6 +6,7 @@ no SymPy: `hess check` uses it to report under- and over-determined models quick
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,8 +25,12 @@ class Block:
 
 
 def sort_equations(incidence: list[set[str]], unknowns: list[str], spans: list[Span],
-                   model: str, labels: list[str] | None = None) -> list[Block]:
-    """Order equations into blocks; raise a located error for structurally singular systems."""
+                   model: str, labels: list[str] | None = None,
+                   unknown_spans: dict[str, Span] | None = None) -> list[Block]:
+    """Order equations into blocks; raise a located error for structurally singular systems.
+
+    ``unknown_spans`` (where each unknown is declared) locates an under-determined report at
+    the first free variable rather than at the first equation."""
     index = {u: j for j, u in enumerate(unknowns)}
     rows, cols = [], []
     for i, used in enumerate(incidence):
@@ -41,7 +46,8 @@ def sort_equations(incidence: list[set[str]], unknowns: list[str], spans: list[S
     free_vars = [unknowns[j] for j in range(n_var) if j not in matched_vars]
     extra_eqs = [i for i in range(n_eq) if match[i] < 0]
     if free_vars or extra_eqs:
-        raise HessError(_singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels))
+        raise HessError(_singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels,
+                                  unknown_spans or {}))
     # equation i needs the equation that solves each unknown it uses
     solver_of = {int(match[i]): i for i in range(n_eq)}
     dep_rows, dep_cols = [], []
@@ -57,33 +63,33 @@ def sort_equations(incidence: list[set[str]], unknowns: list[str], spans: list[S
     for i, c in enumerate(label):
         members[c].append(i)
     # topological order of the component DAG (Kahn), deterministic by smallest equation index
-    needs: list[set[int]] = [set() for _ in range(n_comp)]
-    for i, j in zip(dep_rows, dep_cols, strict=True):
-        if label[i] != label[j]:
-            needs[label[i]].add(label[j])
-    done: set[int] = set()
-    order: list[int] = []
-    ready = sorted((c for c in range(n_comp) if not needs[c]), key=lambda c: min(members[c]))
+    first = [min(m) for m in members]
+    needs = [0] * n_comp
     users: list[set[int]] = [set() for _ in range(n_comp)]
-    for c, ns in enumerate(needs):
-        for n in ns:
-            users[n].add(c)
+    for i, j in zip(dep_rows, dep_cols, strict=True):
+        a, b = int(label[i]), int(label[j])
+        if a != b and a not in users[b]:
+            users[b].add(a)
+            needs[a] += 1
+    ready = [(first[c], c) for c in range(n_comp) if needs[c] == 0]
+    heapq.heapify(ready)
+    order: list[int] = []
     while ready:
-        c = ready.pop(0)
+        _, c = heapq.heappop(ready)
         order.append(c)
-        done.add(c)
-        for u in sorted(users[c]):
-            if u not in done and needs[u] <= done and u not in ready:
-                ready.append(u)
-        ready.sort(key=lambda c: min(members[c]))
+        for u in users[c]:
+            needs[u] -= 1
+            if needs[u] == 0:
+                heapq.heappush(ready, (first[u], u))
     return [Block(tuple(sorted(members[c])),
                   tuple(unknowns[int(match[i])] for i in sorted(members[c]))) for c in order]
 
 
-def _singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels) -> list[Diagnostic]:
-    where = spans[0] if spans else Span(model)
+def _singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels,
+              unknown_spans) -> list[Diagnostic]:
     out = []
     if free_vars:
+        where = unknown_spans.get(free_vars[0]) or (spans[0] if spans else Span(model))
         shown = ", ".join(f"'{v}'" for v in free_vars[:12]) + (" …" if len(free_vars) > 12
                                                                  else "")
         out.append(Diagnostic(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import functools
 import re
 from pathlib import Path
@@ -367,6 +368,19 @@ class _ToAst(Transformer):
         return ast.File(self.path, within, tuple(imports), tuple(classes))
 
 
+def _misspelt_keyword(text: str, line: int, token: str) -> list[str]:
+    """A hint when the line of a syntax error starts with a near-miss of a keyword
+    (`paramter Real a = 1;` reads as a declaration of type 'paramter' and fails later)."""
+    lines = text.splitlines()
+    if not 1 <= line <= len(lines):
+        return []
+    m = re.match(r"\s*([A-Za-z_][A-Za-z_0-9]*)", lines[line - 1])
+    if m is None or m.group(1) in KEYWORDS or m.group(1) == token:
+        return []
+    close = difflib.get_close_matches(m.group(1), KEYWORDS, n=1, cutoff=0.65)
+    return [f"'{m.group(1)}' is not a keyword: did you mean '{close[0]}'?"] if close else []
+
+
 def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagnostic:
     line = getattr(err, "line", 0) or 0
     column = getattr(err, "column", 0) or 0
@@ -398,6 +412,7 @@ def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagn
                 hints.append(hint)
         if str(tok) in KEYWORDS and "a name" in expected:
             hints.append(f"'{tok}' is a keyword and cannot be used as a name")
+        hints.extend(_misspelt_keyword(text, line, str(tok)))
         end = column + max(len(str(tok)), 1) if tok.type != "$END" else column + 1
         return Diagnostic(Span(path, line, column, line, end), what, tuple(hints))
     if isinstance(err, lark.exceptions.UnexpectedCharacters):
@@ -429,10 +444,20 @@ def parse(text: str, path: str = "<string>") -> ast.File:
         raise
 
 
+MAX_SOURCE_BYTES = 1024 * 1024
+"""Larger .hess files are refused: models are text written by people, not data dumps."""
+
+
 def read_source(path: str | Path) -> str:
     """Read a .hess file as UTF-8; unreadable or undecodable files are user errors."""
     p = Path(path)
     try:
+        size = p.stat().st_size
+        if size > MAX_SOURCE_BYTES:
+            raise HessError(Diagnostic(Span(str(path)), f"file is {size / 2**20:.1f} MiB; .hess "
+                                                        f"files are limited to "
+                                                        f"{MAX_SOURCE_BYTES // 2**20} MiB",
+                                       ("put large tables (cycles) in CSV files",)))
         data = p.read_bytes()
     except OSError as err:
         raise HessError(Diagnostic(Span(str(path)), f"cannot read file: {err.strerror}")) from None

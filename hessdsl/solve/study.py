@@ -18,6 +18,8 @@ from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate
 
 CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
 CS_ITERATIONS = 30
+CHUNK_ELEMENTS = 20_000_000  # steps x designs solved at once (each array 160 MB at most)
+TRACE_MEMORY_LIMIT = 8 * 2**30  # bytes of time traces kept for a run
 CS_LAMBDA_PER_CELL = 0.1  # V per series cell: first guess of the co-state's bracket
 
 
@@ -126,8 +128,17 @@ class Study:
         t0 = time.perf_counter()
         done, total = 0, self.total_points
         groups = self.compiled.groups
+        steps = self.intervals.n
+        if keep_traces and steps * self.total_points * 8 * 17 > TRACE_MEMORY_LIMIT:
+            need = steps * self.total_points * 8 * 17 / 2**30
+            raise HessError(Diagnostic(
+                self.compiled.study.entry.node.span,
+                f"time traces of {self.total_points} designs x {steps} steps need "
+                f"{need:.1f} GiB (limit {TRACE_MEMORY_LIMIT / 2**30:.0f} GiB)",
+                ("run without traces, on fewer design points, or on a shorter cycle",)))
         for batch, members in merge_groups(groups):
-            size = chunk or batch.n
+            # bounded memory: the motor-power arrays are steps x designs per chunk
+            size = chunk or min(batch.n, max(1, CHUNK_ELEMENTS // steps))
             for start in range(0, batch.n, size):
                 idx = np.arange(start, min(batch.n, start + size))
                 part = subset(batch, idx) if len(idx) != batch.n else batch
