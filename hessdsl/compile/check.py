@@ -13,6 +13,7 @@ from hessdsl.compile.study import OBJECTIVES, elaborate_study, find_roles
 from hessdsl.compile.system import build_system, summary
 from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
 from hessdsl.model.elaborate import Elaborator
+from hessdsl.model.evaluate import parameter_order
 from hessdsl.model.library import Library, library_roots
 
 
@@ -53,6 +54,7 @@ def check_file(path: str, lib_paths=()) -> tuple[list[Checked], list[Diagnostic]
 def _check_model(lib: Library, entry) -> Checked:
     elab = Elaborator(lib)
     flat = elab.flatten(entry, check_values=False)
+    parameter_order(flat)  # parameters must not depend on each other in a cycle or on variables
     system = build_system(flat)
     system.sort()
     unset = sum(1 for v in flat.parameters() if v.value is None)
@@ -70,6 +72,7 @@ def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
                                     "objectives: " + ", ".join(OBJECTIVES))))
     out = []
     for labels, flat in flats:
+        parameter_order(flat)
         roles = find_roles(flat, study.entry.node.span)
         parts = []
         for role in ("vehicle", "topology"):

@@ -50,6 +50,7 @@ class PowerSplitCode:
     """Generated source and the argument lists of its functions (all JSON-serialisable)."""
 
     source: str
+    array_source: str
     args: dict[str, list[str]]
     outputs: dict[str, list[str]]
     constraints: list[dict] = field(default_factory=list)
@@ -129,7 +130,8 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
     post = [(n, e) for n, e in assignments if n in control_dependent]
     pre_names = [n for n, _ in pre]
 
-    sources: list[str] = []
+    sources: list[str] = []  # scalar code for the compiled kernel
+    array_sources: list[str] = []  # the same functions over numpy arrays (DP, tests, tools)
     args: dict[str, list[str]] = {}
     outputs: dict[str, list[str]] = {}
 
@@ -140,6 +142,7 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
             needed |= {str(s) for s in e.free_symbols}
         fargs = sorted((needed - computed) | set(extra_args))
         sources.append(generate_function(fname, fargs, assigns, outs, scalar=True))
+        array_sources.append(generate_function(fname, fargs, assigns, outs))
         args[fname] = fargs
         outputs[fname] = outs
 
@@ -223,7 +226,8 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
     emit("values", value_assigns, [f"value#{i}" for i in range(len(constraints))])
 
     return PowerSplitCode(
-        source="\n".join(sources), args=args, outputs=outputs,
+        source="\n".join(sources), array_source="\n".join(array_sources), args=args,
+        outputs=outputs,
         constraints=[{"variable": k.variable, "after_step": k.after_step,
                       "control": k.control, "bound": f"{BOUND}_{i}"}
                      for i, k in enumerate(constraints)],

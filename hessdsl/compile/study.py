@@ -58,7 +58,7 @@ class Group:
     roles: dict[str, str]
     vehicle: dict  # {"source", "args", "outputs"}
     split: dict  # PowerSplitCode as a dict
-    functions: dict = field(default_factory=dict)
+    functions: dict = field(default_factory=dict)  # vehicle and topology, over numpy arrays
 
     @property
     def n(self) -> int:
@@ -193,7 +193,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
             hits += 1
         group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"])
         group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
-                                         payload["split"]["source"])
+                                         payload["split"]["array_source"])
         groups.append(group)
     t_total = time.perf_counter() - t0
     return CompiledStudy(study.entry.qname[-1], path, study, groups, objective, lib,
@@ -242,7 +242,8 @@ def _generate(flat: FlatModel, roles: dict[str, str], params: dict) -> dict:
     vehicle_src = generate_function("vehicle", needed, assigns, outs)
     return {
         "vehicle": {"source": vehicle_src, "args": needed, "outputs": outs},
-        "split": {"source": split.source, "args": split.args, "outputs": split.outputs,
+        "split": {"source": split.source, "array_source": split.array_source,
+                  "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives},
     }

@@ -79,6 +79,7 @@ class System:
     unknowns: list[str]
     equations: list[FlatEquation]
     incidence: list[set[str]] = field(default_factory=list)
+    spans: dict[str, Span] = field(default_factory=dict)  # where each variable is declared
 
     @property
     def knowns(self) -> list[str]:
@@ -93,7 +94,7 @@ class System:
                 unknowns.append(known)
         return sort_equations(self.incidence, unknowns, [e.span for e in self.equations],
                               self.name, [f"equation at line {e.span.line}"
-                                          for e in self.equations])
+                                          for e in self.equations], self.spans)
 
 
 def build_system(flat: FlatModel, root: tuple[str, ...] = ()) -> System:
@@ -108,6 +109,8 @@ def build_system(flat: FlatModel, root: tuple[str, ...] = ()) -> System:
     system = System(".".join(root) or flat.name, root, parameters, inputs, states, unknowns,
                     equations)
     system.incidence = [equation_names(e) for e in equations]
+    system.spans = {v.name: v.span for v in variables}
+    system.spans.update({der_name(s): flat.variables[s].span for s in states})
     return system
 
 
