@@ -68,7 +68,26 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
     r.add_argument("--traces", metavar="DIR", help="write per-design time traces (CSV)")
     r.add_argument("--quiet", action="store_true", help="no tables on stdout")
+    r.add_argument("--rrd", metavar="FILE", help="write a Rerun recording (every design's "
+                                                 "time traces, the sweep summary)")
     common(r)
+
+    t = sub.add_parser("tui", help="interactive terminal view: live sweep, traces, outputs")
+    t.add_argument("study", nargs="?", help="study file (default: pick one)")
+    t.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
+    t.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
+    t.add_argument("--out", default=".", metavar="DIR", help="folder for JSON, .rrd, figures")
+    common(t)
+
+    rp = sub.add_parser("replay", help="open a .rrd recording in the Rerun viewer")
+    rp.add_argument("recording")
+
+    f = sub.add_parser("figures", help="write the paper's figures (PNG and SVG)")
+    f.add_argument("study")
+    f.add_argument("--out", default="figures", metavar="DIR")
+    f.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
+    f.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
+    common(f)
     return p
 
 
@@ -80,6 +99,12 @@ def main(argv: list[str] | None = None) -> int:
             return _check(args, sources)
         if args.command == "run":
             return _run(args)
+        if args.command == "tui":
+            return _tui(args)
+        if args.command == "replay":
+            return _replay(args)
+        if args.command == "figures":
+            return _figures(args)
     except HessError as err:
         print(render_all(err.diagnostics, sources), file=sys.stderr)
         return EXIT_USER
@@ -145,7 +170,7 @@ def _run(args) -> int:
     study = load(args.study, args.lib, args.objective, args.gamma)
     bar = _ProgressBar()
     try:
-        results = study.run(keep_traces=bool(args.traces), on_progress=bar)
+        results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
     finally:
         bar.close()
     if not args.quiet:
@@ -158,6 +183,34 @@ def _run(args) -> int:
         export.write_atomic(args.csv, export.csv_text(results))
     if args.traces:
         export.write_traces(results, args.traces)
+    if args.rrd:
+        from hessdsl.views.rerun_log import write_recording
+
+        write_recording(results, args.rrd)
+    return 0
+
+
+def _tui(args) -> int:
+    from hessdsl.views.tui import run_tui
+
+    return run_tui(args.study, gamma=args.gamma, objective=args.objective, lib_paths=args.lib,
+                   out_dir=args.out)
+
+
+def _replay(args) -> int:
+    from hessdsl.views.rerun_log import replay
+
+    return replay(args.recording)
+
+
+def _figures(args) -> int:
+    from hessdsl.solve.study import load
+    from hessdsl.views.figures import study_figures
+
+    study = load(args.study, args.lib, args.objective, args.gamma)
+    written, _, _ = study_figures(study, args.out, lib_paths=args.lib)
+    for files in written.files.values():
+        print("\n".join(str(f) for f in files))
     return 0
 
 

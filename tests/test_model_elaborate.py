@@ -66,7 +66,7 @@ model A
   parameter Real w = 4;
   Real s(start = 0.5);
 equation
-  der(s) = x;
+  der(s) = x/(1 [s]);
 end A;
 
 model B
@@ -111,7 +111,7 @@ model Inner
   parameter Real q = 2;
   Real v(start = 0);
 equation
-  der(v) = p*q;
+  der(v) = p*q/(1 [s]);
 end Inner;
 
 model Mid
@@ -148,7 +148,7 @@ partial model BaseCell
   parameter Real Q;
   Real x(start = 0);
 equation
-  der(x) = Q;
+  der(x) = Q/(1 [s]);
 end BaseCell;
 
 model CellA
@@ -284,7 +284,7 @@ model Plant
   parameter Real c = 2;
   Real x(start = 0);
 equation
-  der(x) = c - k*x;
+  der(x) = (c - k*x)/(1 [s]);
 end Plant;
 
 study Incomplete
@@ -300,7 +300,7 @@ end Complete;
 def test_a_study_must_give_every_parameter_a_value(tmp_path):
     (d,) = errors_of(tmp_path, PLANT, "Incomplete")
     assert d.message == "parameter 'p.k' has no value"
-    assert d.hints == ("give it a default in its declaration or set it with a modifier",)
+    assert d.hints == ("set it with a modifier, e.g. p(k = …)",)
     assert (d.span.line, d.span.column) == (3, 18)
     assert values(flatten_text(tmp_path, PLANT, "Complete"))["p.k"] == 0.5
     # a library model may leave parameters to its users

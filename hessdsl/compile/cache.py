@@ -5,6 +5,7 @@ A hit returns the generated source and its metadata without importing SymPy.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -24,6 +25,7 @@ def cache_dir() -> Path:
     return Path(base) / "hessdsl"
 
 
+@functools.cache
 def _compiler_digest() -> str:
     """The compiler's own source: changing how code is generated invalidates the cache."""
     h = hashlib.sha256()
@@ -33,8 +35,8 @@ def _compiler_digest() -> str:
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "power_split.py", "solve.py", "study.py",
-               "symbolic.py", "system.py")
+_GENERATORS = ("causal.py", "codegen.py", "names.py", "power_split.py", "solve.py",
+               "study.py", "symbolic.py", "system.py")
 
 
 def key(*parts: str) -> str:

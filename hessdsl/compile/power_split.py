@@ -24,16 +24,13 @@ import numpy as np
 import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
+from hessdsl.compile.names import BOUND, DT, LAM
 from hessdsl.compile.solve import causalize, inline, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
 from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
-
-BOUND = "bound"  # argument: the bound value of a constrained variable
-DT = "dt"  # argument: the time step
-LAM = "lam"  # argument: co-state of the charge-sustaining objective
 
 
 @dataclass

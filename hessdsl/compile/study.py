@@ -186,7 +186,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
         k = cache.key(lib.source_digest(), repr(sorted(labels.items())),
                       repr(sorted(roles.items())))
         payload = cache.load(k)
-        if payload is None:
+        if not _complete(payload):
             payload = _generate(flat, roles, params)
             cache.store(k, payload)
         else:
@@ -198,6 +198,16 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
     t_total = time.perf_counter() - t0
     return CompiledStudy(study.entry.qname[-1], path, study, groups, objective, lib,
                          {"parse": t_parse, "compile": t_total - t_parse}, hits)
+
+
+def _complete(payload: dict | None) -> bool:
+    """A cached entry written by another version of the generator is a miss, not a crash."""
+    try:
+        return all(key in payload["split"] for key in ("source", "array_source", "args",
+                                                        "outputs", "constraints", "states")) \
+            and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
+    except (KeyError, TypeError):
+        return False
 
 
 def nominal_env(flat: FlatModel, system: System, params: dict) -> dict:

@@ -230,8 +230,9 @@ class Elaborator:
                 cls, mods = new_cls, merge(new_mods, mods)
             if cls.node is not None and cls.node.partial and redeclared is None and \
                     "replaceable" not in decl.prefixes:
-                raise HessError(Diagnostic(decl.span, f"'{cls.name}' is partial and cannot be "
-                                                      "instantiated",
+                raise HessError(Diagnostic(decl.type_span if decl.type_span.line else decl.span,
+                                           f"'{cls.name}' is partial and cannot be "
+                                           "instantiated",
                                            ("use one of its subclasses",)))
             return self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
         return self._variable(decl, scope, owner, declared, mods, binding)
@@ -304,9 +305,12 @@ class Elaborator:
         if check_values and not flat.partial:
             for v in flat.variables.values():
                 if v.is_parameter and v.value is None and v.name not in resolver.failed:
+                    hint = "give it a default in its declaration or set it with a modifier"
+                    if v.owner:  # name the modifier to write where the component is declared
+                        rest = ".".join(v.name.split(".")[1:])
+                        hint = f"set it with a modifier, e.g. {v.owner[0]}({rest} = …)"
                     self.report(HessError(Diagnostic(
-                        v.span, f"parameter '{v.name}' has no value",
-                        ("give it a default in its declaration or set it with a modifier",))))
+                        v.span, f"parameter '{v.name}' has no value", (hint,))))
         self.fail_if_errors()
         return flat
 

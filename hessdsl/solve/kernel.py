@@ -28,7 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from hessdsl.compile import cache
-from hessdsl.compile.power_split import DT, LAM
+from hessdsl.compile.names import DT, LAM
 
 TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E_loss_dc",
           "E_he_abs", "SoC0_hp", "SoC0_he", "SoC_hp", "SoC_he", "delta_hp", "delta_he",
