@@ -40,6 +40,26 @@ def _linear_solution(residual, u):
     return -rest if slope == 1 else (rest if slope == -1 else -rest / slope)
 
 
+def _without_cancellation(expr):
+    """a + c*sqrt(b) → (a² - c²b)/(a - c*sqrt(b)) with the numerator simplified.
+
+    The smaller root of a quadratic, as SymPy writes it (Voc/2R - sqrt(Voc² - 4RP)/2R),
+    subtracts two nearly equal numbers when P is small: 1e-8 relative error at 1 W on a
+    400 V pack. The rationalised form has no cancellation (1e-16)."""
+    if not expr.is_Add:
+        return expr
+    roots = [t for t in expr.args
+             if any(f.is_Pow and f.exp == sp.Rational(1, 2) for f in sp.Mul.make_args(t))]
+    if len(roots) != 1:
+        return expr
+    root = roots[0]
+    rest = expr - root
+    numerator = sp.factor(sp.expand(rest**2 - root**2))
+    if numerator.count_ops() > rest.count_ops() + root.count_ops():
+        return expr  # no simplification happened: keep the form the user can read
+    return numerator / (rest - root)
+
+
 def _numeric(expr, env: dict):
     free = sorted(expr.free_symbols, key=str)
     fn = sp.lambdify(free, expr, modules="numpy")
@@ -99,7 +119,7 @@ def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict
                                        ("check the equation: it may be contradictory",)))
         chosen = _choose(candidates, syms, env, start)
         for u in syms:
-            expr = chosen[u]
+            expr = chosen[u] if explicit is not None else _without_cancellation(chosen[u])
             assignments.append((str(u), expr))
             env[str(u)] = _numeric(expr, env)
     return assignments

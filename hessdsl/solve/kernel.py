@@ -288,25 +288,25 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
     workers = workers or min(os.cpu_count() or 1, max(1, n // 8))
     edges = np.linspace(0, n, workers + 1).astype(int)
 
+    keep = bool(arrays["KEEP"])
+    traces = arrays["TR"]
+
     def part(a, b):
         sl = slice(a, b)
-        tr = arrays["TR"]
-        tr_part = np.zeros((tr.shape[0], tr.shape[1], b - a)) if tr.shape[2] > 1 else tr.copy()
-        args = (arrays["PAR"][sl], arrays["S0"][sl], arrays["EX"][sl],
-                np.ascontiguousarray(arrays["LIM"][:, :, sl]),
-                np.ascontiguousarray(arrays["PEM"][:, sl]), arrays["DT"], arrays["LAM"][sl],
-                arrays["OBJ"], arrays["KEEP"], arrays["TOT"][sl], tr_part, arrays["FAIL"][sl])
-        s0 = np.ascontiguousarray(args[1])
-        tot = np.ascontiguousarray(args[9])
-        fail = np.ascontiguousarray(args[11])
-        module.kernel(np.ascontiguousarray(args[0]), s0, np.ascontiguousarray(args[2]),
-                      args[3], args[4], args[5], np.ascontiguousarray(args[6]), args[7],
-                      args[8], tot, tr_part, fail)
+        tr = np.zeros((traces.shape[0], traces.shape[1], b - a)) if keep else traces.copy()
+        s0 = np.ascontiguousarray(arrays["S0"][sl])
+        tot = np.ascontiguousarray(arrays["TOT"][sl])
+        fail = np.ascontiguousarray(arrays["FAIL"][sl])
+        module.kernel(np.ascontiguousarray(arrays["PAR"][sl]), s0,
+                      np.ascontiguousarray(arrays["EX"][sl]),
+                      np.ascontiguousarray(arrays["LIM"][:, :, sl]),
+                      np.ascontiguousarray(arrays["PEM"][:, sl]), arrays["DT"],
+                      np.ascontiguousarray(arrays["LAM"][sl]), arrays["OBJ"], keep, tot, tr, fail)
         arrays["S0"][sl] = s0
         arrays["TOT"][sl] = tot
         arrays["FAIL"][sl] = fail
-        if tr.shape[2] > 1:
-            tr[:, :, sl] = tr_part
+        if keep:
+            traces[:, :, sl] = tr
 
     if workers == 1:
         part(0, n)

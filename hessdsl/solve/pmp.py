@@ -46,6 +46,7 @@ class Simulation:
     reasons: list[str | None]
     final: dict[str, np.ndarray]
     traces: dict[str, np.ndarray] = field(default_factory=dict)
+    design_failures: np.ndarray | None = None  # True where a parameter min/max is violated
 
 
 def drive_for(group, intervals, distance_m: float) -> Drive:
@@ -129,6 +130,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     for b in ("hp", "he"):
         totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
     reasons = design_constraint_failures(group)
+    design_failures = np.array([r is not None for r in reasons])
     constraints = group.split["constraints"]
     for d in range(n):
         if reasons[d] is None and fail[d, 0] >= 0:
@@ -145,7 +147,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
         traces = {k: tr[i] for i, k in enumerate(TRACES)}
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces["P_em"] = drive.P_em
-    return Simulation(totals, feasible, reasons, final, traces)
+    return Simulation(totals, feasible, reasons, final, traces, design_failures)
 
 
 def _limit_arrays(group, env, constraints, n) -> np.ndarray:

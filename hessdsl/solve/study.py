@@ -145,26 +145,37 @@ class Study:
                 drive = drive_for(part, self.intervals, self.samples.distance_m)
 
                 sim, lam = self._solve(part, drive, objective, keep_traces)
-                for j, m in enumerate(idx):
-                    gi, d = members[m]
-                    if results is not None and keep_traces:
-                        store = results.traces.setdefault(gi, {
-                            k: np.zeros((self.intervals.n, groups[gi].n))
-                            for k in sim.traces})
-                        for k, v in sim.traces.items():
-                            store[k][:, d] = v[:, j]
-                    yield self._point(gi, groups[gi], part, sim, drive, j, d, lam)
+                where = np.array([members[m] for m in idx])
+                if results is not None and keep_traces:
+                    self._store_traces(results, sim, where)
+                for j in range(len(idx)):
+                    gi, d = where[j]
+                    yield self._point(int(gi), groups[gi], part, sim, drive, j, int(d), lam)
                 done += len(idx)
                 if on_progress is not None:
                     on_progress(Progress(done, total, time.perf_counter() - t0))
+
+    def new_results(self, objective: str | None = None) -> Results:
+        """An empty result store for this study (fill it with :meth:`points`)."""
+        return Results(self.name, self.compiled.path, objective or self.objective,
+                       self.cycle_info(), time=np.asarray(self.intervals.t0))
+
+    def _store_traces(self, results: Results, sim: Simulation, where: np.ndarray) -> None:
+        """Copy a chunk's traces into the per-group arrays of the store, a slice per group."""
+        groups = self.compiled.groups
+        for gi in np.unique(where[:, 0]):
+            cols = np.flatnonzero(where[:, 0] == gi)
+            store = results.traces.setdefault(int(gi), {
+                k: np.zeros((self.intervals.n, groups[gi].n)) for k in sim.traces})
+            for k, v in sim.traces.items():
+                store[k][:, where[cols, 1]] = v[:, cols]
 
     def run(self, objective: str | None = None, keep_traces: bool = False,
             chunk: int | None = None,
             on_progress: Callable[[Progress], None] | None = None,
             on_point: Callable[[Point], None] | None = None) -> Results:
         objective = objective or self.objective
-        results = Results(self.name, self.compiled.path, objective, self.cycle_info(),
-                          time=np.asarray(self.intervals.t0))
+        results = self.new_results(objective)
         t0 = time.perf_counter()
         for p in self.points(objective, keep_traces, chunk, results, on_progress):
             results.points.append(p)
@@ -223,7 +234,8 @@ class Study:
             "T_peak_hp_K": tot["T_peak_hp"], "T_peak_he_K": tot["T_peak_he"],
         }
         extra = {"E_he_abs_kWh": tot["E_he_abs"] / KWH,
-                 "P_avail_kW": param("P_avail") / 1e3,
+                 "P_avail_kW": param("P_avail") / 1e3, "P_design_kW": param("P_design") / 1e3,
+                 "design_constraints_ok": float(not sim.design_failures[j]),
                  "E_hp_kWh": param("hp.E_rated") / KWH, "E_he_kWh": param("he.E_rated") / KWH}
         if lam is not None:
             extra["lam_V"] = float(lam[j])

@@ -40,9 +40,10 @@ class FigureSet:
 
 
 def pair_title(points: list[Point]) -> str:
-    """'NCA-NMC (NCA_M35A + NMC_VTC4)' from the pair's points."""
+    """'NCA-NMC (NCA_M35A + NMC_VTC4)' from the pair's points, then other swept values."""
     p = points[0]
-    return f"{p.chemistry[0]}-{p.chemistry[1]} ({p.pair[0]} + {p.pair[1]})"
+    return " ".join([f"{p.chemistry[0]}-{p.chemistry[1]} ({p.pair[0]} + {p.pair[1]})",
+                     *p.pair[2:]])
 
 
 def meets_power_constraint(p: Point) -> bool:

@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
+import subprocess
+import sys
 import tempfile
 import uuid
 from collections.abc import Iterable
@@ -51,7 +54,9 @@ QUANTITIES: tuple[tuple[str, str, tuple[tuple[str, str], ...]], ...] = (
     ("soc", "1", (("SoC_hp", "hp"), ("SoC_he", "he"))),
     ("temperature", "K", (("T_hp", "hp"), ("T_he", "he"))),
     ("degradation", "1", (("delta_hp", "hp"), ("delta_he", "he"))),
+    ("dc_limits", "W", (("P_dc_min", "P_dc min"), ("P_dc_max", "P_dc max"))),  # if traced
 )
+OPTIONAL = {"dc_limits"}
 
 PAIR_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                (140, 86, 75))
@@ -67,8 +72,13 @@ class Recording:
     steps: int = 0
 
 
-def pair_label(pair: tuple[str, str]) -> str:
-    return f"{pair[0]}-{pair[1]}"
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", text).strip("_")
+
+
+def pair_label(pair: tuple[str, ...]) -> str:
+    """'NCA_M35A-NMC_VTC4', then the labels of other swept values: '…__E_tot_75_kWh'."""
+    return "__".join([f"{_safe(pair[0])}-{_safe(pair[1])}", *[_safe(x) for x in pair[2:]]])
 
 
 def gamma_decimals(gammas: Iterable[float]) -> int:
@@ -225,6 +235,8 @@ def _log_design(rec, results: Results, point: Point, entity: str, indexes) -> No
             static=True)
     traces = results.trace(point)
     for sub, unit, series in QUANTITIES:
+        if sub in OPTIONAL and any(key not in traces for key, _ in series):
+            continue
         path = f"{entity}/{sub}"
         rec.log(path, rr.SeriesLines(names=[f"{name} [{unit}]" for _, name in series]),
                 static=True)
@@ -257,6 +269,34 @@ def blueprint(results: Results, focus: str | None):
 
 
 def replay_command(path: str | Path) -> list[str] | None:
-    """The command that opens a recording in the Rerun viewer, or None without a viewer."""
+    """The command that opens a recording in the Rerun viewer, or None without a viewer:
+    ``rerun`` on the PATH, else the one installed next to this Python (rerun-sdk ships it)."""
     exe = shutil.which("rerun")
+    if exe is None:
+        sibling = Path(sys.executable).with_name("rerun")
+        exe = str(sibling) if sibling.is_file() else None
     return [exe, str(path)] if exe else None
+
+
+def replay(path: str | Path) -> int:
+    """`hess replay FILE`: open the recording in the viewer (exit code of the viewer)."""
+    if not Path(path).is_file():
+        print(f"hess replay: no such recording: {path}", file=sys.stderr)
+        return 1
+    cmd = replay_command(path)
+    if cmd is None:
+        print(f"no Rerun viewer found. Install it with `pip install rerun-sdk=={_sdk_version()}` "
+              f"and run:\n  rerun {path}\nor open the file from the viewer's menu (File > Open).",
+              file=sys.stderr)
+        return 1
+    print(" ".join(cmd))
+    return subprocess.call(cmd)
+
+
+def _sdk_version() -> str:
+    try:
+        import rerun
+
+        return rerun.__version__
+    except ImportError:
+        return "0.41.0"

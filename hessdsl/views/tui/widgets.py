@@ -31,14 +31,16 @@ def reason_with_file(reason: str | None) -> str:
 
 
 def pair_names(results: Results | None, pairs) -> dict:
-    """Short pair labels: 'NCA-NMC' when chemistries tell the pairs apart, else cell names."""
+    """Short labels of the combinations: 'NCA-NMC' when chemistries tell the cell pairs apart,
+    else the cell names; labels of other swept values follow ('NCA-NMC E_tot=75 kWh')."""
     chem = {}
     for pair in pairs:
         pts = results.points_of(pair) if results is not None else []
-        chem[pair] = f"{pts[0].chemistry[0]}-{pts[0].chemistry[1]}" if pts else None
+        chem[pair] = " ".join([f"{pts[0].chemistry[0]}-{pts[0].chemistry[1]}", *pair[2:]]) \
+            if pts else None
     if None not in chem.values() and len(set(chem.values())) == len(chem):
         return chem
-    return {pair: f"{pair[0]}+{pair[1]}" for pair in pairs}
+    return {pair: " ".join([f"{pair[0]}+{pair[1]}", *pair[2:]]) for pair in pairs}
 
 
 def _num(x, spec: str) -> str:
@@ -143,12 +145,28 @@ class SweepTable(DataTable):
         self.sort(column, key=lambda cell: cell.sort_key(), reverse=reverse)
         self.sorted_by = (column, reverse)
 
-    def on_data_table_header_selected(self, event: DataTable.HeaderSelected) -> None:
-        event.stop()
-        self.sort_by(event.column_key.value)
+
+class CachedPlot(PlotextPlot):
+    """A Plotext plot that rebuilds its text only when its data, size or theme changed (a
+    relayout of the screen, e.g. a table row added, would otherwise rebuild every plot)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._version = 0
+        self._cache: tuple | None = None
+
+    def changed(self) -> None:
+        self._version += 1
+        self.refresh()
+
+    def render(self):
+        key = (self._version, self.size, self.app.theme, self.theme)
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, super().render())
+        return self._cache[1]
 
 
-class SweepPlot(PlotextPlot):
+class SweepPlot(CachedPlot):
     """One metric over γ per pair: feasible points, the optimum (◆) and the power-constraint
     boundary (dashed vertical line at the smallest γ meeting the design constraint)."""
 
@@ -169,7 +187,7 @@ class SweepPlot(PlotextPlot):
         plt.xlabel("γ")
         self.data = {}
         if results is None or not results.points:
-            self.refresh()
+            self.changed()
             return
         names = pair_names(results, results.pairs())
         for k, pair in enumerate(results.pairs()):
@@ -192,7 +210,7 @@ class SweepPlot(PlotextPlot):
                 plt.scatter([opt.gamma], [opt.metrics[self.metric]], color=color, marker="◆")
             if boundary is not None:
                 plt.vline(boundary, color=color)
-        self.refresh()
+        self.changed()
 
 
 def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 1500):
@@ -201,7 +219,7 @@ def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 1500):
     return (t[::step], *[y[::step] for y in ys])
 
 
-class TracePlot(PlotextPlot):
+class TracePlot(CachedPlot):
     """Time traces of the selected design (series: (trace key, label, scale))."""
 
     DEFAULT_CSS = "TracePlot { width: 1fr; height: 1fr; }"
@@ -211,22 +229,26 @@ class TracePlot(PlotextPlot):
         self.title = title
         self.series = series
         self.keys: tuple[str, ...] = ()
+        self.data: dict[str, list[float]] = {}  # what is drawn (tests read it)
 
     def draw(self, time: np.ndarray | None, traces: dict | None) -> None:
         plt = self.plt
         plt.clear_figure()
         plt.title(self.title)
         self.keys = ()
+        self.data = {}
         if traces is not None and time is not None:
             plt.xlabel("t [s]")
             cols = decimate(np.asarray(time), *[np.asarray(traces[k]) * s
                                                 for k, _, s in self.series])
+            self.data["t"] = cols[0].tolist()
             for (key, label, _), y, color in zip(self.series, cols[1:], PLOT_COLORS,
                                                  strict=False):
-                plt.plot(cols[0].tolist(), y.tolist(), label=label, color=color,
+                self.data[key] = y.tolist()
+                plt.plot(self.data["t"], self.data[key], label=label, color=color,
                          marker="braille")
             self.keys = tuple(k for k, _, _ in self.series)
-        self.refresh()
+        self.changed()
 
 
 class EnergyBar(Static):

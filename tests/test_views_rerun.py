@@ -1,0 +1,185 @@
+"""Rerun recordings, read back with Rerun's own RRD reader (rerun.chunk.RrdReader of 0.41)."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+import hessdsl
+from hessdsl import cli
+from hessdsl.views import rerun_log
+
+SHORT = Path(__file__).parent / "data" / "short_study.hess"
+
+
+@pytest.fixture(scope="module")
+def results():
+    return hessdsl.load(SHORT).run(keep_traces=True)
+
+
+def chunks_by_entity(path, store=None) -> dict[str, list]:
+    reader = RrdReader(path)
+    out: dict[str, list] = {}
+    for chunk in reader.stream(store=store):
+        out.setdefault(chunk.entity_path, []).append(chunk)
+    return out
+
+
+def temporal(chunks) -> list:
+    return [c for c in chunks if not c.is_static]
+
+
+def static_column(chunks, column: str):
+    for c in chunks:
+        batch = c.to_record_batch()
+        if c.is_static and column in batch.schema.names:
+            return batch.column(column).to_pylist()[0]
+    raise AssertionError(f"no static {column}")
+
+
+def quantities(trace: dict):
+    return [(sub, unit, series) for sub, unit, series in rerun_log.QUANTITIES
+            if all(key in trace for key, _ in series)]
+
+
+def check_design(entities, base: str, results, point) -> None:
+    n = len(results.time)
+    trace = results.trace(point)
+    for sub, unit, series in quantities(trace):
+        data = temporal(entities[f"{base}/{sub}"])
+        assert len(data) == 1, f"{base}/{sub} sent in one bulk chunk"
+        chunk = data[0]
+        assert chunk.num_rows == n == results.cycle["steps"]
+        assert sorted(chunk.timeline_names) == ["step", "time"]
+        batch = chunk.to_record_batch()
+        values = np.array(batch.column("Scalars:scalars").to_pylist(), dtype=float)
+        assert values.shape == (n, len(series))
+        for j, (key, _) in enumerate(series):
+            np.testing.assert_array_equal(values[:, j], trace[key])
+        t_ns = np.asarray(batch.column("time").cast(pa.int64()), dtype=np.int64)
+        np.testing.assert_allclose(t_ns / 1e9, results.time, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(np.asarray(batch.column("step")), np.arange(n))
+        names = static_column(entities[f"{base}/{sub}"], "SeriesLines:names")
+        assert names == [f"{name} [{unit}]" for _, name in series]
+    info = static_column(entities[f"{base}/info"], "TextDocument:text")[0]
+    m = point.metrics
+    assert f"γ = {point.gamma:g}" in info
+    assert f"{int(m['Ns_hp'])} s × {int(m['Np_hp'])} p of {point.pair[1]}" in info
+    assert ("feasible: yes" if point.feasible else "feasible: no") in info
+
+
+def test_sweep_recording_has_every_design_and_the_summary(results, tmp_path):
+    path = tmp_path / "sweep.rrd"
+    rec = rerun_log.write_recording(results, path)
+    reader = RrdReader(path)
+    assert [r.application_id for r in reader.recordings()] == ["hessdsl"]
+    assert len(reader.blueprints()) == 1
+    entities = chunks_by_entity(path)
+
+    assert "/pair/NCA_M35A-NMC_VTC4/gamma_0.25/power" in entities  # the documented layout
+    for p in results.points:
+        base = f"/pair/{p.pair[0]}-{p.pair[1]}/gamma_{p.gamma:.2f}"
+        assert rec.designs[(p.pair, p.gamma)] == base
+        check_design(entities, base, results, p)
+    assert len([e for e in entities if e.endswith("/info")]) == len(results.points)
+
+    for pair in results.pairs():
+        label = f"{pair[0]}-{pair[1]}"
+        feasible = [p for p in results.points_of(pair) if p.feasible]
+        for metric, name in (("J_E_kWh", "J_E"), ("J_TCO_usd", "J_TCO")):
+            (chunk,) = temporal(entities[f"/summary/{name}/{label}"])
+            assert chunk.timeline_names == [rerun_log.GAMMA_TIMELINE]
+            batch = chunk.to_record_batch()
+            assert batch.column(rerun_log.GAMMA_TIMELINE).to_pylist() == \
+                [round(p.gamma * 1000) for p in feasible]
+            assert [v[0] for v in batch.column("Scalars:scalars").to_pylist()] == \
+                [p.metrics[metric] for p in feasible]
+        (opt,) = temporal(entities[f"/summary/optimum/{label}"])
+        best = results.optimum(pair)
+        assert opt.to_record_batch().column(rerun_log.GAMMA_TIMELINE).to_pylist() == \
+            [round(best.gamma * 1000)]
+        bars = entities[f"/summary/J_E_above_best/{label}"]
+        assert all(c.is_static for c in bars)
+    study_text = static_column(entities["/study"], "TextDocument:text")[0]
+    assert results.study in study_text
+
+    # the blueprint opens on the summary and the best design's traces
+    best = rerun_log.best_point(results)
+    focus = rec.designs[(best.pair, best.gamma)]
+    assert rec.focus == focus
+    views = {}
+    for ent, chunks in chunks_by_entity(path, reader.blueprints()[0]).items():
+        for c in chunks:
+            batch = c.to_record_batch()
+            if "ViewBlueprint:space_origin" in batch.schema.names:
+                views[ent] = (batch.column("ViewBlueprint:display_name").to_pylist()[0][0],
+                              batch.column("ViewBlueprint:space_origin").to_pylist()[0][0])
+    origins = {origin for _, origin in views.values()}
+    assert {"/summary/J_E_above_best", f"{focus}/power", f"{focus}/soc",
+            f"{focus}/temperature", f"{focus}/info"} <= origins
+
+
+def test_one_point_recording(results, tmp_path):
+    point = results.points[7]
+    path = tmp_path / "one.rrd"
+    rec = rerun_log.write_recording(results, path, [point])
+    entities = chunks_by_entity(path)
+    designs = {e.rsplit("/", 1)[0] for e in entities if e.startswith("/pair/")}
+    base = f"/pair/{point.pair[0]}-{point.pair[1]}/gamma_{point.gamma:.2f}"
+    assert designs == {base} and rec.focus == base
+    check_design(entities, base, results, point)
+    assert any(e.startswith("/summary/J_E/") for e in entities)
+    assert not list(tmp_path.glob(".*.tmp")), "no temporary file left behind"
+
+
+def test_labels_stay_unique_and_path_safe():
+    assert rerun_log.gamma_decimals([0, 0.25, 0.5]) == 2
+    assert rerun_log.gamma_decimals([0.125, 0.5]) == 3
+    assert rerun_log.pair_label(("NCA_M35A", "NMC_VTC4", "E_tot=75 kW*h")) == \
+        "NCA_M35A-NMC_VTC4__E_tot_75_kW_h"
+
+
+def test_run_without_traces_is_refused(tmp_path):
+    plain = hessdsl.load(SHORT, gamma=[0.5]).run()
+    with pytest.raises(KeyError):
+        rerun_log.write_recording(plain, tmp_path / "x.rrd")
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_hess_run_rrd(results, tmp_path, capsys):
+    path = tmp_path / "run.rrd"
+    assert cli.main(["run", str(SHORT), "--rrd", str(path), "--quiet"]) == 0
+    entities = chunks_by_entity(path)
+    designs = {e.rsplit("/", 1)[0] for e in entities if e.endswith("/info")}
+    assert len(designs) == len(results.points)
+    p = results.optimum(results.pairs()[0])
+    check_design(entities, f"/pair/{p.pair[0]}-{p.pair[1]}/gamma_{p.gamma:.2f}", results, p)
+
+
+def test_replay_opens_the_viewer(tmp_path, monkeypatch, capsys):
+    rrd = tmp_path / "a.rrd"
+    rrd.write_bytes(b"")
+    log = tmp_path / "args.txt"
+    viewer = tmp_path / "rerun"
+    viewer.write_text(f"#!/bin/sh\necho \"$@\" > {log}\n")
+    viewer.chmod(viewer.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("PATH", f"{tmp_path}{os.pathsep}{os.environ.get('PATH', '')}")
+    assert cli.main(["replay", str(rrd)]) == 0
+    assert log.read_text().strip() == str(rrd)
+
+
+def test_replay_without_viewer_says_how(tmp_path, monkeypatch, capsys):
+    rrd = tmp_path / "a.rrd"
+    rrd.write_bytes(b"")
+    monkeypatch.setattr(rerun_log, "replay_command", lambda path: None)
+    assert cli.main(["replay", str(rrd)]) == 1
+    err = capsys.readouterr().err
+    assert "pip install rerun-sdk" in err and f"rerun {rrd}" in err
+    assert cli.main(["replay", str(tmp_path / "missing.rrd")]) == 1
+    assert "no such recording" in capsys.readouterr().err
