@@ -28,7 +28,6 @@ BREAKDOWN = (("E_shaft_kWh", "$E_\\mathrm{s,em}$ motor shaft"),
              ("E_loss_hp_kWh", "$E_\\mathrm{l,hp}$ hp battery loss"),
              ("E_loss_he_kWh", "$E_\\mathrm{l,he}$ he battery loss"))
 COLORS = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860")
-DESIGN_CONSTRAINT = "design constraint"  # how the solver starts the reason of a sizing failure
 
 
 @dataclass
@@ -47,8 +46,8 @@ def pair_title(points: list[Point]) -> str:
 
 
 def meets_power_constraint(p: Point) -> bool:
-    """Whether the sizing (design) constraint holds; other failures do not count here."""
-    return p.feasible or not (p.reason or "").startswith(DESIGN_CONSTRAINT)
+    """Whether the sizing (design) constraints hold; other failures do not count here."""
+    return bool(p.extra.get("design_constraints_ok", p.feasible))
 
 
 def power_constraint_gamma(points: list[Point]) -> float | None:

@@ -12,7 +12,6 @@ import time
 import traceback
 from pathlib import Path
 
-import numpy as np
 from textual import on, work
 from textual.app import App, ComposeResult
 from textual.binding import Binding
@@ -86,14 +85,8 @@ def study_gammas(study) -> list[float]:
 
 
 def default_chunk(total: int) -> int:
-    """Designs solved together: about 20 batches, so the table fills progressively.
-
-    Never a batch of one design: the solver currently returns all-zero time traces for a
-    one-design chunk (its metrics are right); remove the guard once that is fixed."""
-    chunk = max(2, -(-total // 20))
-    while total % chunk == 1 and chunk < total:
-        chunk += 1
-    return chunk
+    """Designs solved together: about 20 batches, so the table fills progressively."""
+    return max(1, -(-total // 20))
 
 
 class HessApp(App):
@@ -284,8 +277,7 @@ class HessApp(App):
 
     @work(thread=True, exclusive=True, group="run")
     def _run(self, token: int, study, objective: str) -> None:
-        results = Results(study.name, study.compiled.path, objective, study.cycle_info(),
-                          time=np.asarray(study.intervals.t0))
+        results = study.new_results(objective)
         total = study.total_points
         self.post_message(RunStarted(token, results, total))
         t0 = time.perf_counter()
