@@ -21,28 +21,32 @@ class _Identifiers(dict):
         return ident
 
 
-def _printer():
+def _printer(scalar: bool):
+    """numpy code over arrays (maximum/minimum, nested where for Piecewise), or scalar code
+    for the compiled kernel (max/min builtins, conditional expressions)."""
+    import sympy as sp
     from sympy.printing.numpy import NumPyPrinter
 
-    class Printer(NumPyPrinter):
-        """Broadcasting-friendly numpy: maximum/minimum instead of amax, where for Piecewise."""
+    maximum, minimum = ("max", "min") if scalar else ("numpy.maximum", "numpy.minimum")
 
+    class Printer(NumPyPrinter):
         def _print_Max(self, expr):
-            return self._nested("numpy.maximum", expr.args)
+            return self._nested(maximum, expr.args)
 
         def _print_Min(self, expr):
-            return self._nested("numpy.minimum", expr.args)
+            return self._nested(minimum, expr.args)
 
         def _print_Piecewise(self, expr):
-            """Nested numpy.where: much cheaper than numpy.select for two or three pieces."""
-            import sympy as sp
-
+            # cheaper than numpy.select for the two or three pieces models have
             out = "numpy.nan"
             for value, cond in reversed(expr.args):
+                v, c = self._print(value), self._print(cond)
                 if cond == sp.true:
-                    out = self._print(value)
+                    out = v
+                elif scalar:
+                    out = f"(({v}) if ({c}) else ({out}))"
                 else:
-                    out = f"numpy.where({self._print(cond)}, {self._print(value)}, {out})"
+                    out = f"numpy.where({c}, {v}, {out})"
             return out
 
         def _nested(self, fn, args):
@@ -51,28 +55,7 @@ def _printer():
                 out = f"{fn}({out}, {self._print(a)})"
             return out
 
-    class ScalarPrinter(Printer):
-        """Scalar code for the compiled (numba) kernel: conditional expressions, max/min."""
-
-        def _print_Max(self, expr):
-            return self._nested("max", expr.args)
-
-        def _print_Min(self, expr):
-            return self._nested("min", expr.args)
-
-        def _print_Piecewise(self, expr):
-            import sympy as sp
-
-            out = "numpy.nan"
-            for value, cond in reversed(expr.args):
-                if cond == sp.true:
-                    out = self._print(value)
-                else:
-                    out = f"(({self._print(value)}) if ({self._print(cond)}) else ({out}))"
-            return out
-
-    settings = {"fully_qualified_modules": True, "allow_unknown_functions": False}
-    return Printer(settings), ScalarPrinter(settings)
+    return Printer({"fully_qualified_modules": True, "allow_unknown_functions": False})
 
 
 def generate_function(fname: str, args: list[str], assignments, outputs: list[str],
@@ -82,7 +65,7 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     writes code for one design point (for the compiled kernel) instead of numpy arrays."""
     import sympy as sp
 
-    printer = _printer()[1 if scalar else 0]
+    printer = _printer(scalar)
     identifier = _Identifiers()
     rename = {sp.Symbol(a, real=True): sp.Symbol(identifier[a], real=True) for a in args}
     names = [n for n, _ in assignments]
