@@ -70,6 +70,16 @@ def did_you_mean(name: str, candidates) -> str:
     return "did you mean " + " or ".join(f"'{c}'" for c in close) + "?"
 
 
+def source_lines(text: str) -> list[str]:
+    """The lines of a source text as the parser counts them: LF, CRLF and a lone CR end a
+    line; form feeds, U+2028 etc. do not (``str.splitlines`` would split there too, and the
+    line shown under a diagnostic would not be the line it names)."""
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
 @dataclass
 class SourceCache:
     """Source texts by path, so rendering can show the offending line without re-reading."""
@@ -84,7 +94,7 @@ class SourceCache:
             except OSError:
                 return None
             self.texts[path] = text
-        lines = text.splitlines()
+        lines = source_lines(text)
         if 1 <= line <= len(lines):
             return lines[line - 1]
         return None

@@ -10,7 +10,7 @@ from pathlib import Path
 import lark
 from lark import Token, Transformer, v_args
 
-from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, source_lines
 from hessdsl.lang import ast
 from hessdsl.resources import grammar_path
 
@@ -75,7 +75,8 @@ def _unquote(tok: Token, path: str = "<string>") -> str:
 
     def replace(m: re.Match) -> str:
         code = m.group(1) or m.group(2) or m.group(3)
-        if code is not None and int(code, 16) <= 0x10FFFF:
+        if code is not None and int(code, 16) <= 0x10FFFF and \
+                not 0xD800 <= int(code, 16) <= 0xDFFF:  # a lone surrogate cannot be printed
             return chr(int(code, 16))
         if m.group(4) in _SIMPLE_ESCAPES:
             return _SIMPLE_ESCAPES[m.group(4)]
@@ -371,7 +372,7 @@ class _ToAst(Transformer):
 def _misspelt_keyword(text: str, line: int, token: str) -> list[str]:
     """A hint when the line of a syntax error starts with a near-miss of a keyword
     (`paramter Real a = 1;` reads as a declaration of type 'paramter' and fails later)."""
-    lines = text.splitlines()
+    lines = source_lines(text)
     if not 1 <= line <= len(lines):
         return []
     m = re.match(r"\s*([A-Za-z_][A-Za-z_0-9]*)", lines[line - 1])
@@ -388,7 +389,7 @@ def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagn
         tok = err.token
         expected = sorted({_readable(t) for t in err.expected if not t.startswith("__")})
         if tok.type == "$END":
-            lines = text.splitlines() or [""]
+            lines = source_lines(text) or [""]
             line, column = len(lines), len(lines[-1]) + 1
             what = "unexpected end of file"
         else:
@@ -430,12 +431,32 @@ def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagn
     return Diagnostic(Span(path, line, column), f"syntax error: {err}")
 
 
+MAX_NESTING = 150
+"""Deeper parse trees (a sum of hundreds of terms, packages in packages in …) are refused:
+every later stage walks them recursively and would hit Python's recursion limit."""
+
+
+def _check_depth(tree: lark.Tree, path: str) -> None:
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_NESTING:
+            meta = node.meta
+            raise HessError(Diagnostic(
+                _span(path, meta), f"nested more than {MAX_NESTING} levels deep",
+                ("split long expressions with intermediate variables, and deep class or "
+                 "modifier nesting into separate classes",)))
+        stack.extend((c, depth + 1) for c in node.children if isinstance(c, lark.Tree))
+
+
 def parse(text: str, path: str = "<string>") -> ast.File:
     """Parse one .hess text; raises HessError with a located diagnostic on a syntax error."""
+    text = text.replace("\r\n", "\n").replace("\r", "\n")  # line numbers as source_lines
     try:
         tree = _lark().parse(text)
     except lark.exceptions.UnexpectedInput as err:
         raise HessError(_syntax_error(path, err, text)) from None
+    _check_depth(tree, path)
     try:
         return _ToAst(path).transform(tree)
     except lark.exceptions.VisitError as err:
@@ -464,8 +485,10 @@ def read_source(path: str | Path) -> str:
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
-        line = data[: err.start].count(b"\n") + 1
-        col = err.start - (data.rfind(b"\n", 0, err.start) + 1) + 1
+        before = data[: err.start].removeprefix(b"\xef\xbb\xbf")
+        before = before.replace(b"\r\n", b"\n").replace(b"\r", b"\n")  # as parse() counts
+        line = before.count(b"\n") + 1
+        col = len(before[before.rfind(b"\n") + 1:].decode("utf-8", "replace")) + 1
         raise HessError(Diagnostic(Span(str(path), line, col),
                                    f"file is not valid UTF-8 (byte 0x{data[err.start]:02x})",
                                    ("save the file as UTF-8",))) from None

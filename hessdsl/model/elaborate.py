@@ -7,6 +7,7 @@ written and check its dimensions. Independent errors are collected and raised to
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -180,6 +181,9 @@ class Elaborator:
             cycle = " -> ".join(".".join(q) for q in (*chain, entry.qname))
             raise HessError(Diagnostic(node.span, f"extends cycle: {cycle}",
                                        ("a class cannot extend itself, directly or indirectly",)))
+        if len(chain) >= 64:  # each level recurses: a long chain would hit the recursion limit
+            raise HessError(Diagnostic(node.span, f"classes extend each other more than 64 deep"
+                                                  f" above '{entry.name}'"))
         inst.bases.append(entry)
         for ext in node.extends:
             try:
@@ -263,7 +267,8 @@ class Elaborator:
                                         type_cls.node.span, type_cls.file)
             chain_guard += 1
             if chain_guard > 32:
-                raise HessError(Diagnostic(decl.span, "type definitions form a cycle"))
+                raise HessError(Diagnostic(decl.span, "type definitions form a cycle or nest "
+                                                      "more than 32 deep"))
         base_type = type_cls.name
         mods = merge(mods, type_mods)
         attrs: dict[str, Bound] = {}
@@ -348,6 +353,7 @@ class Resolver:
         self.elab = elab
         self.flat = flat
         self.failed: set[str] = set()  # variables whose binding failed (already reported)
+        self._inlining: set[tuple] = set()  # package constants being inlined (cycle guard)
 
     # -- variables
     def finish_variable(self, slot: VarSlot) -> None:
@@ -504,8 +510,16 @@ class Resolver:
         decl = pkg.node.declaration(e.name[-1])
         if decl is None or "constant" not in decl.prefixes or decl.value is None:
             return None
-        dummy = Instance(pkg.qname, pkg)
-        return self.expr(decl.value, dummy, pkg)
+        key = (pkg.qname, decl.name)
+        if key in self._inlining:  # `constant Real g = P.g;`: would recurse forever
+            raise HessError(Diagnostic(decl.span, f"constant '{'.'.join(key[0] + (key[1],))}'"
+                                                  " is defined in terms of itself"))
+        self._inlining.add(key)
+        try:
+            dummy = Instance(pkg.qname, pkg)
+            return self.expr(decl.value, dummy, pkg)
+        finally:
+            self._inlining.discard(key)
 
     def _unary(self, e: ast.Unary, inst, scope):
         operand, d = self.expr(e.operand, inst, scope)
@@ -546,7 +560,7 @@ class Resolver:
         if a == units.DIMENSIONLESS:
             return out, a
         exponent = _constant_value(right)
-        if exponent is None:
+        if exponent is None or not math.isfinite(exponent):
             raise HessError(Diagnostic(e.right.span, "the exponent of a quantity with a unit "
                                                      "must be a constant number"))
         return out, units.power(a, Fraction(exponent).limit_denominator(1000))
@@ -680,6 +694,8 @@ def _sweep(elab: Elaborator, entry: ClassEntry, s: ast.Sweep) -> Sweep:
         v = _constant_value(e)
         if v is None:
             raise HessError(Diagnostic(e.span, "sweep values must be numbers"))
+        if not math.isfinite(v):
+            raise HessError(Diagnostic(e.span, f"sweep values must be finite numbers, found {v}"))
         if isinstance(e, ast.Num) and e.unit:
             raise HessError(Diagnostic(e.span, "write the unit once, after the set or range",
                                        ("e.g. {50, 60, 75} [kW*h]",)))
@@ -690,6 +706,9 @@ def _sweep(elab: Elaborator, entry: ClassEntry, s: ast.Sweep) -> Sweep:
         if step <= 0 or stop < start:
             raise HessError(Diagnostic(vals.span, "a range start:step:stop needs step > 0 and "
                                                   "stop >= start"))
+        if not (stop - start) / step <= 1_000_000:  # also inf, for a step below 1e-308
+            raise HessError(Diagnostic(vals.span, "the range has more than 1 000 000 points; "
+                                                  "the limit is 1 000 000"))
         count = int(round((stop - start) / step)) + 1
         if start + (count - 1) * step > stop + 1e-9 * max(1.0, abs(stop)):
             count -= 1

@@ -89,13 +89,11 @@ class Library:
         return self.files[path]
 
     def source_digest(self) -> str:
-        """Hash of every file read so far: the key for cached compiled code."""
+        """Hash of every file read so far: the key for cached compiled code. Only the texts
+        count (generated code does not depend on where a file lies or how its path is spelt)."""
         h = hashlib.sha256()
-        for path in sorted(self.texts):
-            h.update(path.encode())
-            h.update(b"\0")
-            h.update(self.texts[path].encode())
-            h.update(b"\0")
+        for digest in sorted(hashlib.sha256(t.encode()).hexdigest() for t in self.texts.values()):
+            h.update(digest.encode())
         return h.hexdigest()
 
     def entries_of_file(self, f: ast.File) -> list[ClassEntry]:

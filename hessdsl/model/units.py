@@ -8,6 +8,8 @@ when a unit string is seen for the first time in a process.
 from __future__ import annotations
 
 import functools
+import math
+import re
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -58,25 +60,37 @@ class UnitInfo:
     dims: Dims
 
 
+_INTEGER_LITERAL = re.compile(r"(?<![\w.])(\d+)(?![\w.])")
+
+
 @functools.cache
 def _parse(text: str) -> UnitInfo | str:
     """UnitInfo, or an error message string (cached either way)."""
     import pint
 
     reg = registry()
+    # pint evaluates integer literals exactly: '10^10^10' would compute a 10-billion-digit
+    # integer (a hang); as floats it overflows at once and is reported
+    pint_text = _INTEGER_LITERAL.sub(r"\1.0", text)
     try:
-        one = reg.Quantity(1.0, text) if text.strip() not in ("", "1") else reg.Quantity(1.0)
-        zero = reg.Quantity(0.0, text) if text.strip() not in ("", "1") else reg.Quantity(0.0)
+        one = reg.Quantity(1.0, pint_text) if text.strip() not in ("", "1") else \
+            reg.Quantity(1.0)
+        zero = reg.Quantity(0.0, pint_text) if text.strip() not in ("", "1") else \
+            reg.Quantity(0.0)
         base_one = one.to_base_units()
         base_zero = zero.to_base_units()
+        offset = float(base_zero.magnitude)
+        factor = float(base_one.magnitude) - offset
+        dims = _to_dims(base_one.dimensionality)  # Fraction() of an inf/NaN exponent raises
     except pint.errors.UndefinedUnitError as err:
         return f"unknown unit {err.unit_names[0] if err.unit_names else text!r}"
     except (pint.errors.PintError, AttributeError, TypeError, ValueError, SyntaxError,
-            TokenizeErrorType, ZeroDivisionError, KeyError, IndexError) as err:
+            TokenizeErrorType, ZeroDivisionError, KeyError, IndexError, AssertionError,
+            OverflowError, RecursionError) as err:  # pint on garbage like 'm^-' or 'm^1e999'
         return f"cannot read unit {text!r} ({type(err).__name__})"
-    offset = float(base_zero.magnitude)
-    return UnitInfo(text, float(base_one.magnitude) - offset, offset,
-                    _to_dims(base_one.dimensionality))
+    if not (math.isfinite(factor) and math.isfinite(offset)):
+        return f"cannot read unit {text!r} (its scale {factor:g} is not a finite number)"
+    return UnitInfo(text, factor, offset, dims)
 
 
 try:  # pint's tokenizer raises tokenize.TokenError on some garbage

@@ -102,6 +102,13 @@ class Results:
                 best = p
         return best
 
+    def binding_reason(self, pair) -> str:
+        """Why a combination has no feasible design: the first failure among the designs whose
+        sizing holds (the limit that binds once the power constraint is met), else the first."""
+        pts = [p for p in self.points_of(pair) if not p.feasible and p.reason]
+        sized = [p for p in pts if p.extra.get("design_constraints_ok")]
+        return (sized or pts)[0].reason if pts else "no design points"
+
     def trace(self, point: Point) -> dict[str, np.ndarray]:
         """Time traces of one point (requires a run with keep_traces=True)."""
         group = self.traces.get(point.group)
@@ -126,8 +133,7 @@ class Results:
                                     **{k: _json_number(v)
                                        for k, v in efficiencies(best).items()}}
             else:
-                reasons = sorted({p.reason for p in pts if p.reason})
-                entry["no_feasible_design"] = reasons[0] if reasons else "no design points"
+                entry["no_feasible_design"] = self.binding_reason(pair)
             pairs.append(entry)
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,

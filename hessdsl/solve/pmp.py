@@ -161,9 +161,12 @@ def _limit_arrays(group, env, constraints, n) -> np.ndarray:
 
 
 def _step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by) -> str:
-    def name(i):
-        return "the pack layout" if i < 0 else f"the limits of {constraints[i]['variable']}"
+    def need(i, relation, value):
+        if i < 0:
+            return f"a single pack fixes P_dc = {value / 1e3:.4g} kW"
+        return f"the limits of {constraints[i]['variable']} need P_dc {relation} " \
+               f"{value / 1e3:.4g} kW"
 
     return (f"no admissible P_dc at step {k} (t = {drive.t0[k]:g} s, P_em = "
-            f"{drive.P_em[k, d] / 1e3:.4g} kW): {name(lo_by)} need P_dc >= {lo / 1e3:.4g} kW, "
-            f"{name(hi_by)} need P_dc <= {hi / 1e3:.4g} kW")
+            f"{drive.P_em[k, d] / 1e3:.4g} kW): {need(lo_by, '>=', lo)}, "
+            f"{need(hi_by, '<=', hi)}")

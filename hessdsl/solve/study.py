@@ -216,9 +216,10 @@ class Study:
 
         d_c = drive.distance_m
         J_E = tot["E_ec_hp"] + tot["E_ec_he"]
+        # TCO scales the cycle to the vehicle's lifetime distance: undefined for a standstill
         J_TCO = (param("hp.J_b") * (param("d_l") * tot["delta_hp"] / d_c + 1)
                  + param("he.J_b") * (param("d_l") * tot["delta_he"] / d_c + 1)
-                 + param("J_Q") * J_E * param("d_l") / d_c)
+                 + param("J_Q") * J_E * param("d_l") / d_c) if d_c > 0 else float("nan")
         metrics = {
             "J_E_kWh": J_E / KWH, "J_TCO_usd": J_TCO,
             "E_ec_hp_kWh": tot["E_ec_hp"] / KWH, "E_ec_he_kWh": tot["E_ec_he"] / KWH,

@@ -27,8 +27,7 @@ def pair_table(results: Results) -> str:
         feasible = [p.gamma for p in pts if p.feasible]
         span = f"{min(feasible):g}..{max(feasible):g}" if feasible else "none"
         if best is None:
-            reasons = sorted({p.reason for p in pts if p.reason})
-            lines.append(f"{name:<{width}} no feasible design: {reasons[0] if reasons else '?'}")
+            lines.append(f"{name:<{width}} no feasible design: {results.binding_reason(pair)}")
             continue
         m, e = best.metrics, efficiencies(best)
         lines.append(
