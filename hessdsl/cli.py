@@ -88,6 +88,10 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
     f.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
     common(f)
+
+    from hessdsl.solve import fit  # `hess fit`: its options live with the fit (docs/fit.md)
+
+    fit.add_parser(sub, common)
     return p
 
 
@@ -105,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
             return _replay(args)
         if args.command == "figures":
             return _figures(args)
+        if args.command == "fit":
+            from hessdsl.solve.fit import run as fit_run
+
+            return fit_run(args)
     except HessError as err:
         print(render_all(err.diagnostics, sources), file=sys.stderr)
         return EXIT_USER

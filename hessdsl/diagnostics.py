@@ -104,20 +104,27 @@ def render(diagnostic: Diagnostic, sources: SourceCache | None = None) -> str:
     """`path:line:col: error: message`, the source line, a caret under the column, hints."""
     sources = sources or SourceCache()
     span = diagnostic.span
-    out = [f"{span}: {diagnostic.severity}: {diagnostic.message}"]
+    out = [f"{span}: {diagnostic.severity}: {_visible(diagnostic.message)}"]
     if span.line > 0:
         text = diagnostic.source_line
         if text is None:
             text = sources.line(span.path, span.line)
         if text is not None:
-            text = text.expandtabs(1)
+            # one column per character, as the parser counts them: control characters (form
+            # feeds, escape sequences) would move the caret or the terminal
+            text = "".join(c if c.isprintable() else " " for c in text.expandtabs(1))
             out.append(f"  {text}")
             width = 1
             if span.end_line == span.line and span.end_column > span.column:
                 width = span.end_column - span.column
             out.append("  " + " " * max(span.column - 1, 0) + "^" + "~" * max(width - 1, 0))
-    out.extend(f"  hint: {h}" for h in diagnostic.hints)
+    out.extend(f"  hint: {_visible(h)}" for h in diagnostic.hints)
     return "\n".join(out)
+
+
+def _visible(text: str) -> str:
+    """A message quoting user text stays one line: control characters are escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None) -> str:
