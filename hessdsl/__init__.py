@@ -15,8 +15,8 @@ Public API (what the CLI, the TUI and the recordings use)::
 __version__ = "0.1.0"
 
 
-def load(path, lib_paths=(), objective=None, gamma=None, study_name=None):
+def load(path, lib_paths=(), objective=None, gamma=None, study_name=None, overrides=None):
     """Load a study file; see :func:`hessdsl.solve.study.load`."""
     from hessdsl.solve.study import load as _load
 
-    return _load(path, lib_paths, objective, gamma, study_name)
+    return _load(path, lib_paths, objective, gamma, study_name, overrides)

@@ -327,6 +327,10 @@ def _drive_subset(drive: Drive, idx) -> Drive:
 
 
 def load(path: str | Path, lib_paths=(), objective: str | None = None,
-         gamma: list[float] | None = None, study_name: str | None = None) -> Study:
-    """Parse, check and compile a study file (compiled code is cached on disk)."""
-    return Study(compile_study(str(path), lib_paths, objective, gamma, study_name))
+         gamma: list[float] | None = None, study_name: str | None = None,
+         overrides: dict[str, list[float]] | None = None) -> Study:
+    """Parse, check and compile a study file (compiled code is cached on disk).
+
+    ``gamma`` replaces the study's γ grid; ``overrides`` sweeps (or fixes) any other
+    parameter by its dotted path, in SI units, e.g. {"hess.dcdc.eta": [1.0]}."""
+    return Study(compile_study(str(path), lib_paths, objective, gamma, study_name, overrides))

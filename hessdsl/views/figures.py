@@ -244,16 +244,15 @@ def lossless_study(study, lib_paths=(), gamma: list[float] | None = None):
 
     ``study`` is a loaded :class:`hessdsl.solve.study.Study`; its γ grid is reused unless
     ``gamma`` is given."""
-    from hessdsl.compile.study import compile_study
-    from hessdsl.solve.study import Study
+    from hessdsl.solve.study import load
 
     compiled = study.compiled
     topo = compiled.groups[0].roles["topology"]
     if gamma is None:
         gamma = sorted({pt[f"{topo}.gamma"] for g in compiled.groups for pt in g.value_points
                         if f"{topo}.gamma" in pt}) or None
-    return Study(compile_study(compiled.path, lib_paths, compiled.objective, gamma,
-                               compiled.name, value_overrides={f"{topo}.dcdc.eta": [1.0]}))
+    return load(compiled.path, lib_paths, compiled.objective, gamma, compiled.name,
+                overrides={f"{topo}.dcdc.eta": [1.0]})
 
 
 def study_figures(study, out_dir: str | Path, objective: str | None = None, lib_paths=(),
