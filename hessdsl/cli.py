@@ -63,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
     r.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B",
                    help="override the study's γ grid")
+    r.add_argument("--method", choices=("pmp", "dp"), default="pmp",
+                   help="power split: PMP (default) or dynamic programming over the hp SoC, a "
+                        "global reference for the energy objectives (docs/optimality.md)")
     r.add_argument("--all", action="store_true", help="also print a per-γ table")
     r.add_argument("--json", metavar="FILE", help="write results (results-json contract)")
     r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
@@ -178,7 +181,13 @@ def _run(args) -> int:
     study = load(args.study, args.lib, args.objective, args.gamma)
     bar = _ProgressBar()
     try:
-        results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+        if args.method == "dp":
+            from hessdsl.solve.dp import solve_dp
+
+            results = solve_dp(study, None, study.objective,
+                               keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+        else:
+            results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
     finally:
         bar.close()
     if not args.quiet:

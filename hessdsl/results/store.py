@@ -79,6 +79,7 @@ class Results:
     timings: dict[str, float] = field(default_factory=dict)
     traces: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)  # group -> (N, D)
     time: np.ndarray | None = None  # start time of each interval
+    method: str = "pmp"  # how the power split was solved: pmp, or dp (the global reference)
 
     def pairs(self) -> list[tuple[str, str]]:
         seen: list[tuple[str, str]] = []
@@ -137,6 +138,7 @@ class Results:
             pairs.append(entry)
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,
-            "objective": self.objective, "cycle": self.cycle, "pairs": pairs,
+            "objective": self.objective, "method": self.method, "cycle": self.cycle,
+            "pairs": pairs,
             "timing_s": {k: round(v, 6) for k, v in self.timings.items()},
         }

@@ -1,0 +1,805 @@
+"""Deterministic dynamic programming over the hp pack's SoC: a global reference for PMP.
+
+The power split of each design is solved backward in time on a grid of the hp pack's state of
+charge (``grid`` points between its limits), with linear interpolation of the cost-to-go, all
+grid points and control candidates of a step evaluated at once over numpy arrays. All physics
+comes from the functions compiled from the .hess models (``group.functions``: pre, bounds,
+values, stationary_*, rate_energy, forward); nothing of the cell or the vehicle is written here.
+
+Approximation (documented in docs/optimality.md): the DP state is the hp pack's SoC only. The
+other states (he SoC, both temperatures, both degradations) are frozen, for the cost-to-go, to
+the PMP λ = 0 trajectory of the same design. The final forward pass is a true simulation: every
+state evolves with the forward model from the controls the DP picks, the admissible set is
+re-evaluated at the true state, and the totals are booked exactly like the PMP kernel's.
+
+Per step and grid state, the candidates are a dense set of P_dc in the admissible interval
+(the solver's: the same inverses of every limited variable, checked against the forward model,
+vectorised), P_dc = 0 (the converter's kink) and the PMP minimiser (λ = 0); then, around the
+best of those, the closed-form minimisers of rate + λ·I_hp with λ from the slopes of the
+cost-to-go there (exact on a linear piece of the interpolated cost-to-go), and optionally the
+controls that land the hp SoC exactly on the neighbouring grid points (its breakpoints). The
+chosen control of every grid point is checked against every limited variable with the compiled
+``values``; a violation discards it and the next best is taken.
+
+Objectives: ``energy`` (J_E = Σ P_ec·dt, free end) and ``energy_cs`` (charge-sustaining: the hp
+pack ends within CS_TOLERANCE of its initial SoC). For the charge-sustaining case the grid of
+each step spans the states from which that terminal window is still reachable (computed
+backward from the window with the extreme admissible controls), so the terminal constraint is
+exact. Grid points with no admissible path are +inf; the edge of the feasible range inside the
+cell next to them is estimated from the margins that fail there, and the cost-to-go is
+extrapolated up to it (linear interpolation towards an infeasible point would otherwise make
+its neighbour infeasible one step earlier, and the infeasible set creep over the grid).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import ChainMap
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.model.evaluate import evaluate
+from hessdsl.results.store import KWH, Results
+from hessdsl.solve.kernel import INTERVAL_TOLERANCE, TOTALS, TRACES, parameter_names
+from hessdsl.solve.pmp import (
+    Drive,
+    Simulation,
+    _limit_arrays,
+    _step_reason,
+    design_constraint_failures,
+    drive_for,
+    simulate,
+)
+from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, merge_groups, subset
+
+GRID = 201  # grid points of the hp SoC between its limits
+CANDIDATES = 25  # dense P_dc candidates per grid point and step
+OBJECTIVES = ("energy", "energy_cs")
+LIMIT_TOLERANCE = 1e-7  # relative slack of a candidate on a limit (rounding of the inverse)
+SNAP = 1e-7  # a next state within SNAP grid cells of a grid point is on it
+PENALTY = 1e12  # J per unit SoC outside the feasible tube (forward pass only)
+MAX_DESIGNS = 16  # designs solved together (memory: steps x designs x grid values)
+
+
+class _Next:
+    """The cost-to-go of step k+1: values V (D, G) on the grid [a, b] (D,), feasible on
+    [lo, hi] (D,) (default: the finite grid points). Between the last feasible grid point and
+    the feasibility edge inside the next cell, V is extrapolated linearly (``ext``)."""
+
+    def __init__(self, V, a, b, lo=None, hi=None):
+        self.V, self.a, self.b = V, a, b
+        D, G = V.shape
+        self.h = (b - a) / (G - 1)
+        fin = np.isfinite(V)
+        any_ = fin.any(axis=1)
+        first = np.where(any_, np.argmax(fin, axis=1), 0)
+        last = np.where(any_, G - 1 - np.argmax(fin[:, ::-1], axis=1), -1)
+        self.first, self.last = first, last
+        self.lo = np.where(any_, a + self.h * first, np.inf) if lo is None else lo
+        self.hi = np.where(any_, a + self.h * last, -np.inf) if hi is None else hi
+        ext = V.copy()
+        rows = np.arange(D)
+        for edge, inner, out in ((last, last - 1, last + 1), (first, first + 1, first - 1)):
+            ok = any_ & (out >= 0) & (out < G)
+            e, i, o = edge[ok], inner[ok], out[ok]
+            r = rows[ok]
+            ve = V[r, e]
+            vi = np.where((i >= 0) & (i < G), V[r, np.clip(i, 0, G - 1)], np.nan)
+            ext[r, o] = np.where(np.isfinite(vi), 2 * ve - vi, ve)
+        self.ext = ext
+
+    def filled(self) -> np.ndarray:
+        if not hasattr(self, "_filled"):
+            self._filled = _fill(self.ext, self.a, self.b)
+        return self._filled
+
+
+class Model:
+    """The compiled functions of a batch of designs (both packs present), over numpy arrays.
+
+    Arrays of one step have the shape (designs, points, candidates): per-design parameters are
+    (D, 1, 1), the state of each point (D, M, 1), controls (D, M, C)."""
+
+    def __init__(self, group, drive: Drive):
+        self.group = group
+        self.drive = drive
+        self.fn = group.functions
+        self.args = group.split["args"]
+        self.outs = group.split["outputs"]
+        topo = group.roles["topology"]
+        self.P = P = f"{topo}."
+        self.control, self.demand = f"{P}P_dc", f"{P}P_em"
+        self.states = list(group.split["states"])
+        self.ders = group.split["derivatives"]
+        self.constraints = group.split["constraints"]
+        self.n = group.n
+        env = dict(group.params)
+        names = [p for p in parameter_names(group.split, self.states)
+                 if p not in (self.control, self.demand)]
+        self.params = {}
+        with np.errstate(all="ignore"):
+            for name in names:
+                v = np.asarray(env[name], dtype=float)
+                self.params[name] = v.reshape(-1, 1, 1) if v.ndim else float(v)
+            self.start = {s: np.broadcast_to(np.asarray(
+                evaluate(group.flat.variables[s].start, env), dtype=float), (self.n,)).copy()
+                for s in self.states}
+        self.lim = _limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
+        self.exists = {b: np.asarray(env[f"{P}{b}.Np"]) > 0 for b in ("hp", "he")}
+        self.on = [next((b for b in ("hp", "he") if c["variable"].startswith(f"{P}{b}.")), None)
+                   for c in self.constraints]
+        soc = [i for i, c in enumerate(self.constraints)
+               if c["variable"] == f"{P}hp.cell.SoC" and c["after_step"]]
+        if len(soc) != 1:
+            raise HessError(Diagnostic(group.flat.variables[f"{P}gamma"].span,
+                                       "dynamic programming needs a limit on hp.cell.SoC"))
+        self.i_soc = soc[0]
+        self.soc_lim = (self.lim[self.i_soc, 0], self.lim[self.i_soc, 1])
+        charge = [s for s in self.states if s.startswith(f"{P}hp.")
+                  and s not in (f"{P}hp.cell.T", f"{P}hp.cell.delta")]
+        if len(charge) != 1:
+            raise HessError(Diagnostic(group.flat.variables[f"{P}gamma"].span,
+                                       "dynamic programming needs one charge state of the hp "
+                                       f"cell, found {charge}"))
+        self.charge = charge[0]
+        self._affine = None  # hp SoC -> charge state, per design
+
+    # -- calls of the generated functions
+    def call(self, fname: str, env, **subs) -> dict[str, np.ndarray]:
+        with np.errstate(all="ignore"):
+            out = self.fn[fname](*[subs[a] if a in subs else env[a]
+                                   for a in self.args[fname]])
+        return dict(zip(self.outs[fname], out, strict=True))
+
+    def env(self, k: int, states: dict[str, np.ndarray]) -> ChainMap:
+        """Everything of step k at the given states: parameters, inputs, the pre outputs."""
+        step = {self.demand: self.drive.P_em[k].reshape(-1, 1, 1), "dt": float(self.drive.dt[k]),
+                "lam": 0.0}
+        step.update(states)
+        env = ChainMap(step, self.params)
+        step.update(self.call("pre", env))
+        return env
+
+    def states_at(self, aux: dict[str, np.ndarray], k: int, soc: np.ndarray | None = None):
+        """States of step k: the frozen trajectory ``aux`` (N+1, D), the hp SoC replaced by
+        ``soc`` (D, M) if given."""
+        st = {s: aux[s][k].reshape(-1, 1, 1) for s in self.states}
+        if soc is not None:
+            st[self.charge] = self.charge_for(soc, st)[..., None]
+        return st
+
+    def charge_for(self, soc: np.ndarray, states: dict) -> np.ndarray:
+        """The hp charge state at which pre's hp SoC is ``soc`` (D, M): the inverse of an
+        affine map fitted once and checked at every use (secant iterations otherwise)."""
+        name = f"{self.P}hp.cell.SoC"
+
+        def soc_of(x):
+            st = dict(states)
+            st[self.charge] = x[..., None]
+            env = ChainMap(st, self.params)
+            return self.call("pre", env)[name][..., 0]
+
+        if self._affine is None:
+            x0 = self.start[self.charge][:, None]
+            x1 = x0 * 1.5 + 1.0
+            s0, s1 = soc_of(x0), soc_of(x1)
+            slope = (s1 - s0) / (x1 - x0)
+            self._affine = (x0, s0, slope)
+        x0, s0, slope = self._affine
+        x = x0 + (soc - s0) / slope
+        for _ in range(8):
+            err = soc_of(x) - soc
+            if np.all(np.abs(err) <= 1e-13):
+                return x
+            x = x - err / slope
+        if np.any(np.abs(soc_of(x) - soc) > 1e-9):
+            raise HessError(Diagnostic(self.group.flat.variables[name].span,
+                                       "dynamic programming: hp SoC is not invertible in the "
+                                       "charge state"))
+        return x
+
+    # -- the admissible interval (the kernel's rule, vectorised)
+    def interval(self, env) -> tuple[np.ndarray, ...]:
+        """[lo, hi] of P_dc and the limits that set them, shape (D, M, 1); both packs exist.
+
+        The kernel's rule, over all limits at once: each limit's two bounds are inverted
+        (``bounds``) and checked against the variable itself (``values``); a bound the branch
+        never reaches leaves that side open, or closes it when the whole branch violates it."""
+        cons = self.constraints
+        D = self.n
+        lim = self.lim.reshape(len(cons), 2, D, 1, 1)
+        a = np.where(np.isfinite(lim), lim, 0.0)
+        e = [self.call("bounds", env, **{c["bound"]: a[i, j] for i, c in enumerate(cons)})
+             for j in (0, 1)]
+        e = [np.stack(np.broadcast_arrays(*[np.asarray(e[j][c["control"]], dtype=float)
+                                            for c in cons])) for j in (0, 1)]
+        p = [np.where(np.isfinite(x), x, 0.0) for x in e]
+        y = [self.call("values", env, **{c["control"]: p[j][i] for i, c in enumerate(cons)})
+             for j in (0, 1)]
+        y = [np.stack(np.broadcast_arrays(*list(y[j].values()))) for j in (0, 1)]
+        b, f = [lim[:, j] for j in (0, 1)], [np.isfinite(lim[:, j]) for j in (0, 1)]
+        t = [1e-6 * (1.0 + np.abs(a[:, j])) for j in (0, 1)]
+        with np.errstate(invalid="ignore"):
+            v = [f[j] & np.isfinite(e[j]) & (np.abs(y[j] - b[j]) <= t[j]) for j in (0, 1)]
+            up = (y[1] - y[0]) * (p[1] - p[0]) >= 0.0
+            lower = np.where(v[0] & up, e[0], -np.inf)
+            upper = np.where(v[0] & ~up, e[0], np.inf)
+            upper = np.where(v[1] & up, np.minimum(upper, e[1]), upper)
+            lower = np.where(v[1] & ~up, np.maximum(lower, e[1]), lower)
+            closed = ((~v[0]) & f[0] & (y[0] < b[0] - t[0])) | \
+                     ((~v[1]) & f[1] & (y[1] > b[1] + t[1]))
+        lower = np.where(closed, np.inf, lower)
+        on = np.stack([self.exists[o] if o else np.ones(D, dtype=bool) for o in self.on])
+        on = on.reshape(len(cons), D, 1, 1)
+        lower = np.where(on, lower, -np.inf)
+        upper = np.where(on, upper, np.inf)
+        i_lo, i_hi = np.argmax(lower, axis=0), np.argmin(upper, axis=0)
+        lo = np.take_along_axis(lower, i_lo[None], axis=0)[0]
+        hi = np.take_along_axis(upper, i_hi[None], axis=0)[0]
+        return lo, hi, np.where(np.isfinite(lo), i_lo, -1), np.where(np.isfinite(hi), i_hi, -1)
+
+    # -- candidates
+    def check(self, env, u: np.ndarray, lo=None, hi=None):
+        """Every limited variable at controls u (compiled ``values``): the stage rate (W), the
+        hp SoC after the step, and whether u is admissible (within [lo, hi] if given)."""
+        vals = self.call("values", env, **{c["control"]: u for c in self.constraints})
+        ok = np.isfinite(u)
+        for i, y in enumerate(vals.values()):
+            b0, b1 = (self.lim[i, j].reshape(-1, 1, 1) for j in (0, 1))
+            slack0 = LIMIT_TOLERANCE * (1.0 + np.where(np.isfinite(b0), np.abs(b0), 0.0))
+            slack1 = LIMIT_TOLERANCE * (1.0 + np.where(np.isfinite(b1), np.abs(b1), 0.0))
+            with np.errstate(invalid="ignore"):
+                inside = (y >= b0 - slack0) & (y <= b1 + slack1)
+            if self.on[i]:
+                inside |= ~self.exists[self.on[i]].reshape(-1, 1, 1)
+            ok &= inside
+        if lo is not None:
+            ok &= self.within(env, u, lo, hi)
+        rate = self.call("rate_energy", env, **{self.control: u, "lam": 0.0})["value"]
+        s_next = np.asarray(vals[self.outs["values"][self.i_soc]], dtype=float)
+        ok &= np.isfinite(rate) & np.isfinite(s_next)
+        return np.where(ok, rate, np.inf), s_next, ok
+
+    def within(self, env, u, lo, hi):
+        tol = INTERVAL_TOLERANCE * (1.0 + np.abs(env[self.demand]))
+        return (u >= lo - tol) & (u <= hi + tol)
+
+    def soc_after(self, env, u: np.ndarray) -> np.ndarray:
+        vals = self.call("values", env, **{c["control"]: u for c in self.constraints})
+        return np.asarray(vals[self.outs["values"][self.i_soc]], dtype=float)
+
+    def rate_current(self, env, u: np.ndarray):
+        """Energy rate P_ec and hp pack current at controls u, from ``rate_energy`` alone: the
+        compiled rate is P_ec + lam·I_hp (the charge-sustaining co-state term)."""
+        fn, args = self.fn["rate_energy"], self.args["rate_energy"]
+        with np.errstate(all="ignore"):
+            r0 = fn(*[u if a == self.control else 0.0 if a == "lam" else env[a]
+                      for a in args])[0]
+            r1 = fn(*[u if a == self.control else 1.0 if a == "lam" else env[a]
+                      for a in args])[0]
+        return r0, r1 - r0
+
+    def stationary(self, env, lam, lo, hi, only_lam: bool = False) -> list[np.ndarray]:
+        """The closed-form minimisers of rate + lam·I_hp on each side of the kink, clipped
+        (``only_lam``: only the roots that depend on lam, the others are already candidates)."""
+        pos_lo = np.maximum(lo, 0.0)
+        pos_hi = np.maximum(pos_lo, hi)
+        neg_hi = np.minimum(hi, 0.0)
+        neg_lo = np.minimum(lo, neg_hi)
+        out = []
+        for side, a, b in (("pos", pos_lo, pos_hi), ("neg", neg_lo, neg_hi)):
+            roots = self.call(f"stationary_{side}", env, lam=lam)
+            for name, x in roots.items():
+                if only_lam and name not in self._lam_roots(env, side):
+                    continue
+                x = np.asarray(x, dtype=float)
+                out.append(np.where(np.isfinite(x), np.clip(x, a, b), lo))
+        return out
+
+    def _lam_roots(self, env, side: str) -> set[str]:
+        """Names of the stationary roots that change with lam (found once, at this step)."""
+        key = f"_lam_{side}"
+        if not hasattr(self, key):
+            r0 = self.call(f"stationary_{side}", env, lam=0.0)
+            r1 = self.call(f"stationary_{side}", env, lam=1.0)
+            setattr(self, key, {k for k in r0 if not np.array_equal(
+                np.asarray(r0[k]), np.asarray(r1[k]), equal_nan=True)})
+        return getattr(self, key)
+
+    def landing(self, env, target: np.ndarray) -> np.ndarray:
+        """Controls that put the hp SoC exactly at ``target`` after the step (the compiled
+        inverse of the SoC limit); NaN where there is none."""
+        c = self.constraints[self.i_soc]
+        subs = {k["bound"]: 0.0 for k in self.constraints}
+        subs[c["bound"]] = target
+        out = np.asarray(self.call("bounds", env, **subs)[c["control"]], dtype=float)
+        return np.broadcast_to(out, np.broadcast_shapes(out.shape, target.shape))
+
+
+BIG = 1e300  # an infeasible grid point inside the interpolation (anything above 1e200 is +inf)
+
+
+def interp(nxt: _Next, s: np.ndarray, penalty: bool = False) -> np.ndarray:
+    """Cost-to-go at hp SoC s (D, M, C): linear between grid points (extrapolated from the
+    feasible side up to the feasibility edge), +inf outside the feasible range; with
+    ``penalty`` (forward pass), finite everywhere: PENALTY per unit SoC outside that range."""
+    a = nxt.a
+    D, G = nxt.V.shape
+    sh = (D,) + (1,) * (s.ndim - 1)
+    h = nxt.h
+    pos = (s - a.reshape(sh)) / np.where(h > 0, h, 1.0).reshape(sh)
+    near = np.rint(pos)
+    pos = np.where(np.abs(pos - near) <= SNAP, near, pos)
+    work = nxt.filled() if penalty else np.where(np.isfinite(nxt.ext), nxt.ext, BIG)
+    posc = np.clip(np.nan_to_num(pos, nan=0.0), 0.0, G - 1.0)
+    j = np.minimum(posc.astype(np.intp), G - 2)
+    w = posc - j
+    flat = work.ravel()
+    at = j + (np.arange(D) * G).reshape(sh)
+    val = (1.0 - w) * flat[at] + w * flat[at + 1]
+    slack = (SNAP * np.where(h > 0, h, 0.0) + 1e-15).reshape(sh)
+    lo, hi = nxt.lo.reshape(sh), nxt.hi.reshape(sh)
+    if penalty:
+        dist = np.maximum(lo - slack - s, 0.0) + np.maximum(s - hi - slack, 0.0)
+        return np.where(np.isfinite(s), val + PENALTY * np.nan_to_num(dist, posinf=1.0), np.inf)
+    out = (s < lo - slack) | (s > hi + slack) | ~np.isfinite(pos) | (val > 1e200)
+    return np.where(out, np.inf, val)
+
+
+def _fill(V, a, b):
+    """Infeasible grid points get the nearest feasible value plus PENALTY per unit SoC."""
+    D, G = V.shape
+    fin = np.isfinite(V)
+    if fin.all():
+        return V
+    idx = np.arange(G)
+    h = (b - a) / (G - 1)
+    left = np.maximum.accumulate(np.where(fin, idx, -1), axis=1)
+    right = np.minimum.accumulate(np.where(fin, idx, G)[:, ::-1], axis=1)[:, ::-1]
+    out = V.copy()
+    for d in range(D):
+        if not fin[d].any():
+            out[d] = PENALTY * np.abs(idx - (G - 1) / 2) * h[d]
+            continue
+        dl = np.where(left[d] >= 0, idx - left[d], 10 * G)
+        dr = np.where(right[d] < G, right[d] - idx, 10 * G)
+        src = np.clip(np.where(dl <= dr, left[d], right[d]), 0, G - 1)
+        out[d] = V[d, src] + PENALTY * np.abs(idx - src) * h[d]
+    return out
+
+
+@dataclass
+class Options:
+    grid: int = GRID
+    candidates: int = CANDIDATES
+    refine: bool = True  # slope (and landing) candidates around the best dense one
+    landing: bool = False  # land exactly on the grid points around the best dense one
+    landing_only: bool = False  # candidates: land exactly on every next grid point (tests)
+
+
+def choose(model: Model, env, lo, hi, nxt: _Next, opt: Options, penalty: bool = False):
+    """Best control per point (D, M, 1), its cost dt·rate + V_{k+1}, its next hp SoC, and the
+    hp SoC after the step at the two ends of [lo, hi] (D, M, 2).
+
+    Candidates outside [lo, hi] are discarded; the chosen control of every point is checked
+    against every limited variable with the compiled ``values`` (a violation discards it and
+    the next best is taken), and its cost is recomputed with the exact SoC after the step."""
+    dt = env["dt"]
+    D, G = nxt.V.shape
+    M = lo.shape[1]
+    if opt.landing_only:
+        targets = (nxt.a[:, None] + nxt.h[:, None] * np.arange(G)[None, :])[:, None, :]
+        U = np.ascontiguousarray(model.landing(env, np.broadcast_to(targets, (D, M, G))))
+        rate, s1, ok = model.check(env, U, lo, hi)
+        F = np.where(ok, rate * dt + interp(nxt, s1, penalty), np.inf)
+        ends = np.concatenate([lo, hi], axis=-1)
+        return (*_pick(U, F, s1), model.soc_after(env, ends))
+    # SoC after the step is affine in the hp current: measured at the interval's two ends
+    ends = np.concatenate([lo, hi], axis=-1)
+    s_end = model.soc_after(env, ends)
+    _, I_end = model.rate_current(env, ends)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        beta = (s_end[..., 1:] - s_end[..., :1]) / (I_end[..., 1:] - I_end[..., :1])
+    beta = np.where(np.isfinite(beta), beta, 0.0)
+
+    def cost(U):
+        rate, current = model.rate_current(env, U)
+        s = s_end[..., :1] + beta * (current - I_end[..., :1])
+        keep = model.within(env, U, lo, hi) & np.isfinite(rate) & np.isfinite(s)
+        return np.where(keep, rate * dt + interp(nxt, s, penalty), np.inf), s
+
+    t = np.linspace(0.0, 1.0, max(opt.candidates, 2))
+    width = hi - lo
+    parts = [lo + width * t, np.clip(0.0, lo, hi)] + model.stationary(env, 0.0, lo, hi)
+    U = np.concatenate([np.broadcast_to(c, (D, M) + c.shape[2:]) for c in parts], axis=-1)
+    F, S = cost(U)
+    if opt.refine:
+        # around the best: land on the two grid points bracketing its next SoC, and the
+        # minimisers of rate + lam·I_hp with lam from the slopes of the cost-to-go there
+        i = np.argmin(F, axis=-1)[..., None]
+        s = np.take_along_axis(S, i, axis=-1)
+        h = nxt.h.reshape(D, 1, 1)
+        a = nxt.a.reshape(D, 1, 1)
+        hs = np.where(h > 0, h, 1.0)
+        j = np.clip(np.floor((np.where(np.isfinite(s), s, a) - a) / hs), 0, G - 2)
+        land = model.landing(env, a + h * (j + np.array([0.0, 1.0]))) if opt.landing else None
+        V = nxt.filled() if penalty else nxt.ext
+        seg = np.clip(j + np.array([-1.0, 0.0, 1.0]), 0, G - 2).astype(np.intp)
+        flat = seg.reshape(D, -1)
+        with np.errstate(invalid="ignore"):
+            slope = ((np.take_along_axis(V, flat + 1, axis=1) -
+                      np.take_along_axis(V, flat, axis=1)).reshape(seg.shape) / hs)
+            lam = np.where(np.isfinite(slope), slope * beta / dt, np.nan)
+        parts = ([land] if opt.landing else []) + model.stationary(env, lam, lo, hi, True)
+        U2 = np.concatenate(parts, axis=-1)
+        F2, S2 = cost(U2)
+        U, F, S = (np.concatenate(x, axis=-1) for x in ((U, U2), (F, F2), (S, S2)))
+    F = np.where(np.isnan(F), np.inf, F)
+    for _ in range(len(model.constraints) + 2):
+        i = np.argmin(F, axis=-1)[..., None]
+        u = np.take_along_axis(U, i, axis=-1)
+        f = np.take_along_axis(F, i, axis=-1)
+        rate, s_true, ok = model.check(env, u, lo, hi)
+        bad = ~ok & np.isfinite(f)
+        if not bad.any():
+            break
+        np.put_along_axis(F, i, np.where(bad, np.inf, f), axis=-1)
+    f = np.where(np.isfinite(f) & ok, rate * dt + interp(nxt, s_true, penalty), np.inf)
+    return u, f, s_true, s_end
+
+
+def _pick(U, F, S):
+    F = np.where(np.isnan(F), np.inf, F)
+    i = np.argmin(F, axis=-1)[..., None]
+    return (np.take_along_axis(U, i, axis=-1), np.take_along_axis(F, i, axis=-1),
+            np.take_along_axis(S, i, axis=-1))
+
+
+# -- trajectories
+def rollout(model: Model, policy: Callable, keep_traces: bool = True, replay: bool = False):
+    """Simulate every design from its start states with P_dc = policy(k, env, lo, hi), the
+    forward model advancing all states (explicit Euler) and the totals booked like the kernel's
+    (``replay``: given controls, no admissible interval). Returns (totals, states (N+1, D) per
+    state, traces, first failure per design)."""
+    N, D, P = len(model.drive.dt), model.n, model.P
+    st = {s: model.start[s].copy() for s in model.states}
+    traj = {s: np.empty((N + 1, D)) for s in model.states}
+    tot = {k: np.zeros(D) for k in TOTALS}
+    tr = {k: np.zeros((N, D)) for k in TRACES} if keep_traces else {}
+    fail: list = [None] * D
+    on = model.exists
+    for s in model.states:
+        traj[s][0] = st[s]
+    env = model.env(0, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
+    for b in ("hp", "he"):
+        tot[f"SoC0_{b}"] = np.where(on[b], env[f"{P}{b}.cell.SoC"].ravel(), 0.0)
+        tot[f"T_peak_{b}"] = np.where(on[b], env[f"{P}{b}.cell.T"].ravel(), 0.0)
+    for k in range(N):
+        env = model.env(k, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
+        if replay:
+            u = np.asarray(policy(k, env, None, None), dtype=float).reshape(D, 1, 1)
+            lo = hi = u
+        else:
+            u = None
+            lo, hi, lo_by, hi_by = model.interval(env)
+        tol = INTERVAL_TOLERANCE * (1.0 + np.abs(env[model.demand]))
+        empty = (lo > hi + tol).ravel()
+        for d in np.flatnonzero(empty):
+            if fail[d] is None:
+                fail[d] = (k, float(lo.ravel()[d]), float(hi.ravel()[d]),
+                           int(lo_by.ravel()[d]), int(hi_by.ravel()[d]))
+        hi = np.maximum(hi, lo)
+        if u is None:
+            u = np.asarray(policy(k, env, lo, hi), dtype=float).reshape(D, 1, 1)
+        out = model.call("forward", env, **{model.control: u})
+        dt = float(model.drive.dt[k])
+        for b in ("hp", "he"):
+            cur = np.ravel(out[f"{P}{b}.I"])
+            volt, voc = np.ravel(out[f"{P}{b}.V"]), np.ravel(env[f"{P}{b}.Voc"])
+            tot[f"E_ec_{b}"] += np.where(on[b], voc * cur * dt, 0.0)
+            tot[f"E_t_{b}"] += np.where(on[b], volt * cur * dt, 0.0)
+            tot[f"E_loss_{b}"] += np.where(on[b], (voc - volt) * cur * dt, 0.0)
+        tot["E_loss_dc"] += np.where(on["he"], np.ravel(out[f"{P}dcdc.P_loss"]) * dt, 0.0)
+        tot["E_he_abs"] += np.where(on["he"], np.abs(np.ravel(out[f"{P}dcdc.P_bat"])) * dt, 0.0)
+        if keep_traces:
+            tr["P_dc"][k], tr["P_dc_min"][k], tr["P_dc_max"][k] = u.ravel(), lo.ravel(), hi.ravel()
+            for b in ("hp", "he"):
+                for name, src in ((f"P_{b}", out[f"{P}{b}.P"]), (f"I_{b}", out[f"{P}{b}.I"]),
+                                  (f"V_{b}", out[f"{P}{b}.V"]),
+                                  (f"SoC_{b}", env[f"{P}{b}.cell.SoC"]),
+                                  (f"T_{b}", env[f"{P}{b}.cell.T"]),
+                                  (f"delta_{b}", env[f"{P}{b}.cell.delta"])):
+                    tr[name][k] = np.where(on[b], np.broadcast_to(np.ravel(src), (D,)), 0.0)
+        for s in model.states:
+            b = "hp" if s.startswith(f"{P}hp.") else "he"
+            st[s] = np.where(on[b], st[s] + dt * np.ravel(out[model.ders[s]]), st[s])
+            traj[s][k + 1] = st[s]
+        for b in ("hp", "he"):
+            T = st[f"{P}{b}.cell.T"]
+            tot[f"T_peak_{b}"] = np.where(on[b] & (T > tot[f"T_peak_{b}"]), T,
+                                          tot[f"T_peak_{b}"])
+    env = model.env(N - 1, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
+    for b in ("hp", "he"):
+        tot[f"SoC_{b}"] = np.where(on[b], env[f"{P}{b}.cell.SoC"].ravel(), 0.0)
+        tot[f"delta_{b}"] = np.where(on[b], st[f"{P}{b}.cell.delta"], 0.0)
+    return tot, traj, tr, fail
+
+
+def tube(model: Model, aux: dict, objective: str, soc0: np.ndarray):
+    """Grid bounds (N+1, D) per step: the SoC limits, and for charge-sustaining the states
+    from which the terminal window |SoC - SoC0| <= CS_TOLERANCE is still reachable with the
+    extreme admissible controls (a fixed point per edge and step, on the frozen trajectory).
+    Once the window is reachable from the whole range, earlier steps use the whole range:
+    the tube only places the grid, feasibility of every grid point is the DP's own."""
+    N, D = len(model.drive.dt), model.n
+    lim = [np.where(np.isfinite(x), x, d) for x, d in zip(model.soc_lim, (0.0, 1.0), strict=True)]
+    a = np.empty((N + 1, D))
+    b = np.empty((N + 1, D))
+    a[:], b[:] = lim
+    if objective != "energy_cs":
+        return a, b
+    window = CS_TOLERANCE * (1 - 1e-6)
+    a[N] = np.maximum(lim[0], soc0 - window)
+    b[N] = np.minimum(lim[1], soc0 + window)
+    lo_lim, hi_lim = lim[0][:, None], lim[1][:, None]
+    edge = 1e-9 * (hi_lim - lo_lim)
+    for k in range(N - 1, -1, -1):
+        target = np.stack([a[k + 1], b[k + 1]], axis=1)  # (D, 2): lower and upper edge
+        x = target.copy()
+        for _ in range(2):
+            env = model.env(k, model.states_at(aux, k, x))
+            lo, hi, _, _ = model.interval(env)
+            s_end = model.soc_after(env, np.concatenate([lo, np.maximum(hi, lo)], axis=-1))
+            with np.errstate(all="ignore"):
+                reach = np.stack([np.nanmax(s_end[:, 0], axis=-1),
+                                  np.nanmin(s_end[:, 1], axis=-1)], axis=1)
+            step = np.where(np.isfinite(reach), target - reach, 0.0)
+            x = np.clip(x + step, lo_lim, hi_lim)
+            if np.all(np.abs(step) <= 1e-12):
+                break
+        a[k] = np.maximum(x[:, 0] + edge[:, 0], lim[0])
+        b[k] = np.minimum(x[:, 1] - edge[:, 0], lim[1])
+        if np.all(a[k] <= lim[0]) and np.all(b[k] >= lim[1]):
+            break  # a[:k], b[:k] stay at the limits
+    return a, b
+
+
+def backward(model: Model, aux: dict, a: np.ndarray, b: np.ndarray, opt: Options,
+             on_step: Callable[[int], None] | None = None):
+    """Cost-to-go V (N+1, D, G) on the grids [a_k, b_k] (terminal cost 0 on the last grid),
+    and the feasible range [lo_k, hi_k] (N+1, D) of every step.
+
+    A grid point is feasible if it has an admissible control whose next state is feasible.
+    Between the outermost feasible grid point and the next (infeasible) one, the edge is where
+    the margin that fails there crosses zero, linearly between the two: the width of the
+    admissible interval, or the reach of the extreme controls into the next feasible range."""
+    N, D, G = len(model.drive.dt), model.n, opt.grid
+    t = np.linspace(0.0, 1.0, G)
+    V = np.empty((N + 1, D, G))
+    V[N] = np.where((b[N] >= a[N])[:, None], 0.0, np.inf)
+    flo, fhi = np.empty((N + 1, D)), np.empty((N + 1, D))
+    flo[N], fhi[N] = a[N], b[N]
+    rows = np.arange(D)
+    for k in range(N - 1, -1, -1):
+        nodes = a[k][:, None] + (b[k] - a[k])[:, None] * t[None, :]
+        env = model.env(k, model.states_at(aux, k, nodes))
+        lo, hi, _, _ = model.interval(env)
+        nxt = _Next(V[k + 1], a[k + 1], b[k + 1], flo[k + 1], fhi[k + 1])
+        _, f, _, s_end = choose(model, env, lo, np.maximum(hi, lo), nxt, opt)
+        V[k] = np.where((b[k] >= a[k])[:, None], f[..., 0], np.inf)
+        # margins of every grid point (>= 0 where it holds): (D, G) each
+        with np.errstate(invalid="ignore"):
+            margins = np.stack([(hi - lo)[..., 0],
+                                nxt.hi[:, None] - np.fmin(s_end[..., 0], s_end[..., 1]),
+                                np.fmax(s_end[..., 0], s_end[..., 1]) - nxt.lo[:, None]])
+        fin = np.isfinite(V[k])
+        any_ = fin.any(axis=1)
+        first = np.where(any_, np.argmax(fin, axis=1), 0)
+        last = np.where(any_, G - 1 - np.argmax(fin[:, ::-1], axis=1), G - 1)
+        h = (b[k] - a[k]) / (G - 1)
+        flo[k] = np.where(any_, nodes[rows, first], np.inf)
+        fhi[k] = np.where(any_, nodes[rows, last], -np.inf)
+        for edge, out, sign in ((last, last + 1, 1.0), (first, first - 1, -1.0)):
+            has = any_ & (out >= 0) & (out < G)
+            o = np.clip(out, 0, G - 1)
+            m_in = margins[:, rows, edge]  # (conditions, D)
+            m_out = margins[:, rows, o]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.where((m_out < 0) & (m_in >= 0), m_in / (m_in - m_out), np.inf)
+            frac = np.min(np.where(np.isfinite(frac), frac, np.inf), axis=0)
+            # the edge stays clear of the infeasible grid point (beyond the snapping slack)
+            frac = np.where(np.isfinite(frac), np.clip(frac, 0.0, 1.0 - 100 * SNAP), 0.0)
+            x = nodes[rows, edge] + sign * frac * h
+            if sign > 0:
+                fhi[k] = np.where(has, x, fhi[k])
+            else:
+                flo[k] = np.where(has, x, flo[k])
+        if on_step is not None:
+            on_step(k)
+    return V, flo, fhi
+
+
+@dataclass
+class Solution:
+    """One DP solve of a batch: the true-simulation totals and the DP tables."""
+
+    sim: Simulation
+    V: np.ndarray  # (N+1, D, G) cost-to-go, J
+    a: np.ndarray  # (N+1, D) grid bounds
+    b: np.ndarray
+    lo: np.ndarray  # (N+1, D) feasible range of the hp SoC
+    hi: np.ndarray
+    aux: dict  # the frozen PMP λ = 0 trajectory (N+1, D) per state
+    value0: np.ndarray  # (D,) cost-to-go at the initial state, J
+
+
+def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | None = None,
+                keep_traces: bool = False, aux_controls: np.ndarray | None = None) -> Solution:
+    """DP power split of every design of ``group`` (both packs present). The states other than
+    the hp SoC follow the replay of ``aux_controls`` (N, D) (default: the PMP λ = 0 controls)."""
+    opt = opt or Options()
+    model = Model(group, drive)
+    N, D = len(drive.dt), group.n
+    pmp = simulate(group, drive, "energy", keep_traces=True)
+    controls = pmp.traces["P_dc"] if aux_controls is None else aux_controls
+    _, aux, _, _ = rollout(model, lambda k, env, lo, hi: controls[k], keep_traces=False,
+                           replay=True)
+    soc0 = model.env(0, model.states_at(aux, 0))[f"{model.P}hp.cell.SoC"].ravel()
+    a, b = tube(model, aux, objective, soc0)
+    V, flo, fhi = backward(model, aux, a, b, opt)
+    value0 = interp(_Next(V[0], a[0], b[0], flo[0], fhi[0]), soc0.reshape(D, 1, 1))[:, 0, 0]
+
+    def policy(k, env, lo, hi):
+        nxt = _Next(V[k + 1], a[k + 1], b[k + 1], flo[k + 1], fhi[k + 1])
+        return choose(model, env, lo, hi, nxt, opt, penalty=True)[0]
+
+    tot, traj, tr, fail = rollout(model, policy, keep_traces)
+    totals = _totals(tot, drive)
+    reasons = design_constraint_failures(group)
+    design_failures = np.array([r is not None for r in reasons])
+    for d in range(D):
+        if reasons[d] is None and not pmp.feasible[d]:
+            reasons[d] = f"the DP needs a feasible PMP lambda = 0 trajectory: {pmp.reasons[d]}"
+        if reasons[d] is None and fail[d] is not None:
+            reasons[d] = _step_reason(fail[d][0], d, drive, fail[d][1], fail[d][2],
+                                      model.constraints, fail[d][3], fail[d][4])
+        if reasons[d] is None and not np.isfinite(value0[d]):
+            reasons[d] = ("charge-sustaining is out of reach for the DP: no admissible path "
+                          "ends at the initial hp SoC" if objective == "energy_cs" else
+                          "the DP found no admissible path")
+        if reasons[d] is None and objective == "energy_cs" and \
+                abs(totals["dSoC_hp"][d]) > CS_TOLERANCE:
+            reasons[d] = (f"the DP trajectory ends at dSoC_hp = {totals['dSoC_hp'][d]:.3g} "
+                          f"(|dSoC_hp| > {CS_TOLERANCE})")
+    bad = ~np.all(np.isfinite(np.stack(list(totals.values()))), axis=0)
+    for d in np.flatnonzero(bad):
+        if reasons[d] is None:
+            reasons[d] = "numerical failure: a quantity became NaN or infinite during the cycle"
+    feasible = np.array([r is None for r in reasons])
+    final = {s: traj[s][-1] for s in model.states}
+    if keep_traces:
+        tr["v"] = np.broadcast_to(drive.v_mean[:, None], (N, D))
+        tr["P_em"] = drive.P_em
+    sim = Simulation(totals, feasible, reasons, final, tr)
+    sim.design_failures = design_failures  # what Study._point reads (sizing held or not)
+    return Solution(sim, V, a, b, flo, fhi, aux, value0)
+
+
+def _totals(tot: dict, drive: Drive) -> dict:
+    totals = dict(tot)
+    dt = np.asarray(drive.dt, dtype=float)[:, None]
+    totals["E_em"] = (drive.P_em * dt).sum(axis=0)
+    totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
+    totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
+    for b in ("hp", "he"):
+        totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
+    return totals
+
+
+def _single_pack(group, drive: Drive, objective: str, keep_traces: bool) -> Simulation:
+    """A single pack fixes P_dc at every step: the DP has nothing to choose, PMP is exact."""
+    sim = simulate(group, drive, "energy", keep_traces=keep_traces)
+    if objective == "energy_cs":
+        topo = group.roles["topology"]
+        alone = np.asarray(group.params[f"{topo}.he.Np"]) == 0
+        for d in range(group.n):
+            if sim.feasible[d] and alone[d] and abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
+                sim.reasons[d] = "charge-sustaining is impossible with the hp pack alone"
+                sim.feasible[d] = False
+    return sim
+
+
+def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "energy",
+             grid: int = GRID, candidates: int = CANDIDATES, keep_traces: bool = False,
+             on_progress: Callable[[Progress], None] | None = None,
+             designs: list[tuple[int, int]] | None = None) -> Results:
+    """Solve the study's power split by dynamic programming over the hp pack's SoC.
+
+    ``gammas`` selects the design points whose γ is in the list (None: every point of the
+    study); ``designs`` instead selects points by (group, index), as a PMP run's points name
+    them (``Point.group``, ``Point.index``). ``objective`` is "energy" (free end) or
+    "energy_cs" (charge-sustaining); ``grid`` points of the hp SoC between its limits,
+    ``candidates`` dense P_dc candidates per grid point and step. Returns the same
+    Results/Point objects as ``study.run`` (every metric from a true simulation of the DP's
+    controls); ``extra["dp_value_kWh"]`` is the DP's own cost-to-go at the start, whose gap to
+    J_E measures the interpolation error."""
+    if objective not in OBJECTIVES:
+        raise HessError(Diagnostic(study.compiled.study.entry.node.span,
+                                   f"dynamic programming solves the objectives "
+                                   f"{', '.join(OBJECTIVES)}, not '{objective}'"))
+    if grid < 2 or candidates < 2:
+        raise HessError(Diagnostic(study.compiled.study.entry.node.span,
+                                   "dynamic programming needs grid >= 2 and candidates >= 2"))
+    opt = Options(grid=grid, candidates=candidates)
+    groups = study.compiled.groups
+    results = study.new_results(objective)
+    results.method = "dp"
+    t0 = time.perf_counter()
+    points = []
+    total = done = 0
+    plan = []
+    for batch, members in merge_groups(groups):
+        topo = batch.roles["topology"]
+        g = np.asarray(batch.params[f"{topo}.gamma"], dtype=float)
+        g = np.broadcast_to(g, (batch.n,))
+        if designs is not None:
+            wanted = {(int(gi), int(d)) for gi, d in designs}
+            idx = np.array([m for m, gd in enumerate(members) if gd in wanted], dtype=int)
+        elif gammas is None:
+            idx = np.arange(batch.n)
+        else:
+            idx = np.flatnonzero([any(abs(x - y) <= 1e-9 for y in gammas) for x in g])
+        plan.append((batch, members, idx))
+        total += len(idx)
+    if designs is None and gammas is not None and total == 0:
+        have = sorted({float(x) for b, _, _ in plan
+                       for x in np.atleast_1d(b.params[f"{b.roles['topology']}.gamma"])})
+        raise HessError(Diagnostic(study.compiled.study.entry.node.span,
+                                   f"no design point has gamma in {gammas}",
+                                   (f"the study's gammas: {have[:12]}"
+                                    f"{' ...' if len(have) > 12 else ''}; load the study with "
+                                    "gamma=[...] to solve others",)))
+    for batch, members, idx in plan:
+        if len(idx) == 0:
+            continue
+        topo = batch.roles["topology"]
+        both = (np.asarray(batch.params[f"{topo}.hp.Np"]) > 0) & \
+            (np.asarray(batch.params[f"{topo}.he.Np"]) > 0)
+        both = np.broadcast_to(both, (batch.n,))
+        chunks = [idx[~both[idx]]] if np.any(~both[idx]) else []
+        pair = idx[both[idx]]
+        chunks += [pair[i:i + MAX_DESIGNS] for i in range(0, len(pair), MAX_DESIGNS)]
+        for chunk in chunks:
+            part = subset(batch, chunk)
+            drive = drive_for(part, study.intervals, study.samples.distance_m)
+            value0 = None
+            if both[chunk[0]]:
+                sol = solve_batch(part, drive, objective, opt, keep_traces)
+                sim, value0 = sol.sim, sol.value0
+            else:
+                sim = _single_pack(part, drive, objective, keep_traces)
+            for j, m in enumerate(chunk):
+                gi, d = members[m]
+                if keep_traces:
+                    store = results.traces.setdefault(gi, {
+                        k: np.zeros((study.intervals.n, groups[gi].n)) for k in sim.traces})
+                    for k, v in sim.traces.items():
+                        store[k][:, d] = v[:, j]
+                p = study._point(gi, groups[gi], part, sim, drive, j, d, None)
+                p.extra["dp_grid"] = float(grid)  # solved by DP (extra holds numbers only)
+                if value0 is not None:
+                    p.extra["dp_value_kWh"] = float(value0[j]) / KWH
+                points.append((m, gi, d, p))
+            done += len(chunk)
+            if on_progress is not None:
+                on_progress(Progress(done, total, time.perf_counter() - t0))
+    points.sort(key=lambda x: (x[1], x[2]))
+    results.points = [p for *_, p in points]
+    solve = time.perf_counter() - t0
+    tm = study.compiled.timings
+    results.timings = {"parse": tm["parse"], "compile": tm["compile"], "solve": solve,
+                       "total": tm["parse"] + tm["compile"] + solve}
+    return results
