@@ -5,7 +5,8 @@ From the flat equations of the topology component (e.g. `hess`) and its control 
 
 - ``pre``: everything that depends on the states only (OCV, resistance, SoC…), once per step;
 - ``forward``: everything else, given the motor power and the control;
-- ``rate``/``drate``/``d2rate`` per objective, as closed expressions of the control;
+- ``rate``/``drate``/``newton`` (slope and curvature) per objective, closed expressions of the
+  control;
 - ``stationary_pos``/``stationary_neg``: the minimiser of the energy rate (with a constant
   co-state ``lam`` on a chosen current) on each side of the converter's kink at P_dc = 0,
   from the stationarity condition solved in closed form;
@@ -155,9 +156,12 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
             rate = rate + lam * inline(symbol(cs_current), post, keep)
         d1 = _strip_dirac(sp.diff(rate, c))
         d2 = _strip_dirac(sp.diff(d1, c))
-        for fname, expr in ((f"rate_{objective}", rate), (f"drate_{objective}", d1),
-                            (f"d2rate_{objective}", d2)):
-            emit(fname, [("value", expr)], ["value"], [LAM] if objective == "energy" else [])
+        extra = [LAM] if objective == "energy" else []
+        emit(f"rate_{objective}", [("value", rate)], ["value"], extra)
+        emit(f"drate_{objective}", [("value", d1)], ["value"], extra)
+        # slope and curvature together (shared subexpressions) for Newton's method
+        emit(f"newton_{objective}", [("slope", d1), ("curvature", d2)], ["slope", "curvature"],
+             extra)
         if objective == "energy":
             for side, sign in (("pos", 1), ("neg", -1)):
                 d_side, coefficients = _abstract(sp.diff(rate.subs(c, sign * u), u), u)

@@ -198,23 +198,36 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
         add(f"                cand = {c}")
         _rate_check(add, call, "rate_energy", L, control, "                ")
     add("            else:")
-    for a, b in (("pos_lo", "pos_hi"), ("neg_lo", "neg_hi")):
+    add("                " + call("stationary_pos", None, [f"sp{i}" for i in range(n_pos)]))
+    add("                " + call("stationary_neg", None, [f"sn{i}" for i in range(n_neg)]))
+    for (a, b), prefix, count in ((("pos_lo", "pos_hi"), "sp", n_pos),
+                                  (("neg_lo", "neg_hi"), "sn", n_neg)):
+        # convex on this side: the minimiser is an end unless the slope changes sign inside;
+        # Newton starts from the energy objective's minimiser, which the ageing term only nudges
         add(f"                na = {a}")
         add(f"                nb = {b}")
-        add("                x = 0.5 * (na + nb)")
-        add(f"                for _ in range({NEWTON_ITERATIONS}):")
-        add("                    " + call("drate_tco", {control: "x"}, ["g"]))
-        add("                    " + call("d2rate_tco", {control: "x"}, ["h"]))
-        add("                    if g > 0:\n                        nb = x\n"
-            "                    else:\n                        na = x")
-        add("                    step = x - g / h if h > 0 else numpy.nan")
-        add("                    new = step if (step > na and step < nb) else 0.5 * (na + nb)")
-        add("                    if abs(new - x) <= 1e-9 * (1.0 + abs(x)):")
+        add("                " + call("drate_tco", {control: "na"}, ["ga"]))
+        add("                " + call("drate_tco", {control: "nb"}, ["gb"]))
+        add("                if nb > na and ga < 0.0 and gb > 0.0:")
+        add("                    x = 0.5 * (na + nb)")
+        for i in range(count):
+            add(f"                    if {prefix}{i} > na and {prefix}{i} < nb:")
+            add(f"                        x = {prefix}{i}")
+        add(f"                    for _ in range({NEWTON_ITERATIONS}):")
+        add("                        " + call("newton_tco", {control: "x"}, ["g", "h"]))
+        add("                        if g > 0:")
+        add("                            nb = x")
+        add("                        else:")
+        add("                            na = x")
+        add("                        step = x - g / h if h > 0 else numpy.nan")
+        add("                        new = step if (step > na and step < nb) else 0.5 * (na + nb)")
+        add("                        if abs(new - x) <= 1e-9 * (1.0 + abs(x)) or "
+            "nb - na <= 1e-9 * (1.0 + abs(x)):")
+        add("                            x = new")
+        add("                            break")
         add("                        x = new")
-        add("                        break")
-        add("                    x = new")
-        add("                cand = x")
-        _rate_check(add, call, "rate_tco", L, control, "                ")
+        add("                    cand = x")
+        _rate_check(add, call, "rate_tco", L, control, "                    ")
     for c in ("lo", "hi", "min(max(0.0, lo), hi)"):
         add("                cand = " + c)
         _rate_check(add, call, "rate_tco", L, control, "                ")
