@@ -66,6 +66,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--method", choices=("pmp", "dp"), default="pmp",
                    help="power split: PMP (default) or dynamic programming over the hp SoC, a "
                         "global reference for the energy objectives (docs/optimality.md)")
+    r.add_argument("--executor", choices=("local", "dask"),
+                   help="where the design chunks are solved: in this process (local, the "
+                        "default) or on a Dask cluster (docs/executors.md)")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --executor dask: an existing scheduler (tcp://host:8786); "
+                        "default a local cluster with one worker per core")
     r.add_argument("--all", action="store_true", help="also print a per-γ table")
     r.add_argument("--json", metavar="FILE", help="write results (results-json contract)")
     r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
@@ -178,6 +184,7 @@ def _run(args) -> int:
     from hessdsl.solve.study import load
     from hessdsl.views.tables import pair_table, point_table
 
+    executor = _executor(args)
     study = load(args.study, args.lib, args.objective, args.gamma)
     bar = _ProgressBar()
     try:
@@ -186,6 +193,10 @@ def _run(args) -> int:
 
             results = solve_dp(study, None, study.objective,
                                keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+        elif executor is not None:
+            with executor:
+                results = study.run(keep_traces=bool(args.traces or args.rrd),
+                                    on_progress=bar, executor=executor)
         else:
             results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
     finally:
@@ -205,6 +216,24 @@ def _run(args) -> int:
 
         write_recording(results, args.rrd)
     return 0
+
+
+def _executor(args):
+    """None (in process), or a Dask executor, not started yet (dask is an optional extra)."""
+    from hessdsl.diagnostics import Diagnostic, Span
+
+    name = args.executor or ("dask" if args.scheduler else "local")
+    if name == "local":
+        if args.scheduler:
+            raise HessError(Diagnostic(Span("--scheduler"), "--scheduler needs --executor dask"))
+        return None
+    if args.method == "dp":
+        raise HessError(Diagnostic(Span("--executor"), "--method dp runs in process only",
+                                   ("leave out --executor dask",)))
+    from hessdsl.solve.executors import DaskExecutor, _distributed
+
+    _distributed()  # a clear message now if dask is missing, before compiling
+    return DaskExecutor(args.scheduler)
 
 
 def _tui(args) -> int:

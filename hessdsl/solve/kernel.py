@@ -305,7 +305,9 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
     """Run the kernel on chunks of designs in threads (it releases the GIL).
 
     Every array is passed C-contiguous so that one compiled specialisation serves all."""
-    workers = workers or min(os.cpu_count() or 1, max(1, n // 8))
+    # HESS_THREADS caps the threads, e.g. at 1 in a Dask worker that is itself one of many
+    cap = int(os.environ.get("HESS_THREADS") or os.cpu_count() or 1)
+    workers = workers or min(cap, max(1, n // 8))
     edges = np.linspace(0, n, workers + 1).astype(int)
 
     keep = bool(arrays["KEEP"])

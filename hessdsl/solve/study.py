@@ -121,9 +121,13 @@ class Study:
 
     def points(self, objective: str | None = None, keep_traces: bool = False,
                chunk: int | None = None, results: Results | None = None,
-               on_progress: Callable[[Progress], None] | None = None) -> Iterator[Point]:
+               on_progress: Callable[[Progress], None] | None = None,
+               executor=None) -> Iterator[Point]:
         """Yield design points as they finish. Groups with the same compiled code (e.g. the
-        three chemistry pairs) are solved together, ``chunk`` designs at a time."""
+        three chemistry pairs) are solved together, ``chunk`` designs at a time.
+
+        ``executor`` (e.g. hessdsl.solve.executors.DaskExecutor) solves the chunks elsewhere
+        and yields them as they complete, in any order; None solves them here, in order."""
         objective = objective or self.objective
         t0 = time.perf_counter()
         done, total = 0, self.total_points
@@ -136,24 +140,32 @@ class Study:
                 f"time traces of {self.total_points} designs x {steps} steps need "
                 f"{need:.1f} GiB (limit {TRACE_MEMORY_LIMIT / 2**30:.0f} GiB)",
                 ("run without traces, on fewer design points, or on a shorter cycle",)))
-        for batch, members in merge_groups(groups):
-            # bounded memory: the motor-power arrays are steps x designs per chunk
-            size = chunk or min(batch.n, max(1, CHUNK_ELEMENTS // steps))
-            for start in range(0, batch.n, size):
-                idx = np.arange(start, min(batch.n, start + size))
-                part = subset(batch, idx) if len(idx) != batch.n else batch
-                drive = drive_for(part, self.intervals, self.samples.distance_m)
 
-                sim, lam = self._solve(part, drive, objective, keep_traces)
-                where = np.array([members[m] for m in idx])
-                if results is not None and keep_traces:
-                    self._store_traces(results, sim, where)
-                for j in range(len(idx)):
-                    gi, d = where[j]
-                    yield self._point(int(gi), groups[gi], part, sim, drive, j, int(d), lam)
-                done += len(idx)
-                if on_progress is not None:
-                    on_progress(Progress(done, total, time.perf_counter() - t0))
+        def chunks():  # (designs, their (group, design) indices), in order
+            for batch, members in merge_groups(groups):
+                # bounded memory: the motor-power arrays are steps x designs per chunk
+                size = chunk or min(batch.n, max(1, CHUNK_ELEMENTS // steps))
+                for start in range(0, batch.n, size):
+                    idx = np.arange(start, min(batch.n, start + size))
+                    part = subset(batch, idx) if len(idx) != batch.n else batch
+                    yield part, np.array([members[m] for m in idx])
+
+        def solved():  # in process, one chunk after the other
+            for part, where in chunks():
+                drive = drive_for(part, self.intervals, self.samples.distance_m)
+                yield (part, where, drive, *self._solve(part, drive, objective, keep_traces))
+
+        stream = solved() if executor is None else \
+            executor.solve(self, chunks(), objective, keep_traces)
+        for part, where, drive, sim, lam in stream:
+            if results is not None and keep_traces:
+                self._store_traces(results, sim, where)
+            for j in range(len(where)):
+                gi, d = where[j]
+                yield self._point(int(gi), groups[gi], part, sim, drive, j, int(d), lam)
+            done += len(where)
+            if on_progress is not None:
+                on_progress(Progress(done, total, time.perf_counter() - t0))
 
     def new_results(self, objective: str | None = None) -> Results:
         """An empty result store for this study (fill it with :meth:`points`)."""
@@ -173,14 +185,18 @@ class Study:
     def run(self, objective: str | None = None, keep_traces: bool = False,
             chunk: int | None = None,
             on_progress: Callable[[Progress], None] | None = None,
-            on_point: Callable[[Point], None] | None = None) -> Results:
+            on_point: Callable[[Point], None] | None = None, executor=None) -> Results:
         objective = objective or self.objective
         results = self.new_results(objective)
         t0 = time.perf_counter()
-        for p in self.points(objective, keep_traces, chunk, results, on_progress):
+        for p in self.points(objective, keep_traces, chunk, results, on_progress, executor):
             results.points.append(p)
             if on_point is not None:
                 on_point(p)
+        if executor is not None:  # chunks finish in any order: restore the in-process one
+            rank = {m: r for r, m in enumerate(
+                m for _, members in merge_groups(self.compiled.groups) for m in members)}
+            results.points.sort(key=lambda p: rank[(p.group, p.index)])
         solve = time.perf_counter() - t0
         results.timings = {"parse": self.compiled.timings["parse"],
                            "compile": self.compiled.timings["compile"], "solve": solve,
