@@ -7,6 +7,7 @@ Exit codes: 0 success, 1 user error (rendered diagnostics), 2 bad command line,
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -33,8 +34,12 @@ def _parse_range(text: str) -> list[float]:
                 n -= 1
             if n > 1_000_000:
                 raise argparse.ArgumentTypeError(f"{n} points: the limit is 1 000 000")
-            return [round(a + i * step, 12) for i in range(n)]
-        return [float(x) for x in text.split(",")]
+            values = [round(a + i * step, 12) for i in range(n)]
+        else:
+            values = [float(x) for x in text.split(",")]
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError
+        return values
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"'{text}' is not a range start:step:stop (step > 0) or a list a,b,c") from None

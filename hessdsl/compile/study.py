@@ -179,6 +179,10 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
             var = flat.variables.get(p)
             if var is None or not var.is_parameter:
                 raise HessError(Diagnostic(Span(path), f"cannot sweep '{p}': no such parameter"))
+            bad = [v for v in overrides[p] if not np.isfinite(v)]
+            if bad:
+                raise HessError(Diagnostic(Span(path), f"cannot sweep '{p}' over {bad[0]!r}: "
+                                                       "sweep values must be finite numbers"))
         points = _value_points(study, overrides)
         params = evaluate_parameters(
             flat, {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})},

@@ -479,7 +479,13 @@ def read_source(path: str | Path) -> str:
                                                         f"files are limited to "
                                                         f"{MAX_SOURCE_BYTES // 2**20} MiB",
                                        ("put large tables (cycles) in CSV files",)))
-        data = p.read_bytes()
+        with p.open("rb") as f:  # at most the limit: /dev/zero or a pipe has no st_size
+            data = f.read(MAX_SOURCE_BYTES + 1)
+        if len(data) > MAX_SOURCE_BYTES:
+            raise HessError(Diagnostic(Span(str(path)), f"file is larger than "
+                                                        f"{MAX_SOURCE_BYTES // 2**20} MiB, the "
+                                                        "limit for .hess files",
+                                       ("put large tables (cycles) in CSV files",)))
     except OSError as err:
         raise HessError(Diagnostic(Span(str(path)), f"cannot read file: {err.strerror}")) from None
     try:
@@ -493,7 +499,11 @@ def read_source(path: str | Path) -> str:
                                    f"file is not valid UTF-8 (byte 0x{data[err.start]:02x})",
                                    ("save the file as UTF-8",))) from None
     if "\x00" in text:
-        raise HessError(Diagnostic(Span(str(path)), "file contains NUL bytes; is it a text file?"))
+        lines = source_lines(text)
+        line = next(i for i, t in enumerate(lines, 1) if "\x00" in t)
+        col = lines[line - 1].index("\x00") + 1
+        raise HessError(Diagnostic(Span(str(path), line, col, line, col + 1),
+                                   "file contains NUL bytes; is it a text file?"))
     return text
 
 

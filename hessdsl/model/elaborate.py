@@ -23,6 +23,7 @@ FUNCTIONS_DIMENSIONLESS = ("exp", "log", "log10", "sin", "cos", "tan", "asin", "
                            "sinh", "cosh", "tanh")
 FUNCTIONS = ("der", "sqrt", "sign", *FUNCTIONS_SAME_DIMS, *FUNCTIONS_DIMENSIONLESS)
 ARITY = {"der": (1, 1), "min": (2, 2), "max": (2, 2)}
+MAX_INSTANCES = 5_000  # component instances in one flat model
 ANY = "any"  # dims of a bare literal 0: fits every unit
 STRING = "string"
 BOOLEAN = "boolean"
@@ -102,6 +103,9 @@ class Elaborator:
     def __init__(self, library: Library):
         self.lib = library
         self.errors: list[Diagnostic] = []
+        self._open: list[tuple[str, ...]] = []  # classes being instantiated, outermost first
+        self._instances = 0  # instances made by the current flatten (a budget, see below)
+        self._root_span: Span | None = None
 
     # -- error collection
     def report(self, err: HessError) -> None:
@@ -141,6 +145,22 @@ class Elaborator:
             raise HessError(Diagnostic(entry.node.span if entry.node else Span(entry.name),
                                        f"components nest more than 64 deep in '{entry.name}'",
                                        ("does a model contain itself?",)))
+        self._instances += 1
+        if self._instances > MAX_INSTANCES:  # components of components …: exponential growth
+            root = self._open[0] if self._open else entry.qname
+            raise HessError(Diagnostic(self._root_span or Span(entry.name),
+                                       f"'{'.'.join(root)}' has more than {MAX_INSTANCES} "
+                                       "component instances",
+                                       ("do components contain several components each, many "
+                                        "levels deep?",)))
+        self._open.append(entry.qname)
+        try:
+            return self._instantiate(entry, path, mods, depth)
+        finally:
+            self._open.pop()
+
+    def _instantiate(self, entry: ClassEntry, path: tuple[str, ...], mods: ModTree,
+                     depth: int) -> Instance:
         inst = Instance(path, entry)
         decls: list[tuple[ast.Declaration, ClassEntry]] = []
         inherited_mods: ModTree = {}
@@ -238,6 +258,10 @@ class Elaborator:
                                            f"'{cls.name}' is partial and cannot be "
                                            "instantiated",
                                            ("use one of its subclasses",)))
+            if cls.qname in self._open:
+                raise HessError(Diagnostic(
+                    decl.span, f"'{decl.name}' is a '{cls.name}' inside a '{cls.name}': a model "
+                               "cannot contain itself, directly or through its components"))
             return self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
         return self._variable(decl, scope, owner, declared, mods, binding)
 
@@ -298,6 +322,8 @@ class Elaborator:
     # -- flattening
     def flatten(self, entry: ClassEntry, mods: ModTree | None = None,
                 check_values: bool = True) -> FlatModel:
+        self._instances = 0
+        self._root_span = entry.node.span if entry.node else None
         root = self.instantiate(entry, (), mods or {})
         flat = FlatModel(entry.name, entry.kind, partial=bool(entry.node and entry.node.partial),
                          span=entry.node.span if entry.node else None)
@@ -570,8 +596,11 @@ class Resolver:
             return dr
         if dr == ANY or dl == dr:
             return dl
+        def describe(d):  # the branches of an if may be strings or conditions
+            return f"a {d}" if d in (STRING, BOOLEAN) else units.describe(d)
+
         raise HessError(Diagnostic(e.span, f"{what} needs operands with the same unit, found "
-                                           f"{units.describe(dl)} and {units.describe(dr)}"))
+                                           f"{describe(dl)} and {describe(dr)}"))
 
     def _if(self, e: ast.If, inst, scope):
         branches = []

@@ -31,7 +31,8 @@ class Point:
     index: int = 0  # design index within the group
 
     def as_json(self) -> dict:
-        out = {"gamma": self.gamma, "feasible": self.feasible, "reason": self.reason}
+        out = {"gamma": _json_number(self.gamma), "feasible": self.feasible,
+               "reason": self.reason}
         for k in METRICS:
             v = self.metrics.get(k)
             out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
@@ -128,7 +129,7 @@ class Results:
             if len(pair) > 2:
                 entry["sweep"] = list(pair[2:])
             if best is not None:
-                entry["optimum"] = {"gamma": best.gamma,
+                entry["optimum"] = {"gamma": _json_number(best.gamma),
                                     "J_E_kWh": _json_number(best.metrics["J_E_kWh"]),
                                     "J_TCO_usd": _json_number(best.metrics["J_TCO_usd"]),
                                     **{k: _json_number(v)
@@ -138,7 +139,9 @@ class Results:
             pairs.append(entry)
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,
-            "objective": self.objective, "method": self.method, "cycle": self.cycle,
+            "objective": self.objective, "method": self.method,
+            "cycle": {k: (_json_number(v) if isinstance(v, float) else v)
+                      for k, v in self.cycle.items()},
             "pairs": pairs,
             "timing_s": {k: round(v, 6) for k, v in self.timings.items()},
         }

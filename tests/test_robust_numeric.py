@@ -1,0 +1,158 @@
+"""Numeric guards through the public API: cycles that overdrive the packs, absurd speeds,
+zero-length steps, γ outside [0, 1] and random small cycles. A design is feasible with
+finite numbers or infeasible with a reason; the JSON never holds NaN or inf.
+
+The studies live in tests/data/fuzz/studies.hess (one file and one cell pair, so a cold
+cache compiles once for all of them)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+import hessdsl
+from hessdsl.diagnostics import HessError, render
+from hessdsl.results import export
+from hessdsl.solve.cycle import intervals, read_cycle_csv
+
+STUDIES = Path(__file__).resolve().parent / "data" / "fuzz" / "studies.hess"
+STEP_REASON = re.compile(r"at step \d+ \(t = [-+0-9.e]+ s")
+SCALE = float(os.environ.get("HESS_FUZZ_SCALE", "1"))
+RANDOM = bool(os.environ.get("HESS_FUZZ_RANDOM"))
+
+
+def check_results(results) -> dict:
+    """Feasible points are finite, infeasible ones say why; the JSON is strict."""
+    assert results.points
+    standstill = results.cycle["distance_km"] == 0
+    for p in results.points:
+        if p.feasible:
+            assert p.reason is None
+            bad = {k: v for k, v in {**p.metrics, **p.extra}.items() if not math.isfinite(v)
+                   # the TCO per distance is undefined on a cycle that never moves (NaN in
+                   # the point, null in the JSON): the solver's documented choice
+                   and not (standstill and k == "J_TCO_usd" and math.isnan(v))}
+            assert not bad, (p.gamma, bad)
+            assert -1 <= p.metrics["dSoC_hp"] <= 1 and -1 <= p.metrics["dSoC_he"] <= 1, p
+        else:
+            assert isinstance(p.reason, str) and p.reason.strip(), p
+    data = results.to_json(hessdsl.__version__)
+    json.dumps(data, allow_nan=False)
+    json.loads(export.json_text(results, hessdsl.__version__))
+    return data
+
+
+def test_a_cycle_that_overdrives_the_packs():
+    results = hessdsl.load(STUDIES, study_name="OverdriveStudy").run()
+    check_results(results)
+    assert not any(p.feasible for p in results.points)
+    for p in results.points:
+        # a design constraint names the parameter and its limit; a step names time and limits
+        assert p.reason.startswith("design constraint: ") or (
+            STEP_REASON.search(p.reason) and "limits of" in p.reason), p.reason
+
+
+def test_huge_speeds_give_reasons_not_nan():
+    results = hessdsl.load(STUDIES, study_name="HugeSpeedStudy").run()
+    check_results(results)
+    assert not any(p.feasible for p in results.points)
+
+
+@pytest.mark.parametrize("objective", ["energy", "tco", "energy_cs"])
+def test_gamma_outside_zero_one_is_a_design_constraint(objective):
+    results = hessdsl.load(STUDIES, study_name="GammaOutsideStudy").run(objective=objective)
+    check_results(results)
+    by_gamma = {p.gamma: p for p in results.points}
+    assert sorted(by_gamma) == [-1, -0.01, 0.5, 1.01, 2]
+    for g in (-1, -0.01):
+        assert by_gamma[g].reason.startswith(f"design constraint: hess.gamma = {g:g} < min 0")
+    for g in (1.01, 2):
+        assert by_gamma[g].reason.startswith(f"design constraint: hess.gamma = {g:g} > max 1")
+    assert by_gamma[0.5].feasible
+
+
+def test_zero_length_steps_are_refused_by_the_reader():
+    with pytest.raises(HessError) as info:
+        hessdsl.load(STUDIES, study_name="ZeroStepStudy")
+    (d,) = info.value.diagnostics
+    assert d.span.path.endswith("zero_step.csv") and d.span.line == 4
+    assert "time not strictly increasing (duplicated time)" in d.message
+    render(d)
+
+
+def test_a_cycle_whose_distance_overflows():
+    try:
+        study = hessdsl.load(STUDIES, study_name="OverflowStudy")
+    except HessError as err:  # refusing the cycle is a fix too
+        assert err.diagnostics[0].span.path.endswith("overflow_distance.csv")
+        return
+    check_results(study.run())
+
+
+@pytest.mark.parametrize("gamma", [math.nan, math.inf])
+def test_a_non_finite_gamma_override(gamma):
+    try:
+        study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[gamma, 0.5])
+    except HessError:  # refusing the override is a fix too
+        return
+    check_results(study.run())
+
+
+def test_gamma_override_outside_zero_one():
+    study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[-0.5, 0.5, 1.5])
+    data = check_results(study.run())
+    reasons = [p["reason"] for p in data["pairs"][0]["points"]]
+    assert reasons[0].startswith("design constraint: hess.gamma") and reasons[1] is None
+    assert reasons[2].startswith("design constraint: hess.gamma")
+
+
+# ---- random small cycles through a loaded study -----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def drive_study():
+    return hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.0, 0.2, 0.5, 1.0])
+
+
+SPEEDS = st.one_of(st.floats(0, 60), st.sampled_from([0.0, 0.0, 1e-300, 100.0, 1e3, 1e6,
+                                                      1e150, 1e300]))
+
+
+@st.composite
+def cycle_csv(draw) -> str:
+    n = draw(st.integers(2, 25))
+    dts = draw(st.lists(st.sampled_from([1e-6, 0.01, 0.5, 1.0, 1.0, 1.0, 10.0, 3600.0, 1e9]),
+                        min_size=n - 1, max_size=n - 1))
+    t = [float(x) for x in np.concatenate([[0.0], np.cumsum(dts)])]
+    v = draw(st.lists(SPEEDS, min_size=n, max_size=n))
+    grade = draw(st.lists(st.sampled_from([0.0, 0.0, 0.05, -0.1, 0.5, -2.0, 10.0]), min_size=n,
+                          max_size=n))
+    rows = "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t, v, grade, strict=True))
+    return "cycSecs,cycMps,cycGrade\n" + rows
+
+
+@settings(max_examples=max(1, int(25 * SCALE)), deadline=None, derandomize=not RANDOM,
+          database=None, suppress_health_check=list(HealthCheck))
+@given(text=cycle_csv(), objective=st.sampled_from(["energy", "energy", "tco", "energy_cs"]))
+def test_random_cycles(drive_study, tmp_path_factory, text, objective):
+    path = tmp_path_factory.mktemp("cyc") / "random.csv"
+    path.write_text(text, encoding="utf-8")
+    samples = read_cycle_csv(path)
+    # see test_a_cycle_whose_distance_overflows: a known bug, kept out of the random cases
+    with np.errstate(over="ignore"):
+        assume(math.isfinite(samples.distance_m))
+    drive_study.samples, drive_study.intervals = samples, intervals(samples)
+    try:
+        results = drive_study.run(objective=objective)
+    except HessError as err:  # a clear refusal is fine
+        assert err.diagnostics and all(d.message for d in err.diagnostics)
+        return
+    check_results(results)
