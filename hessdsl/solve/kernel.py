@@ -39,6 +39,8 @@ FAIL = ("step", "lo", "hi", "lo_by", "hi_by")
 OBJECTIVE_CODES = {"energy": 0, "energy_cs": 0, "tco": 1}
 INTERVAL_TOLERANCE = 1e-9
 NEWTON_ITERATIONS = 40
+# relative step at which Newton stops: the rate is flat there, so its error is ~1e-14
+NEWTON_TOLERANCE = 1e-7
 
 
 class _Names(dict):
@@ -221,8 +223,8 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
         add("                            na = x")
         add("                        step = x - g / h if h > 0 else numpy.nan")
         add("                        new = step if (step > na and step < nb) else 0.5 * (na + nb)")
-        add("                        if abs(new - x) <= 1e-9 * (1.0 + abs(x)) or "
-            "nb - na <= 1e-9 * (1.0 + abs(x)):")
+        add(f"                        if abs(new - x) <= {NEWTON_TOLERANCE} * (1.0 + abs(x)) or "
+            f"nb - na <= {NEWTON_TOLERANCE} * (1.0 + abs(x)):")
         add("                            x = new")
         add("                            break")
         add("                        x = new")
