@@ -40,7 +40,7 @@ def _parse_range(text: str) -> list[float]:
         if not all(math.isfinite(v) for v in values):
             raise ValueError
         return values
-    except ValueError:
+    except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(
             f"'{text}' is not a range start:step:stop (step > 0) or a list a,b,c") from None
 

@@ -1,6 +1,6 @@
 """Determinism: the same study gives bit-identical JSON (all but `timing_s`) when run twice in
 one process, loaded twice, and in two fresh processes that generate the code again (no
-cache) under different hash seeds."""
+cache) under different hash seeds and kernel thread counts."""
 
 from __future__ import annotations
 
@@ -41,8 +41,10 @@ def test_same_json_in_one_process_and_in_two_processes():
     env = dict(os.environ, HESS_NO_CACHE="1")  # each process generates the code itself
     procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(STUDIES), *OBJECTIVES],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              env=dict(env, PYTHONHASHSEED=seed))
-             for seed in ("1", "2")]  # started first: they run while this process works
+                              env=dict(env, PYTHONHASHSEED=seed, HESS_THREADS=threads))
+             # started first: they run while this process works; other hash seeds (set and
+             # dict orders) and kernel thread counts (design chunks) must not matter
+             for seed, threads in (("1", "1"), ("2", "2"))]
     study = hessdsl.load(STUDIES, study_name="DriveStudy")
     first = in_process(study)
     assert in_process(study) == first  # the same Study object, run again

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import hessdsl
@@ -44,6 +44,8 @@ def check_results(results) -> dict:
             assert -1 <= p.metrics["dSoC_hp"] <= 1 and -1 <= p.metrics["dSoC_he"] <= 1, p
         else:
             assert isinstance(p.reason, str) and p.reason.strip(), p
+            if " step " in p.reason:  # an infeasible step names the time
+                assert STEP_REASON.search(p.reason), p.reason
     data = results.to_json(hessdsl.__version__)
     json.dumps(data, allow_nan=False)
     json.loads(export.json_text(results, hessdsl.__version__))
@@ -88,6 +90,7 @@ def test_zero_length_steps_are_refused_by_the_reader():
     render(d)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_a_cycle_whose_distance_overflows():
     try:
         study = hessdsl.load(STUDIES, study_name="OverflowStudy")
@@ -112,6 +115,43 @@ def test_gamma_override_outside_zero_one():
     reasons = [p["reason"] for p in data["pairs"][0]["points"]]
     assert reasons[0].startswith("design constraint: hess.gamma") and reasons[1] is None
     assert reasons[2].startswith("design constraint: hess.gamma")
+
+
+# ---- absurd parameter values through load(overrides=...) --------------------------------
+
+PARAMETERS = ["cycle.repeat", "cycle.time_scale", "cycle.grade", "hess.E_tot", "hess.V_design",
+              "hess.dcdc.eta", "hess.P_design", "hess.J_Q", "hess.d_l", "car.motor.P_max"]
+NASTY = st.one_of(st.sampled_from([0.0, -1.0, 2.5, 1e-300, 1e300, -1e300, 1e9, 1e308, 5e-324]),
+                  st.floats(allow_nan=False, allow_infinity=False))
+
+
+@settings(max_examples=max(1, int(30 * SCALE)), deadline=None, derandomize=not RANDOM,
+          database=None, suppress_health_check=list(HealthCheck))
+@given(name=st.sampled_from(PARAMETERS), value=NASTY,
+       objective=st.sampled_from(["energy", "tco", "energy_cs"]))
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+def test_absurd_parameter_values(name, value, objective):
+    if name in ("hess.J_Q", "hess.d_l") and abs(value) > 1e200:
+        return  # a known bug: test_an_overflowing_tco_on_a_feasible_design
+    if name == "hess.dcdc.eta" and not 0 < value <= 1:
+        return  # a known gap: DCDC.eta has no (min = 0, max = 1), so eta = 1e308 is solved
+    try:
+        study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.0, 0.5, 1.0],
+                             overrides={name: [value]})
+        results = study.run(objective=objective)
+    except HessError as err:  # refused: located in the study file or a file it names
+        for d in err.diagnostics:
+            assert d.span.path and d.message, d
+            render(d)
+        return
+    check_results(results)
+
+
+def test_an_overflowing_tco_on_a_feasible_design():
+    study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.5],
+                         overrides={"hess.J_Q": [1e300]})
+    check_results(study.run())
 
 
 # ---- random small cycles through a loaded study -----------------------------------------
@@ -139,16 +179,14 @@ def cycle_csv(draw) -> str:
     return "cycSecs,cycMps,cycGrade\n" + rows
 
 
-@settings(max_examples=max(1, int(25 * SCALE)), deadline=None, derandomize=not RANDOM,
+@settings(max_examples=max(1, int(100 * SCALE)), deadline=None, derandomize=not RANDOM,
           database=None, suppress_health_check=list(HealthCheck))
 @given(text=cycle_csv(), objective=st.sampled_from(["energy", "energy", "tco", "energy_cs"]))
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_random_cycles(drive_study, tmp_path_factory, text, objective):
     path = tmp_path_factory.mktemp("cyc") / "random.csv"
     path.write_text(text, encoding="utf-8")
     samples = read_cycle_csv(path)
-    # see test_a_cycle_whose_distance_overflows: a known bug, kept out of the random cases
-    with np.errstate(over="ignore"):
-        assume(math.isfinite(samples.distance_m))
     drive_study.samples, drive_study.intervals = samples, intervals(samples)
     try:
         results = drive_study.run(objective=objective)

@@ -262,8 +262,13 @@ class Study:
                 str(group.params[f"{topo}.hp.cell.chemistry"]))
         values = dict(part.value_points[j])
         pair = (he, hp, *self._other_sweeps(values, f"{topo}.gamma"))
+        feasible, reason = bool(sim.feasible[j]), sim.reasons[j]
+        bad = [k for k, v in metrics.items() if not np.isfinite(v) and k != "J_TCO_usd"]
+        if feasible and (bad or (d_c > 0 and not np.isfinite(J_TCO))):
+            feasible = False
+            reason = f"numerical failure: {(bad or ['J_TCO_usd'])[0]} is not finite"
         return Point(pair, chem, param("gamma"), values,
-                     bool(sim.feasible[j]), sim.reasons[j], metrics, extra, gi, d)
+                     feasible, reason, metrics, extra, gi, d)
 
 
 def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):
