@@ -130,3 +130,27 @@ def _visible(text: str) -> str:
 def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None) -> str:
     sources = sources or SourceCache()
     return "\n".join(render(d, sources) for d in diagnostics)
+
+
+class Collector:
+    """Diagnostics of one kind (e.g. bad cells of a CSV file): keeps the first few, counts the
+    rest, so a broken file gives a readable report rather than thousands of lines."""
+
+    def __init__(self, what: str, limit: int = 5):
+        self.what, self.limit = what, limit
+        self.kept: list[Diagnostic] = []
+        self.count = 0
+
+    def add(self, span: Span, message: str, *hints: str) -> None:
+        self.count += 1
+        if len(self.kept) < self.limit:
+            self.kept.append(Diagnostic(span, message, hints))
+
+    def diagnostics(self) -> list[Diagnostic]:
+        """The kept diagnostics; the last one says how many were left out."""
+        kept = list(self.kept)
+        if self.count > len(kept):
+            last = kept[-1]
+            more = f"{self.count - len(kept)} more {self.what} not shown ({self.count} in all)"
+            kept[-1] = Diagnostic(last.span, last.message, (*last.hints, more))
+        return kept

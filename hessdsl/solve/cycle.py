@@ -21,13 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
+from hessdsl.diagnostics import Collector, Diagnostic, HessError, Span, did_you_mean, error
 
 DEFAULT_MAX_SAMPLES = 2_000_000
 """Files with more samples than this are refused (about 23 days at 1 Hz)."""
-
-_MAX_REPORTED = 5
-"""At most this many diagnostics of one kind are reported; the last says how many more."""
 
 
 def _readonly(a) -> np.ndarray:
@@ -218,29 +215,6 @@ def _is_number(text: str) -> bool:
     return True
 
 
-class _Collector:
-    """Diagnostics of one kind: keeps the first few, counts the rest."""
-
-    def __init__(self, what: str):
-        self.what = what
-        self.kept: list[Diagnostic] = []
-        self.count = 0
-
-    def add(self, span: Span, message: str, *hints: str) -> None:
-        self.count += 1
-        if len(self.kept) < _MAX_REPORTED:
-            self.kept.append(Diagnostic(span, message, hints))
-
-    def diagnostics(self) -> list[Diagnostic]:
-        """The kept diagnostics; the last one says how many were left out."""
-        kept = list(self.kept)
-        if self.count > len(kept):
-            last = kept[-1]
-            more = f"{self.count - len(kept)} more {self.what} not shown ({self.count} in all)"
-            kept[-1] = Diagnostic(last.span, last.message, (*last.hints, more))
-        return kept
-
-
 def read_cycle_csv(
     path: str | os.PathLike[str],
     time_column: str = "cycSecs",
@@ -391,8 +365,8 @@ def _read_open_csv(
     width = len(header)
     values: list[list[float]] = [[] for _ in columns]
     lines: list[int] = []
-    ragged = _Collector("ragged rows")
-    bad_cells = _Collector("bad cells")
+    ragged = Collector("ragged rows")
+    bad_cells = Collector("bad cells")
     for line, row in row_iter:
         if len(lines) >= max_samples:
             raise error(
@@ -430,7 +404,7 @@ def _read_open_csv(
     grade = arrays[2] if i_g is not None else np.zeros(n)
 
     # ---- value checks, vectorised; only the first few offenders become diagnostics
-    non_finite = _Collector("non-finite values")
+    non_finite = Collector("non-finite values")
     for (col, col_name), arr in zip(columns, arrays, strict=True):
         for k in np.flatnonzero(~np.isfinite(arr)):
             non_finite.add(
@@ -440,7 +414,7 @@ def _read_open_csv(
     if non_finite.count:
         raise HessError(non_finite.diagnostics())
 
-    negative = _Collector("negative speeds")
+    negative = Collector("negative speeds")
     for k in np.flatnonzero(v < 0):
         negative.add(
             Span(path, int(line_no[k]), i_v + 1),
@@ -448,7 +422,7 @@ def _read_open_csv(
             "speeds must be >= 0; a drive cycle has no reverse gear",
         )
     steps = np.diff(t)
-    not_increasing = _Collector("time steps <= 0")
+    not_increasing = Collector("time steps <= 0")
     for k in np.flatnonzero(steps <= 0):
         kind = "duplicated" if steps[k] == 0 else "decreasing"
         not_increasing.add(

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
+from hessdsl.diagnostics import Collector, Diagnostic, HessError, Span, did_you_mean, error
 
 DEFAULT_BASE = "HESS.Cells.GenericCell"
 LINEAR = ("V0", "K", "A")
@@ -45,7 +45,6 @@ DIGITS = 8
 """Significant digits of the fitted values written to the .hess file."""
 
 MAX_ROWS = 100_000
-_MAX_REPORTED = 5
 _KNOWN = ("It", "T", "I")  # the cell's state of charge, temperature and current
 
 # ---- the datasheet CSV -------------------------------------------------------------------
@@ -97,26 +96,6 @@ def _field_columns(line: str) -> list[tuple[int, int]]:
             start = i + 1
     out.append((start + 1, len(line) + 1))
     return out
-
-
-class _Collector:
-    """Diagnostics of one kind: the first few, and how many more."""
-
-    def __init__(self, what: str):
-        self.what, self.kept, self.count = what, [], 0
-
-    def add(self, span: Span, message: str, *hints: str) -> None:
-        self.count += 1
-        if len(self.kept) < _MAX_REPORTED:
-            self.kept.append(Diagnostic(span, message, hints))
-
-    def diagnostics(self) -> list[Diagnostic]:
-        kept = list(self.kept)
-        if self.count > len(kept):
-            last = kept[-1]
-            more = f"{self.count - len(kept)} more {self.what} not shown ({self.count} in all)"
-            kept[-1] = Diagnostic(last.span, last.message, (*last.hints, more))
-        return kept
 
 
 def _lines(path: str) -> Iterator[tuple[int, str]]:
@@ -257,7 +236,7 @@ def read_points(path: str | os.PathLike[str]) -> Points:
     width = len(header)
     lines: list[int] = []
     values: dict[str, list[float]] = {r: [] for r in found}
-    ragged, bad = _Collector("ragged rows"), _Collector("bad cells")
+    ragged, bad = Collector("ragged rows"), Collector("bad cells")
     for line, text in rows:
         if len(lines) >= MAX_ROWS:
             raise error(Span(spath, line, 1), f"more than {MAX_ROWS} data rows; a datasheet "
@@ -295,7 +274,7 @@ def read_points(path: str | os.PathLike[str]) -> Points:
     def check(role, bad_mask, message, *hints):
         if role not in si:
             return
-        c = _Collector(f"rows with {message.split(' ')[0]} values")
+        c = Collector(f"rows with {message.split(' ')[0]} values")
         for k in np.flatnonzero(bad_mask(si[role])):
             raw = values[role][k]
             c.add(Span(spath, int(line_no[k]), 1),
