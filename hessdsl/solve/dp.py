@@ -49,6 +49,7 @@ from hessdsl.solve.pmp import (
     Simulation,
     _limit_arrays,
     _step_reason,
+    complete_totals,
     design_constraint_failures,
     drive_for,
     simulate,
@@ -657,7 +658,7 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
         return choose(model, env, lo, hi, nxt, opt, penalty=True)[0]
 
     tot, traj, tr, fail = rollout(model, policy, keep_traces)
-    totals = _totals(tot, drive)
+    totals = complete_totals(tot, drive)
     reasons = design_constraint_failures(group)
     design_failures = np.array([r is not None for r in reasons])
     for d in range(D):
@@ -686,17 +687,6 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
     sim = Simulation(totals, feasible, reasons, final, tr)
     sim.design_failures = design_failures  # what Study._point reads (sizing held or not)
     return Solution(sim, V, a, b, flo, fhi, aux, value0)
-
-
-def _totals(tot: dict, drive: Drive) -> dict:
-    totals = dict(tot)
-    dt = np.asarray(drive.dt, dtype=float)[:, None]
-    totals["E_em"] = (drive.P_em * dt).sum(axis=0)
-    totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
-    totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
-    for b in ("hp", "he"):
-        totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
-    return totals
 
 
 def _single_pack(group, drive: Drive, objective: str, keep_traces: bool) -> Simulation:

@@ -122,13 +122,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
                         "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
                         "OBJ": OBJECTIVE_CODES[objective], "KEEP": keep_traces, "TOT": tot,
                         "TR": tr, "FAIL": fail}, n)
-    totals = {k: tot[:, i] for i, k in enumerate(TOTALS)}
-    dt = np.asarray(drive.dt, dtype=float)[:, None]
-    totals["E_em"] = (drive.P_em * dt).sum(axis=0)
-    totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
-    totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
-    for b in ("hp", "he"):
-        totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
+    totals = complete_totals({k: tot[:, i] for i, k in enumerate(TOTALS)}, drive)
     reasons = design_constraint_failures(group)
     design_failures = np.array([r is not None for r in reasons])
     constraints = group.split["constraints"]
@@ -148,6 +142,19 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces["P_em"] = drive.P_em
     return Simulation(totals, feasible, reasons, final, traces, design_failures)
+
+
+def complete_totals(tot: dict, drive: Drive) -> dict:
+    """The kernel's per-pack totals plus what depends on the drive only (motor energies) and
+    the SoC swing; shared by every method that fills the kernel's totals."""
+    totals = dict(tot)
+    dt = np.asarray(drive.dt, dtype=float)[:, None]
+    totals["E_em"] = (drive.P_em * dt).sum(axis=0)
+    totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
+    totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
+    for b in ("hp", "he"):
+        totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
+    return totals
 
 
 def _limit_arrays(group, env, constraints, n) -> np.ndarray:
