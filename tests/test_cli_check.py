@@ -123,6 +123,9 @@ CASES = [
          "unexpected 'M'", ("'edn' is not a keyword: did you mean 'end'?",)),
     Case("class-keyword-misspelt", "modle M\nend M;\n", 1, 1, 5, "unexpected 'modle'",
          ("did you mean 'model'?",)),
+    Case("section-keyword-misspelt",
+         "model M\n  Real x(start = 0);\nequaton\n  der(x) = 1;\nend M;\n", 3, 1, 7,
+         "unknown class 'equaton'", ("'equaton' is not a keyword: did you mean 'equation'?",)),
     # -- names
     Case("unknown-class", "model M\n  Rael x;\nend M;\n", 2, 3, 4, "unknown class 'Rael'",
          ("did you mean 'Real'?",)),

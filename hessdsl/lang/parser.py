@@ -376,10 +376,18 @@ def _misspelt_keyword(text: str, line: int, token: str) -> list[str]:
     if not 1 <= line <= len(lines):
         return []
     m = re.match(r"\s*([A-Za-z_][A-Za-z_0-9]*)", lines[line - 1])
-    if m is None or m.group(1) in KEYWORDS or m.group(1) == token:
+    if m is None or m.group(1) == token:
         return []
-    close = difflib.get_close_matches(m.group(1), KEYWORDS, n=1, cutoff=0.65)
-    return [f"'{m.group(1)}' is not a keyword: did you mean '{close[0]}'?"] if close else []
+    hint = keyword_hint(m.group(1))
+    return [hint] if hint else []
+
+
+def keyword_hint(word: str) -> str:
+    """"'equaton' is not a keyword: did you mean 'equation'?" for a near-miss, else ''."""
+    if word in KEYWORDS:
+        return ""
+    close = difflib.get_close_matches(word, KEYWORDS, n=1, cutoff=0.65)
+    return f"'{word}' is not a keyword: did you mean '{close[0]}'?" if close else ""
 
 
 def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagnostic:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
-from hessdsl.lang.parser import parse, read_source
+from hessdsl.lang.parser import keyword_hint, parse, read_source
 from hessdsl.resources import stdlib_root
 
 BUILTIN_TYPES = ("Real", "Integer", "Boolean", "String")
@@ -239,8 +239,11 @@ class Library:
             return BuiltinType(name[0])
         first, candidates = self._resolve_first(scope, name[0], file)
         if first is None:
+            # a misspelt section keyword ('equaton') reads as a declaration of that type
+            near_keyword = keyword_hint(name[0]) if len(name) == 1 and name[0].islower() else ""
             raise HessError(Diagnostic(span, f"unknown class '{name[0]}'",
-                                       (did_you_mean(name[0], candidates + list(BUILTIN_TYPES)),)))
+                                       (did_you_mean(name[0], candidates + list(BUILTIN_TYPES)),
+                                        near_keyword)))
         entry = first
         for i, part in enumerate(name[1:], start=1):
             nxt = self.child(entry, part)
