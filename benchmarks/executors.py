@@ -36,7 +36,7 @@ def child(mode: str, designs: int, workers: int, repeat: int | None, chunk: int 
     overrides = {"cycle.repeat": [float(repeat)]} if repeat else None
     t = time.perf_counter()
     study = load(STUDY, gamma=gamma, overrides=overrides)
-    row = {"mode": mode, "designs": study.total_points, "steps": study.intervals.n,
+    row = {"mode": mode, "designs": study.total_points, "steps": study.cycle.intervals.n,
            "load_s": time.perf_counter() - t, "client_before_MB": peak_rss_bytes() / MB}
     if mode == "local":
         t = time.perf_counter()

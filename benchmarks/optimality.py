@@ -22,7 +22,7 @@ import numpy as np
 import hessdsl
 from hessdsl.solve.dp import solve_dp
 from hessdsl.solve.pmp import drive_for, simulate
-from hessdsl.solve.study import charge_sustaining, merge_groups, subset
+from hessdsl.solve.study import charge_sustaining, subset
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "benchmarks" / "optimality_wltc3b.hess"
@@ -38,10 +38,11 @@ def timed(fn):
 
 def pmp_times(study, chosen) -> dict[str, float]:
     """Seconds of the PMP inner problem on exactly the chosen designs (same batch as DP)."""
-    batch, members = merge_groups(study.compiled.groups)[0]
+    first = study.batches()[0]
+    batch, members = first.group, [(int(gi), int(d)) for gi, d in first.members]
     idx = np.array([members.index((p.group, p.index)) for p in chosen])
     part = subset(batch, idx)
-    drive = drive_for(part, study.intervals, study.samples.distance_m)
+    drive = drive_for(part, study.cycle.intervals, study.cycle.samples.distance_m)
     simulate(part, drive, "energy")  # the kernel is compiled (and cached) once
     t0, _ = timed(lambda: simulate(part, drive, "energy"))
     t1, _ = timed(lambda: charge_sustaining(part, drive, False))
@@ -85,7 +86,7 @@ def main() -> None:
     dpc_key = {(p.pair, p.gamma): p for p in dpc.points}
     fine_key = {(p.pair, p.gamma): p for p in fine.points}
 
-    c = study.cycle_info()
+    c = study.cycle.info()
     lines = [
         f"One {c['name']} ({c['distance_km']:.1f} km, {c['steps']} steps of 1 s), he pack "
         f"{chosen[0].pair[0]}; J_E in kWh; gap = (J_PMP - J_DP) / J_DP (> 0: DP is better); "

@@ -23,7 +23,7 @@ import hessdsl
 from hessdsl.compile.codegen import load_functions
 from hessdsl.model.evaluate import evaluate
 from hessdsl.solve.pmp import drive_for
-from hessdsl.solve.study import merge_groups, subset
+from hessdsl.solve.study import subset
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,11 +41,11 @@ def timed(fn, repeat=1):
 def naive_baseline(study, objective: str, designs: int, steps: int):
     """Seconds per design of the naive method (extrapolated to the full cycle) and the largest
     |ΔP_dc| against the product on the steps it ran."""
-    batch, _ = merge_groups(study.compiled.groups)[0]
+    batch = study.batches()[0].group
     feasible_gamma = np.asarray(batch.params[f"{batch.roles['topology']}.gamma"])
     pick = np.flatnonzero((feasible_gamma > 0.3) & (feasible_gamma < 0.9))[:: 17][:designs]
     part = subset(batch, pick)
-    drive = drive_for(part, study.intervals, study.samples.distance_m)
+    drive = drive_for(part, study.cycle.intervals, study.cycle.samples.distance_m)
     sim = hessdsl.solve.pmp.simulate(part, drive, objective, keep_traces=True)
     fns = load_functions(part.split["source"])  # the same generated code, plain Python
     args, outs = part.split["args"], part.split["outputs"]
@@ -82,7 +82,7 @@ def naive_baseline(study, objective: str, designs: int, steps: int):
             for s in part.split["states"]:
                 env[s] = env[s] + env["dt"] * env[f"der({s})"]
     per_step = (time.perf_counter() - t0) / (len(pick) * steps)
-    return per_step * study.intervals.n, worst
+    return per_step * study.cycle.intervals.n, worst
 
 
 def main() -> None:
@@ -104,13 +104,13 @@ def main() -> None:
         times[objective] = t
         feasible = sum(p.feasible for p in res.points)
         rows.append((objective, t, t / n, feasible))
-    print(f"\nfull study: {n} design points x {study.intervals.n} steps")
+    print(f"\nfull study: {n} design points x {study.cycle.intervals.n} steps")
     print(f"{'objective':<10} {'solve s':>8} {'s/design':>10} {'feasible':>9} {'vs energy':>10}")
     for objective, t, per, feasible in rows:
         print(f"{objective:<10} {t:>8.3f} {per:>10.2e} {feasible:>9} "
               f"{t / times['energy']:>9.1f}x")
     print(f"\nnaive baseline: scipy minimize_scalar(bounded) per step per design, "
-          f"{opts.designs} designs x {opts.steps} steps, extrapolated to {study.intervals.n} "
+          f"{opts.designs} designs x {opts.steps} steps, extrapolated to {study.cycle.intervals.n} "
           "steps")
     for objective in ("energy", "tco"):
         per_design, worst = naive_baseline(study, objective, opts.designs, opts.steps)

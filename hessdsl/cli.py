@@ -53,6 +53,10 @@ def _parser() -> argparse.ArgumentParser:
                                                         "errors")
     sub = p.add_subparsers(dest="command", required=True)
 
+    def which_study(sp):
+        sp.add_argument("--name", dest="study_name", metavar="STUDY",
+                        help="which study of the file (default: the last one)")
+
     def common(sp):
         sp.add_argument("--lib", action="append", default=[], metavar="DIR",
                         help="extra library root (also HESS_PATH)")
@@ -68,6 +72,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
     r.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B",
                    help="override the study's γ grid")
+    which_study(r)
     r.add_argument("--method", choices=("pmp", "dp"), default="pmp",
                    help="power split: PMP (default) or dynamic programming over the hp SoC, a "
                         "global reference for the energy objectives (docs/optimality.md)")
@@ -101,6 +106,7 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--out", default="figures", metavar="DIR")
     f.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
     f.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
+    which_study(f)
     common(f)
 
     from hessdsl.solve import fit  # `hess fit`: its options live with the fit (docs/fit.md)
@@ -190,7 +196,7 @@ def _run(args) -> int:
     from hessdsl.views.tables import pair_table, point_table
 
     executor = _executor(args)
-    study = load(args.study, args.lib, args.objective, args.gamma)
+    study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
     bar = _ProgressBar()
     try:
         if args.method == "dp":
@@ -258,7 +264,7 @@ def _figures(args) -> int:
     from hessdsl.solve.study import load
     from hessdsl.views.figures import study_figures
 
-    study = load(args.study, args.lib, args.objective, args.gamma)
+    study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
     written, _, _ = study_figures(study, args.out, lib_paths=args.lib)
     for files in written.files.values():
         print("\n".join(str(f) for f in files))

@@ -22,6 +22,7 @@ import hessdsl
 from hessdsl.diagnostics import HessError, render
 from hessdsl.results import export
 from hessdsl.solve.cycle import intervals, read_cycle_csv
+from hessdsl.solve.study import DriveCycle
 
 STUDIES = Path(__file__).resolve().parent / "data" / "fuzz" / "studies.hess"
 STEP_REASON = re.compile(r"at step \d+ \(t = [-+0-9.e]+ s")
@@ -187,7 +188,7 @@ def test_random_cycles(drive_study, tmp_path_factory, text, objective):
     path = tmp_path_factory.mktemp("cyc") / "random.csv"
     path.write_text(text, encoding="utf-8")
     samples = read_cycle_csv(path)
-    drive_study.samples, drive_study.intervals = samples, intervals(samples)
+    drive_study.cycles[0] = DriveCycle("random", 1, samples, intervals(samples))
     try:
         results = drive_study.run(objective=objective)
     except HessError as err:  # a clear refusal is fine

@@ -52,7 +52,7 @@ def _balance(a, b, scale, what):
 def test_balances_close_on_every_feasible_point(loaded, path, name, objective):
     study = loaded(path, name)
     results = study.run(objective=objective, keep_traces=True)
-    dt = np.diff(np.asarray(study.samples.t, dtype=float))
+    dt = np.diff(np.asarray(study.cycle.samples.t, dtype=float))
     feasible = [p for p in results.points if p.feasible]
     assert feasible
     for p in feasible:
@@ -87,8 +87,8 @@ def test_friction_braking_opens_the_motor_balance(loaded):
     and E_em − (E_shaft + E_loss,em) is the friction-braking energy (a positive number)."""
     study = loaded(STUDIES, "BrakeStudy")
     results = study.run(keep_traces=True)
-    t = np.asarray(study.samples.t, dtype=float)
-    v = np.asarray(study.samples.v, dtype=float)
+    t = np.asarray(study.cycle.samples.t, dtype=float)
+    v = np.asarray(study.cycle.samples.v, dtype=float)
     dt = np.diff(t)
     assert [p.feasible for p in results.points] == [True, True, True]
     for p in results.points:

@@ -26,7 +26,7 @@ from hessdsl.cli import main
 from hessdsl.results.store import KWH
 from hessdsl.solve import dp
 from hessdsl.solve.pmp import Drive, drive_for, simulate
-from hessdsl.solve.study import CS_TOLERANCE, merge_groups, subset
+from hessdsl.solve.study import CS_TOLERANCE, subset
 
 HERE = Path(__file__).parent
 STUDIES = HERE / "data" / "solve" / "studies.hess"
@@ -111,7 +111,7 @@ def test_every_step_respects_every_limit(pairs, harsh, case, objective):
     runs = pairs if case == "pairs" else harsh
     results = runs[("dp", objective)] if case == "pairs" else runs[objective]
     groups = runs["study"].compiled.groups
-    dt = np.asarray(runs["study"].intervals.dt)
+    dt = np.asarray(runs["study"].cycle.intervals.dt)
     checked = binding = 0
     for p in results.points:
         if not p.feasible:
@@ -144,7 +144,7 @@ def test_every_step_respects_every_limit(pairs, harsh, case, objective):
 def test_dp_trajectory_closes_the_energy_balance(pairs, objective):
     results = pairs[("dp", objective)]
     groups = pairs["study"].compiled.groups
-    dt = np.asarray(pairs["study"].intervals.dt)
+    dt = np.asarray(pairs["study"].cycle.intervals.dt)
     for p in results.points:
         m, tr = p.metrics, results.trace(p)
         par = _limits(groups[p.group], p.index)
@@ -183,9 +183,9 @@ def test_refining_the_grid_lowers_j_e_within_the_interpolation_error(pairs):
 def _tiny_problem(steps=4, k0=30):
     """One design (NMC, γ = 0.3), 4 steps of the WLTC low phase from its start states."""
     study = hessdsl.load(STUDIES, study_name="PairsStudy", gamma=[0.3])
-    batch, _ = merge_groups(study.compiled.groups)[0]
+    batch = study.batches()[0].group
     part = subset(batch, np.array([0]))
-    full = drive_for(part, study.intervals, study.samples.distance_m)
+    full = drive_for(part, study.cycle.intervals, study.cycle.samples.distance_m)
     sl = slice(k0, k0 + steps)
     drive = Drive(full.dt[sl], full.t0[sl], full.v_mean[sl], full.P_em[sl], full.P_shaft[sl],
                   full.P_loss_em[sl], full.distance_m)
@@ -269,8 +269,8 @@ def test_rollout_books_like_the_pmp_kernel():
     """The DP's forward pass reuses the forward model: replaying PMP's controls through it
     reproduces PMP's totals (J_E is computed the same way on both paths)."""
     study = hessdsl.load(STUDIES, study_name="PairsStudy", gamma=[0.3, 0.5])
-    batch, _ = merge_groups(study.compiled.groups)[0]
-    drive = drive_for(batch, study.intervals, study.samples.distance_m)
+    batch = study.batches()[0].group
+    drive = drive_for(batch, study.cycle.intervals, study.cycle.samples.distance_m)
     pmp = simulate(batch, drive, "energy", keep_traces=True)
     model = dp.Model(batch, drive)
     tot, _, tr, fail = dp.rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k])

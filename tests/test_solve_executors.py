@@ -14,6 +14,7 @@ from hessdsl.solve import executors
 from hessdsl.solve.study import load
 
 SHORT = Path(__file__).parent / "data" / "short_study.hess"
+CYCLES = Path(__file__).parent / "data" / "solve" / "cycles.hess"
 
 
 def run_cli(capsys, *args):
@@ -59,6 +60,17 @@ def test_dask_run_equals_in_process_bit_for_bit(study, dask_executor, objective)
             assert np.array_equal(v, there.traces[g][k]), (g, k)
 
 
+def test_dask_run_of_a_cycle_sweep_equals_in_process(dask_executor):
+    study = load(CYCLES, study_name="CycleSweep")
+    here = study.run(keep_traces=True, chunk=4)  # chunks of 4 cross the groups of a cycle
+    there = study.run(keep_traces=True, executor=dask_executor)
+    assert without_timing(there) == without_timing(here)
+    assert here.traces.keys() == there.traces.keys() == {0, 1, 2}
+    for p in here.points:
+        mine, theirs = here.trace(p), there.trace(p)
+        assert all(np.array_equal(v, theirs[k]) for k, v in mine.items()), p
+
+
 def test_chunks_are_cut_finer_and_points_stream_into_the_store(study, dask_executor):
     assert dask_executor.workers() == 2
     results = study.new_results()
@@ -69,7 +81,11 @@ def test_chunks_are_cut_finer_and_points_stream_into_the_store(study, dask_execu
     assert sorted(seen) == sorted((g, d) for g, grp in enumerate(study.compiled.groups)
                                   for d in range(grp.n))
     assert len(progress) > 1 and progress[-1].done == study.total_points
-    assert set(results.traces) == set(range(len(study.compiled.groups)))
+    assert set(results.traces) == set(range(len(study.cycles)))
+    here = study.run(keep_traces=True)
+    for p in here.points:
+        done = results.trace(p)  # the streamed chunks filled every design's column
+        assert all(np.array_equal(v, done[k]) for k, v in here.trace(p).items()), p
 
 
 def test_stopping_early_cancels_the_rest_and_the_cluster_stays_usable(study, dask_executor):

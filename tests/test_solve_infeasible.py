@@ -39,8 +39,8 @@ def steep():
 
 def test_reference_agrees_the_cycle_is_impossible(steep):
     study, _ = steep
-    t = np.asarray(study.samples.t, dtype=float)
-    v = np.asarray(study.samples.v, dtype=float)
+    t = np.asarray(study.cycle.samples.t, dtype=float)
+    v = np.asarray(study.cycle.samples.v, dtype=float)
     for hp in ("NMC_VTC4", "LTO32140"):
         for g in (0.25, 0.5, 0.75, 1.0):
             r = pr.simulate("NCA_M35A", hp, g, t, v)

@@ -102,8 +102,8 @@ def test_charge_sustaining_ends_at_the_start_soc(runs, label):
 def test_charge_sustaining_point_is_the_reference_with_that_costate(runs):
     """The product's λ fed to the reference's brute force gives the same point."""
     study = runs["pairs"]["study"]
-    t = np.asarray(study.samples.t, dtype=float)
-    v = np.asarray(study.samples.v, dtype=float)
+    t = np.asarray(study.cycle.samples.t, dtype=float)
+    v = np.asarray(study.cycle.samples.v, dtype=float)
     chosen = [("NMC_VTC4", 0.16), ("LFP_ANR26650M1B", 0.3), ("LTO32140", 0.77)]
     for p in runs["pairs"]["energy_cs"].points:
         if (p.pair[1], p.gamma) not in chosen:

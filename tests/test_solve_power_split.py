@@ -98,7 +98,7 @@ def replay(design: dict, trace: dict, dts: np.ndarray, objective: str, every: in
 
 
 def _check_steps(study, results, objective, every, select):
-    dts = np.diff(np.asarray(study.samples.t, dtype=float))
+    dts = np.diff(np.asarray(study.cycle.samples.t, dtype=float))
     stats = {"steps": 0, "interior": 0, "at_bound": 0, "designs": 0, "worst": 0.0}
     for p in results.points:
         if not p.feasible or not select(p):
@@ -191,10 +191,9 @@ def test_tco_and_energy_splits_differ(energy_runs, tco_runs):
 
 def test_traces_shape_and_time_axis(energy_runs):
     study, results = energy_runs["PairsStudy"]
-    t = np.asarray(study.samples.t, dtype=float)
-    assert results.time is not None
-    np.testing.assert_array_equal(results.time, t[:-1])
+    t = np.asarray(study.cycle.samples.t, dtype=float)
     for p in results.points:
+        np.testing.assert_array_equal(results.time_of(p), t[:-1])
         tr = results.trace(p)
         for name in ("P_em", "P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he",
                      "SoC_hp", "SoC_he", "T_hp", "T_he", "delta_hp", "delta_he", "v"):

@@ -80,9 +80,9 @@ def _point(results, hp, gamma):
 
 
 def _reference(study, hp, gamma):
-    t = np.asarray(study.samples.t, dtype=float)
-    v = np.asarray(study.samples.v, dtype=float)
-    grade = np.asarray(study.samples.grade, dtype=float)
+    t = np.asarray(study.cycle.samples.t, dtype=float)
+    v = np.asarray(study.cycle.samples.v, dtype=float)
+    grade = np.asarray(study.cycle.samples.grade, dtype=float)
     if np.any(grade != 0):
         # the reference's simulate has no grade argument: run its steps with the grade
         return _reference_with_grade(hp, gamma, t, v, grade)

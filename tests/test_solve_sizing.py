@@ -45,7 +45,7 @@ def hand(cell: str, share: float) -> dict:
 @pytest.fixture(scope="module")
 def results():
     study = hessdsl.load(STUDIES, study_name="SizingStudy")
-    assert study.intervals.n == 1
+    assert study.cycle.intervals.n == 1
     return study.run()
 
 

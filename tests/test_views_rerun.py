@@ -49,7 +49,7 @@ def quantities(trace: dict):
 
 
 def check_design(entities, base: str, results, point) -> None:
-    n = len(results.time)
+    n = len(results.time_of(point))
     trace = results.trace(point)
     for sub, unit, series in quantities(trace):
         data = temporal(entities[f"{base}/{sub}"])
@@ -63,7 +63,7 @@ def check_design(entities, base: str, results, point) -> None:
         for j, (key, _) in enumerate(series):
             np.testing.assert_array_equal(values[:, j], trace[key])
         t_ns = np.asarray(batch.column("time").cast(pa.int64()), dtype=np.int64)
-        np.testing.assert_allclose(t_ns / 1e9, results.time, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(t_ns / 1e9, results.time_of(point), rtol=0, atol=1e-9)
         np.testing.assert_array_equal(np.asarray(batch.column("step")), np.arange(n))
         names = static_column(entities[f"{base}/{sub}"], "SeriesLines:names")
         assert names == [f"{name} [{unit}]" for _, name in series]

@@ -91,7 +91,7 @@ def assert_table_matches(table: SweepTable, results) -> None:
         else:
             assert str(row["feasible"]) == "no"
             assert row["J_E"].value is None and str(row["J_E"]) == "-"
-            assert str(row["note"]).startswith("design constraint")
+            assert str(row["note"]).startswith(p.reason[:24])
             assert "/" not in str(row["note"])  # the model's file path is cut
             assert all(c.text.style == "dim" for c in row.values())
 
@@ -139,7 +139,7 @@ async def test_selecting_a_row_shows_its_traces_and_breakdown(expected, tmp_path
         # the traces drawn are the API's (589 steps: no decimation)
         trace = expected.trace(point)
         soc = app.query_one("#trace-soc", TracePlot).data
-        assert soc["t"] == expected.time.tolist()
+        assert soc["t"] == expected.time_of(point).tolist()
         np.testing.assert_allclose(soc["SoC_hp"], trace["SoC_hp"], rtol=1e-9)
         np.testing.assert_allclose(soc["SoC_he"], trace["SoC_he"], rtol=1e-9)
         assert min(soc["SoC_hp"]) < 0.9  # the hp pack was used
@@ -170,6 +170,29 @@ async def test_selecting_a_row_shows_its_traces_and_breakdown(expected, tmp_path
         assert table.sorted_by == ("J_E", True)
         shown = app.query_one(PointInfo).point
         assert shown is table.point_at_cursor()
+
+
+@sync
+async def test_a_cycle_sweep_shows_each_design_on_its_cycle(tmp_path):
+    cycles = REPO / "tests" / "data" / "solve" / "cycles.hess"
+    expected = hessdsl.load(cycles).run(keep_traces=True)
+    app = HessApp(str(cycles), out_dir=tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_done(pilot)
+        status = str(app.query_one("#status").render())
+        assert "cycles Low300 ×1 (2.0 km, 300 steps), FastUS06 ×1 (1.5 km, 180 steps), " \
+               "Low300 ×2 (4.1 km, 600 steps)" in status, status
+        table = app.query_one(SweepTable)
+        assert_table_matches(table, expected)
+        assert str(cells(table, expected.points[12])["pair"]) == "NCA-NMC cycle=FastUS06"
+        for row in (12, 25):  # a FastUS06 design (180 steps), a Low300 x2 one (600 steps)
+            table.move_cursor(row=row)
+            await pilot.pause(0.1)
+            point = app.query_one(PointInfo).point
+            assert (point.pair, point.gamma) == (expected.points[row].pair,
+                                                 expected.points[row].gamma)
+            soc = app.query_one("#trace-soc", TracePlot).data
+            assert soc["t"] == expected.time_of(expected.points[row]).tolist()
 
 
 @sync

@@ -143,16 +143,16 @@ def elaborate_study(path: str, lib_paths=(), study_name: str | None = None):
     study = read_sweeps(elab, entry)
     elab.fail_if_errors()
     class_sweeps = [s for s in study.sweeps if s.kind == "class"]
-    combos = itertools.product(*[s.values for s in class_sweeps]) if class_sweeps else [()]
+    combos = itertools.product(*[range(len(s.values)) for s in class_sweeps])
     flats = []
     for combo in combos:
-        choice = {s.path: c for s, c in zip(class_sweeps, combo, strict=True)}
+        choice = {s.path: s.values[i] for s, i in zip(class_sweeps, combo, strict=True)}
         mods = class_sweep_mods(study, choice, elab)
         flat = elab.flatten(entry, mods)
         problems = check_value_sweeps(study, flat)
         if problems:
             raise HessError(problems)
-        labels = {s.path: c[0].qname[-1] for s, c in zip(class_sweeps, combo, strict=True)}
+        labels = {s.path: s.labels[i] for s, i in zip(class_sweeps, combo, strict=True)}
         flats.append((labels, flat))
     return lib, study, flats
 
@@ -170,6 +170,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
     t_parse = time.perf_counter() - t0
     groups: list[Group] = []
     hits = 0
+    generated: dict[str, dict] = {}  # cache key -> payload, within this compilation
     overrides = dict(value_overrides or {})
     for labels, flat in flats:
         roles = find_roles(flat, study.entry.node.span)
@@ -187,14 +188,19 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
         params = evaluate_parameters(
             flat, {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})},
             len(points))
-        k = cache.key(lib.source_digest(), repr(sorted(labels.items())),
+        # the code is generated from the vehicle and the topology only: combinations that
+        # differ elsewhere (e.g. in the cycle) share it
+        coded = {p: label for p, label in labels.items()
+                 if p.split(".", 1)[0] in (roles["vehicle"], roles["topology"])}
+        k = cache.key(lib.source_digest(), repr(sorted(coded.items())),
                       repr(sorted(roles.items())))
-        payload = cache.load(k)
+        payload = generated.get(k) or cache.load(k)
         if not _complete(payload):
             payload = _generate(flat, roles, params)
             cache.store(k, payload)
         else:
             hits += 1
+        generated[k] = payload
         group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"])
         group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
                                          payload["split"]["array_source"])

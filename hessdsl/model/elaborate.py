@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
-from hessdsl.lang import ast
+from hessdsl.lang import ast, printer
 from hessdsl.model import units
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
@@ -714,7 +714,11 @@ def _sweep(elab: Elaborator, entry: ClassEntry, s: ast.Sweep) -> Sweep:
             if not isinstance(target, ClassEntry):
                 raise HessError(Diagnostic(item.span, f"'{'.'.join(name)}' is not a class"))
             classes.append((target, item))
-            labels.append(target.qname[-1])
+            mods = ", ".join(f"{k}={printer.expr(v)}" for k, v in getattr(item, "kwargs", ()))
+            label = f"{target.qname[-1]}({mods})" if mods else target.qname[-1]
+            if label in labels:
+                raise HessError(Diagnostic(item.span, f"'{label}' is in the sweep twice"))
+            labels.append(label)
         return Sweep(path, "class", classes, labels, s.span)
     unit_text = vals.unit
     info = units.unit(unit_text, s.span) if unit_text else None

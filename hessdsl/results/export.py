@@ -13,7 +13,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from hessdsl.results.store import METRICS, Results, efficiencies
+from hessdsl.results.store import METRICS, Results, efficiencies, pair_label
 
 
 def write_atomic(path: str | Path, text: str) -> None:
@@ -38,14 +38,17 @@ def json_text(results: Results, version: str) -> str:
 
 
 def csv_text(results: Results) -> str:
-    """One row per design point, every metric of the JSON contract plus the efficiencies."""
+    """One row per design point: the combination (cells, other swept values, cycle), every
+    metric of the JSON contract and the efficiencies."""
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
     eff_names = ("eff_hp", "eff_he", "eff_dc", "eff_em")
-    w.writerow(["he", "hp", "gamma", "feasible", "reason", *METRICS, *eff_names])
+    w.writerow(["he", "hp", "sweep", "cycle", "gamma", "feasible", "reason", *METRICS,
+                *eff_names])
     for p in results.points:
         eff = efficiencies(p) if p.feasible else {}
-        w.writerow([p.pair[0], p.pair[1], repr(p.gamma), int(p.feasible), p.reason or "",
+        w.writerow([p.pair[0], p.pair[1], "; ".join(p.pair[2:]), results.cycle_of(p)["name"],
+                    repr(p.gamma), int(p.feasible), p.reason or "",
                     *[repr(p.metrics[m]) if p.feasible else "" for m in METRICS],
                     *["" if eff.get(e) is None else repr(eff[e]) for e in eff_names]])
     return out.getvalue()
@@ -63,10 +66,11 @@ def write_traces(results: Results, folder: str | Path) -> list[Path]:
         out = io.StringIO()
         w = csv.writer(out, lineterminator="\n")
         w.writerow(["t_s", "v_mps", *[f"{c}_{units[c[0]]}" for c in columns]])
-        for k in range(len(results.time)):
-            w.writerow([f"{results.time[k]:.6g}", f"{tr['v'][k]:.6g}",
+        time = results.time_of(p)
+        for k in range(len(time)):
+            w.writerow([f"{time[k]:.6g}", f"{tr['v'][k]:.6g}",
                         *[f"{tr[c][k]:.7g}" for c in columns]])
-        name = f"{p.pair[0]}-{p.pair[1]}_gamma_{p.gamma:.4f}.csv"
+        name = f"{pair_label(p.pair)}_gamma_{p.gamma:.4f}.csv"
         write_atomic(folder / name, out.getvalue())
         written.append(folder / name)
     return written

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,8 @@ class Point:
     extra: dict[str, float] = field(default_factory=dict)  # E_he_abs_kWh, lam, …
     group: int = 0
     index: int = 0  # design index within the group
+    cycle: int = 0  # index into Results.cycles
+    column: int = 0  # column of this design in the time traces of its cycle
 
     def as_json(self) -> dict:
         out = {"gamma": _json_number(self.gamma), "feasible": self.feasible,
@@ -43,6 +46,15 @@ class Point:
         return out
 
 
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", text).strip("_")
+
+
+def pair_label(pair: tuple[str, ...]) -> str:
+    """'NCA_M35A-NMC_VTC4', then the labels of other swept values: '…__E_tot_75_kWh'."""
+    return "__".join([f"{_safe(pair[0])}-{_safe(pair[1])}", *[_safe(x) for x in pair[2:]]])
+
+
 def _json_number(v):
     if v is None:
         return None
@@ -52,6 +64,10 @@ def _json_number(v):
     if v.is_integer() and abs(v) < 2**53:
         return int(v) if abs(v) >= 1 or v == 0 else v
     return v
+
+
+def _cycle_json(info: dict) -> dict:
+    return {k: (_json_number(v) if isinstance(v, float) else v) for k, v in info.items()}
 
 
 def efficiencies(p: Point) -> dict[str, float | None]:
@@ -75,12 +91,24 @@ class Results:
     study: str
     source: str
     objective: str
-    cycle: dict
+    cycles: list[dict]  # name, repeat, distance_km, duration_s, steps of every cycle driven
     points: list[Point] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
-    traces: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)  # group -> (N, D)
-    time: np.ndarray | None = None  # start time of each interval
+    traces: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)  # cycle -> (N, D)
+    times: list[np.ndarray] = field(default_factory=list)  # per cycle: start of each interval
     method: str = "pmp"  # how the power split was solved: pmp, or dp (the global reference)
+
+    @property
+    def cycle(self) -> dict:
+        """The cycle of the study; for a study that sweeps cycles, the first one."""
+        return self.cycles[0]
+
+    def cycle_of(self, point: Point) -> dict:
+        return self.cycles[point.cycle]
+
+    def time_of(self, point: Point) -> np.ndarray:
+        """Start time of each interval of the point's cycle."""
+        return self.times[point.cycle]
 
     def pairs(self) -> list[tuple[str, str]]:
         seen: list[tuple[str, str]] = []
@@ -113,10 +141,10 @@ class Results:
 
     def trace(self, point: Point) -> dict[str, np.ndarray]:
         """Time traces of one point (requires a run with keep_traces=True)."""
-        group = self.traces.get(point.group)
-        if group is None:
+        block = self.traces.get(point.cycle)
+        if block is None:
             raise KeyError("this run kept no traces; run with keep_traces=True")
-        return {k: np.asarray(v[:, point.index], dtype=float) for k, v in group.items()}
+        return {k: np.asarray(v[:, point.column], dtype=float) for k, v in block.items()}
 
     def to_json(self, version: str) -> dict:
         pairs = []
@@ -128,6 +156,8 @@ class Results:
                      "points": [p.as_json() for p in pts], "optimum": None}
             if len(pair) > 2:
                 entry["sweep"] = list(pair[2:])
+            if len(self.cycles) > 1:
+                entry["cycle"] = _cycle_json(self.cycle_of(pts[0]))
             if best is not None:
                 entry["optimum"] = {"gamma": _json_number(best.gamma),
                                     "J_E_kWh": _json_number(best.metrics["J_E_kWh"]),
@@ -140,8 +170,8 @@ class Results:
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,
             "objective": self.objective, "method": self.method,
-            "cycle": {k: (_json_number(v) if isinstance(v, float) else v)
-                      for k, v in self.cycle.items()},
+            "cycle": _cycle_json(self.cycle),
+            **({"cycles": [_cycle_json(c) for c in self.cycles]} if len(self.cycles) > 1 else {}),
             "pairs": pairs,
             "timing_s": {k: round(v, 6) for k, v in self.timings.items()},
         }

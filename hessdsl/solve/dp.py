@@ -51,10 +51,9 @@ from hessdsl.solve.pmp import (
     _step_reason,
     complete_totals,
     design_constraint_failures,
-    drive_for,
     simulate,
 )
-from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, merge_groups, subset
+from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, subset
 
 GRID = 201  # grid points of the hp SoC between its limits
 CANDIDATES = 25  # dense P_dc candidates per grid point and step
@@ -731,7 +730,8 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
     points = []
     total = done = 0
     plan = []
-    for batch, members in merge_groups(groups):
+    for b in study.batches():
+        batch, members = b.group, [(int(gi), int(d)) for gi, d in b.members]
         topo = batch.roles["topology"]
         g = np.asarray(batch.params[f"{topo}.gamma"], dtype=float)
         g = np.broadcast_to(g, (batch.n,))
@@ -742,17 +742,17 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
             idx = np.arange(batch.n)
         else:
             idx = np.flatnonzero([any(abs(x - y) <= 1e-9 for y in gammas) for x in g])
-        plan.append((batch, members, idx))
+        plan.append((batch, members, idx, b.cycle))
         total += len(idx)
     if designs is None and gammas is not None and total == 0:
-        have = sorted({float(x) for b, _, _ in plan
+        have = sorted({float(x) for b, *_ in plan
                        for x in np.atleast_1d(b.params[f"{b.roles['topology']}.gamma"])})
         raise HessError(Diagnostic(study.compiled.study.entry.node.span,
                                    f"no design point has gamma in {gammas}",
                                    (f"the study's gammas: {have[:12]}"
                                     f"{' ...' if len(have) > 12 else ''}; load the study with "
                                     "gamma=[...] to solve others",)))
-    for batch, members, idx in plan:
+    for batch, members, idx, c in plan:
         if len(idx) == 0:
             continue
         topo = batch.roles["topology"]
@@ -764,20 +764,17 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
         chunks += [pair[i:i + MAX_DESIGNS] for i in range(0, len(pair), MAX_DESIGNS)]
         for chunk in chunks:
             part = subset(batch, chunk)
-            drive = drive_for(part, study.intervals, study.samples.distance_m)
+            drive = study.drive(part, c)
             value0 = None
             if both[chunk[0]]:
                 sol = solve_batch(part, drive, objective, opt, keep_traces)
                 sim, value0 = sol.sim, sol.value0
             else:
                 sim = _single_pack(part, drive, objective, keep_traces)
+            if keep_traces:
+                study.store_traces(results, sim, np.array([members[m] for m in chunk]), c)
             for j, m in enumerate(chunk):
                 gi, d = members[m]
-                if keep_traces:
-                    store = results.traces.setdefault(gi, {
-                        k: np.zeros((study.intervals.n, groups[gi].n)) for k in sim.traces})
-                    for k, v in sim.traces.items():
-                        store[k][:, d] = v[:, j]
                 p = study._point(gi, groups[gi], part, sim, drive, j, d, None)
                 p.extra["dp_grid"] = float(grid)  # solved by DP (extra holds numbers only)
                 if value0 is not None:

@@ -207,43 +207,43 @@ class DaskExecutor:
 
     # the executor protocol of Study.points
     def solve(self, study, chunks: Iterable, objective: str, keep_traces: bool) -> Iterator:
-        """Submit every chunk (cut smaller), yield ``(part, where, drive, sim, lam)`` as the
-        futures complete. ``drive`` carries only the cycle's arrays and distance (the motor
-        power stays in the workers)."""
+        """Submit every chunk ``(part, where, cycle)`` (cut smaller), yield ``(part, where,
+        cycle, drive, sim, lam)`` as the futures complete. ``drive`` carries only the cycle's
+        arrays and distance (the motor power stays in the workers)."""
         from hessdsl.solve.pmp import Drive
         from hessdsl.solve.study import subset
 
         distributed = _distributed()
         client = self.start().client
-        iv = study.intervals
-        size = self.chunk or max(2, min(
-            math.ceil(study.total_points / (TASKS_PER_WORKER * self.workers())),
-            TASK_ELEMENTS // max(iv.n, 1)))
-        distance = study.samples.distance_m
-        drive = Drive(iv.dt, iv.t0, iv.v_mean, None, None, None, distance)
+        per_task = math.ceil(study.total_points / (TASKS_PER_WORKER * self.workers()))
+        drives = {}  # per cycle: its arrays and distance, no motor power
         folder = str(cache.cache_dir())
         specs: dict[int, dict] = {}  # one spec per batch (parts of a batch share the split)
         pending = {}
         self.tasks = 0
         try:
-            for part, where in chunks:
+            for part, where, c in chunks:
                 if id(part.split) not in specs:
                     specs[id(part.split)] = group_spec(part)
                 spec = specs[id(part.split)]
+                cyc = study.cycles[c]
+                iv, distance = cyc.intervals, cyc.samples.distance_m
+                drives.setdefault(c, Drive(iv.dt, iv.t0, iv.v_mean, None, None, None, distance))
+                size = self.chunk or max(2, min(per_task, TASK_ELEMENTS // max(iv.n, 1)))
                 for pos in split_chunk(part.n, size):
                     sub = subset(part, pos) if len(pos) != part.n else part
                     fut = client.submit(solve_chunk, spec, sub.params, sub.value_points, iv,
                                         distance, objective, keep_traces, folder, pure=False)
-                    pending[fut] = (sub, where[pos])
+                    pending[fut] = (sub, where[pos], c)
                     self.tasks += 1
             for fut in distributed.as_completed(list(pending)):
-                sub, where = pending.pop(fut)
+                sub, where, c = pending.pop(fut)
                 out = fut.result()
                 fut.release()
                 if isinstance(out[0], str) and out[0] == "error":
                     raise HessError(out[1])
                 sim, lam = out
-                yield sub, where, drive, sim, lam
+                yield sub, where, c, drives[c], sim, lam
         finally:  # the caller stopped early (or failed): drop the work still queued
             if pending:
                 client.cancel(list(pending))

@@ -30,38 +30,67 @@ class Progress:
     elapsed_s: float
 
 
-def _scalar(group: Group, name: str, span: Span):
-    value = group.params[name]
-    if isinstance(value, str):
-        return value
-    arr = np.asarray(value)
-    if arr.ndim and not np.all(arr == arr.flat[0]):
-        raise HessError(Diagnostic(span, f"'{name}' must be the same for every design point"))
-    return float(arr.flat[0])
+CYCLE_SETTINGS = ("file", "time_column", "speed_column", "grade_column", "time_scale",
+                  "grade", "repeat")  # the parameters of HESS.Cycles.Cycle the solver reads
 
 
-def load_cycle(group: Group, span: Span) -> cycles.CycleSamples:
-    """Samples of the study's cycle component (file relative to the .hess that named it)."""
+@dataclass(frozen=True, eq=False)
+class DriveCycle:
+    """One distinct cycle of a study, as driven (after repeat, time scale and grade)."""
+
+    name: str
+    repeat: int
+    samples: cycles.CycleSamples
+    intervals: cycles.Intervals
+
+    def info(self) -> dict:
+        return {"name": self.name, "repeat": self.repeat,
+                "distance_km": self.samples.distance_m / 1e3,
+                "duration_s": self.samples.duration_s, "steps": self.intervals.n}
+
+
+@dataclass
+class Batch:
+    """Designs solved together: same generated code and same cycle, from one or more groups."""
+
+    group: Group  # the designs, merged into one group
+    members: np.ndarray  # (n, 2): (group index, design index) of every design
+    cycle: int  # index into Study.cycles
+
+
+def cycle_settings(group: Group) -> list[tuple]:
+    """The cycle of every design of a group: (class, folder of the .hess file, settings...).
+
+    Settings may be swept (e.g. ``sweep cycle.grade in {0, 0.02};``), so they are read per
+    design; designs with equal settings share one loaded cycle."""
     c = group.roles["cycle"]
     var = group.flat.variables[f"{c}.file"]
     if var.value is None:
         raise HessError(Diagnostic(var.span, f"cycle '{c}' has no file",
                                    ("set file = \"my_cycle.csv\" or use a shipped cycle",)))
-    path = Path(var.value_file).parent / _scalar(group, f"{c}.file", span)
-    grade_col = _scalar(group, f"{c}.grade_column", span) or None
-    samples = cycles.read_cycle_csv(path, _scalar(group, f"{c}.time_column", span),
-                                    _scalar(group, f"{c}.speed_column", span), grade_col,
-                                    name=group.flat.components[c].rsplit(".", 1)[-1])
-    scale = _scalar(group, f"{c}.time_scale", span)
+    columns = []
+    for name in CYCLE_SETTINGS:
+        value = group.params[f"{c}.{name}"]
+        columns.append([value] * group.n if isinstance(value, str) else
+                       np.broadcast_to(np.asarray(value, dtype=float), (group.n,)).tolist())
+    head = (group.flat.components[c].rsplit(".", 1)[-1], str(Path(var.value_file).parent))
+    return [head + row for row in zip(*columns, strict=True)]
+
+
+def load_cycle(settings: tuple, span: Span) -> DriveCycle:
+    """Read and prepare the cycle one :func:`cycle_settings` row describes."""
+    name, folder, file, time_col, speed_col, grade_col, scale, grade, n = settings
+    samples = cycles.read_cycle_csv(Path(folder) / file, time_col, speed_col, grade_col or None,
+                                    name=name)
     if scale != 1:
         samples = cycles.scale_time(samples, scale, span=span)
-    grade = _scalar(group, f"{c}.grade", span)
     if grade:
         samples = cycles.with_grade(samples, grade, span=span)
-    n = _scalar(group, f"{c}.repeat", span)
     if n != int(n):
         raise HessError(Diagnostic(span, f"repeat must be a whole number, found {n:g}"))
-    return cycles.repeat(samples, int(n), span=span) if n != 1 else samples
+    if n != 1:
+        samples = cycles.repeat(samples, int(n), span=span)
+    return DriveCycle(name, int(n), samples, cycles.intervals(samples))
 
 
 def subset(group: Group, idx: np.ndarray) -> Group:
@@ -71,37 +100,51 @@ def subset(group: Group, idx: np.ndarray) -> Group:
     return replace(group, params=params, value_points=[group.value_points[i] for i in idx])
 
 
-def merge_groups(groups: list[Group]) -> list[tuple[Group, list[tuple[int, int]]]]:
-    """Batches of groups sharing generated code, as one group over all their designs, with
-    (group index, design index) for every design of the batch."""
-    batches: dict[str, list[int]] = {}
-    for gi, g in enumerate(groups):
-        batches.setdefault(g.split["source"] + g.vehicle["source"], []).append(gi)
-    out = []
-    for members in batches.values():
-        first = groups[members[0]]
-        params = {}
-        for k, v in first.params.items():
-            if isinstance(v, np.ndarray) and v.shape[:1] == (first.n,):
-                params[k] = np.concatenate([groups[gi].params[k] for gi in members])
-            else:
-                params[k] = v
-        points = [pt for gi in members for pt in groups[gi].value_points]
-        merged = replace(first, params=params, value_points=points)
-        out.append((merged, [(gi, d) for gi in members for d in range(groups[gi].n)]))
-    return out
+def concatenate(parts: list[Group]) -> Group:
+    """Groups with the same generated code as one group over all their designs."""
+    first = parts[0]
+    if len(parts) == 1:
+        return first
+    params = {}
+    for k, v in first.params.items():
+        if isinstance(v, np.ndarray) and v.shape[:1] == (first.n,):
+            params[k] = np.concatenate([p.params[k] for p in parts])
+        else:
+            params[k] = v
+    return replace(first, params=params,
+                   value_points=[pt for p in parts for pt in p.value_points])
 
 
 class Study:
-    """A compiled study plus its cycle: run it as often as you like, any objective."""
+    """A compiled study plus its cycles: run it as often as you like, any objective."""
 
     def __init__(self, compiled: CompiledStudy):
         self.compiled = compiled
         span = compiled.study.entry.node.span
-        first = compiled.groups[0]
-        self.samples = load_cycle(first, span)
-        self.intervals = cycles.intervals(self.samples)
         self.name = compiled.name
+        self.cycles: list[DriveCycle] = []
+        # per group: the index into self.cycles of every design, and its column among the
+        # designs of that cycle (where its time traces are kept)
+        self.design_cycle: list[np.ndarray] = []
+        self.design_column: list[np.ndarray] = []
+        known: dict[tuple, int] = {}
+        count: list[int] = []
+        for group in compiled.groups:
+            ids = np.empty(group.n, dtype=int)
+            for d, settings in enumerate(cycle_settings(group)):
+                if settings not in known:
+                    known[settings] = len(self.cycles)
+                    self.cycles.append(load_cycle(settings, span))
+                    count.append(0)
+                ids[d] = known[settings]
+            columns = np.empty(group.n, dtype=int)
+            for c in np.unique(ids):
+                at = np.flatnonzero(ids == c)
+                columns[at] = count[c] + np.arange(len(at))
+                count[c] += len(at)
+            self.design_cycle.append(ids)
+            self.design_column.append(columns)
+        self.designs_per_cycle = count
 
     @property
     def objective(self) -> str:
@@ -111,20 +154,40 @@ class Study:
     def total_points(self) -> int:
         return sum(g.n for g in self.compiled.groups)
 
-    def cycle_info(self) -> dict:
-        group = self.compiled.groups[0]
-        c = group.roles["cycle"]
-        return {"name": group.flat.components[c].rsplit(".", 1)[-1],
-                "repeat": int(_scalar(self.compiled.groups[0], f"{c}.repeat", Span(""))),
-                "distance_km": self.samples.distance_m / 1e3,
-                "duration_s": self.samples.duration_s, "steps": self.intervals.n}
+    @property
+    def cycle(self) -> DriveCycle:
+        """The study's one cycle (a study that sweeps cycles has :attr:`cycles`)."""
+        if len(self.cycles) != 1:
+            raise ValueError(f"study {self.name} drives {len(self.cycles)} cycles: "
+                             "use Study.cycles")
+        return self.cycles[0]
+
+    def batches(self) -> list[Batch]:
+        """The designs in solving order: groups with the same compiled code (e.g. the three
+        chemistry pairs) and the same cycle are solved together."""
+        groups = self.compiled.groups
+        code: dict[str, int] = {}
+        keyed: dict[tuple[int, int], list[tuple[int, np.ndarray]]] = {}
+        for gi, g in enumerate(groups):
+            kind = code.setdefault(g.split["source"] + g.vehicle["source"], len(code))
+            ids = self.design_cycle[gi]
+            for c in dict.fromkeys(ids.tolist()):
+                keyed.setdefault((kind, c), []).append((gi, np.flatnonzero(ids == c)))
+        out = []
+        for (_, c), parts in keyed.items():
+            merged = concatenate([groups[gi] if len(idx) == groups[gi].n
+                                  else subset(groups[gi], idx) for gi, idx in parts])
+            members = np.concatenate([np.column_stack([np.full(len(idx), gi), idx])
+                                      for gi, idx in parts])
+            out.append(Batch(merged, members, c))
+        return out
 
     def points(self, objective: str | None = None, keep_traces: bool = False,
                chunk: int | None = None, results: Results | None = None,
                on_progress: Callable[[Progress], None] | None = None,
                executor=None) -> Iterator[Point]:
-        """Yield design points as they finish. Groups with the same compiled code (e.g. the
-        three chemistry pairs) are solved together, ``chunk`` designs at a time.
+        """Yield design points as they finish, a batch (see :meth:`batches`) at a time,
+        ``chunk`` designs at once.
 
         ``executor`` (e.g. hessdsl.solve.executors.DaskExecutor) solves the chunks elsewhere
         and yields them as they complete, in any order; None solves them here, in order."""
@@ -132,34 +195,30 @@ class Study:
         t0 = time.perf_counter()
         done, total = 0, self.total_points
         groups = self.compiled.groups
-        steps = self.intervals.n
-        if keep_traces and steps * self.total_points * 8 * 17 > TRACE_MEMORY_LIMIT:
-            need = steps * self.total_points * 8 * 17 / 2**30
-            raise HessError(Diagnostic(
-                self.compiled.study.entry.node.span,
-                f"time traces of {self.total_points} designs x {steps} steps need "
-                f"{need:.1f} GiB (limit {TRACE_MEMORY_LIMIT / 2**30:.0f} GiB)",
-                ("run without traces, on fewer design points, or on a shorter cycle",)))
+        if keep_traces:
+            self._check_trace_memory()
 
-        def chunks():  # (designs, their (group, design) indices), in order
-            for batch, members in merge_groups(groups):
+        def chunks():  # (designs, their (group, design) indices, cycle index), in order
+            for batch in self.batches():
                 # bounded memory: the motor-power arrays are steps x designs per chunk
-                size = chunk or min(batch.n, max(1, CHUNK_ELEMENTS // steps))
-                for start in range(0, batch.n, size):
-                    idx = np.arange(start, min(batch.n, start + size))
-                    part = subset(batch, idx) if len(idx) != batch.n else batch
-                    yield part, np.array([members[m] for m in idx])
+                steps = self.cycles[batch.cycle].intervals.n
+                size = chunk or min(batch.group.n, max(1, CHUNK_ELEMENTS // steps))
+                for start in range(0, batch.group.n, size):
+                    idx = np.arange(start, min(batch.group.n, start + size))
+                    part = subset(batch.group, idx) if len(idx) != batch.group.n \
+                        else batch.group
+                    yield part, batch.members[idx], batch.cycle
 
         def solved():  # in process, one chunk after the other
-            for part, where in chunks():
-                drive = drive_for(part, self.intervals, self.samples.distance_m)
-                yield (part, where, drive, *self._solve(part, drive, objective, keep_traces))
+            for part, where, c in chunks():
+                drive = self.drive(part, c)
+                yield (part, where, c, drive, *self._solve(part, drive, objective, keep_traces))
 
         stream = solved() if executor is None else \
             executor.solve(self, chunks(), objective, keep_traces)
-        for part, where, drive, sim, lam in stream:
+        for part, where, c, drive, sim, lam in stream:
             if results is not None and keep_traces:
-                self._store_traces(results, sim, where)
+                self.store_traces(results, sim, where, c)
             for j in range(len(where)):
                 gi, d = where[j]
                 yield self._point(int(gi), groups[gi], part, sim, drive, j, int(d), lam)
@@ -167,20 +226,36 @@ class Study:
             if on_progress is not None:
                 on_progress(Progress(done, total, time.perf_counter() - t0))
 
+    def drive(self, part: Group, c: int) -> Drive:
+        """The vehicle's demand for designs ``part`` on cycle ``c``."""
+        cyc = self.cycles[c]
+        return drive_for(part, cyc.intervals, cyc.samples.distance_m)
+
+    def _check_trace_memory(self) -> None:
+        need = sum(cyc.intervals.n * n * 8 * 17
+                   for cyc, n in zip(self.cycles, self.designs_per_cycle, strict=True))
+        if need > TRACE_MEMORY_LIMIT:
+            raise HessError(Diagnostic(
+                self.compiled.study.entry.node.span,
+                f"time traces of {self.total_points} designs need {need / 2**30:.1f} GiB "
+                f"(limit {TRACE_MEMORY_LIMIT / 2**30:.0f} GiB)",
+                ("run without traces, on fewer design points, or on a shorter cycle",)))
+
     def new_results(self, objective: str | None = None) -> Results:
         """An empty result store for this study (fill it with :meth:`points`)."""
         return Results(self.name, self.compiled.path, objective or self.objective,
-                       self.cycle_info(), time=np.asarray(self.intervals.t0))
+                       [c.info() for c in self.cycles],
+                       times=[np.asarray(c.intervals.t0) for c in self.cycles])
 
-    def _store_traces(self, results: Results, sim: Simulation, where: np.ndarray) -> None:
-        """Copy a chunk's traces into the per-group arrays of the store, a slice per group."""
-        groups = self.compiled.groups
-        for gi in np.unique(where[:, 0]):
-            cols = np.flatnonzero(where[:, 0] == gi)
-            store = results.traces.setdefault(int(gi), {
-                k: np.zeros((self.intervals.n, groups[gi].n)) for k in sim.traces})
-            for k, v in sim.traces.items():
-                store[k][:, where[cols, 1]] = v[:, cols]
+    def store_traces(self, results: Results, sim: Simulation, where: np.ndarray,
+                     c: int) -> None:
+        """Copy a chunk's traces into the store's arrays of cycle ``c``, a column per design."""
+        columns = np.array([self.design_column[gi][d] for gi, d in where])
+        store = results.traces.setdefault(c, {
+            k: np.zeros((self.cycles[c].intervals.n, self.designs_per_cycle[c]))
+            for k in sim.traces})
+        for k, v in sim.traces.items():
+            store[k][:, columns] = v
 
     def run(self, objective: str | None = None, keep_traces: bool = False,
             chunk: int | None = None,
@@ -194,8 +269,8 @@ class Study:
             if on_point is not None:
                 on_point(p)
         if executor is not None:  # chunks finish in any order: restore the in-process one
-            rank = {m: r for r, m in enumerate(
-                m for _, members in merge_groups(self.compiled.groups) for m in members)}
+            rank = {(int(gi), int(d)): r for r, (gi, d) in enumerate(
+                np.concatenate([b.members for b in self.batches()]))}
             results.points.sort(key=lambda p: rank[(p.group, p.index)])
         solve = time.perf_counter() - t0
         results.timings = {"parse": self.compiled.timings["parse"],
@@ -204,11 +279,15 @@ class Study:
                            self.compiled.timings["compile"] + solve}
         return results
 
-    def _other_sweeps(self, values: dict, gamma: str) -> list[str]:
-        """Labels of the swept values other than γ: each combination has its own optimum."""
+    def _sweep_labels(self, group: Group, values: dict) -> list[str]:
+        """Labels of the sweeps other than γ and the two cells (e.g. 'cycle=UDDS',
+        'E_tot=75 kW*h'): each combination has its own optimum."""
+        topo = group.roles["topology"]
         out = []
         for s in self.compiled.study.sweeps:
-            if s.kind == "value" and s.path != gamma and s.path in values:
+            if s.kind == "class" and s.path not in (f"{topo}.he.cell", f"{topo}.hp.cell"):
+                out.append(f"{s.path.rsplit('.', 1)[-1]}={group.labels[s.path]}")
+            elif s.kind == "value" and s.path != f"{topo}.gamma" and s.path in values:
                 label = dict(zip(s.values, s.labels, strict=True)).get(values[s.path])
                 unit = f" {s.unit}" if getattr(s, "unit", None) else ""
                 out.append(f"{s.path.rsplit('.', 1)[-1]}={label}{unit}")
@@ -261,14 +340,14 @@ class Study:
         chem = (str(group.params[f"{topo}.he.cell.chemistry"]),
                 str(group.params[f"{topo}.hp.cell.chemistry"]))
         values = dict(part.value_points[j])
-        pair = (he, hp, *self._other_sweeps(values, f"{topo}.gamma"))
+        pair = (he, hp, *self._sweep_labels(group, values))
         feasible, reason = bool(sim.feasible[j]), sim.reasons[j]
         bad = [k for k, v in metrics.items() if not np.isfinite(v) and k != "J_TCO_usd"]
         if feasible and (bad or (d_c > 0 and not np.isfinite(J_TCO))):
             feasible = False
             reason = f"numerical failure: {(bad or ['J_TCO_usd'])[0]} is not finite"
-        return Point(pair, chem, param("gamma"), values,
-                     feasible, reason, metrics, extra, gi, d)
+        return Point(pair, chem, param("gamma"), values, feasible, reason, metrics, extra,
+                     gi, d, int(self.design_cycle[gi][d]), int(self.design_column[gi][d]))
 
 
 def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):

@@ -123,7 +123,8 @@ def fig4(results: Results) -> tuple[Figure, dict]:
     fig.legend([handles[i] for i in keep], [labels[i] for i in keep], loc="outside lower center",
                ncols=6, fontsize=8)
     fig.suptitle(f"{results.study}: energy breakdown and ΔSoC over γ "
-                 f"(objective {results.objective}, cycle {results.cycle.get('name', '?')})")
+                 f"(objective {results.objective}, "
+                 f"cycle {', '.join(c['name'] for c in results.cycles)})")
     return fig, data
 
 

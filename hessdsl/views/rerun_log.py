@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -38,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hessdsl.results.store import Point, Results, efficiencies
+from hessdsl.results.store import Point, Results, efficiencies, pair_label
 
 APPLICATION_ID = "hessdsl"
 GAMMA_TIMELINE = "gamma_permille"
@@ -69,16 +68,6 @@ class Recording:
     path: Path
     designs: dict[tuple[tuple[str, str], float], str] = field(default_factory=dict)
     focus: str | None = None
-    steps: int = 0
-
-
-def _safe(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", text).strip("_")
-
-
-def pair_label(pair: tuple[str, ...]) -> str:
-    """'NCA_M35A-NMC_VTC4', then the labels of other swept values: '…__E_tot_75_kWh'."""
-    return "__".join([f"{_safe(pair[0])}-{_safe(pair[1])}", *[_safe(x) for x in pair[2:]]])
 
 
 def gamma_decimals(gammas: Iterable[float]) -> int:
@@ -152,7 +141,7 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
         if focus not in chosen:
             focus = chosen[0] if chosen else None
     decimals = gamma_decimals(p.gamma for p in results.points)
-    rec_info = Recording(path, steps=len(results.time))
+    rec_info = Recording(path)
     for p in chosen:
         rec_info.designs[(p.pair, p.gamma)] = design_entity(p, decimals)
     rec_info.focus = design_entity(focus, decimals) if focus is not None else None
@@ -165,11 +154,8 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
         rec.save(tmp, default_blueprint=blueprint(results, rec_info.focus))
         _log_study(rec, results)
         _log_summary(rec, results)
-        time = np.asarray(results.time, dtype=float)
-        indexes = [rr.TimeColumn("time", duration=time),
-                   rr.TimeColumn("step", sequence=np.arange(len(time), dtype=np.int64))]
         for p in chosen:
-            _log_design(rec, results, p, rec_info.designs[(p.pair, p.gamma)], indexes)
+            _log_design(rec, results, p, rec_info.designs[(p.pair, p.gamma)])
         rec.flush()
         rec.disconnect()
         os.replace(tmp, path)
@@ -228,9 +214,12 @@ def _log_summary(rec, results: Results) -> None:
                                 widths=np.full(len(g), width, dtype=np.float32)), static=True)
 
 
-def _log_design(rec, results: Results, point: Point, entity: str, indexes) -> None:
+def _log_design(rec, results: Results, point: Point, entity: str) -> None:
     import rerun as rr
 
+    time = np.asarray(results.time_of(point), dtype=float)
+    indexes = [rr.TimeColumn("time", duration=time),
+               rr.TimeColumn("step", sequence=np.arange(len(time), dtype=np.int64))]
     rec.log(f"{entity}/info", rr.TextDocument(design_markdown(point), media_type="text/markdown"),
             static=True)
     traces = results.trace(point)

@@ -9,11 +9,17 @@ def _fmt(x, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+def cycle_text(c: dict) -> str:
+    """'WLTC3b x5 (116.3 km, 9000 s, 9000 steps)'."""
+    return (f"{c['name']} x{c['repeat']} ({c['distance_km']:.1f} km, {c['duration_s']:.0f} s, "
+            f"{c['steps']} steps)")
+
+
 def pair_table(results: Results) -> str:
     """One block per cell pair: optimum γ*, J_E*, J_TCO*, masses, Table IV efficiencies."""
-    c = results.cycle
-    lines = [f"{results.study}: objective {results.objective}, cycle {c['name']} x{c['repeat']}"
-             f" ({c['distance_km']:.1f} km, {c['duration_s']:.0f} s, {c['steps']} steps)", ""]
+    described = ", ".join(cycle_text(c) for c in results.cycles)
+    lines = [f"{results.study}: objective {results.objective}, "
+             f"cycle{'s' if len(results.cycles) > 1 else ''} {described}", ""]
     head = (f"{'pair':<28} {'γ*':>5} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} "
             f"{'Np hp/he':>9} {'ΔSoC hp':>8} {'ΔSoC he':>8} {'eff hp':>7} {'eff he':>7} "
             f"{'eff dc':>7} {'eff em':>7} {'feasible γ':>12}")

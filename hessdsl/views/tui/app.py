@@ -20,7 +20,7 @@ from textual.message import Message
 from textual.widgets import DataTable, Footer, Header, Label, ProgressBar, Static
 
 from hessdsl.diagnostics import HessError, SourceCache, render_all
-from hessdsl.results.store import Point, Results
+from hessdsl.results.store import Point, Results, pair_label
 from hessdsl.views.tui.screens import GammaDialog, StudyPicker, display_path, grid_text
 from hessdsl.views.tui.widgets import (
     EnergyBar,
@@ -258,12 +258,12 @@ class HessApp(App):
         s = self.study
         if s is None:
             return
-        c = s.cycle_info()
+        cycles = ", ".join(f"{c.name} ×{c.repeat} ({c.info()['distance_km']:.1f} km, "
+                           f"{c.intervals.n} steps)" for c in s.cycles)
         grid = study_gammas(s)
         self.query_one("#status", Static).update(
-            f"{s.name} · cycle {c['name']} ×{c['repeat']} ({c['distance_km']:.1f} km, "
-            f"{c['steps']} steps) · objective {self.objective} · γ {grid_text(grid)} · "
-            f"{s.total_points} designs")
+            f"{s.name} · cycle{'s' if len(s.cycles) > 1 else ''} {cycles} · objective "
+            f"{self.objective} · γ {grid_text(grid)} · {s.total_points} designs")
 
     # -- running ------------------------------------------------------------------------------
     def action_run(self) -> None:
@@ -423,7 +423,7 @@ class HessApp(App):
             except KeyError:
                 traces = None
         for plot in self.query(TracePlot):
-            plot.draw(results.time if results is not None else None, traces)
+            plot.draw(results.time_of(point) if traces is not None else None, traces)
 
     # -- keys ---------------------------------------------------------------------------------
     def action_objective(self) -> None:
@@ -469,8 +469,6 @@ class HessApp(App):
         if self.results is None or point is None:
             self.notify("select a design first", severity="warning")
             return
-        from hessdsl.views.rerun_log import pair_label
-
         target = self.out_dir / (f"{self._stem()}_{pair_label(point.pair)}_gamma_"
                                  f"{point.gamma:g}.rrd")
         self._write_rrd(self.results, target, [point])
