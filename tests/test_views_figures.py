@@ -126,3 +126,31 @@ def test_hess_figures_command(tmp_path, capsys):
     printed = capsys.readouterr().out.split()
     assert sorted(printed) == sorted(str(p) for p in out.iterdir())
     assert {p.suffix for p in out.iterdir()} == {".png", ".svg"} and len(printed) == 6
+
+
+def test_a_cycle_sweep_is_drawn_as_a_grid_of_cycles_by_pairs(tmp_path):
+    """3 cycles x 2 cell pairs: Fig. 4 has a row of panels per cycle and a column per pair,
+    Fig. 5 and J_TCO an axes per cycle; every combination is drawn where panels() says."""
+    results = hessdsl.load(Path(__file__).parent / "data" / "solve" / "cycles.hess").run()
+    where, rows, cols = figures.panels(results)
+    assert (rows, cols) == (3, 2)
+    assert where[("NCA_M35A", "LTO32140", "cycle=FastUS06")] == (1, 1)
+    fig, data = figures.fig4(results)
+    grid = np.array(fig.axes).reshape(2 * rows, cols)
+    for pair, d in data.items():
+        row, col = d["panel"]
+        top, bottom = grid[2 * row][col], grid[2 * row + 1][col]
+        assert pair[2] in top.get_title() and pair[2] in bottom.get_title()
+        if len(d["gamma"]):
+            assert top.containers[0].datavalues.tolist() == d["E_shaft_kWh"].tolist()
+            assert bottom.lines[0].get_ydata().tolist() == d["soc_used_hp"].tolist()
+    for draw in (figures.fig5, figures.fig_tco):
+        fig, data = draw(results)
+        assert len(fig.axes) == rows
+        for pair, d in data.items():
+            ax = fig.axes[d["panel"][0]]
+            assert ax.get_title() == pair[2]
+            label = figures.pair_title(results.points_of(pair))
+            assert any(line.get_label() == label for line in ax.lines), (pair, label)
+    written = figures.write_figures(results, tmp_path)
+    assert all(f.stat().st_size > 0 for files in written.files.values() for f in files)

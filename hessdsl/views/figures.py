@@ -38,11 +38,12 @@ class FigureSet:
     data: dict[str, dict] = field(default_factory=dict)
 
 
-def pair_title(points: list[Point]) -> str:
-    """'NCA-NMC (NCA_M35A + NMC_VTC4)' from the pair's points, then other swept values."""
+def pair_title(points: list[Point], sep: str = " ") -> str:
+    """'NCA-NMC (NCA_M35A + NMC_VTC4)' from the pair's points, then (after ``sep``) the labels
+    of the other swept values."""
     p = points[0]
-    return " ".join([f"{p.chemistry[0]}-{p.chemistry[1]} ({p.pair[0]} + {p.pair[1]})",
-                     *p.pair[2:]])
+    cells = f"{p.chemistry[0]}-{p.chemistry[1]} ({p.pair[0]} + {p.pair[1]})"
+    return sep.join([cells, " ".join(p.pair[2:])]) if len(p.pair) > 2 else cells
 
 
 def meets_power_constraint(p: Point) -> bool:
@@ -58,6 +59,22 @@ def power_constraint_gamma(points: list[Point]) -> float | None:
 
 def _feasible(results: Results, pair) -> list[Point]:
     return sorted((p for p in results.points_of(pair) if p.feasible), key=lambda p: p.gamma)
+
+
+def panels(results: Results) -> tuple[dict[tuple, tuple[int, int]], int, int]:
+    """Where each combination is drawn, (row, column) by pair, and the rows and columns: a
+    column per cell pair, a row per combination of the other swept values (cycle, E_tot, …),
+    in the order of the results."""
+    pairs = results.pairs()
+    cells = list(dict.fromkeys(p[:2] for p in pairs))
+    rests = list(dict.fromkeys(p[2:] for p in pairs))
+    where = {p: (rests.index(p[2:]), cells.index(p[:2])) for p in pairs}
+    return where, max(len(rests), 1), max(len(cells), 1)
+
+
+def _color(pair, where: dict) -> str:
+    """One colour per cell pair, the same in every panel."""
+    return COLORS[where[pair][1] % len(COLORS)]
 
 
 def _grid_step(results: Results) -> float:
@@ -86,13 +103,21 @@ def fig4_data(results: Results) -> dict:
 
 
 def fig4(results: Results) -> tuple[Figure, dict]:
+    """Two panels (breakdown above, SoC used below) per combination, on a grid of
+    cell pairs (columns) by other swept values (rows)."""
     data = fig4_data(results)
-    n = max(len(data), 1)
-    fig = Figure(figsize=(4.6 * n, 7.2), layout="constrained")
-    axes = fig.subplots(2, n, squeeze=False, sharex="col")
+    where, rows, cols = panels(results)
+    fig = Figure(figsize=(4.6 * cols, 7.2 * rows), layout="constrained")
+    axes = fig.subplots(2 * rows, cols, squeeze=False, sharex="col")
+    for ax in axes.flat:
+        ax.set_visible(False)  # shown when a combination is drawn there
     width = 0.8 * _grid_step(results)
-    for col, d in enumerate(data.values()):
-        top, bottom = axes[0][col], axes[1][col]
+    for pair, d in data.items():
+        row, col = where[pair]
+        d["panel"] = (row, col)
+        top, bottom = axes[2 * row][col], axes[2 * row + 1][col]
+        top.set_visible(True)
+        bottom.set_visible(True)
         base = np.zeros(len(d["gamma"]))
         for (key, label), color in zip(BREAKDOWN, COLORS, strict=False):
             top.bar(d["gamma"], d[key], width, bottom=base, label=label, color=color)
@@ -112,13 +137,15 @@ def fig4(results: Results) -> tuple[Figure, dict]:
             star, = top.plot([d["gamma"][i]], [base[i]], marker="*", ms=12, color="gold",
                              mec="k", ls="none", label=f"optimum γ = {d['optimum_gamma']:g}")
             top.legend(handles=[star], fontsize=7, loc="upper left")
-        top.set_title(f"{d['title']}: energy breakdown", fontsize=9)
-        bottom.set_title(f"{d['title']}: SoC used", fontsize=9)
+        title = pair_title(results.points_of(pair), sep="\n")
+        top.set_title(f"{title}: energy breakdown", fontsize=9)
+        bottom.set_title(f"{title}: SoC used", fontsize=9)
         top.set_ylabel("energy [kWh] (axis not from 0)")
         bottom.set_ylabel("SoC used  −ΔSoC [-]")
         bottom.set_xlabel("γ  (energy share of the hp pack)")
         bottom.legend(fontsize=7)
-    handles, labels = axes[0][0].get_legend_handles_labels()
+    row, col = where[results.pairs()[0]] if data else (0, 0)
+    handles, labels = axes[2 * row][col].get_legend_handles_labels()
     keep = [i for i, lab in enumerate(labels) if not lab.startswith("optimum")]
     fig.legend([handles[i] for i in keep], [labels[i] for i in keep], loc="outside lower center",
                ncols=6, fontsize=8)
@@ -159,11 +186,29 @@ def fig5_data(results: Results, lossless: Results | None = None) -> dict:
     return out
 
 
+def _rows_of_axes(results: Results, height: float):
+    """A figure with one axes per combination of the other swept values (one for the paper),
+    the panel of each pair, and the axes list."""
+    where, rows, _ = panels(results)
+    fig = Figure(figsize=(7.5, height * rows), layout="constrained")
+    return fig, where, list(fig.subplots(rows, 1, squeeze=False)[:, 0])
+
+
+def _title_rows(fig: Figure, axes: list, where: dict, title: str) -> None:
+    """The figure's title above all, each row's swept values (cycle=…, E_tot=…) above it."""
+    fig.suptitle(title, fontsize=10)
+    for row, ax in enumerate(axes):
+        rest = next((p[2:] for p, (r, _) in where.items() if r == row), ())
+        if rest:
+            ax.set_title(" ".join(rest), fontsize=9)
+
+
 def fig5(results: Results, lossless: Results | None = None) -> tuple[Figure, dict]:
     data = fig5_data(results, lossless)
-    fig = Figure(figsize=(7.5, 5.6), layout="constrained")
-    ax = fig.subplots()
-    for (_, d), color in zip(data.items(), COLORS, strict=False):
+    fig, where, axes = _rows_of_axes(results, 5.6)
+    for pair, d in data.items():
+        d["panel"] = where[pair]
+        ax, color = axes[where[pair][0]], _color(pair, where)
         ax.plot(d["power_density_W_per_kg"], d["energy_density_Wh_per_kg"], ".-", ms=4, lw=0.8,
                 color=color, label=d["title"])
         if d["optimum"] is not None:
@@ -172,11 +217,13 @@ def fig5(results: Results, lossless: Results | None = None) -> tuple[Figure, dic
         if d["lossless_optimum"] is not None:
             ax.plot(*d["lossless_optimum"], "^", ms=10, color=color, mec="k",
                     label=f"optimum, lossless DC-DC γ = {d['lossless_optimum_gamma']:g}")
-    ax.set_xlabel("power density  P_avail / cell mass [W/kg]")
-    ax.set_ylabel("energy density  (E_hp + E_he) / cell mass [Wh/kg]")
-    ax.set_title(f"{results.study}: energy vs power density of the feasible designs")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    _title_rows(fig, axes, where,
+                f"{results.study}: energy vs power density of the feasible designs")
+    for ax in axes:
+        ax.set_xlabel("power density  P_avail / cell mass [W/kg]")
+        ax.set_ylabel("energy density  (E_hp + E_he) / cell mass [Wh/kg]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
     return fig, data
 
 
@@ -197,21 +244,24 @@ def tco_data(results: Results) -> dict:
 
 def fig_tco(results: Results) -> tuple[Figure, dict]:
     data = tco_data(results)
-    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
-    ax = fig.subplots()
-    for (_, d), color in zip(data.items(), COLORS, strict=False):
+    fig, where, axes = _rows_of_axes(results, 4.8)
+    for pair, d in data.items():
+        d["panel"] = where[pair]
+        ax, color = axes[where[pair][0]], _color(pair, where)
         ax.plot(d["gamma"], d["J_TCO_usd"], ".-", ms=4, color=color, label=d["title"])
         if d["minimum"] is not None:
             ax.plot(*d["minimum"], "o", ms=11, mfc="none", mec=color, mew=2,
                     label=f"minimum γ = {d['minimum'][0]:g}")
         if d["constraint_gamma"] is not None:
             ax.axvline(d["constraint_gamma"], color=color, ls=":", lw=1)
-    ax.set_xlabel("γ  (energy share of the hp pack)")
-    ax.set_ylabel("J_TCO [USD]")
-    ax.set_title(f"{results.study}: total cost of ownership over γ "
-                 f"(control objective {results.objective}; dotted: power constraint)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    _title_rows(fig, axes, where,
+                f"{results.study}: total cost of ownership over γ\n(control objective "
+                f"{results.objective}; dotted: power constraint)")
+    for ax in axes:
+        ax.set_xlabel("γ  (energy share of the hp pack)")
+        ax.set_ylabel("J_TCO [USD]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
     return fig, data
 
 
