@@ -138,6 +138,10 @@ def test_traces_files(full_run):
             for name in ("P_dc", "P_hp", "P_he", "I_hp", "SoC_hp", "T_he"):
                 col = np.array([float(r[cols[name]]) for r in body])
                 np.testing.assert_allclose(col, tr[name], rtol=1e-6, atol=1e-9, err_msg=name)
+        if "gamma_0.0000" in f.name:  # no hp pack: zero power and current, no SoC or T
+            assert {r[cols["SoC_hp"]] for r in body} == {r[cols["T_hp"]] for r in body} == {""}
+            assert {float(r[cols["P_hp"]]) for r in body} == {0.0}
+            assert all(r[cols["SoC_he"]] for r in body)
     assert matched == 1
 
 

@@ -77,8 +77,8 @@ def test_balances_close_on_every_feasible_point(loaded, path, name, objective):
         _balance(integ["P_he"], m["E_t_he_kWh"], scale, f"{where}: ∫P_he")
         loss_dc = float(np.sum((tr["P_he"] - tr["P_dc"]) * dt)) / KWH if m["Np_he"] else 0.0
         _balance(loss_dc, m["E_loss_dc_kWh"], scale, f"{where}: E_loss,dc")
-        for b in ("hp", "he"):
-            e_t = float(np.sum(tr[f"V_{b}"] * tr[f"I_{b}"] * dt)) / KWH
+        for b in ("hp", "he"):  # (a pack that does not exist has no voltage: NaN)
+            e_t = float(np.sum(tr[f"V_{b}"] * tr[f"I_{b}"] * dt)) / KWH if m[f"Np_{b}"] else 0.0
             _balance(e_t, m[f"E_t_{b}_kWh"], scale, f"{where}: ∫V·I {b}")
 
 

@@ -57,7 +57,7 @@ def test_dask_run_equals_in_process_bit_for_bit(study, dask_executor, objective)
     for g, traces in here.traces.items():
         assert traces.keys() == there.traces[g].keys()
         for k, v in traces.items():
-            assert np.array_equal(v, there.traces[g][k]), (g, k)
+            assert np.array_equal(v, there.traces[g][k], equal_nan=True), (g, k)
 
 
 def test_dask_run_of_a_cycle_sweep_equals_in_process(dask_executor):
@@ -68,7 +68,7 @@ def test_dask_run_of_a_cycle_sweep_equals_in_process(dask_executor):
     assert here.traces.keys() == there.traces.keys() == {0, 1, 2}
     for p in here.points:
         mine, theirs = here.trace(p), there.trace(p)
-        assert all(np.array_equal(v, theirs[k]) for k, v in mine.items()), p
+        assert all(np.array_equal(v, theirs[k], equal_nan=True) for k, v in mine.items()), p
 
 
 def test_chunks_are_cut_finer_and_points_stream_into_the_store(study, dask_executor):
@@ -85,7 +85,8 @@ def test_chunks_are_cut_finer_and_points_stream_into_the_store(study, dask_execu
     here = study.run(keep_traces=True)
     for p in here.points:
         done = results.trace(p)  # the streamed chunks filled every design's column
-        assert all(np.array_equal(v, done[k]) for k, v in here.trace(p).items()), p
+        assert all(np.array_equal(v, done[k], equal_nan=True)
+                   for k, v in here.trace(p).items()), p
 
 
 def test_stopping_early_cancels_the_rest_and_the_cluster_stays_usable(study, dask_executor):

@@ -205,3 +205,11 @@ def test_traces_shape_and_time_axis(energy_runs):
             if p.metrics["Np_he"] > 0:
                 np.testing.assert_allclose(tr["P_he"], pr.p_he_from_p_dc(tr["P_dc"]),
                                            rtol=1e-12, atol=1e-9)
+        for b in ("hp", "he"):  # a pack that does not exist: no power, no current, no state
+            exists = p.metrics[f"Np_{b}"] > 0
+            assert np.isfinite(tr[f"P_{b}"]).all() and np.isfinite(tr[f"I_{b}"]).all()
+            for name in (f"V_{b}", f"SoC_{b}", f"T_{b}", f"delta_{b}"):
+                assert (np.isfinite(tr[name]).all() if exists else np.isnan(tr[name]).all()), \
+                    (p.pair, p.gamma, name)
+            if not exists:
+                assert not tr[f"P_{b}"].any() and not tr[f"I_{b}"].any()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -55,7 +56,8 @@ def csv_text(results: Results) -> str:
 
 
 def write_traces(results: Results, folder: str | Path) -> list[Path]:
-    """CSV per design point: t, v, P_em, P_dc, P_hp, P_he, then I, V, SoC, T, δ per pack."""
+    """CSV per design point: t, v, P_em, P_dc, P_hp, P_he, then I, V, SoC, T, δ per pack
+    (empty cells for the V, SoC, T, δ of a pack that does not exist)."""
     folder = Path(folder)
     written = []
     columns = ["P_em", "P_dc", "P_hp", "P_he", "I_hp", "V_hp", "SoC_hp", "T_hp", "delta_hp",
@@ -69,7 +71,8 @@ def write_traces(results: Results, folder: str | Path) -> list[Path]:
         time = results.time_of(p)
         for k in range(len(time)):
             w.writerow([f"{time[k]:.6g}", f"{tr['v'][k]:.6g}",
-                        *[f"{tr[c][k]:.7g}" for c in columns]])
+                        *[f"{tr[c][k]:.7g}" if math.isfinite(tr[c][k]) else ""
+                          for c in columns]])
         name = f"{pair_label(p.pair)}_gamma_{p.gamma:.4f}.csv"
         write_atomic(folder / name, out.getvalue())
         written.append(folder / name)

@@ -43,7 +43,13 @@ import numpy as np
 from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.evaluate import evaluate
 from hessdsl.results.store import KWH, Results
-from hessdsl.solve.kernel import INTERVAL_TOLERANCE, TOTALS, TRACES, parameter_names
+from hessdsl.solve.kernel import (
+    INTERVAL_TOLERANCE,
+    TOTALS,
+    TRACES,
+    absent_value,
+    parameter_names,
+)
 from hessdsl.solve.pmp import (
     Drive,
     Simulation,
@@ -512,7 +518,8 @@ def rollout(model: Model, policy: Callable, keep_traces: bool = True, replay: bo
                                   (f"SoC_{b}", env[f"{P}{b}.cell.SoC"]),
                                   (f"T_{b}", env[f"{P}{b}.cell.T"]),
                                   (f"delta_{b}", env[f"{P}{b}.cell.delta"])):
-                    tr[name][k] = np.where(on[b], np.broadcast_to(np.ravel(src), (D,)), 0.0)
+                    tr[name][k] = np.where(on[b], np.broadcast_to(np.ravel(src), (D,)),
+                                           absent_value(name))
         for s in model.states:
             b = "hp" if s.startswith(f"{P}hp.") else "he"
             st[s] = np.where(on[b], st[s] + dt * np.ravel(out[model.ders[s]]), st[s])

@@ -36,6 +36,12 @@ TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E
 TRACES = ("P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he", "SoC_hp", "SoC_he", "T_hp",
           "T_he", "delta_hp", "delta_he", "P_dc_min", "P_dc_max")
 FAIL = ("step", "lo", "hi", "lo_by", "hi_by")
+
+
+def absent_value(trace: str) -> float:
+    """What a trace of a pack that does not exist (γ = 0 or 1) shows: no power and no current;
+    its voltage, SoC, temperature and ageing are undefined (NaN: a gap in plots, not 0 K)."""
+    return 0.0 if trace.startswith(("P_", "I_")) else float("nan")
 OBJECTIVE_CODES = {"energy": 0, "energy_cs": 0, "tco": 1}
 INTERVAL_TOLERANCE = 1e-9
 NEWTON_ITERATIONS = 40
@@ -253,7 +259,9 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
                           f"T_{b}": L[f"{P}{b}.cell.T"], f"delta_{b}": L[f"{P}{b}.cell.delta"]})
     for t, name in enumerate(TRACES):
         b = name.rsplit("_", 1)[-1]
-        gate = f" if on_{b} else 0.0" if b in ("hp", "he") and not name.startswith("P_dc") else ""
+        absent = "0.0" if absent_value(name) == 0.0 else "numpy.nan"
+        gate = f" if on_{b} else {absent}" if b in ("hp", "he") and not name.startswith("P_dc") \
+            else ""
         add(f"                TR[{t}, k, d] = {trace_src[name]}{gate}")
     for s in states:
         b = pack_of(s)

@@ -245,8 +245,10 @@ class TracePlot(CachedPlot):
             for (key, label, _), y, color in zip(self.series, cols[1:], PLOT_COLORS,
                                                  strict=False):
                 self.data[key] = y.tolist()
-                plt.plot(self.data["t"], self.data[key], label=label, color=color,
-                         marker="braille")
+                shown = np.isfinite(y)  # NaN: the pack does not exist
+                if shown.any():
+                    plt.plot(cols[0][shown].tolist(), y[shown].tolist(), label=label,
+                             color=color, marker="braille")
             self.keys = tuple(k for k, _, _ in self.series)
         self.changed()
 
