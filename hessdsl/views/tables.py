@@ -6,7 +6,8 @@ from hessdsl.results.store import Results, efficiencies
 
 
 def _fmt(x, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
+    """``format(x, spec)``, or '-' in the same width when there is no value."""
+    return format(x, spec) if x is not None else format("-", f">{spec.split('.')[0]}")
 
 
 def cycle_text(c: dict) -> str:
