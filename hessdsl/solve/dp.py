@@ -48,16 +48,18 @@ from hessdsl.solve.kernel import (
     TOTALS,
     TRACES,
     absent_value,
+    kernel_source,
+    load_kernel,
     parameter_names,
 )
 from hessdsl.solve.pmp import (
     Drive,
     Simulation,
-    _limit_arrays,
-    _step_reason,
     complete_totals,
     design_constraint_failures,
+    limit_arrays,
     simulate,
+    step_reason,
 )
 from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, subset
 
@@ -133,7 +135,8 @@ class Model:
             self.start = {s: np.broadcast_to(np.asarray(
                 evaluate(group.flat.variables[s].start, env), dtype=float), (self.n,)).copy()
                 for s in self.states}
-        self.lim = _limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
+        self.lim = limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
+        self.kernel = load_kernel(kernel_source(group.split, topo, self.control, self.demand))
         self.exists = {b: np.asarray(env[f"{P}{b}.Np"]) > 0 for b in ("hp", "he")}
         self.on = [next((b for b in ("hp", "he") if c["variable"].startswith(f"{P}{b}.")), None)
                    for c in self.constraints]
@@ -207,45 +210,27 @@ class Model:
                                        "charge state"))
         return x
 
-    # -- the admissible interval (the kernel's rule, vectorised)
+    # -- the admissible interval: the kernel's own compiled rule, over the grid
     def interval(self, env) -> tuple[np.ndarray, ...]:
-        """[lo, hi] of P_dc and the limits that set them, shape (D, M, 1); both packs exist.
-
-        The kernel's rule, over all limits at once: each limit's two bounds are inverted
-        (``bounds``) and checked against the variable itself (``values``); a bound the branch
-        never reaches leaves that side open, or closes it when the whole branch violates it."""
-        cons = self.constraints
-        D = self.n
-        lim = self.lim.reshape(len(cons), 2, D, 1, 1)
-        a = np.where(np.isfinite(lim), lim, 0.0)
-        e = [self.call("bounds", env, **{c["bound"]: a[i, j] for i, c in enumerate(cons)})
-             for j in (0, 1)]
-        e = [np.stack(np.broadcast_arrays(*[np.asarray(e[j][c["control"]], dtype=float)
-                                            for c in cons])) for j in (0, 1)]
-        p = [np.where(np.isfinite(x), x, 0.0) for x in e]
-        y = [self.call("values", env, **{c["control"]: p[j][i] for i, c in enumerate(cons)})
-             for j in (0, 1)]
-        y = [np.stack(np.broadcast_arrays(*list(y[j].values()))) for j in (0, 1)]
-        b, f = [lim[:, j] for j in (0, 1)], [np.isfinite(lim[:, j]) for j in (0, 1)]
-        t = [1e-6 * (1.0 + np.abs(a[:, j])) for j in (0, 1)]
-        with np.errstate(invalid="ignore"):
-            v = [f[j] & np.isfinite(e[j]) & (np.abs(y[j] - b[j]) <= t[j]) for j in (0, 1)]
-            up = (y[1] - y[0]) * (p[1] - p[0]) >= 0.0
-            lower = np.where(v[0] & up, e[0], -np.inf)
-            upper = np.where(v[0] & ~up, e[0], np.inf)
-            upper = np.where(v[1] & up, np.minimum(upper, e[1]), upper)
-            lower = np.where(v[1] & ~up, np.maximum(lower, e[1]), lower)
-            closed = ((~v[0]) & f[0] & (y[0] < b[0] - t[0])) | \
-                     ((~v[1]) & f[1] & (y[1] > b[1] + t[1]))
-        lower = np.where(closed, np.inf, lower)
-        on = np.stack([self.exists[o] if o else np.ones(D, dtype=bool) for o in self.on])
-        on = on.reshape(len(cons), D, 1, 1)
-        lower = np.where(on, lower, -np.inf)
-        upper = np.where(on, upper, np.inf)
-        i_lo, i_hi = np.argmax(lower, axis=0), np.argmin(upper, axis=0)
-        lo = np.take_along_axis(lower, i_lo[None], axis=0)[0]
-        hi = np.take_along_axis(upper, i_hi[None], axis=0)[0]
-        return lo, hi, np.where(np.isfinite(lo), i_lo, -1), np.where(np.isfinite(hi), i_hi, -1)
+        """[lo, hi] of P_dc and the limits that set them (-1: none), shape (D, M, 1), by the
+        kernel's ``admissible`` at every point of the grid."""
+        names = self.kernel.INTERVAL_INPUTS
+        shape = np.broadcast_shapes((self.n, 1, 1), *[np.shape(env[a]) for a in names])
+        size = int(np.prod(shape))
+        inputs = np.empty((len(names), size))
+        for k, a in enumerate(names):
+            inputs[k] = np.broadcast_to(np.asarray(env[a], dtype=float), shape).ravel()
+        per_design = (len(self.constraints), self.n) + (1,) * (len(shape) - 1)
+        lim = np.broadcast_to(self.lim.reshape(len(self.constraints), 2, *per_design[1:]),
+                              (len(self.constraints), 2, *shape))
+        on = np.broadcast_to(np.stack([self.exists[o] if o else np.ones(self.n, dtype=bool)
+                                       for o in self.on]).reshape(per_design),
+                             (len(self.constraints), *shape))
+        with np.errstate(all="ignore"):
+            out = self.kernel.admissible_array(
+                inputs, np.ascontiguousarray(lim.reshape(len(self.constraints), 2, size)),
+                np.ascontiguousarray(on.reshape(len(self.constraints), size)))
+        return tuple(x.reshape(shape) for x in out)
 
     # -- candidates
     def check(self, env, u: np.ndarray, lo=None, hi=None):
@@ -671,7 +656,7 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
         if reasons[d] is None and not pmp.feasible[d]:
             reasons[d] = f"the DP needs a feasible PMP lambda = 0 trajectory: {pmp.reasons[d]}"
         if reasons[d] is None and fail[d] is not None:
-            reasons[d] = _step_reason(fail[d][0], d, drive, fail[d][1], fail[d][2],
+            reasons[d] = step_reason(fail[d][0], d, drive, fail[d][1], fail[d][2],
                                       model.constraints, fail[d][3], fail[d][4])
         if reasons[d] is None and not np.isfinite(value0[d]):
             reasons[d] = ("charge-sustaining is out of reach for the DP: no admissible path "

@@ -88,6 +88,9 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
                 return b
         return None
 
+    inputs = interval_inputs(split)
+    interval_args = [L[a] for a in inputs] + \
+        [f"{x}_{i}" for i in range(len(constraints)) for x in ("b0", "b1", "c_on")]
     n_pos = len(split["outputs"]["stationary_pos"])
     n_neg = len(split["outputs"]["stationary_neg"])
     body: list[str] = []
@@ -105,12 +108,6 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     for i in range(len(constraints)):
         add(f"        b0_{i} = LIM[{i}, 0, d]")
         add(f"        b1_{i} = LIM[{i}, 1, d]")
-        add(f"        f0_{i} = numpy.isfinite(b0_{i})")
-        add(f"        f1_{i} = numpy.isfinite(b1_{i})")
-        add(f"        a0_{i} = b0_{i} if f0_{i} else 0.0")
-        add(f"        a1_{i} = b1_{i} if f1_{i} else 0.0")
-        add(f"        t0_{i} = 1e-6 * (1.0 + abs(a0_{i}))")
-        add(f"        t1_{i} = 1e-6 * (1.0 + abs(a1_{i}))")
         pk = pack_of(constraints[i]["variable"])
         add(f"        c_on_{i} = {'on_' + pk if pk else 'True'}")
     add(f"        {L[demand]} = PEM[0, d]")
@@ -126,46 +123,8 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     add(f"            {L[DT]} = DT[k]")
     add("            dt = DT[k]")
     add("            " + call("pre"))
-    # 1. admissible interval
-    add("            " + call("bounds", {c["bound"]: f"a0_{i}" for i, c in enumerate(constraints)},
-                              [f"e0_{i}" for i in range(len(constraints))]))
-    add("            " + call("bounds", {c["bound"]: f"a1_{i}" for i, c in enumerate(constraints)},
-                              [f"e1_{i}" for i in range(len(constraints))]))
-    for i in range(len(constraints)):
-        add(f"            p0_{i} = e0_{i} if numpy.isfinite(e0_{i}) else 0.0")
-        add(f"            p1_{i} = e1_{i} if numpy.isfinite(e1_{i}) else 0.0")
-    add("            " + call("values", {c["control"]: f"p0_{i}"
-                                         for i, c in enumerate(constraints)},
-                              [f"y0_{i}" for i in range(len(constraints))]))
-    add("            " + call("values", {c["control"]: f"p1_{i}"
-                                         for i, c in enumerate(constraints)},
-                              [f"y1_{i}" for i in range(len(constraints))]))
-    add("            lo = -numpy.inf")
-    add("            hi = numpy.inf")
-    add("            lo_by = -1")
-    add("            hi_by = -1")
-    for i in range(len(constraints)):
-        for j in (0, 1):
-            add(f"            v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
-                f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
-        add(f"            sl = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i})")
-        add("            up = sl >= 0.0")
-        add("            lower = -numpy.inf")
-        add("            upper = numpy.inf")
-        add("            if v0:")
-        add(f"                if up:\n                    lower = e0_{i}\n"
-            f"                else:\n                    upper = e0_{i}")
-        add("            if v1:")
-        add(f"                if up:\n                    upper = min(upper, e1_{i})\n"
-            f"                else:\n                    lower = max(lower, e1_{i})")
-        add(f"            if ((not v0) and f0_{i} and y0_{i} < b0_{i} - t0_{i}) or "
-            f"((not v1) and f1_{i} and y1_{i} > b1_{i} + t1_{i}):")
-        add("                lower = numpy.inf")
-        add(f"            if c_on_{i}:")
-        add(f"                if lower > lo:\n                    lo = lower\n"
-            f"                    lo_by = {i}")
-        add(f"                if upper < hi:\n                    hi = upper\n"
-            f"                    hi_by = {i}")
+    # 1. admissible interval (the one rule, shared with the DP through admissible_array)
+    add(f"            lo, hi, lo_by, hi_by = admissible({', '.join(interval_args)})")
     # a single pack carries everything: the control is fixed, and must meet that pack's limits
     add(f"            tol = {INTERVAL_TOLERANCE} * (1.0 + abs({L[demand]}))")
     add("            single = (not on_hp) or (not on_he)")
@@ -291,11 +250,92 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     header.append("")
     header.append(f"PARAMETERS = {params!r}")
     header.append(f"STATES = {states!r}")
+    header.append(f"INTERVAL_INPUTS = {inputs!r}")
     header.append("")
+    header += _admissible_source(split, L, call, inputs, interval_args, jit)
     # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
     header.append(f"@{jit}")
     header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, OBJ, KEEP, TOT, TR, FAIL):")
     return "\n".join(header + body) + "\n"
+
+
+def interval_inputs(split: dict) -> list[str]:
+    """The knowns the admissible interval depends on (parameters, states, demand, step): the
+    arguments of the compiled ``bounds`` and ``values`` but the limits and the controls."""
+    own = {c["bound"] for c in split["constraints"]} | \
+        {c["control"] for c in split["constraints"]}
+    names = split["args"]["bounds"] + split["args"]["values"]
+    return [a for a in dict.fromkeys(names) if a not in own]
+
+
+def _admissible_source(split: dict, L, call, inputs: list[str], interval_args: list[str],
+                       jit: str) -> list[str]:
+    """``admissible``: [lo, hi] of the control at one point and the limits that set them,
+    from every limit of the topology. Each limit's two bounds are inverted (``bounds``) and
+    checked against the variable itself (``values``); a bound the branch never reaches
+    leaves that side open, or closes it when the whole branch violates it. ``admissible_array``
+    runs it over flat arrays (the DP's grid of states)."""
+    constraints = split["constraints"]
+    n = len(constraints)
+    out = [f"@{jit}", f"def admissible({', '.join(interval_args)}):"]
+    add = out.append
+    for i in range(n):
+        for j in (0, 1):
+            add(f"    f{j}_{i} = numpy.isfinite(b{j}_{i})")
+            add(f"    a{j}_{i} = b{j}_{i} if f{j}_{i} else 0.0")
+            add(f"    t{j}_{i} = 1e-6 * (1.0 + abs(a{j}_{i}))")
+    for j in (0, 1):
+        add("    " + call("bounds", {c["bound"]: f"a{j}_{i}" for i, c in enumerate(constraints)},
+                          [f"e{j}_{i}" for i in range(n)]))
+    for i in range(n):
+        for j in (0, 1):
+            add(f"    p{j}_{i} = e{j}_{i} if numpy.isfinite(e{j}_{i}) else 0.0")
+    for j in (0, 1):
+        add("    " + call("values", {c["control"]: f"p{j}_{i}"
+                                     for i, c in enumerate(constraints)},
+                          [f"y{j}_{i}" for i in range(n)]))
+    add("    lo = -numpy.inf")
+    add("    hi = numpy.inf")
+    add("    lo_by = -1")
+    add("    hi_by = -1")
+    for i in range(n):
+        for j in (0, 1):
+            add(f"    v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
+                f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
+        add(f"    up = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i}) >= 0.0")
+        add("    lower = -numpy.inf")
+        add("    upper = numpy.inf")
+        add("    if v0:")
+        add(f"        if up:\n            lower = e0_{i}\n"
+            f"        else:\n            upper = e0_{i}")
+        add("    if v1:")
+        add(f"        if up:\n            upper = min(upper, e1_{i})\n"
+            f"        else:\n            lower = max(lower, e1_{i})")
+        add(f"    if ((not v0) and f0_{i} and y0_{i} < b0_{i} - t0_{i}) or "
+            f"((not v1) and f1_{i} and y1_{i} > b1_{i} + t1_{i}):")
+        add("        lower = numpy.inf")
+        add(f"    if c_on_{i}:")
+        add(f"        if lower > lo:\n            lo = lower\n            lo_by = {i}")
+        add(f"        if upper < hi:\n            hi = upper\n            hi_by = {i}")
+    add("    return lo, hi, lo_by, hi_by")
+    add("")
+    items = [f"X[{k}, j]" for k in range(len(inputs))] + \
+        [x for i in range(n) for x in (f"LIM[{i}, 0, j]", f"LIM[{i}, 1, j]", f"ON[{i}, j]")]
+    out += [
+        "",
+        f"@{jit}",
+        "def admissible_array(X, LIM, ON):",
+        "    m = LIM.shape[2]",
+        "    lo = numpy.empty(m)",
+        "    hi = numpy.empty(m)",
+        "    lo_by = numpy.empty(m, numpy.int64)",
+        "    hi_by = numpy.empty(m, numpy.int64)",
+        "    for j in range(m):",
+        f"        lo[j], hi[j], lo_by[j], hi_by[j] = admissible({', '.join(items)})",
+        "    return lo, hi, lo_by, hi_by",
+        "",
+    ]
+    return out
 
 
 def _rate_check(add, call, rate_fn, L, control, indent):

@@ -112,7 +112,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
             np.broadcast_to(np.asarray(evaluate(group.flat.variables[s].start, env),
                                        dtype=float), (n,)) for s in module.STATES]))
     exists = np.column_stack([np.asarray(env[f"{P}{b}.Np"]) > 0 for b in ("hp", "he")])
-    limits = _limit_arrays(group, env, group.split["constraints"], n)
+    limits = limit_arrays(group, env, group.split["constraints"], n)
     tot = np.zeros((n, len(TOTALS)))
     tr = np.zeros((len(TRACES), steps, n) if keep_traces else (len(TRACES), 1, 1))
     fail = np.zeros((n, len(FAIL)))
@@ -128,7 +128,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     constraints = group.split["constraints"]
     for d in range(n):
         if reasons[d] is None and fail[d, 0] >= 0:
-            reasons[d] = _step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
+            reasons[d] = step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
                                       constraints, int(fail[d, 3]), int(fail[d, 4]))
     bad = ~np.all(np.isfinite(np.stack(list(totals.values()))), axis=0)
     for d in np.flatnonzero(bad):
@@ -157,7 +157,7 @@ def complete_totals(tot: dict, drive: Drive) -> dict:
     return totals
 
 
-def _limit_arrays(group, env, constraints, n) -> np.ndarray:
+def limit_arrays(group, env, constraints, n) -> np.ndarray:
     """min and max of every limited variable per design: shape (constraints, 2, designs)."""
     out = np.empty((len(constraints), 2, n))
     for i, c in enumerate(constraints):
@@ -167,7 +167,7 @@ def _limit_arrays(group, env, constraints, n) -> np.ndarray:
     return out
 
 
-def _step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by) -> str:
+def step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by) -> str:
     def need(i, relation, value):
         if i < 0:
             return f"a single pack fixes P_dc = {value / 1e3:.4g} kW"
