@@ -91,7 +91,7 @@ def test_zero_length_steps_are_refused_by_the_reader():
     render(d)
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_a_cycle_whose_distance_overflows():
     try:
         study = hessdsl.load(STUDIES, study_name="OverflowStudy")
@@ -130,13 +130,8 @@ NASTY = st.one_of(st.sampled_from([0.0, -1.0, 2.5, 1e-300, 1e300, -1e300, 1e9, 1
           database=None, suppress_health_check=list(HealthCheck))
 @given(name=st.sampled_from(PARAMETERS), value=NASTY,
        objective=st.sampled_from(["energy", "tco", "energy_cs"]))
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_absurd_parameter_values(name, value, objective):
-    if name in ("hess.J_Q", "hess.d_l") and abs(value) > 1e200:
-        return  # a known bug: test_an_overflowing_tco_on_a_feasible_design
-    if name == "hess.dcdc.eta" and not 0 < value <= 1:
-        return  # a known gap: DCDC.eta has no (min = 0, max = 1), so eta = 1e308 is solved
     try:
         study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.0, 0.5, 1.0],
                              overrides={name: [value]})
@@ -183,7 +178,7 @@ def cycle_csv(draw) -> str:
 @settings(max_examples=max(1, int(100 * SCALE)), deadline=None, derandomize=not RANDOM,
           database=None, suppress_health_check=list(HealthCheck))
 @given(text=cycle_csv(), objective=st.sampled_from(["energy", "energy", "tco", "energy_cs"]))
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_random_cycles(drive_study, tmp_path_factory, text, objective):
     path = tmp_path_factory.mktemp("cyc") / "random.csv"
     path.write_text(text, encoding="utf-8")

@@ -72,7 +72,8 @@ class CycleSamples:
     @property
     def distance_m(self) -> float:
         """Distance driven, in m: the trapezoid rule of v over t (exact for the intervals)."""
-        return float(np.trapezoid(self.v, self.t))
+        with np.errstate(over="ignore"):  # absurd samples: inf, reported where it matters
+            return float(np.trapezoid(self.v, self.t))
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,12 +98,14 @@ def intervals(c: CycleSamples) -> Intervals:
     """Discretise samples into intervals (paper-study §1), vectorised."""
     t, v, g = c.t, c.v, c.grade
     dt = np.diff(t)
+    with np.errstate(over="ignore"):  # subnormal steps: inf accelerations, refused downstream
+        accel = np.diff(v) / dt
     return Intervals(
         t0=_readonly(t[:-1]),
         dt=_readonly(dt),
-        v_mean=_readonly(0.5 * (v[:-1] + v[1:])),
-        accel=_readonly(np.diff(v) / dt),
-        grade=_readonly(0.5 * (g[:-1] + g[1:])),
+        v_mean=_readonly(0.5 * v[:-1] + 0.5 * v[1:]),  # = (v0 + v1)/2, without overflow
+        accel=_readonly(accel),
+        grade=_readonly(0.5 * g[:-1] + 0.5 * g[1:]),
     )
 
 
@@ -164,7 +167,13 @@ def scale_time(c: CycleSamples, factor: float, *, span: Span | None = None) -> C
     factor = float(factor)
     if not np.isfinite(factor) or factor <= 0:
         raise error(span, f"time scale factor must be a finite number > 0, got {factor!r}")
-    t = c.t[0] + (c.t - c.t[0]) * factor
+    with np.errstate(over="ignore"):
+        t = c.t[0] + (c.t - c.t[0]) * factor
+    if not np.all(np.isfinite(t)):
+        raise error(span, f"time scale factor {factor:g} makes the sample times overflow")
+    if not np.all(np.diff(t) > 0):
+        raise error(span, f"time scale factor {factor:g} makes sample times coincide "
+                          "(the steps become shorter than floating point resolves)")
     return CycleSamples(c.name, t, c.v, c.grade, f"{c.source} (time x{factor:g})")
 
 
@@ -174,7 +183,11 @@ def with_grade(c: CycleSamples, grade: float, *, span: Span | None = None) -> Cy
     grade = float(grade)
     if not np.isfinite(grade):
         raise error(span, f"grade must be a finite number, got {grade!r}")
-    return CycleSamples(c.name, c.t, c.v, c.grade + grade, f"{c.source} (grade {grade:+g})")
+    with np.errstate(over="ignore"):
+        total = c.grade + grade
+    if not np.all(np.isfinite(total)):
+        raise error(span, f"grade {grade:g} added to the cycle's grades overflows")
+    return CycleSamples(c.name, c.t, c.v, total, f"{c.source} (grade {grade:+g})")
 
 
 # --------------------------------------------------------------------------- CSV reader

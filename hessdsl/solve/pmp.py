@@ -78,7 +78,8 @@ def design_constraint_failures(group) -> list[str | None]:
                 continue
             limit = np.broadcast_to(np.asarray(evaluate(expr, env), dtype=float), (group.n,))
             slack = 1e-12 * np.abs(limit)  # rounding of the parameter arithmetic
-            violated = value < limit - slack if which == "min" else value > limit + slack
+            with np.errstate(over="ignore"):  # a limit near the float range: ±inf
+                violated = value < limit - slack if which == "min" else value > limit + slack
             for d in np.flatnonzero(np.broadcast_to(violated, (group.n,))):
                 if reasons[d] is None:
                     reasons[d] = (f"design constraint: {var.name} = {_fmt(value, d, var)} "
@@ -149,11 +150,12 @@ def complete_totals(tot: dict, drive: Drive) -> dict:
     the SoC swing; shared by every method that fills the kernel's totals."""
     totals = dict(tot)
     dt = np.asarray(drive.dt, dtype=float)[:, None]
-    totals["E_em"] = (drive.P_em * dt).sum(axis=0)
-    totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
-    totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
-    for b in ("hp", "he"):
-        totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
+    with np.errstate(all="ignore"):  # non-finite totals make the design a numerical failure
+        totals["E_em"] = (drive.P_em * dt).sum(axis=0)
+        totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
+        totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
+        for b in ("hp", "he"):
+            totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
     return totals
 
 
