@@ -118,6 +118,21 @@ def test_gamma_override_outside_zero_one():
     assert reasons[2].startswith("design constraint: hess.gamma")
 
 
+@pytest.mark.parametrize(("name", "value", "shown"), [
+    ("hess.P_design", -1000.0, "hess.P_design = -1 kW < min 0 kW"),
+    ("hess.V_design", -400.0, "hess.V_design = -400 V < min 0 V"),
+    ("hess.J_Q", -1e-7, "hess.J_Q = -0.36 USD/(kW*h) < min 0 USD/(kW*h)"),
+])
+def test_negative_design_parameters_are_design_constraint_failures(name, value, shown):
+    study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.0, 0.5, 1.0],
+                         overrides={name: [value]})
+    data = check_results(study.run())
+    for pair in data["pairs"]:
+        assert pair["optimum"] is None
+        assert pair["no_feasible_design"].startswith(f"design constraint: {shown} ("), pair
+        assert all(not p["feasible"] for p in pair["points"])
+
+
 # ---- absurd parameter values through load(overrides=...) --------------------------------
 
 PARAMETERS = ["cycle.repeat", "cycle.time_scale", "cycle.grade", "hess.E_tot", "hess.V_design",

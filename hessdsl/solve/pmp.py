@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hessdsl.model import units
 from hessdsl.model.evaluate import evaluate
 from hessdsl.solve.kernel import (
     FAIL,
@@ -89,10 +90,14 @@ def design_constraint_failures(group) -> list[str | None]:
 
 
 def _fmt(arr, d, var) -> str:
+    """A design value in the parameter's own unit (powers in kW)."""
     flat = np.asarray(arr, dtype=float).ravel()
     x = float(flat[d] if flat.size > 1 else flat[0])
-    if var.unit in ("W", "kW") or (var.dims and dict(var.dims).get("[time]") == -3):
+    if var.dims == units.unit("W", var.span).dims:
         return f"{x / 1e3:.4g} kW"
+    if var.unit:
+        info = units.unit(var.unit, var.span)
+        return f"{(x - info.offset) / info.factor:.6g} {var.unit}"
     return f"{x:.6g}"
 
 
