@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from hessdsl.results.export import atomic_path
 from hessdsl.results.store import Point, Results
 
 BREAKDOWN = (("E_shaft_kWh", "$E_\\mathrm{s,em}$ motor shaft"),
@@ -283,9 +284,8 @@ def write_figures(results: Results, out_dir: str | Path, lossless: Results | Non
         written.files[name] = []
         for fmt in formats:
             target = out_dir / f"{name}.{fmt}"
-            tmp = out_dir / f".{name}.tmp.{fmt}"
-            fig.savefig(tmp, format=fmt, dpi=dpi)
-            tmp.replace(target)
+            with atomic_path(target) as tmp:
+                fig.savefig(tmp, format=fmt, dpi=dpi)
             written.files[name].append(target)
     return written
 

@@ -25,11 +25,9 @@ design written). Nothing spawns a viewer: the recording goes straight to a file.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -37,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl.results.export import atomic_path
 from hessdsl.results.store import Point, Results, efficiencies, pair_label
 
 APPLICATION_ID = "hessdsl"
@@ -146,23 +145,17 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
         rec_info.designs[(p.pair, p.gamma)] = design_entity(p, decimals)
     rec_info.focus = design_entity(focus, decimals) if focus is not None else None
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-    try:
-        rec.save(tmp, default_blueprint=blueprint(results, rec_info.focus))
-        _log_study(rec, results)
-        _log_summary(rec, results)
-        for p in chosen:
-            _log_design(rec, results, p, rec_info.designs[(p.pair, p.gamma)])
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
-    except BaseException:
-        rec.disconnect()
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        try:
+            rec.save(str(tmp), default_blueprint=blueprint(results, rec_info.focus))
+            _log_study(rec, results)
+            _log_summary(rec, results)
+            for p in chosen:
+                _log_design(rec, results, p, rec_info.designs[(p.pair, p.gamma)])
+            rec.flush()
+        finally:
+            rec.disconnect()
     return rec_info
 
 
