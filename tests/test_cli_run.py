@@ -33,18 +33,6 @@ def hess(*args, cwd=None):
                           env={**os.environ, "PYTHONPATH": str(HERE.parent)})
 
 
-def hess_inprocess(capsys, *args):
-    """The same command through hessdsl.cli.main in this process: (code, stdout, stderr)."""
-    from hessdsl.cli import main
-
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:  # argparse
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
 def no_traceback(proc):
     assert "Traceback" not in proc.stderr + proc.stdout
     assert "internal error" not in proc.stderr
@@ -145,31 +133,31 @@ def test_traces_files(full_run):
     assert matched == 1
 
 
-def test_broken_study_file_is_a_located_user_error(tmp_path, capsys):
+def test_broken_study_file_is_a_located_user_error(tmp_path, run_cli):
     bad = tmp_path / "broken.hess"
     bad.write_text('import HESS.*;\n\nstudy Broken "a statement without its ;"\n'
                    "  Vehicles.Model3Glider car\n  Cycles.WLTC3bLow cycle;\nend Broken;\n",
                    encoding="utf-8")
-    code, out, err = hess_inprocess(capsys, "run", bad)
+    code, out, err = run_cli("run", bad)
     assert code == 1, (code, err)
     assert "Traceback" not in out + err
     assert re.search(r"broken\.hess:4:\d+", err), err
     assert "^" in err  # the source line with a caret
 
 
-def test_misspelt_class_is_a_located_user_error(tmp_path, capsys):
+def test_misspelt_class_is_a_located_user_error(tmp_path, run_cli):
     bad = tmp_path / "typo.hess"
     bad.write_text(SHORT.read_text(encoding="utf-8").replace("Cycles.WLTC3bLow",
                                                              "Cycles.WLTC3bLwo"),
                    encoding="utf-8")
-    code, _, err = hess_inprocess(capsys, "run", bad)
+    code, _, err = run_cli("run", bad)
     assert code == 1
     assert re.search(r"typo\.hess:\d+:\d+", err), err
     assert "WLTC3bLow" in err  # did you mean
 
 
-def test_missing_study_file(tmp_path, capsys):
-    code, _, err = hess_inprocess(capsys, "run", tmp_path / "nope.hess")
+def test_missing_study_file(tmp_path, run_cli):
+    code, _, err = run_cli("run", tmp_path / "nope.hess")
     assert code == 1
     assert "nope.hess" in err
 
@@ -191,9 +179,9 @@ def test_bad_gamma_is_an_argparse_error(gamma):
     no_traceback(proc)
 
 
-def test_gamma_override(tmp_path, capsys):
+def test_gamma_override(tmp_path, run_cli):
     out = tmp_path / "o.csv"
-    code, stdout, err = hess_inprocess(capsys, "run", SHORT, "--gamma", "0.2:0.1:0.4", "--csv",
+    code, stdout, err = run_cli("run", SHORT, "--gamma", "0.2:0.1:0.4", "--csv",
                                        out, "--quiet")
     assert code == 0, err
     assert stdout.strip() == ""  # --quiet
@@ -202,9 +190,9 @@ def test_gamma_override(tmp_path, capsys):
     assert [float(r["gamma"]) for r in rows] == pytest.approx([0.2, 0.3, 0.4] * 2, abs=1e-12)
 
 
-def test_gamma_outside_the_unit_interval_is_reported(capsys):
+def test_gamma_outside_the_unit_interval_is_reported(run_cli):
     """γ = 1.5 is no design: the model's own limit on γ says so, the run does not crash."""
-    code, stdout, err = hess_inprocess(capsys, "run", SHORT, "--gamma", "1.5", "--all")
+    code, stdout, err = run_cli("run", SHORT, "--gamma", "1.5", "--all")
     assert "internal error" not in err
     if code == 0:
         assert "no feasible design" in stdout

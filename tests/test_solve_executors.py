@@ -17,17 +17,6 @@ SHORT = Path(__file__).parent / "data" / "short_study.hess"
 CYCLES = Path(__file__).parent / "data" / "solve" / "cycles.hess"
 
 
-def run_cli(capsys, *args):
-    from hessdsl.cli import main
-
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as exc:  # argparse
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
 def without_timing(results) -> str:
     out = results.to_json("test")
     out.pop("timing_s")
@@ -115,11 +104,11 @@ def test_worker_gets_a_slim_picklable_model(study):
     assert pickle.loads(pickle.dumps(spec))["split"] == group.split
 
 
-def test_cli_on_an_existing_scheduler_writes_the_same_json(dask_executor, tmp_path, capsys):
+def test_cli_on_an_existing_scheduler_writes_the_same_json(dask_executor, tmp_path, run_cli):
     address = dask_executor.client.scheduler.address
-    code, _, err = run_cli(capsys, "run", SHORT, "--quiet", "--json", tmp_path / "a.json")
+    code, _, err = run_cli("run", SHORT, "--quiet", "--json", tmp_path / "a.json")
     assert code == 0, err
-    code, _, err = run_cli(capsys, "run", SHORT, "--quiet", "--json", tmp_path / "b.json",
+    code, _, err = run_cli("run", SHORT, "--quiet", "--json", tmp_path / "b.json",
                            "--executor", "dask", "--scheduler", address)
     assert code == 0, err
     a, b = (json.loads((tmp_path / f).read_text()) for f in ("a.json", "b.json"))
@@ -128,26 +117,26 @@ def test_cli_on_an_existing_scheduler_writes_the_same_json(dask_executor, tmp_pa
     assert a == b
 
 
-def test_unreachable_scheduler_exits_1_with_a_message(monkeypatch, capsys):
+def test_unreachable_scheduler_exits_1_with_a_message(monkeypatch, run_cli):
     pytest.importorskip("distributed")
     monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
-    code, _, err = run_cli(capsys, "run", SHORT, "--executor", "dask", "--scheduler",
+    code, _, err = run_cli("run", SHORT, "--executor", "dask", "--scheduler",
                            "tcp://127.0.0.1:1")
     assert code == 1
     assert "cannot reach the Dask scheduler at 'tcp://127.0.0.1:1'" in err
     assert "Traceback" not in err and "internal error" not in err
 
 
-def test_missing_dask_is_a_user_error(monkeypatch, capsys):
+def test_missing_dask_is_a_user_error(monkeypatch, run_cli):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed fails
-    code, _, err = run_cli(capsys, "run", SHORT, "--executor", "dask")
+    code, _, err = run_cli("run", SHORT, "--executor", "dask")
     assert code == 1
     assert "needs dask.distributed" in err and "hessdsl[dask]" in err
 
 
-def test_scheduler_without_dask_executor_and_dp_with_dask_are_user_errors(capsys):
-    code, _, err = run_cli(capsys, "run", SHORT, "--executor", "local", "--scheduler",
+def test_scheduler_without_dask_executor_and_dp_with_dask_are_user_errors(run_cli):
+    code, _, err = run_cli("run", SHORT, "--executor", "local", "--scheduler",
                            "tcp://127.0.0.1:1")
     assert code == 1 and "--scheduler needs --executor dask" in err
-    code, _, err = run_cli(capsys, "run", SHORT, "--executor", "dask", "--method", "dp")
+    code, _, err = run_cli("run", SHORT, "--executor", "dask", "--method", "dp")
     assert code == 1 and "in process only" in err

@@ -195,13 +195,19 @@ def _rows_of_axes(results: Results, height: float):
     return fig, where, list(fig.subplots(rows, 1, squeeze=False)[:, 0])
 
 
-def _title_rows(fig: Figure, axes: list, where: dict, title: str) -> None:
-    """The figure's title above all, each row's swept values (cycle=…, E_tot=…) above it."""
+def _finish_rows(fig: Figure, axes: list, where: dict, title: str, xlabel: str,
+                 ylabel: str) -> None:
+    """The figure's title above all, each row's swept values (cycle=…, E_tot=…) above it,
+    axis labels, grid and legend on every axes."""
     fig.suptitle(title, fontsize=10)
     for row, ax in enumerate(axes):
         rest = next((p[2:] for p, (r, _) in where.items() if r == row), ())
         if rest:
             ax.set_title(" ".join(rest), fontsize=9)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
 
 
 def fig5(results: Results, lossless: Results | None = None) -> tuple[Figure, dict]:
@@ -218,13 +224,10 @@ def fig5(results: Results, lossless: Results | None = None) -> tuple[Figure, dic
         if d["lossless_optimum"] is not None:
             ax.plot(*d["lossless_optimum"], "^", ms=10, color=color, mec="k",
                     label=f"optimum, lossless DC-DC γ = {d['lossless_optimum_gamma']:g}")
-    _title_rows(fig, axes, where,
-                f"{results.study}: energy vs power density of the feasible designs")
-    for ax in axes:
-        ax.set_xlabel("power density  P_avail / cell mass [W/kg]")
-        ax.set_ylabel("energy density  (E_hp + E_he) / cell mass [Wh/kg]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+    _finish_rows(fig, axes, where,
+                 f"{results.study}: energy vs power density of the feasible designs",
+                 "power density  P_avail / cell mass [W/kg]",
+                 "energy density  (E_hp + E_he) / cell mass [Wh/kg]")
     return fig, data
 
 
@@ -255,14 +258,10 @@ def fig_tco(results: Results) -> tuple[Figure, dict]:
                     label=f"minimum γ = {d['minimum'][0]:g}")
         if d["constraint_gamma"] is not None:
             ax.axvline(d["constraint_gamma"], color=color, ls=":", lw=1)
-    _title_rows(fig, axes, where,
-                f"{results.study}: total cost of ownership over γ\n(control objective "
-                f"{results.objective}; dotted: power constraint)")
-    for ax in axes:
-        ax.set_xlabel("γ  (energy share of the hp pack)")
-        ax.set_ylabel("J_TCO [USD]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+    _finish_rows(fig, axes, where,
+                 f"{results.study}: total cost of ownership over γ\n(control objective "
+                 f"{results.objective}; dotted: power constraint)",
+                 "γ  (energy share of the hp pack)", "J_TCO [USD]")
     return fig, data
 
 
