@@ -193,6 +193,9 @@ async def test_a_cycle_sweep_shows_each_design_on_its_cycle(tmp_path):
                                                  expected.points[row].gamma)
             soc = app.query_one("#trace-soc", TracePlot).data
             assert soc["t"] == expected.time_of(expected.points[row]).tolist()
+            steps = expected.cycle_of(point)["steps"]
+            assert f"cycle {point.pair[2][6:].split('(')[0]} ×" in app.query_one(PointInfo).text
+            assert f"{steps} steps)" in app.query_one(PointInfo).text
 
 
 @sync

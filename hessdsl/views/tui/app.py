@@ -414,7 +414,8 @@ class HessApp(App):
         name = ""
         if point is not None and results is not None:
             name = pair_names(results, results.pairs())[point.pair]
-        self.query_one(PointInfo).show_point(point, name)
+        cycle = results.cycle_of(point) if point is not None and results is not None else None
+        self.query_one(PointInfo).show_point(point, name, cycle)
         self.query_one(EnergyBar).show_point(point)
         traces = None
         if point is not None and results is not None:

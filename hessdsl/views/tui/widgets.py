@@ -298,7 +298,8 @@ class PointInfo(Static):
         self.point: Point | None = None
         self.text = ""
 
-    def show_point(self, point: Point | None, pair_name: str = "") -> None:
+    def show_point(self, point: Point | None, pair_name: str = "",
+                   cycle: dict | None = None) -> None:
         self.point = point
         if point is None:
             self.text = "select a row to see its traces"
@@ -312,6 +313,9 @@ class PointInfo(Static):
                  f"{_num(e.get('E_he_kWh'), '.1f')} kWh",
                  f"cells {_num(m['mass_cells_kg'], '.1f')} kg  P_avail "
                  f"{_num(e.get('P_avail_kW'), '.0f')} kW"]
+        if cycle is not None:
+            lines.append(f"cycle {cycle['name']} ×{cycle['repeat']} "
+                         f"({_num(cycle['distance_km'], '.1f')} km, {cycle['steps']} steps)")
         if point.feasible:
             lines.append(f"J_E {_num(m['J_E_kWh'], '.5f')} kWh  J_TCO "
                          f"{_num(m['J_TCO_usd'], '.1f')} USD")
