@@ -133,6 +133,20 @@ def test_negative_design_parameters_are_design_constraint_failures(name, value, 
         assert all(not p["feasible"] for p in pair["points"])
 
 
+@pytest.mark.parametrize(("name", "value"), [("hess.V_design", 1e-300),
+                                           ("cycle.time_scale", 1e300)])
+def test_a_numerical_failure_names_its_step_and_state(name, value):
+    study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.5], overrides={name: [value]})
+    data = check_results(study.run())
+    reason = data["pairs"][0]["points"][0]["reason"]
+    m = re.fullmatch(r"numerical failure at step (\d+) \(t = (\S+) s\): (hess\.\w+\.cell\.\w+) "
+                     r"is not finite after the step", reason)
+    assert m, reason
+    step, t = int(m.group(1)), float(m.group(2))
+    assert t == pytest.approx(float(study.cycle.intervals.t0[step]), rel=1e-5)
+    assert m.group(3) in study.compiled.groups[0].split["states"]
+
+
 # ---- absurd parameter values through load(overrides=...) --------------------------------
 
 PARAMETERS = ["cycle.repeat", "cycle.time_scale", "cycle.grade", "hess.E_tot", "hess.V_design",

@@ -58,6 +58,7 @@ from hessdsl.solve.pmp import (
     complete_totals,
     design_constraint_failures,
     limit_arrays,
+    mark_numerical_failures,
     simulate,
     step_reason,
 )
@@ -666,10 +667,14 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
                 abs(totals["dSoC_hp"][d]) > CS_TOLERANCE:
             reasons[d] = (f"the DP trajectory ends at dSoC_hp = {totals['dSoC_hp'][d]:.3g} "
                           f"(|dSoC_hp| > {CS_TOLERANCE})")
-    bad = ~np.all(np.isfinite(np.stack(list(totals.values()))), axis=0)
-    for d in np.flatnonzero(bad):
-        if reasons[d] is None:
-            reasons[d] = "numerical failure: a quantity became NaN or infinite during the cycle"
+    first_bad: list = [None] * D
+    for s in model.states:  # the first step after which a state is not finite
+        bad = ~np.isfinite(traj[s][1:])
+        for d in np.flatnonzero(bad.any(axis=0)):
+            k = int(np.argmax(bad[:, d]))
+            if first_bad[d] is None or k < first_bad[d][0]:
+                first_bad[d] = (k, s)
+    mark_numerical_failures(reasons, totals, drive, first_bad)
     feasible = np.array([r is None for r in reasons])
     final = {s: traj[s][-1] for s in model.states}
     if keep_traces:

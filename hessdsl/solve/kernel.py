@@ -35,7 +35,7 @@ TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E
           "T_peak_hp", "T_peak_he")
 TRACES = ("P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he", "SoC_hp", "SoC_he", "T_hp",
           "T_he", "delta_hp", "delta_he", "P_dc_min", "P_dc_max")
-FAIL = ("step", "lo", "hi", "lo_by", "hi_by")
+FAIL = ("step", "lo", "hi", "lo_by", "hi_by", "nan_step", "nan_state")
 
 
 def absent_value(trace: str) -> float:
@@ -222,10 +222,13 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
         gate = f" if on_{b} else {absent}" if b in ("hp", "he") and not name.startswith("P_dc") \
             else ""
         add(f"                TR[{t}, k, d] = {trace_src[name]}{gate}")
-    for s in states:
+    for j, s in enumerate(states):
         b = pack_of(s)
         add(f"            if on_{b}:")
         add(f"                {L[s]} = {L[s]} + dt * {L['der(' + s + ')']}")
+        add(f"                if FAIL[d, 5] < 0 and not numpy.isfinite({L[s]}):")
+        add("                    FAIL[d, 5] = k")
+        add(f"                    FAIL[d, 6] = {j}")
     add("            " + call("pre"))
     for b in ("hp", "he"):
         add(f"            if on_{b} and {L[P + b + '.cell.T']} > peak_{b}:")

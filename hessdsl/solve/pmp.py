@@ -122,7 +122,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     tot = np.zeros((n, len(TOTALS)))
     tr = np.zeros((len(TRACES), steps, n) if keep_traces else (len(TRACES), 1, 1))
     fail = np.zeros((n, len(FAIL)))
-    fail[:, 0] = -1
+    fail[:, 0] = fail[:, 5] = -1
     lam = np.zeros(n) if lam is None else np.ascontiguousarray(lam, dtype=float)
     run_kernel(module, {"PAR": par, "S0": s0, "EX": exists, "LIM": limits, "PEM": drive.P_em,
                         "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
@@ -136,10 +136,9 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
         if reasons[d] is None and fail[d, 0] >= 0:
             reasons[d] = step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
                                       constraints, int(fail[d, 3]), int(fail[d, 4]))
-    bad = ~np.all(np.isfinite(np.stack(list(totals.values()))), axis=0)
-    for d in np.flatnonzero(bad):
-        if reasons[d] is None:
-            reasons[d] = "numerical failure: a quantity became NaN or infinite during the cycle"
+    mark_numerical_failures(reasons, totals, drive, [
+        (int(fail[d, 5]), module.STATES[int(fail[d, 6])]) if fail[d, 5] >= 0 else None
+        for d in range(n)])
     feasible = np.array([r is None for r in reasons])
     final = {s: s0[:, j] for j, s in enumerate(module.STATES)}
     traces = {}
@@ -162,6 +161,21 @@ def complete_totals(tot: dict, drive: Drive) -> dict:
         for b in ("hp", "he"):
             totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
     return totals
+
+
+def mark_numerical_failures(reasons: list, totals: dict, drive: Drive, first_bad: list) -> None:
+    """A design whose totals are not finite fails as a numerical failure, named at the first
+    step where a state of it stopped being finite (``first_bad``: (step, state) or None)."""
+    bad = ~np.all(np.isfinite(np.stack(list(totals.values()))), axis=0)
+    for d in np.flatnonzero(bad):
+        if reasons[d] is not None:
+            continue
+        if first_bad[d] is None:
+            reasons[d] = "numerical failure: a quantity became NaN or infinite during the cycle"
+        else:
+            k, state = first_bad[d]
+            reasons[d] = (f"numerical failure at step {k} (t = {float(drive.t0[k]):.6g} s): "
+                          f"{state} is not finite after the step")
 
 
 def limit_arrays(group, env, constraints, n) -> np.ndarray:
