@@ -171,11 +171,19 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
                                   (("neg_lo", "neg_hi"), "sn", n_neg)):
         # convex on this side: the minimiser is an end unless the slope changes sign inside;
         # Newton starts from the energy objective's minimiser, which the ageing term only nudges
+        # The slopes are taken just inside the side's ends: at the kink P_dc = 0 itself the
+        # compiled rate follows the other side's branch (a wrong sign there sent Newton into
+        # ~40 bisection steps per step); a minimiser within that margin is taken as the end.
         add(f"                na = {a}")
         add(f"                nb = {b}")
-        add("                " + call("drate_tco", {control: "na"}, ["ga"]))
-        add("                " + call("drate_tco", {control: "nb"}, ["gb"]))
-        add("                if nb > na and ga < 0.0 and gb > 0.0:")
+        add(f"                ea = {NEWTON_TOLERANCE} * (1.0 + abs(na))")
+        add(f"                eb = {NEWTON_TOLERANCE} * (1.0 + abs(nb))")
+        add("                ga = 0.0")
+        add("                gb = 0.0")
+        add("                if nb - na > ea + eb:")
+        add("                    " + call("drate_tco", {control: "na + ea"}, ["ga"]))
+        add("                    " + call("drate_tco", {control: "nb - eb"}, ["gb"]))
+        add("                if ga < 0.0 and gb > 0.0:")
         add("                    x = 0.5 * (na + nb)")
         for i in range(count):
             add(f"                    if {prefix}{i} > na and {prefix}{i} < nb:")
