@@ -41,8 +41,8 @@ class Point:
             out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
         if len(self.values) > 1:
             out["sweep"] = {k: _json_number(v) for k, v in self.values.items()}
-        if "lam_V" in self.extra:
-            out["lam_V"] = _json_number(self.extra["lam_V"])
+        if "lam_V" in self.extra:  # the shot co-state (of a feasible design only)
+            out["lam_V"] = _json_number(self.extra["lam_V"]) if self.feasible else None
         return out
 
 

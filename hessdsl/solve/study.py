@@ -365,22 +365,26 @@ def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):
         sim = simulate(subset(group, idx), _drive_subset(drive, idx), "energy_cs", lam[idx])
         return np.nan_to_num(sim.totals["dSoC_hp"], nan=1.0)
 
-    everyone = np.arange(n)
     lo = np.zeros(n)
-    f_lo = dsoc(lo, everyone)
+    first = simulate(group, drive, "energy_cs", lo)
+    f_lo = np.nan_to_num(first.totals["dSoC_hp"], nan=1.0)
+    both &= ~first.design_failures  # the sizing fails whatever λ is: nothing to shoot
     scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[f"{topo}.hp.Ns"], dtype=float)
     hi = np.where(f_lo < 0, scale, -scale)
     f_hi = np.zeros(n)
     todo = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE))
+    unbracketed = np.zeros(n, dtype=bool)
     for _ in range(6):  # grow the bracket until ΔSoC changes sign
         if todo.size == 0:
             break
         f_hi[todo] = dsoc(hi, todo)
         same = todo[np.sign(f_hi[todo]) == np.sign(f_lo[todo])]
+        # ΔSoC no longer moves with λ: the limits pin the split, the sign change is out of reach
+        pinned = np.abs(f_hi[same] - f_lo[same]) <= CS_TOLERANCE
+        unbracketed[same[pinned]] = True
         lo[same], f_lo[same] = hi[same], f_hi[same]
         hi[same] *= 4
-        todo = same
-    unbracketed = np.zeros(n, dtype=bool)
+        todo = same[~pinned]
     unbracketed[todo] = True
     lam = np.where(np.abs(f_lo) <= CS_TOLERANCE, lo, hi)
     active = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE) & (np.abs(f_hi) > CS_TOLERANCE)
