@@ -145,8 +145,8 @@ def test_several_cycles_in_the_traces_csv_and_rrd(sweep, tmp_path):
         assert len(rows) - 1 == results.cycle_of(p)["steps"]
     rows = list(csv.DictReader(export.csv_text(results).splitlines()))
     assert {(r["sweep"], r["cycle"]) for r in rows} == {
-        ("cycle=Low300", "Low300"), ("cycle=FastUS06", "FastUS06"),
-        ("cycle=Low300(repeat=2)", "Low300")}
+        ("cycle=Low300", "Low300 x1"), ("cycle=FastUS06", "FastUS06 x1"),
+        ("cycle=Low300(repeat=2)", "Low300 x2")}
     from hessdsl.views.rerun_log import design_entity, write_recording
 
     chosen = [same_point(results, ("NCA_M35A", "LTO32140", lab), 0.5) for lab in ALONE]

@@ -59,7 +59,9 @@ def csv_text(results: Results) -> str:
                 *eff_names])
     for p in results.points:
         eff = efficiencies(p) if p.feasible else {}
-        w.writerow([p.pair[0], p.pair[1], "; ".join(p.pair[2:]), results.cycle_of(p)["name"],
+        cycle = results.cycle_of(p)
+        w.writerow([p.pair[0], p.pair[1], "; ".join(p.pair[2:]),
+                    f"{cycle['name']} x{cycle['repeat']}",
                     repr(p.gamma), int(p.feasible), p.reason or "",
                     *[repr(p.metrics[m]) if p.feasible else "" for m in METRICS],
                     *["" if eff.get(e) is None else repr(eff[e]) for e in eff_names]])
