@@ -206,3 +206,28 @@ def test_a_cycle_twice_in_a_sweep_is_refused(tmp_path):
     d = err.value.diagnostics[0]
     assert d.message == "'Low300' is in the sweep twice"
     assert (d.span.line, d.span.column) == (69, 37)
+
+
+def test_a_missing_cycle_file_is_reported_where_the_study_names_it(tmp_path):
+    path = tmp_path / "missing.hess"
+    path.write_text(
+        "import HESS.*;\n"
+        "study Missing\n"
+        "  Vehicles.Model3Glider car;\n"
+        "  replaceable Cycles.Cycle cycle;\n"
+        "  Topologies.SemiActiveHESS hess(he.cell = Cells.NCA_M35A, hp.cell = Cells.NMC_VTC4,\n"
+        "                                 P_design = car.motor.P_max);\n"
+        "  sweep cycle in {Cycles.UDDS, Cycles.Cycle(file = \"nope.csv\")};\n"
+        "  sweep hess.gamma in {0.3};\n"
+        "end Missing;\n", encoding="utf-8")
+    with pytest.raises(HessError) as err:
+        hessdsl.load(path)
+    (d,) = err.value.diagnostics
+    assert d.message == f"drive cycle file not found: {tmp_path / 'nope.csv'}"
+    assert (d.span.path, d.span.line, d.span.column) == (str(path), 7, 52)
+    assert d.hints == ("the path is relative to the folder of missing.hess",)
+    (tmp_path / "nope.csv").write_text("", encoding="utf-8")  # a problem of the file itself
+    with pytest.raises(HessError) as err:
+        hessdsl.load(path)
+    assert err.value.diagnostics[0].span.line == 7
+    assert err.value.diagnostics[0].message.endswith(f": {tmp_path / 'nope.csv'}")

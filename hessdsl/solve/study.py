@@ -59,7 +59,8 @@ class Batch:
 
 
 def cycle_settings(group: Group) -> list[tuple]:
-    """The cycle of every design of a group: (class, folder of the .hess file, settings...).
+    """The cycle of every design of a group: (class, folder of the .hess file that names the
+    CSV, where it names it, settings...).
 
     Settings may be swept (e.g. ``sweep cycle.grade in {0, 0.02};``), so they are read per
     design; designs with equal settings share one loaded cycle."""
@@ -73,15 +74,24 @@ def cycle_settings(group: Group) -> list[tuple]:
         value = group.params[f"{c}.{name}"]
         columns.append([value] * group.n if isinstance(value, str) else
                        np.broadcast_to(np.asarray(value, dtype=float), (group.n,)).tolist())
-    head = (group.flat.components[c].rsplit(".", 1)[-1], str(Path(var.value_file).parent))
+    head = (group.flat.components[c].rsplit(".", 1)[-1], str(Path(var.value_file).parent),
+            getattr(var.value, "span", None) or var.span)
     return [head + row for row in zip(*columns, strict=True)]
 
 
 def load_cycle(settings: tuple, span: Span) -> DriveCycle:
     """Read and prepare the cycle one :func:`cycle_settings` row describes."""
-    name, folder, file, time_col, speed_col, grade_col, scale, grade, n = settings
-    samples = cycles.read_cycle_csv(Path(folder) / file, time_col, speed_col, grade_col or None,
-                                    name=name)
+    name, folder, named_at, file, time_col, speed_col, grade_col, scale, grade, n = settings
+    path = Path(folder) / file
+    try:
+        samples = cycles.read_cycle_csv(path, time_col, speed_col, grade_col or None, name=name)
+    except HessError as err:
+        if any(d.span.line for d in err.diagnostics):
+            raise  # a problem inside the CSV: its own line and column say where
+        # the file itself (missing, empty, unreadable): point at where the study names it
+        raise HessError([Diagnostic(named_at, f"{d.message}: {path}", (
+            *d.hints, f"the path is relative to the folder of {Path(named_at.path).name}"))
+            for d in err.diagnostics]) from None
     if scale != 1:
         samples = cycles.scale_time(samples, scale, span=span)
     if grade:
