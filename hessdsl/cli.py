@@ -95,6 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("study", nargs="?", help="study file (default: pick one)")
     t.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
     t.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
+    which_study(t)
     t.add_argument("--out", default=".", metavar="DIR", help="folder for JSON, .rrd, figures")
     common(t)
 
@@ -251,7 +252,7 @@ def _tui(args) -> int:
     from hessdsl.views.tui import run_tui
 
     return run_tui(args.study, gamma=args.gamma, objective=args.objective, lib_paths=args.lib,
-                   out_dir=args.out)
+                   out_dir=args.out, study_name=args.study_name)
 
 
 def _replay(args) -> int:

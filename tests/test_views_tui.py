@@ -389,5 +389,7 @@ def test_hess_tui_command_passes_its_options(monkeypatch, tmp_path):
     assert cli.main(["tui", str(SHORT), "--gamma", "0:0.5:1", "--objective", "tco",
                      "--out", str(tmp_path)]) == 0
     assert seen == {"path": str(SHORT), "gamma": [0.0, 0.5, 1.0], "objective": "tco",
-                    "lib_paths": [], "out_dir": str(tmp_path)}
+                    "lib_paths": [], "out_dir": str(tmp_path), "study_name": None}
+    assert cli.main(["tui", str(SHORT), "--name", "ShortStudy"]) == 0
+    assert seen["study_name"] == "ShortStudy"
     assert cli.main(["tui"]) == 0 and seen["path"] is None  # the picker

@@ -118,9 +118,11 @@ class HessApp(App):
     def __init__(self, path: str | None = None, *, gamma: list[float] | None = None,
                  objective: str | None = None, lib_paths=(), out_dir: str | Path = ".",
                  chunk: int | None = None, auto_run: bool = True, poll_interval: float = 1.0,
-                 show_timing: bool = True, roots: list[Path] | None = None):
+                 show_timing: bool = True, roots: list[Path] | None = None,
+                 study_name: str | None = None):
         super().__init__()
         self.roots = roots
+        self.study_name = study_name  # which study of the file (None: the last one)
         self.path = path
         self.gamma = gamma
         self.objective = objective
@@ -194,7 +196,7 @@ class HessApp(App):
 
         watched = [path]
         try:
-            study = hessdsl.load(path, self.lib_paths, None, gamma)
+            study = hessdsl.load(path, self.lib_paths, None, gamma, self.study_name)
         except HessError as err:
             title, text, watched = self._diagnose(path, err)
             self.post_message(LoadFailed(token, title, text, watched))
