@@ -13,7 +13,7 @@ from rerun.chunk import RrdReader
 
 import hessdsl
 from hessdsl import cli
-from hessdsl.views import rerun_log
+from hessdsl.views import rerun_log, tables
 
 SHORT = Path(__file__).parent / "data" / "short_study.hess"
 
@@ -139,8 +139,8 @@ def test_one_point_recording(results, tmp_path):
 
 
 def test_labels_stay_unique_and_path_safe():
-    assert rerun_log.gamma_decimals([0, 0.25, 0.5]) == 2
-    assert rerun_log.gamma_decimals([0.125, 0.5]) == 3
+    assert tables.gamma_decimals([0, 0.25, 0.5]) == 2
+    assert tables.gamma_decimals([0.125, 0.5]) == 3
     assert rerun_log.pair_label(("NCA_M35A", "NMC_VTC4", "E_tot=75 kW*h")) == \
         "NCA_M35A-NMC_VTC4__E_tot_75_kW_h"
 

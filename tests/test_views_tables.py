@@ -7,7 +7,7 @@ from pathlib import Path
 
 import hessdsl
 from hessdsl.results.store import efficiencies
-from hessdsl.views.tables import pair_table
+from hessdsl.views.tables import optimum_matrix, pair_table
 
 SHORT = Path(__file__).parent / "data" / "short_study.hess"
 
@@ -32,3 +32,22 @@ def test_missing_efficiencies_keep_the_columns_aligned():
             assert r[end - 1] != " ", (column, r)  # right-aligned under its header
             assert end == len(r) or r[end] == " ", (column, r)
     assert rows[0].split()[-4:-2] == ["-", "-"]
+
+
+def test_optimum_matrix_of_a_cycle_sweep():
+    """A row per cycle, a column per cell pair; each cell is that combination's optimum."""
+    results = hessdsl.load(Path(__file__).parent / "data" / "solve" / "cycles.hess").run()
+    text = optimum_matrix(results)
+    lines = text.splitlines()
+    assert lines[0] == "optimum by cycle"
+    assert lines[1].split("  ")[-1].strip() == "NCA_M35A + LTO32140"
+    rows = {ln.split()[0]: ln for ln in lines[2:]}
+    assert list(rows) == ["cycle=Low300", "cycle=FastUS06", "cycle=Low300(repeat=2)"]
+    for label, line in rows.items():
+        shown = [line.find(f"γ* {best.gamma:.2f}  {best.metrics['J_E_kWh']:.4f} kWh")
+                 for best in (results.optimum(("NCA_M35A", hp, label))
+                              for hp in ("NMC_VTC4", "LTO32140"))]
+        assert 0 < shown[0] < shown[1], (label, line)  # NMC's column, then LTO's
+    assert text in pair_table(results)
+    # nothing else swept: no matrix
+    assert optimum_matrix(hessdsl.load(SHORT, gamma=[0.5]).run()) == ""

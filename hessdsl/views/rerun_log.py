@@ -37,6 +37,7 @@ import numpy as np
 
 from hessdsl.results.export import atomic_path
 from hessdsl.results.store import Point, Results, efficiencies, pair_label
+from hessdsl.views.tables import gamma_decimals, pair_table
 
 APPLICATION_ID = "hessdsl"
 GAMMA_TIMELINE = "gamma_permille"
@@ -67,15 +68,6 @@ class Recording:
     path: Path
     designs: dict[tuple[tuple[str, str], float], str] = field(default_factory=dict)
     focus: str | None = None
-
-
-def gamma_decimals(gammas: Iterable[float]) -> int:
-    """Fewest decimals (at least 2) that write every γ of the sweep exactly."""
-    values = list(gammas)
-    for d in range(2, 10):
-        if all(abs(round(g, d) - g) < 1e-9 for g in values):
-            return d
-    return 10
 
 
 def design_entity(point: Point, decimals: int = 2) -> str:
@@ -161,8 +153,6 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
 
 def _log_study(rec, results: Results) -> None:
     import rerun as rr
-
-    from hessdsl.views.tables import pair_table
 
     rec.log("/study", rr.TextDocument(pair_table(results), media_type="text/plain"),
             static=True)

@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from hessdsl.results.store import Results, efficiencies
 
 
 def _fmt(x, spec: str) -> str:
     """``format(x, spec)``, or '-' in the same width when there is no value."""
     return format(x, spec) if x is not None else format("-", f">{spec.split('.')[0]}")
+
+
+def gamma_decimals(gammas: Iterable[float]) -> int:
+    """Fewest decimals (at least 2) that write every γ of the sweep exactly."""
+    values = list(gammas)
+    for d in range(2, 10):
+        if all(abs(round(g, d) - g) < 1e-9 for g in values):
+            return d
+    return 10
 
 
 def cycle_text(c: dict) -> str:
@@ -43,11 +54,45 @@ def pair_table(results: Results) -> str:
             f"{m['dSoC_hp']:>8.3f} {m['dSoC_he']:>8.3f} {_fmt(e['eff_hp'], '7.4f')} "
             f"{_fmt(e['eff_he'], '7.4f')} {_fmt(e['eff_dc'], '7.4f')} "
             f"{_fmt(e['eff_em'], '7.4f')} {span:>12}")
+    matrix = optimum_matrix(results)
+    if matrix:
+        lines += ["", matrix]
     t = results.timings
     if t:
         lines += ["", f"timing: parse {t['parse']:.2f} s, compile {t['compile']:.2f} s, "
                       f"solve {t['solve']:.2f} s"]
     return "\n".join(lines)
+
+
+def optimum_matrix(results: Results) -> str:
+    """The optima side by side when more than γ and the cells is swept: a row per combination
+    of the other swept values (cycle=…, E_tot=…), a column per cell pair, γ* and the
+    objective in each cell ('' when nothing else is swept)."""
+    pairs = results.pairs()
+    cells = list(dict.fromkeys(p[:2] for p in pairs))
+    rests = list(dict.fromkeys(p[2:] for p in pairs))
+    if rests == [()]:
+        return ""
+    key = results.key_metric()
+    decimals = gamma_decimals(p.gamma for p in results.points)
+    unit = "USD" if key == "J_TCO_usd" else "kWh"
+    spec = ".0f" if key == "J_TCO_usd" else ".4f"
+    rows = [[" ".join(rest)] for rest in rests]
+    for r, rest in enumerate(rests):
+        for cell in cells:
+            pair = (*cell, *rest)
+            best = results.optimum(pair) if pair in pairs else None
+            rows[r].append("-" if best is None else
+                           f"γ* {best.gamma:.{decimals}f}  {format(best.metrics[key], spec)} "
+                           f"{unit}")
+    head = ["", *[f"{he} + {hp}" for he, hp in cells]]
+    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+    line = "  ".join
+    out = [f"optimum by {' and '.join(sorted({x.split('=')[0] for r in rests for x in r}))}",
+           line(h.ljust(w) for h, w in zip(head, widths, strict=True)).rstrip()]
+    out += [line(c.ljust(w) if i == 0 else c.rjust(w)
+                 for i, (c, w) in enumerate(zip(row, widths, strict=True))) for row in rows]
+    return "\n".join(out)
 
 
 def point_table(results: Results) -> str:
