@@ -180,8 +180,7 @@ async def test_a_cycle_sweep_shows_each_design_on_its_cycle(tmp_path):
     async with app.run_test(size=SIZE) as pilot:
         await wait_done(pilot)
         status = str(app.query_one("#status").render())
-        assert "cycles Low300 ×1 (2.0 km, 300 steps), FastUS06 ×1 (1.5 km, 180 steps), " \
-               "Low300 ×2 (4.1 km, 600 steps)" in status, status
+        assert "cycles Low300 ×1, FastUS06 ×1, Low300 ×2 · objective energy" in status, status
         table = app.query_one(SweepTable)
         assert_table_matches(table, expected)
         assert str(cells(table, expected.points[12])["pair"]) == "NCA-NMC cycle=FastUS06"

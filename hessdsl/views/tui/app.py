@@ -260,8 +260,10 @@ class HessApp(App):
         s = self.study
         if s is None:
             return
-        cycles = ", ".join(f"{c.name} ×{c.repeat} ({c.info()['distance_km']:.1f} km, "
-                           f"{c.intervals.n} steps)" for c in s.cycles)
+        # one cycle in full; several by name only (each design's panel gives its cycle)
+        cycles = ", ".join(f"{c.name} ×{c.repeat}" + (
+            f" ({c.info()['distance_km']:.1f} km, {c.intervals.n} steps)"
+            if len(s.cycles) == 1 else "") for c in s.cycles)
         grid = study_gammas(s)
         self.query_one("#status", Static).update(
             f"{s.name} · cycle{'s' if len(s.cycles) > 1 else ''} {cycles} · objective "
