@@ -42,7 +42,7 @@ def absent_value(trace: str) -> float:
     """What a trace of a pack that does not exist (γ = 0 or 1) shows: no power and no current;
     its voltage, SoC, temperature and ageing are undefined (NaN: a gap in plots, not 0 K)."""
     return 0.0 if trace.startswith(("P_", "I_")) else float("nan")
-OBJECTIVE_CODES = {"energy": 0, "energy_cs": 0, "tco": 1}
+MINIMISERS = {"energy": "energy", "energy_cs": "energy", "tco": "tco"}  # per objective
 INTERVAL_TOLERANCE = 1e-9
 NEWTON_ITERATIONS = 40
 # relative step at which Newton stops: the rate is flat there, so its error is ~1e-14
@@ -67,8 +67,10 @@ def parameter_names(split: dict, states: list[str]) -> list[str]:
     return sorted(names - computed - set(states) - special)
 
 
-def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
-    """Python source of the kernel module (numba-compiled on import)."""
+def kernel_source(split: dict, topo: str, control: str, demand: str,
+                  minimiser: str = "energy") -> str:
+    """Python source of the kernel module (numba-compiled on import) for one ``minimiser``
+    (see MINIMISERS): each objective compiles only the code it runs."""
     states = split["states"]
     params = parameter_names(split, states)
     params = [p for p in params if p not in (control, demand)]
@@ -155,57 +157,17 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     add("            neg_lo = min(lo, neg_hi)")
     add("            best = lo")
     add("            best_rate = numpy.inf")
-    add("            if OBJ == 0:")
-    add("                " + call("stationary_pos", None, [f"sp{i}" for i in range(n_pos)]))
-    add("                " + call("stationary_neg", None, [f"sn{i}" for i in range(n_neg)]))
-    cands = [f"min(max(sp{i}, pos_lo), pos_hi)" for i in range(n_pos)] + \
-            [f"min(max(sn{i}, neg_lo), neg_hi)" for i in range(n_neg)] + \
-            ["lo", "hi", "min(max(0.0, lo), hi)"]
-    for c in cands:
-        add(f"                cand = {c}")
-        _rate_check(add, call, "rate_energy", L, control, "                ")
-    add("            else:")
-    add("                " + call("stationary_pos", None, [f"sp{i}" for i in range(n_pos)]))
-    add("                " + call("stationary_neg", None, [f"sn{i}" for i in range(n_neg)]))
-    for (a, b), prefix, count in ((("pos_lo", "pos_hi"), "sp", n_pos),
-                                  (("neg_lo", "neg_hi"), "sn", n_neg)):
-        # convex on this side: the minimiser is an end unless the slope changes sign inside;
-        # Newton starts from the energy objective's minimiser, which the ageing term only nudges
-        # The slopes are taken just inside the side's ends: at the kink P_dc = 0 itself the
-        # compiled rate follows the other side's branch (a wrong sign there sent Newton into
-        # ~40 bisection steps per step); a minimiser within that margin is taken as the end.
-        add(f"                na = {a}")
-        add(f"                nb = {b}")
-        add(f"                ea = {NEWTON_TOLERANCE} * (1.0 + abs(na))")
-        add(f"                eb = {NEWTON_TOLERANCE} * (1.0 + abs(nb))")
-        add("                ga = 0.0")
-        add("                gb = 0.0")
-        add("                if nb - na > ea + eb:")
-        add("                    " + call("drate_tco", {control: "na + ea"}, ["ga"]))
-        add("                    " + call("drate_tco", {control: "nb - eb"}, ["gb"]))
-        add("                if ga < 0.0 and gb > 0.0:")
-        add("                    x = 0.5 * (na + nb)")
-        for i in range(count):
-            add(f"                    if {prefix}{i} > na and {prefix}{i} < nb:")
-            add(f"                        x = {prefix}{i}")
-        add(f"                    for _ in range({NEWTON_ITERATIONS}):")
-        add("                        " + call("newton_tco", {control: "x"}, ["g", "h"]))
-        add("                        if g > 0:")
-        add("                            nb = x")
-        add("                        else:")
-        add("                            na = x")
-        add("                        step = x - g / h if h > 0 else numpy.nan")
-        add("                        new = step if (step > na and step < nb) else 0.5 * (na + nb)")
-        add(f"                        if abs(new - x) <= {NEWTON_TOLERANCE} * (1.0 + abs(x)) or "
-            f"nb - na <= {NEWTON_TOLERANCE} * (1.0 + abs(x)):")
-        add("                            x = new")
-        add("                            break")
-        add("                        x = new")
-        add("                    cand = x")
-        _rate_check(add, call, "rate_tco", L, control, "                    ")
-    for c in ("lo", "hi", "min(max(0.0, lo), hi)"):
-        add("                cand = " + c)
-        _rate_check(add, call, "rate_tco", L, control, "                ")
+    add("            " + call("stationary_pos", None, [f"sp{i}" for i in range(n_pos)]))
+    add("            " + call("stationary_neg", None, [f"sn{i}" for i in range(n_neg)]))
+    if minimiser == "energy":
+        cands = [f"min(max(sp{i}, pos_lo), pos_hi)" for i in range(n_pos)] + \
+                [f"min(max(sn{i}, neg_lo), neg_hi)" for i in range(n_neg)] + \
+                ["lo", "hi", "min(max(0.0, lo), hi)"]
+        for c in cands:
+            add(f"            cand = {c}")
+            _rate_check(add, call, "rate_energy", L, control, "            ")
+    else:
+        _tco_minimiser(add, call, L, control, n_pos, n_neg)
     add(f"            {L[control]} = best")
     # 3. forward, bookkeeping, update
     add("            " + call("forward"))
@@ -266,8 +228,52 @@ def kernel_source(split: dict, topo: str, control: str, demand: str) -> str:
     header += _admissible_source(split, L, call, inputs, interval_args, jit)
     # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
     header.append(f"@{jit}")
-    header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, OBJ, KEEP, TOT, TR, FAIL):")
+    header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, KEEP, TOT, TR, FAIL):")
     return "\n".join(header + body) + "\n"
+
+
+def _tco_minimiser(add, call, L, control, n_pos: int, n_neg: int) -> None:
+    """The TCO rate's minimiser over [lo, hi]: convex on each side of the kink, so the
+    minimiser is an end unless the slope changes sign inside; Newton starts from the energy
+    objective's minimiser, which the ageing term only nudges.
+
+    The slopes are taken just inside the side's ends: at the kink P_dc = 0 itself the compiled
+    rate follows the other side's branch (a wrong sign there sent Newton into ~40 bisection
+    steps per step); a minimiser within that margin is taken as the end."""
+    for (a, b), prefix, count in ((("pos_lo", "pos_hi"), "sp", n_pos),
+                                  (("neg_lo", "neg_hi"), "sn", n_neg)):
+        add(f"            na = {a}")
+        add(f"            nb = {b}")
+        add(f"            ea = {NEWTON_TOLERANCE} * (1.0 + abs(na))")
+        add(f"            eb = {NEWTON_TOLERANCE} * (1.0 + abs(nb))")
+        add("            ga = 0.0")
+        add("            gb = 0.0")
+        add("            if nb - na > ea + eb:")
+        add("                " + call("drate_tco", {control: "na + ea"}, ["ga"]))
+        add("                " + call("drate_tco", {control: "nb - eb"}, ["gb"]))
+        add("            if ga < 0.0 and gb > 0.0:")
+        add("                x = 0.5 * (na + nb)")
+        for i in range(count):
+            add(f"                if {prefix}{i} > na and {prefix}{i} < nb:")
+            add(f"                    x = {prefix}{i}")
+        add(f"                for _ in range({NEWTON_ITERATIONS}):")
+        add("                    " + call("newton_tco", {control: "x"}, ["g", "h"]))
+        add("                    if g > 0:")
+        add("                        nb = x")
+        add("                    else:")
+        add("                        na = x")
+        add("                    step = x - g / h if h > 0 else numpy.nan")
+        add("                    new = step if (step > na and step < nb) else 0.5 * (na + nb)")
+        add(f"                    if abs(new - x) <= {NEWTON_TOLERANCE} * (1.0 + abs(x)) or "
+            f"nb - na <= {NEWTON_TOLERANCE} * (1.0 + abs(x)):")
+        add("                        x = new")
+        add("                        break")
+        add("                    x = new")
+        add("                cand = x")
+        _rate_check(add, call, "rate_tco", L, control, "                ")
+    for c in ("lo", "hi", "min(max(0.0, lo), hi)"):
+        add("            cand = " + c)
+        _rate_check(add, call, "rate_tco", L, control, "            ")
 
 
 def interval_inputs(split: dict) -> list[str]:
@@ -384,7 +390,7 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
                       np.ascontiguousarray(arrays["EX"][sl]),
                       np.ascontiguousarray(arrays["LIM"][:, :, sl]),
                       np.ascontiguousarray(arrays["PEM"][:, sl]), arrays["DT"],
-                      np.ascontiguousarray(arrays["LAM"][sl]), arrays["OBJ"], keep, tot, tr, fail)
+                      np.ascontiguousarray(arrays["LAM"][sl]), keep, tot, tr, fail)
         arrays["S0"][sl] = s0
         arrays["TOT"][sl] = tot
         arrays["FAIL"][sl] = fail

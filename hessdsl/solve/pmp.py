@@ -18,7 +18,7 @@ from hessdsl.model import units
 from hessdsl.model.evaluate import evaluate
 from hessdsl.solve.kernel import (
     FAIL,
-    OBJECTIVE_CODES,
+    MINIMISERS,
     TOTALS,
     TRACES,
     kernel_source,
@@ -107,7 +107,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     topo = group.roles["topology"]
     P = f"{topo}."
     control, demand = f"{P}P_dc", f"{P}P_em"
-    module = load_kernel(kernel_source(group.split, topo, control, demand))
+    module = load_kernel(kernel_source(group.split, topo, control, demand, MINIMISERS[objective]))
     n, steps = group.n, len(drive.dt)
     env = dict(group.params)
     with np.errstate(all="ignore"):  # absent packs divide by Np = 0; they are masked out
@@ -126,7 +126,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     lam = np.zeros(n) if lam is None else np.ascontiguousarray(lam, dtype=float)
     run_kernel(module, {"PAR": par, "S0": s0, "EX": exists, "LIM": limits, "PEM": drive.P_em,
                         "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
-                        "OBJ": OBJECTIVE_CODES[objective], "KEEP": keep_traces, "TOT": tot,
+                        "KEEP": keep_traces, "TOT": tot,
                         "TR": tr, "FAIL": fail}, n)
     totals = complete_totals({k: tot[:, i] for i, k in enumerate(TOTALS)}, drive)
     reasons = design_constraint_failures(group)
