@@ -117,6 +117,14 @@ class Results:
                 seen.append(p.pair)
         return seen
 
+    def grid(self) -> tuple[list[tuple[str, ...]], list[tuple[str, ...]]]:
+        """The cell pairs (he, hp) and the combinations of the other swept values (cycle=…,
+        E_tot=…; one empty one when nothing else is swept), in the order of the results: every
+        pair is a cell pair followed by one such combination."""
+        pairs = self.pairs()
+        return (list(dict.fromkeys(p[:2] for p in pairs)),
+                list(dict.fromkeys(p[2:] for p in pairs)))
+
     def points_of(self, pair) -> list[Point]:
         return [p for p in self.points if p.pair == pair]
 

@@ -66,10 +66,8 @@ def panels(results: Results) -> tuple[dict[tuple, tuple[int, int]], int, int]:
     """Where each combination is drawn, (row, column) by pair, and the rows and columns: a
     column per cell pair, a row per combination of the other swept values (cycle, E_tot, …),
     in the order of the results."""
-    pairs = results.pairs()
-    cells = list(dict.fromkeys(p[:2] for p in pairs))
-    rests = list(dict.fromkeys(p[2:] for p in pairs))
-    where = {p: (rests.index(p[2:]), cells.index(p[:2])) for p in pairs}
+    cells, rests = results.grid()
+    where = {p: (rests.index(p[2:]), cells.index(p[:2])) for p in results.pairs()}
     return where, max(len(rests), 1), max(len(cells), 1)
 
 

@@ -69,8 +69,7 @@ def optimum_matrix(results: Results) -> str:
     of the other swept values (cycle=…, E_tot=…), a column per cell pair, γ* and the
     objective in each cell ('' when nothing else is swept)."""
     pairs = results.pairs()
-    cells = list(dict.fromkeys(p[:2] for p in pairs))
-    rests = list(dict.fromkeys(p[2:] for p in pairs))
+    cells, rests = results.grid()
     if rests == [()]:
         return ""
     key = results.key_metric()
