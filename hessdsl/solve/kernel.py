@@ -36,12 +36,6 @@ TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E
 TRACES = ("P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he", "SoC_hp", "SoC_he", "T_hp",
           "T_he", "delta_hp", "delta_he", "P_dc_min", "P_dc_max")
 FAIL = ("step", "lo", "hi", "lo_by", "hi_by", "nan_step", "nan_state")
-
-
-def absent_value(trace: str) -> float:
-    """What a trace of a pack that does not exist (γ = 0 or 1) shows: no power and no current;
-    its voltage, SoC, temperature and ageing are undefined (NaN: a gap in plots, not 0 K)."""
-    return 0.0 if trace.startswith(("P_", "I_")) else float("nan")
 MINIMISERS = {"energy": "energy", "energy_cs": "energy", "tco": "tco"}  # per objective
 INTERVAL_TOLERANCE = 1e-9
 NEWTON_ITERATIONS = 40
@@ -54,6 +48,12 @@ class _Names(dict):
         ident = f"x{len(self)}"
         self[name] = ident
         return ident
+
+
+def absent_value(trace: str) -> float:
+    """What a trace of a pack that does not exist (γ = 0 or 1) shows: no power and no current;
+    its voltage, SoC, temperature and ageing are undefined (NaN: a gap in plots, not 0 K)."""
+    return 0.0 if trace.startswith(("P_", "I_")) else float("nan")
 
 
 def parameter_names(split: dict, states: list[str]) -> list[str]:
