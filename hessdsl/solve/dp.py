@@ -728,13 +728,14 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
     total = done = 0
     plan = []
     for b in study.batches():
-        batch, members = b.group, [(int(gi), int(d)) for gi, d in b.members]
+        batch, members = b.group, b.members
         topo = batch.roles["topology"]
         g = np.asarray(batch.params[f"{topo}.gamma"], dtype=float)
         g = np.broadcast_to(g, (batch.n,))
         if designs is not None:
             wanted = {(int(gi), int(d)) for gi, d in designs}
-            idx = np.array([m for m, gd in enumerate(members) if gd in wanted], dtype=int)
+            idx = np.array([m for m, (gi, d) in enumerate(members.tolist()) if (gi, d) in wanted],
+                           dtype=int)
         elif gammas is None:
             idx = np.arange(batch.n)
         else:
@@ -769,9 +770,9 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
             else:
                 sim = _single_pack(part, drive, objective, keep_traces)
             if keep_traces:
-                study.store_traces(results, sim, np.array([members[m] for m in chunk]), c)
+                study.store_traces(results, sim, members[chunk], c)
             for j, m in enumerate(chunk):
-                gi, d = members[m]
+                gi, d = (int(x) for x in members[m])
                 p = study._point(gi, groups[gi], part, sim, drive, j, d, None)
                 p.extra["dp_grid"] = float(grid)  # solved by DP (extra holds numbers only)
                 if value0 is not None:

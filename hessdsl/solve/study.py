@@ -172,25 +172,26 @@ class Study:
                              "use Study.cycles")
         return self.cycles[0]
 
-    def batches(self) -> list[Batch]:
-        """The designs in solving order: groups with the same compiled code (e.g. the three
-        chemistry pairs) and the same cycle are solved together."""
-        groups = self.compiled.groups
+    def _batch_plan(self) -> list[tuple[int, list[tuple[int, np.ndarray]]]]:
+        """Per batch, its cycle and the (group index, design indices) it takes, in order."""
         code: dict[str, int] = {}
         keyed: dict[tuple[int, int], list[tuple[int, np.ndarray]]] = {}
-        for gi, g in enumerate(groups):
+        for gi, g in enumerate(self.compiled.groups):
             kind = code.setdefault(g.split["source"] + g.vehicle["source"], len(code))
             ids = self.design_cycle[gi]
             for c in dict.fromkeys(ids.tolist()):
                 keyed.setdefault((kind, c), []).append((gi, np.flatnonzero(ids == c)))
-        out = []
-        for (_, c), parts in keyed.items():
-            merged = concatenate([groups[gi] if len(idx) == groups[gi].n
-                                  else subset(groups[gi], idx) for gi, idx in parts])
-            members = np.concatenate([np.column_stack([np.full(len(idx), gi), idx])
-                                      for gi, idx in parts])
-            out.append(Batch(merged, members, c))
-        return out
+        return [(c, parts) for (_, c), parts in keyed.items()]
+
+    def batches(self) -> list[Batch]:
+        """The designs in solving order: groups with the same compiled code (e.g. the three
+        chemistry pairs) and the same cycle are solved together."""
+        groups = self.compiled.groups
+        return [Batch(concatenate([groups[gi] if len(idx) == groups[gi].n
+                                   else subset(groups[gi], idx) for gi, idx in parts]),
+                      np.concatenate([np.column_stack([np.full(len(idx), gi), idx])
+                                      for gi, idx in parts]), c)
+                for c, parts in self._batch_plan()]
 
     def points(self, objective: str | None = None, keep_traces: bool = False,
                chunk: int | None = None, results: Results | None = None,
@@ -279,8 +280,8 @@ class Study:
             if on_point is not None:
                 on_point(p)
         if executor is not None:  # chunks finish in any order: restore the in-process one
-            rank = {(int(gi), int(d)): r for r, (gi, d) in enumerate(
-                np.concatenate([b.members for b in self.batches()]))}
+            rank = {(gi, int(d)): r for r, (gi, d) in enumerate(
+                (gi, d) for _, parts in self._batch_plan() for gi, idx in parts for d in idx)}
             results.points.sort(key=lambda p: rank[(p.group, p.index)])
         solve = time.perf_counter() - t0
         results.timings = {"parse": self.compiled.timings["parse"],
