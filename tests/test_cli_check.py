@@ -410,7 +410,9 @@ def test_subprocess_error_has_no_traceback(tmp_path):
 # ---- internal errors ---------------------------------------------------------------------
 
 
-def test_an_internal_error_exits_70_with_one_line(tmp_path, capsys, monkeypatch):
+@pytest.fixture
+def broken_check(tmp_path, monkeypatch):
+    """A valid file and a `hess check` whose checker has a bug (raises RuntimeError)."""
     from hessdsl.compile import check
 
     def broken(*args, **kwargs):
@@ -419,7 +421,11 @@ def test_an_internal_error_exits_70_with_one_line(tmp_path, capsys, monkeypatch)
     monkeypatch.setattr(check, "check_file", broken)
     path = tmp_path / "ok.hess"
     path.write_text("model M\nend M;\n", encoding="utf-8")
-    rc = cli.main(["check", str(path)])
+    return path
+
+
+def test_an_internal_error_exits_70_with_one_line(broken_check, capsys):
+    rc = cli.main(["check", str(broken_check)])
     out, err = capsys.readouterr()
     assert rc == 70
     assert out == ""
@@ -430,16 +436,8 @@ def test_an_internal_error_exits_70_with_one_line(tmp_path, capsys, monkeypatch)
     assert "Traceback" not in err
 
 
-def test_debug_shows_the_traceback(tmp_path, capsys, monkeypatch):
-    from hessdsl.compile import check
-
-    def broken(*args, **kwargs):
-        raise RuntimeError("boom")
-
-    monkeypatch.setattr(check, "check_file", broken)
-    path = tmp_path / "ok.hess"
-    path.write_text("model M\nend M;\n", encoding="utf-8")
-    rc = cli.main(["--debug", "check", str(path)])
+def test_debug_shows_the_traceback(broken_check, capsys):
+    rc = cli.main(["--debug", "check", str(broken_check)])
     _, err = capsys.readouterr()
     assert rc == 70
     assert "Traceback" in err and "RuntimeError: boom" in err
