@@ -183,7 +183,8 @@ CASES = [
          "value of 'Q' has unit 1 (dimensionless), but 'Q' is declared in A*h",
          ("write 3.5 [A*h]",)),
     Case("unknown-unit", "model M\n  parameter Real R = 40 [mOhmm];\nend M;\n", 2, 22, 10,
-         "unknown unit 'mOhmm'", ("did you mean 'mOhm' or 'Ohm'?",)),
+         "unknown unit 'mOhmm'", ("did you mean 'mOhm' (0.001 Ohm) or 'Ohm' (1 Ohm) "
+         "or 'kOhm' (1000 Ohm)?",)),
     Case("sum-of-volts-and-amperes",
          "import HESS.Units.*;\nmodel M\n  input Voltage U;\n  input Current I;\n  Real y;\n"
          "equation\n  y = U + I;\nend M;\n", 7, 7, 5, "'+' needs operands with the same unit"),

@@ -178,8 +178,25 @@ def test_unit_string_must_be_a_string(tmp_path):
 def test_unknown_unit_in_a_literal_with_did_you_mean(tmp_path):
     (d,) = diagnostics(tmp_path, "  parameter Resistance R = 40 [mOhmm];\n")
     assert d.message == "unknown unit 'mOhmm'"
-    assert d.hints == ("did you mean 'mOhm' or 'Ohm'?",)
+    assert d.hints == ("did you mean 'mOhm' (0.001 Ohm) or 'Ohm' (1 Ohm) or 'kOhm' (1000 Ohm)?",)
     assert line_col(d) == (3, 28)
+
+
+@pytest.mark.parametrize("written, hint", [
+    # the same letters in another case: the user's magnitude, no size needed
+    ("KWh", "did you mean 'kW*h'?"),
+    ("kwh", "did you mean 'kW*h'?"),
+    ("Kw", "did you mean 'kW'?"),  # not 'K' (kelvin)
+    # the letters fit units of different sizes: each is given with its size
+    ("mv", "did you mean 'mV' (0.001 V) or 'MV' (1e+06 V)?"),
+    ("mw", "did you mean 'mW' (0.001 W) or 'MW' (1e+06 W)?"),
+    # a near spelling may change the magnitude: it always says by how much
+    ("kWhh", "did you mean 'kW*h' (3.6e+06 J) or 'kW' (1000 W)?"),
+])
+def test_unit_suggestions_never_change_the_magnitude_silently(tmp_path, written, hint):
+    (d,) = diagnostics(tmp_path, f"  parameter Real x = 3 [{written}];\n")
+    assert d.message == f"unknown unit '{written}'"
+    assert d.hints == (hint,)
 
 
 def test_unknown_unit_in_a_declaration_or_type(tmp_path):

@@ -7,13 +7,14 @@ when a unit string is seen for the first time in a process.
 
 from __future__ import annotations
 
+import difflib
 import functools
 import math
 import re
 from dataclasses import dataclass
 from fractions import Fraction
 
-from hessdsl.diagnostics import Span, did_you_mean, error
+from hessdsl.diagnostics import Span, error
 
 Dims = tuple[tuple[str, Fraction], ...]
 DIMENSIONLESS: Dims = ()
@@ -99,9 +100,41 @@ except ImportError:  # pragma: no cover
     TokenizeErrorType = SyntaxError
 
 
-_COMMON_UNITS = ("V", "mV", "kV", "A", "mA", "A*h", "mA*h", "Ohm", "mOhm", "W", "kW", "MW",
-                 "J", "kJ", "kW*h", "W*h", "kg", "g", "m", "km", "s", "h", "min", "K", "degC",
-                 "N", "N*m", "rad/s", "m/s", "km/h", "m/s^2", "USD")
+_COMMON_UNITS = ("V", "mV", "kV", "MV", "A", "mA", "kA", "A*h", "mA*h", "Ohm", "mOhm", "kOhm",
+                 "MOhm", "W", "mW", "kW", "MW", "GW", "J", "kJ", "MJ", "kW*h", "W*h", "MW*h",
+                 "kg", "g", "m", "mm", "km", "s", "ms", "h", "min", "K", "degC", "N", "kN",
+                 "N*m", "rad/s", "m/s", "km/h", "m/s^2", "F", "USD")
+
+
+def _spelling_key(text: str) -> str:
+    """A unit as letters only, case folded: 'KWh', 'kwh' and 'kW*h' share the key 'kwh'."""
+    return re.sub(r"[\s*·.]", "", text).casefold()
+
+
+def _size(text: str) -> str:
+    """What a unit is in SI, for a hint that may change the magnitude: 'mV' → '0.001 V'."""
+    info = _parse(text)
+    if not isinstance(info, UnitInfo):
+        return text
+    return f"{info.factor:g} {_named_dims().get(info.dims) or _base_text(info.dims)}"
+
+
+def suggest_unit(bad: str) -> str:
+    """A hint for a misspelt unit that never changes its magnitude silently.
+
+    The same letters in another case or without the '*' (``KWh`` → ``kW*h``) come first; when
+    they match units of different sizes (``mv``: ``mV`` or ``MV``) each is given with its
+    size. Otherwise near spellings are offered, each with its size: a one-letter slip can be a
+    factor of 1000 (``W*h`` for ``kW*h``)."""
+    key = _spelling_key(bad)
+    same = [u for u in _COMMON_UNITS if _spelling_key(u) == key]
+    if len(same) == 1:
+        return f"did you mean '{same[0]}'?"
+    if not same:
+        same = difflib.get_close_matches(bad, _COMMON_UNITS, n=3, cutoff=0.6)
+    if not same:
+        return ""
+    return "did you mean " + " or ".join(f"'{u}' ({_size(u)})" for u in same) + "?"
 
 
 def unit(text: str, span: Span) -> UnitInfo:
@@ -109,7 +142,7 @@ def unit(text: str, span: Span) -> UnitInfo:
     result = _parse(text)
     if isinstance(result, str):
         bad = result.split("'")[1] if "'" in result else text
-        raise error(span, result, did_you_mean(bad, _COMMON_UNITS))
+        raise error(span, result, suggest_unit(bad))
     return result
 
 
