@@ -229,6 +229,11 @@ CASES = [
     Case("sweep-unknown-class",
          STUDY.format("sweep hess.hp.cell in {Cells.NMC_VTC4, Cells.LTO3214};"), 7, 42, 13,
          "'Cells' has no class 'LTO3214'", ("did you mean 'LTO32140'?",)),
+    Case("sweep-of-strings",
+         STUDY.format('sweep hess.hp.cell.chemistry in {"NMC", "LFP"};'), 7, 36, 5,
+         "'hess.hp.cell.chemistry' is swept over strings: sweep values are numbers or classes",
+         ("a String parameter such as a chemistry label belongs to its class: sweep the class "
+          "of hess.hp.cell instead: sweep hess.hp.cell in {ClassA, ClassB};",)),
     Case("sweep-a-variable", STUDY.format("sweep hess.P_ec in {1, 2} [W];"), 7, 3, 30,
          "sweep: 'hess.P_ec' is a variable, only parameters can be swept"),
     Case("unknown-objective",

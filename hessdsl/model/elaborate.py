@@ -725,6 +725,12 @@ def _sweep(elab: Elaborator, entry: ClassEntry, s: ast.Sweep) -> Sweep:
 
     def num(e: ast.Expr) -> float:
         v = _constant_value(e)
+        if isinstance(e, ast.Str):
+            owner = path.rsplit(".", 1)[0] if "." in path else "the component"
+            raise HessError(Diagnostic(
+                e.span, f"'{path}' is swept over strings: sweep values are numbers or classes",
+                (f"a String parameter such as a chemistry label belongs to its class: sweep "
+                 f"the class of {owner} instead: sweep {owner} in {{ClassA, ClassB}};",)))
         if v is None:
             raise HessError(Diagnostic(e.span, "sweep values must be numbers"))
         if not math.isfinite(v):
