@@ -29,14 +29,25 @@ class Span:
 
 
 @dataclass(frozen=True)
+class Note:
+    """A second place that explains a diagnostic, e.g. the inherited equation it clashes with."""
+
+    span: Span
+    message: str
+
+
+@dataclass(frozen=True)
 class Diagnostic:
-    """One user error (or warning) with where it happened and how to fix it."""
+    """One user error (or warning) with where it happened and how to fix it.
+
+    ``notes`` chain further places (each with its own location) after the user's line."""
 
     span: Span
     message: str
     hints: tuple[str, ...] = ()
     severity: str = "error"
     source_line: str | None = None  # filled in when the text is not on disk (e.g. tests)
+    notes: tuple[Note, ...] = ()
 
     def __post_init__(self):
         # an empty did-you-mean ('' when nothing is close) is no hint: drop it
@@ -105,21 +116,30 @@ def render(diagnostic: Diagnostic, sources: SourceCache | None = None) -> str:
     sources = sources or SourceCache()
     span = diagnostic.span
     out = [f"{span}: {diagnostic.severity}: {_visible(diagnostic.message)}"]
-    if span.line > 0:
-        text = diagnostic.source_line
-        if text is None:
-            text = sources.line(span.path, span.line)
-        if text is not None:
-            # one column per character, as the parser counts them: control characters (form
-            # feeds, escape sequences) would move the caret or the terminal
-            text = "".join(c if c.isprintable() else " " for c in text.expandtabs(1))
-            out.append(f"  {text}")
-            width = 1
-            if span.end_line == span.line and span.end_column > span.column:
-                width = span.end_column - span.column
-            out.append("  " + " " * max(span.column - 1, 0) + "^" + "~" * max(width - 1, 0))
+    out += _quote(span, diagnostic.source_line, sources, "  ")
     out.extend(f"  hint: {_visible(h)}" for h in diagnostic.hints)
+    for note in diagnostic.notes:
+        out.append(f"  note: {note.span}: {_visible(note.message)}")
+        out += _quote(note.span, None, sources, "    ")
     return "\n".join(out)
+
+
+def _quote(span: Span, text: str | None, sources: SourceCache, indent: str) -> list[str]:
+    """The source line of ``span`` and a caret under its columns (nothing without a line)."""
+    if span.line <= 0:
+        return []
+    if text is None:
+        text = sources.line(span.path, span.line)
+    if text is None:
+        return []
+    # one column per character, as the parser counts them: control characters (form
+    # feeds, escape sequences) would move the caret or the terminal
+    text = "".join(c if c.isprintable() else " " for c in text.expandtabs(1))
+    width = 1
+    if span.end_line == span.line and span.end_column > span.column:
+        width = span.end_column - span.column
+    return [f"{indent}{text}",
+            indent + " " * max(span.column - 1, 0) + "^" + "~" * max(width - 1, 0)]
 
 
 def _visible(text: str) -> str:

@@ -13,7 +13,7 @@ from hessdsl.compile.causal import Block, sort_equations
 from hessdsl.compile.solve import causalize
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import build_system
-from hessdsl.diagnostics import HessError, Span
+from hessdsl.diagnostics import HessError, Span, render
 from hessdsl.lang.ast import Ref
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.evaluate import evaluate_parameters
@@ -60,9 +60,29 @@ def test_over_determined_points_at_the_surplus_equation(tmp_path):
                                  "  x = p;\n  p = 2 \"fixes a parameter\";\nend M;\n")
     assert d.message == ("'M' is over-determined: equation at line 6 has no unknown left to "
                          "solve for (2 equations for 1 unknowns)")
+    assert not d.notes  # it fixes a parameter: no unknown clashes
     assert (d.span.line, d.span.column, d.span.end_column) == (6, 3, 29)
     assert d.hints == ("remove it, or turn one of the quantities it fixes from a parameter or "
                        "input into a variable",)
+
+
+def test_over_determined_names_the_variable_and_the_inherited_equation(tmp_path):
+    """The clash is between the user's equation and one inherited from another file: the
+    message names the variable, a note gives the inherited equation's file and line."""
+    (tmp_path / "Base.hess").write_text(
+        "model Base\n  Real x;\n  Real y;\nequation\n  x = 2*y;\n  y = 3;\nend Base;\n",
+        encoding="utf-8")
+    (d,) = sort_errors(tmp_path, "model M\n  extends Base;\nequation\n  x = 5;\nend M;\n")
+    assert d.message == ("'M' is over-determined: equation at line 4 has no unknown left to "
+                         "solve for (3 equations for 2 unknowns): 'x' is already determined "
+                         "by other equations")
+    assert d.span.line == 4
+    (note,) = d.notes
+    assert note.message == "'x' is determined here"
+    assert (note.span.path, note.span.line) == (str(tmp_path / "Base.hess"), 5)
+    shown = render(d).splitlines()
+    assert shown[-3:] == [f"  note: {tmp_path / 'Base.hess'}:5:3: 'x' is determined here",
+                          "      x = 2*y;", "      ^~~~~~~~"]
 
 
 def test_over_determined_input(tmp_path):

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, maximum_bipartite_matching
 
-from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.diagnostics import Diagnostic, HessError, Note, Span
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ def sort_equations(incidence: list[set[str]], unknowns: list[str], spans: list[S
     extra_eqs = [i for i in range(n_eq) if match[i] < 0]
     if free_vars or extra_eqs:
         raise HessError(_singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels,
-                                  unknown_spans or {}))
+                                  unknown_spans or {}, incidence, unknowns, match))
     # equation i needs the equation that solves each unknown it uses
     solver_of = {int(match[i]): i for i in range(n_eq)}
     dep_rows, dep_cols = [], []
@@ -85,8 +85,8 @@ def sort_equations(incidence: list[set[str]], unknowns: list[str], spans: list[S
                   tuple(unknowns[int(match[i])] for i in sorted(members[c]))) for c in order]
 
 
-def _singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels,
-              unknown_spans) -> list[Diagnostic]:
+def _singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels, unknown_spans,
+              incidence, unknowns, match) -> list[Diagnostic]:
     out = []
     if free_vars:
         where = unknown_spans.get(free_vars[0]) or (spans[0] if spans else Span(model))
@@ -96,11 +96,18 @@ def _singular(model, n_eq, n_var, free_vars, extra_eqs, spans, labels,
             where, f"'{model}' is under-determined: {n_eq} equations for {n_var} unknowns; "
                    f"nothing determines {shown}",
             ("add an equation for each, make it an input, or give it a value as a parameter",)))
+    solver_of = {unknowns[int(j)]: i for i, j in enumerate(match) if j >= 0}
     for i in extra_eqs[:12]:
         text = labels[i] if labels else "this equation"
+        clashes = sorted(u for u in incidence[i] if u in solver_of)
         out.append(Diagnostic(
             spans[i], f"'{model}' is over-determined: {text} has no unknown left to solve for"
-                      f" ({n_eq} equations for {n_var} unknowns)",
+                      f" ({n_eq} equations for {n_var} unknowns)" +
+                      (": " + ", ".join(f"'{u}'" for u in clashes) +
+                       (" is" if len(clashes) == 1 else " are") +
+                       " already determined by other equations" if clashes else ""),
             ("remove it, or turn one of the quantities it fixes from a parameter or input "
-             "into a variable",)))
+             "into a variable",),
+            notes=tuple(Note(spans[solver_of[u]], f"'{u}' is determined here")
+                        for u in clashes[:4])))
     return out
