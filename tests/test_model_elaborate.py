@@ -554,3 +554,24 @@ def test_shipped_cell_parameters_are_si():
     assert v["I_max"] == pytest.approx(521 * 0.0485 / 3.6, rel=1e-14)
     assert v["chemistry"] == "NCA"
     assert flat.variables["It"].start == ast.Binary("*", ast.Num(0.1, "0.1"), ast.Ref(("Q",)))
+
+
+def test_a_partial_cell_left_unreplaced_is_one_error_at_the_users_line(tmp_path, run_cli):
+    """Forgetting `he.cell = …` leaves the pack's replaceable cell at its partial class: one
+    error at the study's component, naming the component and the classes that fit, with the
+    library's declaration as a note — not an error per cell parameter inside the library."""
+    study = tmp_path / "forgot.hess"
+    study.write_text(
+        "import HESS.*;\n\nstudy Forgot\n  Vehicles.Model3Glider car;\n  Cycles.WLTC3bLow cycle;\n"
+        "  Topologies.SemiActiveHESS hess(P_design = car.motor.P_max);\n"
+        "  sweep hess.hp.cell in {Cells.NMC_VTC4};\n  objective energy;\nend Forgot;\n",
+        encoding="utf-8")
+    code, _, err = run_cli("check", study)
+    assert code == 1
+    errors = [line for line in err.splitlines() if ": error: " in line]
+    assert len(errors) == 1
+    assert errors[0].startswith(f"{study}:6:")
+    assert "'hess.he.cell' is still the partial class" in errors[0]
+    assert "replace it, e.g. hess(he.cell = " in err
+    pack = stdlib_root() / "HESS" / "Packs" / "Pack.hess"
+    assert f"note: {pack}:" in err and "'cell' is declared 'replaceable" in err

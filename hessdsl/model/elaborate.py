@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
+from hessdsl.diagnostics import Diagnostic, HessError, Note, Span, did_you_mean
 from hessdsl.lang import ast, printer
 from hessdsl.model import units
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
@@ -106,6 +106,9 @@ class Elaborator:
         self._open: list[tuple[str, ...]] = []  # classes being instantiated, outermost first
         self._instances = 0  # instances made by the current flatten (a budget, see below)
         self._root_span: Span | None = None
+        # replaceable components left at a partial class (reported once per component)
+        self._unreplaced: list[tuple[tuple[str, ...], ClassEntry, ast.Declaration]] = []
+        self._top_spans: dict[str, Span] = {}  # where the root's own components are declared
 
     # -- error collection
     def report(self, err: HessError) -> None:
@@ -232,6 +235,8 @@ class Elaborator:
             Bound(decl.value, owner, scope) if decl.value is not None else None)
         declared = self.lib.resolve(scope, decl.type_name,
                                     decl.type_span if decl.type_span.line else decl.span)
+        if not owner.path:
+            self._top_spans[decl.name] = decl.span
         cls = declared
         if isinstance(declared, ClassEntry) and declared.kind != "type":
             # a component: its class may be replaced by a modifier or binding
@@ -258,6 +263,8 @@ class Elaborator:
                                            f"'{cls.name}' is partial and cannot be "
                                            "instantiated",
                                            ("use one of its subclasses",)))
+            if cls.node is not None and cls.node.partial and redeclared is None:
+                self._unreplaced.append((owner.path + (decl.name,), cls, decl))
             if cls.qname in self._open:
                 raise HessError(Diagnostic(
                     decl.span, f"'{decl.name}' is a '{cls.name}' inside a '{cls.name}': a model "
@@ -324,6 +331,7 @@ class Elaborator:
                 check_values: bool = True) -> FlatModel:
         self._instances = 0
         self._root_span = entry.node.span if entry.node else None
+        self._unreplaced, self._top_spans = [], {}
         root = self.instantiate(entry, (), mods or {})
         flat = FlatModel(entry.name, entry.kind, partial=bool(entry.node and entry.node.partial),
                          span=entry.node.span if entry.node else None)
@@ -334,7 +342,12 @@ class Elaborator:
             resolver.finish_variable(slot)
         self._collect_equations(root, flat, resolver)
         if check_values and not flat.partial:
+            partial = [path for path, _, _ in self._unreplaced]
+            for path, cls, decl in self._unreplaced:
+                self.report(HessError(self._unreplaced_diagnostic(path, cls, decl)))
             for v in flat.variables.values():
+                if any(v.owner[:len(p)] == p for p in partial):
+                    continue  # follows from the partial class, reported once above
                 if v.is_parameter and v.value is None and v.name not in resolver.failed:
                     hint = "give it a default in its declaration or set it with a modifier"
                     if v.owner:  # name the modifier to write where the component is declared
@@ -344,6 +357,40 @@ class Elaborator:
                         v.span, f"parameter '{v.name}' has no value", (hint,))))
         self.fail_if_errors()
         return flat
+
+    def _unreplaced_diagnostic(self, path: tuple[str, ...], cls: ClassEntry,
+                               decl: ast.Declaration) -> Diagnostic:
+        """A replaceable component still at its partial class: the user's declaration of the
+        outermost component is where a modifier must replace it; the library line is a note."""
+        full, rest = ".".join(path), ".".join(path[1:])
+        fits = self._concrete_subclasses(cls)
+        example = f"{path[0]}({rest} = {fits[0]})" if rest and fits else \
+            f"{full} = {fits[0]}" if fits else f"a class that extends {cls.name}"
+        hints = [f"replace it, e.g. {example}"]
+        if len(fits) > 1:
+            hints.append("classes that fit: " + ", ".join(fits))
+        return Diagnostic(
+            self._top_spans.get(path[0], decl.span),
+            f"'{full}' is still the partial class '{cls.name}': replace it with a concrete "
+            "class", tuple(hints),
+            notes=(Note(decl.span, f"'{decl.name}' is declared 'replaceable "
+                                   f"{'.'.join(decl.type_name)}' here"),))
+
+    def _concrete_subclasses(self, cls: ClassEntry) -> list[str]:
+        """Non-partial classes in the package of ``cls`` that extend it (for a hint)."""
+        package = cls.parent
+        if package is None:
+            return []
+        fits = []
+        for name in sorted(set(self.lib.child_names(package))):
+            try:
+                other = self.lib.child(package, name)
+            except HessError:
+                continue
+            if other is not None and other.node is not None and not other.node.partial and \
+                    other.kind == cls.kind and self.lib.is_subclass(other, cls):
+                fits.append(other.name)
+        return fits
 
     def _gather(self, inst: Instance, flat: FlatModel, slots: list[VarSlot]) -> None:
         flat.components[".".join(inst.path)] = inst.entry.name
