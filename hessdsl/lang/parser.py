@@ -11,7 +11,7 @@ import lark
 from lark import Token, Transformer, v_args
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, source_lines
-from hessdsl.lang import ast
+from hessdsl.lang import ast, habits
 from hessdsl.resources import grammar_path
 
 KEYWORDS = (
@@ -393,6 +393,9 @@ def keyword_hint(word: str) -> str:
 def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagnostic:
     line = getattr(err, "line", 0) or 0
     column = getattr(err, "column", 0) or 0
+    habit = _habit(path, text, line, column)
+    if habit is not None:
+        return habit
     if isinstance(err, lark.exceptions.UnexpectedToken):
         tok = err.token
         expected = sorted({_readable(t) for t in err.expected if not t.startswith("__")})
@@ -437,6 +440,18 @@ def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagn
         return Diagnostic(Span(path, line, column, line, column + 1),
                           f"unexpected character {ch!r}", tuple(hints))
     return Diagnostic(Span(path, line, column), f"syntax error: {err}")
+
+
+def _habit(path: str, text: str, line: int, column: int) -> Diagnostic | None:
+    """A Modelica habit on the line of a syntax error, named with what to write instead."""
+    lines = source_lines(text)
+    if not 1 <= line <= len(lines):
+        return None
+    found = habits.explain(lines[line - 1], column, KEYWORDS)
+    if found is None:
+        return None
+    habit, start, end = found
+    return Diagnostic(Span(path, line, start, line, end), habit.message, (habit.hint,))
 
 
 MAX_NESTING = 150
