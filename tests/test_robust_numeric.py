@@ -69,17 +69,25 @@ def test_huge_speeds_give_reasons_not_nan():
     assert not any(p.feasible for p in results.points)
 
 
+def test_gamma_outside_zero_one_is_an_error_at_the_sweep():
+    """γ's bounds are constants (validity bounds): a sweep past them is the user's mistake,
+    located at the sweep with the declaration as a note, not a row of infeasible designs."""
+    with pytest.raises(HessError) as info:
+        hessdsl.load(STUDIES, study_name="GammaOutsideStudy")
+    below, above = info.value.diagnostics
+    assert (below.span.path, below.span.line) == (str(STUDIES), 42)
+    assert below.message == "the sweep of 'hess.gamma' goes below its minimum 0: -1, -0.01"
+    assert above.message == "the sweep of 'hess.gamma' goes above its maximum 1: 1.01, 2"
+    assert below.notes[0].message == "'gamma' is declared with min = 0 here"
+
+
 @pytest.mark.parametrize("objective", ["energy", "tco", "energy_cs"])
-def test_gamma_outside_zero_one_is_a_design_constraint(objective):
-    results = hessdsl.load(STUDIES, study_name="GammaOutsideStudy").run(objective=objective)
-    check_results(results)
-    by_gamma = {p.gamma: p for p in results.points}
-    assert sorted(by_gamma) == [-1, -0.01, 0.5, 1.01, 2]
-    for g in (-1, -0.01):
-        assert by_gamma[g].reason.startswith(f"design constraint: hess.gamma = {g:g} < min 0")
-    for g in (1.01, 2):
-        assert by_gamma[g].reason.startswith(f"design constraint: hess.gamma = {g:g} > max 1")
-    assert by_gamma[0.5].feasible
+def test_gamma_given_outside_zero_one_on_the_command_line_is_refused(objective):
+    with pytest.raises(HessError) as info:
+        hessdsl.load(STUDIES, study_name="DriveStudy", objective=objective,
+                     gamma=[0.5, 1.2])
+    (d,) = info.value.diagnostics
+    assert d.message == "the values given for 'hess.gamma' go above its maximum 1: 1.2"
 
 
 def test_zero_length_steps_are_refused_by_the_reader():
@@ -110,31 +118,37 @@ def test_a_non_finite_gamma_override(gamma):
     check_results(study.run())
 
 
-def test_gamma_override_outside_zero_one():
-    study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[-0.5, 0.5, 1.5])
-    data = check_results(study.run())
-    reasons = [p["reason"] for p in data["pairs"][0]["points"]]
-    assert reasons[0].startswith("design constraint: hess.gamma") and reasons[1] is None
-    assert reasons[2].startswith("design constraint: hess.gamma")
-
-
 @pytest.mark.parametrize(("name", "value", "shown"), [
-    ("hess.P_design", -1000.0, "hess.P_design = -1 kW < min 0 kW"),
-    ("hess.V_design", -400.0, "hess.V_design = -400 V < min 0 V"),
-    ("hess.J_Q", -1e-7, "hess.J_Q = -0.36 USD/(kW*h) < min 0 USD/(kW*h)"),
+    ("hess.P_design", -1000.0, "-1 kW"),
+    ("hess.V_design", -400.0, "-400 V"),
+    ("hess.J_Q", -1e-7, "-0.36 USD/(kW*h)"),
 ])
-def test_negative_design_parameters_are_design_constraint_failures(name, value, shown):
-    study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.0, 0.5, 1.0],
-                         overrides={name: [value]})
-    data = check_results(study.run())
-    for pair in data["pairs"]:
-        assert pair["optimum"] is None
-        assert pair["no_feasible_design"].startswith(f"design constraint: {shown} ("), pair
-        assert all(not p["feasible"] for p in pair["points"])
+def test_negative_design_parameters_are_refused(name, value, shown):
+    """Given on the command line (or from Python) below their constant minimum 0, these
+    values are refused before any design is solved."""
+    with pytest.raises(HessError) as info:
+        hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.0, 0.5, 1.0],
+                     overrides={name: [value]})
+    (d,) = info.value.diagnostics
+    assert d.message == f"the values given for '{name}' go below its minimum 0 " \
+        f"{shown.split(' ', 1)[1] if ' ' in shown else ''}".rstrip() + f": {shown}"
 
 
-@pytest.mark.parametrize(("name", "value"), [("hess.V_design", 1e-300),
-                                           ("cycle.time_scale", 1e300)])
+def test_a_value_that_leaves_no_cell_in_series_is_blamed_on_the_user():
+    """V_design = 1e-300 V sizes packs of 0 cells in series: the pack's `Ns(min = 1)` fails
+    for every design, reported at the user's value with the library's formula as a note."""
+    with pytest.raises(HessError) as info:
+        hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.5],
+                     overrides={"hess.V_design": [1e-300]})
+    (d,) = info.value.diagnostics
+    assert d.message == ("'hess.he.Ns' = 0 is below its minimum 1: it follows from "
+                         "'hess.V_design' = 1e-300 V")
+    assert d.span.path == str(STUDIES)
+    assert [n.message for n in d.notes] == ["'Ns' is computed here",
+                                            "'Ns' is declared with min = 1 here"]
+
+
+@pytest.mark.parametrize(("name", "value"), [("cycle.time_scale", 1e300)])
 def test_a_numerical_failure_names_its_step_and_state(name, value):
     study = hessdsl.load(STUDIES, study_name="DriveStudy", gamma=[0.5], overrides={name: [value]})
     data = check_results(study.run())

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hessdsl.compile.study import OBJECTIVES, elaborate_study, find_roles
+from hessdsl.compile.study import OBJECTIVES, design_parameters, elaborate_study, find_roles
 from hessdsl.compile.system import build_system, summary
 from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
 from hessdsl.model.elaborate import Elaborator
@@ -73,6 +73,7 @@ def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
     out = []
     for labels, flat in flats:
         parameter_order(flat)
+        design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
         parts = []
         for role in ("vehicle", "topology"):

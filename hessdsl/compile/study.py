@@ -21,6 +21,7 @@ from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.system import System, build_system
 from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.model import units
 from hessdsl.model.elaborate import (
     Elaborator,
     StudyDef,
@@ -28,7 +29,12 @@ from hessdsl.model.elaborate import (
     class_sweep_mods,
     read_sweeps,
 )
-from hessdsl.model.evaluate import evaluate, evaluate_parameters
+from hessdsl.model.evaluate import (
+    bound_violations,
+    evaluate,
+    evaluate_parameters,
+    out_of_bounds,
+)
 from hessdsl.model.flat import FlatModel
 from hessdsl.model.library import ClassEntry, Library, library_roots
 
@@ -135,6 +141,21 @@ def _value_points(study: StudyDef, overrides: dict[str, list[float]]) -> list[di
             for combo in itertools.product(*[v for _, v in sweeps])]
 
 
+def design_parameters(study: StudyDef, flat: FlatModel, overrides: dict[str, list[float]]):
+    """The design points of a class combination and every parameter over them; a validity
+    bound that every design breaks is an error at the user's value."""
+    points = _value_points(study, overrides)
+    params = evaluate_parameters(
+        flat, {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})},
+        len(points))
+    given = {s.path: s.span for s in study.sweeps if s.kind == "value"}
+    given.update({p: Span(study.entry.node.span.path) for p in overrides})
+    problems = bound_violations(flat, params, given)
+    if problems:
+        raise HessError(problems)
+    return points, params
+
+
 def elaborate_study(path: str, lib_paths=(), study_name: str | None = None):
     """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`."""
     lib = Library(library_roots(path, list(lib_paths)))
@@ -184,10 +205,12 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
             if bad:
                 raise HessError(Diagnostic(Span(path), f"cannot sweep '{p}' over {bad[0]!r}: "
                                                        "sweep values must be finite numbers"))
-        points = _value_points(study, overrides)
-        params = evaluate_parameters(
-            flat, {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})},
-            len(points))
+            problems = out_of_bounds(var, overrides[p],
+                                     [units.shown(v, var.unit, var.span) for v in overrides[p]],
+                                     Span(path), f"the values given for '{p}'")
+            if problems:
+                raise HessError(problems)
+        points, params = design_parameters(study, flat, overrides)
         # the code is generated from the vehicle and the topology only: combinations that
         # differ elsewhere (e.g. in the cycle) share it
         coded = {p: label for p, label in labels.items()

@@ -14,6 +14,7 @@ from fractions import Fraction
 from hessdsl.diagnostics import Diagnostic, HessError, Note, Span, did_you_mean
 from hessdsl.lang import ast, printer
 from hessdsl.model import units
+from hessdsl.model.evaluate import out_of_bounds
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
 
@@ -855,4 +856,6 @@ def check_value_sweeps(study: StudyDef, flat: FlatModel) -> list[Diagnostic]:
                         f"in {var.unit or '1'} ({units.describe(var.dims)})",
                 (f"write the unit after the values, e.g. {{…}} [{var.unit}]",)
                 if var.unit else ()))
+        else:
+            problems += out_of_bounds(var, s.values, s.labels, s.span, f"the sweep of '{s.path}'")
     return problems

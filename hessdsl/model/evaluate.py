@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.diagnostics import Diagnostic, HessError, Note
 from hessdsl.lang import ast
-from hessdsl.model.flat import FlatModel
+from hessdsl.model import units
+from hessdsl.model.flat import FlatModel, FlatVar
 
 # ceil/floor treat values within this relative distance of an integer as that integer, so that
 # decimal inputs round as written (paper-study §5: LFP at gamma = 0.77 gives exactly Np = 50).
@@ -131,3 +132,112 @@ def evaluate_parameters(flat: FlatModel, overrides: dict[str, np.ndarray], n: in
                 env[name] = np.broadcast_to(np.asarray(evaluate(v.value, env), dtype=float),
                                             (n,)).copy()
     return env
+
+
+def constant_bounds(var: FlatVar):
+    """(which, limit) for each `min`/`max` of ``var`` that is a constant: a validity bound
+    (γ in [0, 1], E_tot ≥ 0). A bound that uses other parameters (P_avail ≥ P_design) is a
+    design constraint instead, which some designs of a sweep may meet and others not."""
+    out = []
+    for which, expr in (("min", var.min), ("max", var.max)):
+        if expr is not None and not references(expr):
+            with np.errstate(all="ignore"):
+                out.append((which, float(evaluate(expr, {}))))
+    return out
+
+
+def breaks(values, which: str, limit: float):
+    """Where ``values`` lie outside the bound (inclusive, as Modelica's min/max)."""
+    values = np.asarray(values, dtype=float)
+    slack = 1e-12 * abs(limit)  # rounding of the parameter arithmetic
+    with np.errstate(invalid="ignore", over="ignore"):
+        return values < limit - slack if which == "min" else values > limit + slack
+
+
+def out_of_bounds(var: FlatVar, values, labels, span, what: str) -> list[Diagnostic]:
+    """Values for ``var`` (a sweep, a command-line grid) outside its constant min/max: an
+    error at ``span`` per bound, listing the values as the user wrote them."""
+    problems = []
+    for which, limit in constant_bounds(var):
+        bad = [label for label, hit in zip(labels, breaks(values, which, limit), strict=True)
+               if hit]
+        if bad:
+            listed = ", ".join(bad[:4]) + (f" … ({len(bad)} values)" if len(bad) > 4 else "")
+            word = "below its minimum" if which == "min" else "above its maximum"
+            bound = units.shown(limit, var.unit, var.span)
+            problems.append(Diagnostic(
+                span, f"{what} {'goes' if what.startswith('the sweep') else 'go'} {word} "
+                      f"{bound}: {listed}",
+                ("keep the values within the parameter's bounds",),
+                notes=(Note(var.span, f"'{var.name.rsplit('.', 1)[-1]}' is declared with "
+                                      f"{which} = {bound} here"),)))
+    return problems
+
+
+def bound_violations(flat: FlatModel, env: dict, given: dict) -> list[Diagnostic]:
+    """Validity bounds that every design breaks: an error at the value the user wrote (the
+    modifier in the study), with the declaration as a note, not an infeasible run. A value
+    whose own inputs already break a bound is not reported again; swept parameters are checked
+    at their sweep (see elaborate.check_value_sweeps). ``given`` maps the swept and
+    overridden parameters to where the user gave them (a sweep, the command line)."""
+    broken: set[str] = set()
+    reported: set[tuple] = set()
+    out = []
+    for name in parameter_order(flat):
+        var = flat.variables[name]
+        if name in given or var.base_type not in ("Real", "Integer") or var.value is None:
+            continue
+        for which, limit in constant_bounds(var):
+            values = np.asarray(env[name], dtype=float)
+            if not (values.size and np.all(breaks(values, which, limit))):
+                continue
+            broken.add(name)
+            if references(var.value) & broken:
+                continue  # follows from a parameter it uses, reported there
+            where = var.value.span if var.value.span.line else var.span
+            value = units.shown(float(values.flat[0]), var.unit, var.span) if \
+                np.all(values == values.flat[0]) else "every swept value"
+            word = "below its minimum" if which == "min" else "above its maximum"
+            message = f"'{name}' = {value} is {word} {units.shown(limit, var.unit, var.span)}"
+            short = name.rsplit(".", 1)[-1]
+            notes = [Note(var.span, f"'{short}' is declared with {which} = "
+                                    f"{units.shown(limit, var.unit, var.span)} here")]
+            causes = _user_values(flat, name, env, given)
+            if flat.span is not None and where.path != flat.span.path and causes:
+                # computed in the library from values the user wrote: blame the first of them
+                cause, cause_value, cause_span = causes[0]
+                message += f": it follows from '{cause}' = {cause_value}"
+                notes.insert(0, Note(where, f"'{short}' is computed here"))
+                where = cause_span
+            key = (where, short, which, limit)
+            if key not in reported:  # hp.Ns and he.Ns broken by the same V_design: once
+                reported.add(key)
+                out.append(Diagnostic(where, message, notes=tuple(notes)))
+    return out
+
+
+def _user_values(flat: FlatModel, name: str, env: dict, given: dict):
+    """(name, value, where) of the parameters the user wrote — in the study's own file, in a
+    sweep or on the command line — that ``name``'s value depends on through the library's
+    formulas: where a user looks first."""
+    user_file = flat.span.path if flat.span is not None else None
+    out, seen, stack = [], set(), [name]
+    while stack:
+        var = flat.variables[stack.pop()]
+        if var.value is None or isinstance(var.value, ast.Str):
+            continue
+        for ref in sorted(references(var.value)):
+            dep = flat.variables.get(ref)
+            if ref in seen or dep is None or not dep.is_parameter:
+                continue
+            seen.add(ref)
+            value = np.asarray(env[ref], dtype=float).ravel()
+            shown = units.shown(float(value[0]), dep.unit, dep.span) if \
+                np.all(value == value[0]) else "the values given"
+            if ref in given:
+                out.append((ref, shown, given[ref]))
+            elif dep.value is not None and dep.value.span.path == user_file:
+                out.append((ref, shown, dep.value.span))
+            elif dep.value is not None:
+                stack.append(ref)
+    return out

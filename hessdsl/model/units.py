@@ -196,3 +196,17 @@ def describe(d: Dims) -> str:
     named = _named_dims().get(d)
     base = _base_text(d)
     return f"{named}" if named and named == base else (f"{named} = {base}" if named else base)
+
+
+# Units in which engineers read SI quantities in messages (energies in kWh, powers in kW).
+_READ_AS = {"J": "kW*h", "W": "kW"}
+
+
+def shown(x: float, unit_text: str, span: Span) -> str:
+    """An SI value in its declared unit for messages (joules and watts as kWh and kW):
+    -2.16e8 J → '-60 kW*h'."""
+    unit_text = _READ_AS.get(unit_text, unit_text)
+    if not unit_text:
+        return f"{x:.6g}"
+    info = unit(unit_text, span)
+    return f"{(x - info.offset) / info.factor:.6g} {unit_text}"
