@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hessdsl.compile.causal import Block, sort_equations
-from hessdsl.diagnostics import Span
-from hessdsl.lang import ast
+from hessdsl.diagnostics import Diagnostic, HessError, Note, Span
+from hessdsl.lang import ast, printer
 from hessdsl.model.evaluate import references
 from hessdsl.model.flat import FlatEquation, FlatModel
 
@@ -106,12 +106,32 @@ def build_system(flat: FlatModel, root: tuple[str, ...] = ()) -> System:
     unknowns = [v.name for v in variables if not v.is_parameter and v.name not in inputs
                 and v.name not in states and v.base_type in ("Real", "Integer")]
     unknowns += [der_name(s) for s in states]
+    _refuse_repeated(equations)
     system = System(".".join(root) or flat.name, root, parameters, inputs, states, unknowns,
                     equations)
     system.incidence = [equation_names(e) for e in equations]
     system.spans = {v.name: v.span for v in variables}
     system.spans.update({der_name(s): flat.variables[s].span for s in states})
     return system
+
+
+def _refuse_repeated(equations: list[FlatEquation]) -> None:
+    """An equation written twice (a copied line) over-determines the model; say so at the copy
+    instead of letting the matching pick some other equation as the surplus one."""
+    first: dict[tuple, FlatEquation] = {}
+    problems: dict[Span, Diagnostic] = {}
+    for eq in equations:
+        key = (eq.owner, printer.expr(eq.lhs), printer.expr(eq.rhs))
+        same = first.get(key) or first.get((key[0], key[2], key[1]))
+        if same is None:
+            first[key] = eq
+        elif eq.span not in problems:
+            problems[eq.span] = Diagnostic(
+                eq.span, f"this equation repeats the one at line {same.span.line}",
+                ("remove one of them: each equation determines one unknown",),
+                notes=(Note(same.span, "the same equation"),))
+    if problems:
+        raise HessError(list(problems.values()))
 
 
 def summary(system: System) -> str:

@@ -253,6 +253,7 @@ class Elaborator:
                         f"'{decl.name}' is not replaceable, so its class cannot be changed",
                         (f"declare it 'replaceable {'.'.join(decl.type_name)} {decl.name}'",)))
                 if not self.lib.is_subclass(new_cls, declared):
+                    self._broken_extends(new_cls)  # the root cause, when there is one
                     raise HessError(Diagnostic(
                         (node.span if node and node.span else decl.span),
                         f"'{new_cls.name}' does not extend '{declared.name}', so it cannot "
@@ -272,6 +273,12 @@ class Elaborator:
                                "cannot contain itself, directly or through its components"))
             return self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
         return self._variable(decl, scope, owner, declared, mods, binding)
+
+    def _broken_extends(self, cls: ClassEntry) -> None:
+        """Raise the error of an `extends` of ``cls`` that does not resolve (a misspelt base
+        makes a class look unrelated to the one it was meant to replace)."""
+        for ext in cls.node.extends if cls.node else ():
+            self.lib.resolve(cls, ext.base, ext.span)
 
     def _class_value(self, bound: Bound) -> tuple[ClassEntry, ModTree] | None:
         expr = bound.expr

@@ -187,8 +187,15 @@ def bound_violations(flat: FlatModel, env: dict, given: dict) -> list[Diagnostic
         var = flat.variables[name]
         if name in given or var.base_type not in ("Real", "Integer") or var.value is None:
             continue
+        values = np.asarray(env[name], dtype=float)
+        if var.base_type == "Integer" and not references(var.value) and values.size and \
+                np.all(np.isfinite(values) & (values != np.round(values))):
+            out.append(Diagnostic(var.value.span, f"'{name}' is an Integer, but its value is "
+                                                  f"{values.flat[0]:g}",
+                                  ("write a whole number",)))
+            broken.add(name)
+            continue
         for which, limit in constant_bounds(var):
-            values = np.asarray(env[name], dtype=float)
             if not (values.size and np.all(breaks(values, which, limit))):
                 continue
             broken.add(name)
