@@ -67,6 +67,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("files", nargs="+")
     common(c)
 
+    fm = sub.add_parser("fmt", help="rewrite .hess files in the canonical layout (comments "
+                                    "kept)")
+    fm.add_argument("files", nargs="+", help="files to rewrite; - formats standard input to "
+                                             "standard output (for editors)")
+    fm.add_argument("--check", action="store_true",
+                    help="change nothing; exit 1 when a file is not in the canonical layout")
+
     r = sub.add_parser("run", help="run a study: γ sweep × cell pairs, PMP power split")
     r.add_argument("study")
     r.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
@@ -122,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "check":
             return _check(args, sources)
+        if args.command == "fmt":
+            return _fmt(args, sources)
         if args.command == "run":
             return _run(args)
         if args.command == "tui":
@@ -164,6 +173,35 @@ def _check(args, sources: SourceCache) -> int:
         if problems:
             failed = True
             print(render_all(problems, sources), file=sys.stderr)
+    return EXIT_USER if failed else 0
+
+
+def _fmt(args, sources: SourceCache) -> int:
+    """Every file is formatted; files with syntax errors are reported and left alone."""
+    from hessdsl.lang.format import format_text
+    from hessdsl.lang.parser import read_source
+    from hessdsl.results.export import write_atomic
+
+    failed = False
+    for path in args.files:
+        try:
+            text = sys.stdin.read() if path == "-" else read_source(path)
+            formatted = format_text(text, "<stdin>" if path == "-" else path)
+        except HessError as err:
+            failed = True
+            print(render_all(err.diagnostics, sources), file=sys.stderr)
+            continue
+        if path == "-" and not args.check:
+            sys.stdout.write(formatted)
+            continue
+        if formatted == text:
+            continue
+        if args.check:
+            failed = True
+            print(f"{path}: not in the canonical layout; run hess fmt {path}", file=sys.stderr)
+        else:
+            write_atomic(path, formatted)
+            print(f"reformatted {path}")
     return EXIT_USER if failed else 0
 
 
