@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
 
             return fit_run(args)
     except HessError as err:
-        print(render_all(err.diagnostics, sources), file=sys.stderr)
+        print(_rendered(err.diagnostics, sources), file=sys.stderr)
         return EXIT_USER
     except BrokenPipeError:  # `hess run … | head`: the reader left, nothing is wrong
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -161,6 +161,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _rendered(diagnostics, sources: SourceCache) -> str:
+    """Diagnostics for stderr: the source lines highlighted on a colour terminal."""
+    highlight = None
+    if sys.stderr.isatty() and not os.environ.get("NO_COLOR") and \
+            os.environ.get("TERM") != "dumb":
+        from hessdsl.lang.highlight import terminal_highlighter
+
+        highlight = terminal_highlighter()
+    return render_all(diagnostics, sources, highlight)
+
+
 def _check(args, sources: SourceCache) -> int:
     from hessdsl.compile.check import check_file
 
@@ -172,7 +183,7 @@ def _check(args, sources: SourceCache) -> int:
             print(f"{path}: {c.kind} {c.name}: {c.text}")
         if problems:
             failed = True
-            print(render_all(problems, sources), file=sys.stderr)
+            print(_rendered(problems, sources), file=sys.stderr)
     return EXIT_USER if failed else 0
 
 
@@ -189,7 +200,7 @@ def _fmt(args, sources: SourceCache) -> int:
             formatted = format_text(text, "<stdin>" if path == "-" else path)
         except HessError as err:
             failed = True
-            print(render_all(err.diagnostics, sources), file=sys.stderr)
+            print(_rendered(err.diagnostics, sources), file=sys.stderr)
             continue
         if path == "-" and not args.check:
             sys.stdout.write(formatted)

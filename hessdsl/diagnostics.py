@@ -8,6 +8,7 @@ reports user mistakes by raising :class:`HessError` carrying one or more
 from __future__ import annotations
 
 import difflib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -100,8 +101,10 @@ class SourceCache:
         return None
 
 
-def render(diagnostic: Diagnostic, sources: SourceCache | None = None) -> str:
-    """`path:line:col: error: message`, the source line, a caret under the column, hints."""
+def render(diagnostic: Diagnostic, sources: SourceCache | None = None,
+           highlight: Callable[[str], str] | None = None) -> str:
+    """`path:line:col: error: message`, the source line, a caret under the column, hints.
+    ``highlight`` colours the source line (for a terminal); it must not change its width."""
     sources = sources or SourceCache()
     span = diagnostic.span
     out = [f"{span}: {diagnostic.severity}: {_visible(diagnostic.message)}"]
@@ -113,7 +116,7 @@ def render(diagnostic: Diagnostic, sources: SourceCache | None = None) -> str:
             # one column per character, as the parser counts them: control characters (form
             # feeds, escape sequences) would move the caret or the terminal
             text = "".join(c if c.isprintable() else " " for c in text.expandtabs(1))
-            out.append(f"  {text}")
+            out.append(f"  {highlight(text) if highlight else text}")
             width = 1
             if span.end_line == span.line and span.end_column > span.column:
                 width = span.end_column - span.column
@@ -127,9 +130,10 @@ def _visible(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
-def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None) -> str:
+def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None,
+               highlight: Callable[[str], str] | None = None) -> str:
     sources = sources or SourceCache()
-    return "\n".join(render(d, sources) for d in diagnostics)
+    return "\n".join(render(d, sources, highlight) for d in diagnostics)
 
 
 class Collector:

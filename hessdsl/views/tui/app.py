@@ -21,7 +21,13 @@ from textual.widgets import DataTable, Footer, Header, Label, ProgressBar, Stati
 
 from hessdsl.diagnostics import HessError, SourceCache, render_all
 from hessdsl.results.store import Point, Results, pair_label
-from hessdsl.views.tui.screens import GammaDialog, StudyPicker, display_path, grid_text
+from hessdsl.views.tui.screens import (
+    GammaDialog,
+    SourceView,
+    StudyPicker,
+    display_path,
+    grid_text,
+)
 from hessdsl.views.tui.widgets import (
     EnergyBar,
     ErrorPanel,
@@ -112,6 +118,7 @@ class HessApp(App):
         Binding("w", "rrd_point", ".rrd point"),
         Binding("W", "rrd_sweep", ".rrd sweep"),
         Binding("f", "figures", "figures"),
+        Binding("s", "source", "source"),
         Binding("q", "quit", "quit"),
     ]
 
@@ -438,6 +445,10 @@ class HessApp(App):
         self._update_status()
         self.notify(f"objective: {self.objective}")
         self.action_run()
+
+    def action_source(self) -> None:
+        if self.path:
+            self.push_screen(SourceView(self.path))
 
     def action_gamma(self) -> None:
         current = grid_text(study_gammas(self.study)) if self.study is not None else ""

@@ -1,4 +1,4 @@
-"""Modal screens: the study picker and the γ-grid dialog."""
+"""Modal screens: the study picker, the γ-grid dialog and the source view."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import Vertical
+from textual.containers import Vertical, VerticalScroll
 from textual.screen import ModalScreen, Screen
-from textual.widgets import Footer, Input, Label, OptionList
+from textual.widgets import Footer, Input, Label, OptionList, Static
 from textual.widgets.option_list import Option
 
 STUDY_DECL = re.compile(r"^\s*study\s+\w+", re.MULTILINE)
@@ -165,4 +165,36 @@ class GammaDialog(ModalScreen[list[float] | None]):
         self.dismiss(values)
 
     def action_cancel(self) -> None:
+        self.dismiss(None)
+
+
+class SourceView(ModalScreen[None]):
+    """The study file, highlighted, with line numbers; Escape (or s) closes it."""
+
+    BINDINGS = [Binding("escape", "close", "close"), Binding("s", "close", "close", show=False)]
+    DEFAULT_CSS = """
+    SourceView { align: center middle; }
+    SourceView > VerticalScroll { width: 95%; height: 90%; border: round $accent;
+                                  background: $surface; }
+    """
+
+    def __init__(self, path: str | Path):
+        super().__init__()
+        self.path = Path(path)
+
+    def compose(self) -> ComposeResult:
+        from rich.syntax import Syntax
+
+        from hessdsl.lang.highlight import HessLexer
+
+        try:
+            text = self.path.read_text(encoding="utf-8", errors="replace")
+        except OSError as err:
+            text = f"// cannot read {self.path}: {err.strerror}"
+        with VerticalScroll() as scroll:
+            scroll.border_title = display_path(self.path.resolve())
+            yield Static(Syntax(text, HessLexer(), line_numbers=True, theme="ansi_dark"),
+                         id="source")
+
+    def action_close(self) -> None:
         self.dismiss(None)

@@ -11,6 +11,7 @@ from textual.containers import VerticalScroll
 from textual.widgets import DataTable, Static
 from textual_plotext import PlotextPlot
 
+from hessdsl.lang.highlight import rich_text
 from hessdsl.results.store import Point, Results, efficiencies
 
 LOCATION = re.compile(r"\s*\(([^()]*?)([^/\\()]+):(\d+):(\d+)\)\s*$")
@@ -346,15 +347,21 @@ class ErrorPanel(VerticalScroll):
         self.text = f"{title}\n{body}"
         self.border_title = title
         rendered = Text()
+        quoted = False  # the line after a header quotes the source: highlighted as .hess
         for line in body.splitlines():
             if ": error:" in line or ": warning:" in line:
                 loc, _, msg = line.partition(": ")
                 rendered.append(loc, style="bold")
                 rendered.append(": " + msg + "\n", style="red")
-            elif line.lstrip().startswith("hint:"):
+                quoted = True
+                continue
+            if line.lstrip().startswith("hint:"):
                 rendered.append(line + "\n", style="cyan")
+            elif quoted and line.startswith("  "):
+                rendered.append_text(rich_text(line))
             else:
                 rendered.append(line + "\n")
+            quoted = False
         self.query_one("#error-text", Static).update(rendered)
         self.add_class("shown")
 
