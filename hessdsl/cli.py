@@ -93,6 +93,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--json", metavar="FILE", help="write results (results-json contract)")
     r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
     r.add_argument("--traces", metavar="DIR", help="write per-design time traces (CSV)")
+    r.add_argument("--parquet", metavar="FILE", help="write one row per design point (Parquet; "
+                                                     "the columns of the JSON contract)")
+    r.add_argument("--traces-parquet", metavar="DIR",
+                   help="write per-design time traces (Parquet, one file per design)")
     r.add_argument("--quiet", action="store_true", help="no tables on stdout")
     r.add_argument("--rrd", metavar="FILE", help="write a Rerun recording (every design's "
                                                  "time traces, the sweep summary)")
@@ -241,7 +245,7 @@ class _ProgressBar:
 
 
 def _run(args) -> int:
-    from hessdsl.results import export
+    from hessdsl.results import export, frames
     from hessdsl.solve.study import load
     from hessdsl.views.tables import pair_table, point_table
 
@@ -253,13 +257,13 @@ def _run(args) -> int:
             from hessdsl.solve.dp import solve_dp
 
             results = solve_dp(study, None, study.objective,
-                               keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+                               keep_traces=_keep_traces(args), on_progress=bar)
         elif executor is not None:
             with executor:
-                results = study.run(keep_traces=bool(args.traces or args.rrd),
+                results = study.run(keep_traces=_keep_traces(args),
                                     on_progress=bar, executor=executor)
         else:
-            results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+            results = study.run(keep_traces=_keep_traces(args), on_progress=bar)
     finally:
         bar.close()
     if not args.quiet:
@@ -272,11 +276,19 @@ def _run(args) -> int:
         export.write_atomic(args.csv, export.csv_text(results))
     if args.traces:
         export.write_traces(results, args.traces)
+    if args.parquet:
+        frames.write_parquet(results, args.parquet)
+    if args.traces_parquet:
+        frames.write_traces_parquet(results, args.traces_parquet)
     if args.rrd:
         from hessdsl.views.rerun_log import write_recording
 
         write_recording(results, args.rrd)
     return 0
+
+
+def _keep_traces(args) -> bool:
+    return bool(args.traces or args.traces_parquet or args.rrd)
 
 
 def _executor(args):

@@ -16,7 +16,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from hessdsl.results.store import METRICS, Results, efficiencies, pair_label
+from hessdsl.results.store import METRICS, Point, Results, efficiencies, pair_label
 
 
 @contextlib.contextmanager
@@ -86,7 +86,12 @@ def write_traces(results: Results, folder: str | Path) -> list[Path]:
             w.writerow([f"{time[k]:.6g}", f"{tr['v'][k]:.6g}",
                         *[f"{tr[c][k]:.7g}" if math.isfinite(tr[c][k]) else ""
                           for c in columns]])
-        name = f"{pair_label(p.pair)}_gamma_{p.gamma:.4f}.csv"
+        name = trace_file_name(p, ".csv")
         write_atomic(folder / name, out.getvalue())
         written.append(folder / name)
     return written
+
+
+def trace_file_name(point: Point, suffix: str) -> str:
+    """The file of one design's traces: its combination and γ."""
+    return f"{pair_label(point.pair)}_gamma_{point.gamma:.4f}{suffix}"
