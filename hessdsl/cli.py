@@ -67,6 +67,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("files", nargs="+")
     common(c)
 
+    fm = sub.add_parser("fmt", help="rewrite .hess files in the canonical layout (comments "
+                                    "kept)")
+    fm.add_argument("files", nargs="+", help="files to rewrite; - formats standard input to "
+                                             "standard output (for editors)")
+    fm.add_argument("--check", action="store_true",
+                    help="change nothing; exit 1 when a file is not in the canonical layout")
+
     r = sub.add_parser("run", help="run a study: γ sweep × cell pairs, PMP power split")
     r.add_argument("study")
     r.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
@@ -86,6 +93,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--json", metavar="FILE", help="write results (results-json contract)")
     r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
     r.add_argument("--traces", metavar="DIR", help="write per-design time traces (CSV)")
+    r.add_argument("--parquet", metavar="FILE", help="write one row per design point (Parquet; "
+                                                     "the columns of the JSON contract)")
+    r.add_argument("--traces-parquet", metavar="DIR",
+                   help="write per-design time traces (Parquet, one file per design)")
     r.add_argument("--quiet", action="store_true", help="no tables on stdout")
     r.add_argument("--rrd", metavar="FILE", help="write a Rerun recording (every design's "
                                                  "time traces, the sweep summary)")
@@ -122,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "check":
             return _check(args, sources)
+        if args.command == "fmt":
+            return _fmt(args, sources)
         if args.command == "run":
             return _run(args)
         if args.command == "tui":
@@ -135,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
 
             return fit_run(args)
     except HessError as err:
-        print(render_all(err.diagnostics, sources), file=sys.stderr)
+        print(_rendered(err.diagnostics, sources), file=sys.stderr)
         return EXIT_USER
     except BrokenPipeError:  # `hess run … | head`: the reader left, nothing is wrong
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -152,6 +165,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _rendered(diagnostics, sources: SourceCache) -> str:
+    """Diagnostics for stderr: the source lines highlighted on a colour terminal."""
+    highlight = None
+    if sys.stderr.isatty() and not os.environ.get("NO_COLOR") and \
+            os.environ.get("TERM") != "dumb":
+        from hessdsl.lang.highlight import terminal_highlighter
+
+        highlight = terminal_highlighter()
+    return render_all(diagnostics, sources, highlight)
+
+
 def _check(args, sources: SourceCache) -> int:
     from hessdsl.compile.check import check_file
 
@@ -163,7 +187,36 @@ def _check(args, sources: SourceCache) -> int:
             print(f"{path}: {c.kind} {c.name}: {c.text}")
         if problems:
             failed = True
-            print(render_all(problems, sources), file=sys.stderr)
+            print(_rendered(problems, sources), file=sys.stderr)
+    return EXIT_USER if failed else 0
+
+
+def _fmt(args, sources: SourceCache) -> int:
+    """Every file is formatted; files with syntax errors are reported and left alone."""
+    from hessdsl.lang.format import format_text
+    from hessdsl.lang.parser import read_source
+    from hessdsl.results.export import write_atomic
+
+    failed = False
+    for path in args.files:
+        try:
+            text = sys.stdin.read() if path == "-" else read_source(path)
+            formatted = format_text(text, "<stdin>" if path == "-" else path)
+        except HessError as err:
+            failed = True
+            print(_rendered(err.diagnostics, sources), file=sys.stderr)
+            continue
+        if path == "-" and not args.check:
+            sys.stdout.write(formatted)
+            continue
+        if formatted == text:
+            continue
+        if args.check:
+            failed = True
+            print(f"{path}: not in the canonical layout; run hess fmt {path}", file=sys.stderr)
+        else:
+            write_atomic(path, formatted)
+            print(f"reformatted {path}")
     return EXIT_USER if failed else 0
 
 
@@ -192,7 +245,7 @@ class _ProgressBar:
 
 
 def _run(args) -> int:
-    from hessdsl.results import export
+    from hessdsl.results import export, frames
     from hessdsl.solve.study import load
     from hessdsl.views.tables import pair_table, point_table
 
@@ -204,13 +257,13 @@ def _run(args) -> int:
             from hessdsl.solve.dp import solve_dp
 
             results = solve_dp(study, None, study.objective,
-                               keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+                               keep_traces=_keep_traces(args), on_progress=bar)
         elif executor is not None:
             with executor:
-                results = study.run(keep_traces=bool(args.traces or args.rrd),
+                results = study.run(keep_traces=_keep_traces(args),
                                     on_progress=bar, executor=executor)
         else:
-            results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
+            results = study.run(keep_traces=_keep_traces(args), on_progress=bar)
     finally:
         bar.close()
     if not args.quiet:
@@ -223,11 +276,19 @@ def _run(args) -> int:
         export.write_atomic(args.csv, export.csv_text(results))
     if args.traces:
         export.write_traces(results, args.traces)
+    if args.parquet:
+        frames.write_parquet(results, args.parquet)
+    if args.traces_parquet:
+        frames.write_traces_parquet(results, args.traces_parquet)
     if args.rrd:
         from hessdsl.views.rerun_log import write_recording
 
         write_recording(results, args.rrd)
     return 0
+
+
+def _keep_traces(args) -> bool:
+    return bool(args.traces or args.traces_parquet or args.rrd)
 
 
 def _executor(args):

@@ -8,6 +8,7 @@ reports user mistakes by raising :class:`HessError` carrying one or more
 from __future__ import annotations
 
 import difflib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,20 +112,23 @@ class SourceCache:
         return None
 
 
-def render(diagnostic: Diagnostic, sources: SourceCache | None = None) -> str:
-    """`path:line:col: error: message`, the source line, a caret under the column, hints."""
+def render(diagnostic: Diagnostic, sources: SourceCache | None = None,
+           highlight: Callable[[str], str] | None = None) -> str:
+    """`path:line:col: error: message`, the source line, a caret under the column, hints.
+    ``highlight`` colours the source line (for a terminal); it must not change its width."""
     sources = sources or SourceCache()
     span = diagnostic.span
     out = [f"{span}: {diagnostic.severity}: {_visible(diagnostic.message)}"]
-    out += _quote(span, diagnostic.source_line, sources, "  ")
+    out += _quote(span, diagnostic.source_line, sources, "  ", highlight)
     out.extend(f"  hint: {_visible(h)}" for h in diagnostic.hints)
     for note in diagnostic.notes:
         out.append(f"  note: {note.span}: {_visible(note.message)}")
-        out += _quote(note.span, None, sources, "    ")
+        out += _quote(note.span, None, sources, "    ", highlight)
     return "\n".join(out)
 
 
-def _quote(span: Span, text: str | None, sources: SourceCache, indent: str) -> list[str]:
+def _quote(span: Span, text: str | None, sources: SourceCache, indent: str,
+           highlight: Callable[[str], str] | None = None) -> list[str]:
     """The source line of ``span`` and a caret under its columns (nothing without a line)."""
     if span.line <= 0:
         return []
@@ -138,7 +142,7 @@ def _quote(span: Span, text: str | None, sources: SourceCache, indent: str) -> l
     width = 1
     if span.end_line == span.line and span.end_column > span.column:
         width = span.end_column - span.column
-    return [f"{indent}{text}",
+    return [f"{indent}{highlight(text) if highlight else text}",
             indent + " " * max(span.column - 1, 0) + "^" + "~" * max(width - 1, 0)]
 
 
@@ -147,9 +151,10 @@ def _visible(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
-def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None) -> str:
+def render_all(diagnostics: list[Diagnostic], sources: SourceCache | None = None,
+               highlight: Callable[[str], str] | None = None) -> str:
     sources = sources or SourceCache()
-    return "\n".join(render(d, sources) for d in diagnostics)
+    return "\n".join(render(d, sources, highlight) for d in diagnostics)
 
 
 class Collector:
