@@ -43,35 +43,46 @@ def static_column(chunks, column: str):
     raise AssertionError(f"no static {column}")
 
 
-def quantities(trace: dict):
-    return [(sub, unit, series) for sub, unit, series in rerun_log.QUANTITIES
-            if all(key in trace for key, _ in series)]
-
-
 def check_design(entities, base: str, results, point) -> None:
     n = len(results.time_of(point))
     trace = results.trace(point)
-    for sub, unit, series in quantities(trace):
+    for sub, _, series in rerun_log.quantities(results):
         data = temporal(entities[f"{base}/{sub}"])
         assert len(data) == 1, f"{base}/{sub} sent in one bulk chunk"
         chunk = data[0]
         assert chunk.num_rows == n == results.cycle["steps"]
-        assert sorted(chunk.timeline_names) == ["step", "time"]
+        assert chunk.timeline_names == ["time"]
         batch = chunk.to_record_batch()
-        values = np.array(batch.column("Scalars:scalars").to_pylist(), dtype=float)
+        column = batch.column("Scalars:scalars")
+        stored = np.float32 if column.type.value_type == pa.float32() else np.float64
+        values = np.array(column.to_pylist(), dtype=stored)
         assert values.shape == (n, len(series))
-        for j, (key, _) in enumerate(series):
-            np.testing.assert_array_equal(values[:, j], trace[key])
+        for j, s in enumerate(series):
+            exact = trace[s.key]
+            # float32 only where its rounding is below PRECISION of the series' span
+            np.testing.assert_array_equal(values[:, j], exact.astype(stored))
+            finite = np.isfinite(exact)
+            if finite.any():
+                span = np.ptp(exact[finite])
+                assert np.nanmax(np.abs(values[:, j] - exact)) <= rerun_log.PRECISION * span
         t_ns = np.asarray(batch.column("time").cast(pa.int64()), dtype=np.int64)
         np.testing.assert_allclose(t_ns / 1e9, results.time_of(point), rtol=0, atol=1e-9)
-        np.testing.assert_array_equal(np.asarray(batch.column("step")), np.arange(n))
-        names = static_column(entities[f"{base}/{sub}"], "SeriesLines:names")
-        assert names == [f"{name} [{unit}]" for _, name in series]
+        entity = entities[f"{base}/{sub}"]
+        assert static_column(entity, "SeriesLines:names") == [s.name for s in series]
+        colors = static_column(entity, "SeriesLines:colors")
+        assert colors == [int.from_bytes(bytes([*s.color, 255]), "big") for s in series]
     info = static_column(entities[f"{base}/info"], "TextDocument:text")[0]
     m = point.metrics
     assert f"γ = {point.gamma:g}" in info
-    assert f"{int(m['Ns_hp'])} s × {int(m['Np_hp'])} p of {point.pair[1]}" in info
-    assert ("feasible: yes" if point.feasible else "feasible: no") in info
+    for store in results.stores():
+        assert f"| {store} | {int(m[f'Ns_{store}'])} × {int(m[f'Np_{store}'])} |" in info
+    if point.feasible:
+        assert "feasible" in info and f"{m['J_E_kWh']:.5f} kWh" in info
+        assert f"{base}/infeasible" not in entities
+    else:
+        assert f"**infeasible**: {point.reason}" in info
+        why = static_column(entities[f"{base}/infeasible"], "TextDocument:text")[0]
+        assert point.reason in why
 
 
 def test_sweep_recording_has_every_design_and_the_summary(results, tmp_path):
@@ -89,23 +100,33 @@ def test_sweep_recording_has_every_design_and_the_summary(results, tmp_path):
         check_design(entities, base, results, p)
     assert len([e for e in entities if e.endswith("/info")]) == len(results.points)
 
-    for pair in results.pairs():
+    gammas = sorted({p.gamma for p in results.points})
+    width = (gammas[1] - gammas[0]) / (len(results.pairs()) + 1)
+    for k, pair in enumerate(results.pairs()):
         label = f"{pair[0]}-{pair[1]}"
         feasible = [p for p in results.points_of(pair) if p.feasible]
-        for metric, name in (("J_E_kWh", "J_E"), ("J_TCO_usd", "J_TCO")):
-            (chunk,) = temporal(entities[f"/summary/{name}/{label}"])
+        best = results.optimum(pair)
+        for entity, metric, _ in rerun_log.summary_metrics(results):
+            (chunk,) = temporal(entities[f"/summary/{entity}/{label}"])
             assert chunk.timeline_names == [rerun_log.GAMMA_TIMELINE]
             batch = chunk.to_record_batch()
             assert batch.column(rerun_log.GAMMA_TIMELINE).to_pylist() == \
                 [round(p.gamma * 1000) for p in feasible]
             assert [v[0] for v in batch.column("Scalars:scalars").to_pylist()] == \
                 [p.metrics[metric] for p in feasible]
-        (opt,) = temporal(entities[f"/summary/optimum/{label}"])
-        best = results.optimum(pair)
-        assert opt.to_record_batch().column(rerun_log.GAMMA_TIMELINE).to_pylist() == \
-            [round(best.gamma * 1000)]
+            (opt,) = temporal(entities[f"/summary/{entity}/{label}/optimum"])
+            batch = opt.to_record_batch()
+            assert batch.column(rerun_log.GAMMA_TIMELINE).to_pylist() == \
+                [round(best.gamma * 1000)]
+            assert batch.column("Scalars:scalars").to_pylist() == [[best.metrics[metric]]]
+        assert static_column(entities[f"/summary/J_E/{label}"], "SeriesLines:names") == \
+            [pair[1]]  # the he cell is the same in both pairs: the legend says the hp cell
         bars = entities[f"/summary/J_E_above_best/{label}"]
         assert all(c.is_static for c in bars)
+        # Rerun draws a bar from its abscissa: the pair's bar is centred next to its γ
+        left = np.array(static_column(bars, "BarChart:abscissa")[0]["buffer"], dtype=float)
+        centre = left + width / 2
+        np.testing.assert_allclose(centre, [p.gamma + (k - 0.5) * width for p in feasible])
     study_text = static_column(entities["/study"], "TextDocument:text")[0]
     assert results.study in study_text
 

@@ -147,6 +147,12 @@ class Results:
         sized = [p for p in pts if p.extra.get("design_constraints_ok")]
         return (sized or pts)[0].reason if pts else "no design points"
 
+    def stores(self) -> list[str]:
+        """Component names of the energy stores, in the order of the traces: every store has a
+        state-of-charge trace ``SoC_<store>`` (empty for a run that kept no traces)."""
+        keys = next(iter(self.traces.values()), {})
+        return [k.removeprefix("SoC_") for k in keys if k.startswith("SoC_")]
+
     def trace(self, point: Point) -> dict[str, np.ndarray]:
         """Time traces of one point (requires a run with keep_traces=True)."""
         block = self.traces.get(point.cycle)

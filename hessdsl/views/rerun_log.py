@@ -2,24 +2,27 @@
 
 Layout of a recording (``.rrd``)::
 
-    /study                                   static text: pair table, cycle, objective
-    /summary/J_E/<pair>                      J_E of every feasible γ on the ``gamma_permille``
-    /summary/J_TCO/<pair>                    sequence (γ in thousandths), one series per pair
-    /summary/optimum/<pair>                  the pair's optimum, one point
-    /summary/J_E_above_best/<pair>           static bar chart: J_E − best J_E (Wh) over γ;
-                                             shown next to the traces whatever the timeline
-    /pair/<he>-<hp>/gamma_<γ>/info           static text: pack sizes, cells, feasibility, metrics
-    /pair/<he>-<hp>/gamma_<γ>/speed          time traces on the ``time`` timeline (interval start,
-    /pair/<he>-<hp>/gamma_<γ>/power          seconds) and the ``step`` sequence, in SI units,
-    /pair/<he>-<hp>/gamma_<γ>/current        exactly the values of ``Results.trace``; power has
-    /pair/<he>-<hp>/gamma_<γ>/voltage        four series (P_em, P_dc, P_hp, P_he), the others
-    /pair/<he>-<hp>/gamma_<γ>/soc            one per pack (hp, he)
-    /pair/<he>-<hp>/gamma_<γ>/temperature
+    /study                                   static Markdown: the pair table, infeasible designs
+    /summary/<metric>/<pair>                 J_E, J_TCO and dSoC_<store> of every feasible γ on
+                                             the ``gamma_permille`` sequence (γ in thousandths)
+    /summary/<metric>/<pair>/optimum         the pair's optimum (by the run's objective), a point
+    /summary/J_E_above_best/<pair>           static bar chart: J_E − best J_E (Wh) over γ
+    /pair/<he>-<hp>/gamma_<γ>/info           static Markdown: pack sizes, feasibility, metrics
+    /pair/<he>-<hp>/gamma_<γ>/infeasible     static Markdown, infeasible designs only: the reason
+    /pair/<he>-<hp>/gamma_<γ>/speed          time traces on the ``time`` timeline (the start of
+    /pair/<he>-<hp>/gamma_<γ>/power          each interval, seconds), in SI units:
+    /pair/<he>-<hp>/gamma_<γ>/current        the values of ``Results.trace`` (float32 where its
+    /pair/<he>-<hp>/gamma_<γ>/voltage        rounding stays below PRECISION of the series' span);
+    /pair/<he>-<hp>/gamma_<γ>/soc            one series per store (the store's component name),
+    /pair/<he>-<hp>/gamma_<γ>/temperature    power also the motor and DC-DC bus
     /pair/<he>-<hp>/gamma_<γ>/degradation
+    /pair/<he>-<hp>/gamma_<γ>/dc_limits      (when traced)
 
 Traces are sent in bulk with ``send_columns`` (one chunk per quantity and design). The default
-blueprint opens on the sweep summary next to the traces of the best design (or of the one
-design written). Nothing spawns a viewer: the recording goes straight to a file.
+blueprint has two tabs: the focus design (the best optimum, or the one design written) over
+the whole cycle, and the γ-sweep summary, plotted on the ``gamma_permille`` timeline. Every
+store and quantity has one colour in every design. Nothing spawns a viewer: the recording
+goes straight to a file.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import shutil
 import subprocess
 import sys
 import uuid
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,24 +44,40 @@ from hessdsl.views.tables import gamma_decimals, pair_table
 
 APPLICATION_ID = "hessdsl"
 GAMMA_TIMELINE = "gamma_permille"
+PRECISION = 1e-3  # a trace is stored as float32 when that moves no value by more than this
+#                   fraction of its series' span (less than a pixel of a plot 1000 px high)
 
-# Time traces of a design: one entity per quantity, one series per element (the packs side by
-# side), so a whole sweep stays as small as the data allows: (entity, unit, [(trace key, name)]).
-QUANTITIES: tuple[tuple[str, str, tuple[tuple[str, str], ...]], ...] = (
-    ("speed", "m/s", (("v", "speed"),)),
-    ("power", "W", (("P_em", "P_em motor bus"), ("P_dc", "P_dc DC-DC bus side"),
-                    ("P_hp", "P_hp hp pack"), ("P_he", "P_he he pack"))),
-    ("current", "A", (("I_hp", "hp"), ("I_he", "he"))),
-    ("voltage", "V", (("V_hp", "hp"), ("V_he", "he"))),
-    ("soc", "1", (("SoC_hp", "hp"), ("SoC_he", "he"))),
-    ("temperature", "K", (("T_hp", "hp"), ("T_he", "he"))),
-    ("degradation", "1", (("delta_hp", "hp"), ("delta_he", "he"))),
-    ("dc_limits", "W", (("P_dc_min", "P_dc min"), ("P_dc_max", "P_dc max"))),  # if traced
+# Time traces of a design, one entity per quantity: (entity, unit, series of the whole drive
+# train, trace-name prefix of the one series per store, e.g. "SoC_" for SoC_hp, SoC_he).
+QUANTITIES: tuple[tuple[str, str, tuple[str, ...], str | None], ...] = (
+    ("speed", "m/s", ("v",), None),
+    ("power", "W", ("P_em", "P_dc"), "P_"),
+    ("current", "A", (), "I_"),
+    ("voltage", "V", (), "V_"),
+    ("soc", "1", (), "SoC_"),
+    ("temperature", "K", (), "T_"),
+    ("degradation", "1", (), "delta_"),
+    ("dc_limits", "W", ("P_dc_min", "P_dc_max"), None),
 )
-OPTIONAL = {"dc_limits"}
+TITLES = {"speed": "speed [m/s]", "power": "power [W]", "current": "current [A]",
+          "voltage": "voltage [V]", "soc": "state of charge", "temperature": "temperature [K]",
+          "degradation": "degradation δ", "dc_limits": "admissible P_dc [W]"}
 
-PAIR_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+# Fixed colours: a store keeps its colour in every quantity, design and viewer; the drive-train
+# series have their own. Pairs (summary views) use a palette of their own.
+STORE_COLORS = ((31, 119, 180), (255, 127, 14), (148, 103, 189), (140, 86, 75),
+                (227, 119, 194), (23, 190, 207))
+SERIES_COLORS = {"v": (188, 189, 34), "P_em": (190, 190, 190), "P_dc": (44, 160, 44),
+                 "P_dc_min": (127, 127, 127), "P_dc_max": (214, 39, 40)}
+PAIR_COLORS = ((214, 39, 40), (44, 160, 44), (23, 190, 207), (188, 189, 34), (227, 119, 194),
                (140, 86, 75))
+
+
+@dataclass(frozen=True)
+class Series:
+    key: str  # trace name in Results.trace
+    name: str  # legend name
+    color: tuple[int, int, int]
 
 
 @dataclass
@@ -70,8 +89,39 @@ class Recording:
     focus: str | None = None
 
 
+def quantities(results: Results) -> list[tuple[str, str, list[Series]]]:
+    """The quantities traced in this run, each with its series (entity, unit, series)."""
+    traced = set(next(iter(results.traces.values()), {}))
+    stores = results.stores()
+    out = []
+    for sub, unit, system, prefix in QUANTITIES:
+        series = [Series(k, k, SERIES_COLORS[k]) for k in system if k in traced]
+        if prefix:
+            series += [Series(prefix + s, prefix + s if system else s,
+                              STORE_COLORS[i % len(STORE_COLORS)])
+                       for i, s in enumerate(stores) if prefix + s in traced]
+        if series:
+            out.append((sub, unit, series))
+    return out
+
+
 def design_entity(point: Point, decimals: int = 2) -> str:
     return f"/pair/{pair_label(point.pair)}/gamma_{point.gamma:.{decimals}f}"
+
+
+def pair_name(pair: tuple[str, ...]) -> str:
+    """'NCA_M35A + NMC_VTC4', then the other swept values."""
+    return " ".join([f"{pair[0]} + {pair[1]}", *pair[2:]])
+
+
+def legend_names(pairs: Sequence[tuple[str, ...]]) -> list[str]:
+    """Short legend names: only what differs between the pairs ('NMC_VTC4', 'LTO32140' when
+    every pair has the same he cell); the whole name for a single pair."""
+    varying = [i for i in range(max(map(len, pairs), default=0))
+               if len({p[i] if i < len(p) else "" for p in pairs}) > 1]
+    if not varying:
+        return [pair_name(p) for p in pairs]
+    return [" ".join(p[i] for i in varying if i < len(p)) for p in pairs]
 
 
 def _finite(x) -> bool:
@@ -82,29 +132,56 @@ def _fmt(x, spec: str = ".6g") -> str:
     return format(float(x), spec) if _finite(x) else "-"
 
 
-def design_markdown(point: Point) -> str:
-    """Static metadata of a design: cells, pack sizes, feasibility, headline metrics."""
+def design_markdown(point: Point, stores: Sequence[str]) -> str:
+    """Static facts of a design: cells, feasibility, pack sizes per store, headline metrics."""
     m, e = point.metrics, point.extra
-    lines = [f"# {point.pair[0]} + {point.pair[1]}, γ = {point.gamma:g}", "",
-             f"- chemistry: he {point.chemistry[0]}, hp {point.chemistry[1]}",
-             f"- feasible: {'yes' if point.feasible else 'no'}"
-             + ("" if point.feasible else f" ({point.reason})"),
-             f"- hp pack: {int(m['Ns_hp'])} s × {int(m['Np_hp'])} p of {point.pair[1]}, "
-             f"{_fmt(e.get('E_hp_kWh'), '.2f')} kWh",
-             f"- he pack: {int(m['Ns_he'])} s × {int(m['Np_he'])} p of {point.pair[0]}, "
-             f"{_fmt(e.get('E_he_kWh'), '.2f')} kWh",
-             f"- cell mass: {_fmt(m['mass_cells_kg'], '.1f')} kg, "
-             f"P_avail {_fmt(e.get('P_avail_kW'), '.1f')} kW"]
+    verdict = "feasible" if point.feasible else f"**infeasible**: {point.reason}"
+    lines = [f"### {pair_name(point.pair)}, γ = {point.gamma:g}", "",
+             f"{verdict}  ", f"chemistry {' + '.join(point.chemistry)}, cell mass "
+             f"{_fmt(m.get('mass_cells_kg'), '.1f')} kg, P_avail "
+             f"{_fmt(e.get('P_avail_kW'), '.1f')} kW", ""]
     if point.feasible:
-        eff = efficiencies(point)
-        lines += [f"- J_E = {_fmt(m['J_E_kWh'], '.5f')} kWh, J_TCO = {_fmt(m['J_TCO_usd'], '.1f')}"
-                  " USD",
-                  f"- ΔSoC hp {_fmt(m['dSoC_hp'], '.4f')}, he {_fmt(m['dSoC_he'], '.4f')}; "
-                  f"peak T hp {_fmt(m['T_peak_hp_K'], '.2f')} K, he "
-                  f"{_fmt(m['T_peak_he_K'], '.2f')} K",
-                  "- efficiencies: " + ", ".join(f"{k} {_fmt(v, '.4f')}" for k, v in eff.items())]
+        lines += [f"J_E = **{_fmt(m['J_E_kWh'], '.5f')} kWh**, J_TCO = "
+                  f"**{_fmt(m['J_TCO_usd'], '.1f')} USD**  ",
+                  "efficiency " + ", ".join(f"{k.removeprefix('eff_')} {_fmt(v, '.4f')}"
+                                            for k, v in efficiencies(point).items()), ""]
+    lines += ["| store | Ns × Np | E kWh | ΔSoC | T peak K |", "|---|---:|---:|---:|---:|"]
+    for s in stores:
+        size = f"{int(m[f'Ns_{s}'])} × {int(m[f'Np_{s}'])}" if f"Ns_{s}" in m else "-"
+        used = point.feasible
+        lines.append(f"| {s} | {size} | {_fmt(e.get(f'E_{s}_kWh'), '.2f')} | "
+                     f"{_fmt(m.get(f'dSoC_{s}') if used else None, '.4f')} | "
+                     f"{_fmt(m.get(f'T_peak_{s}_K') if used else None, '.2f')} |")
     if len(point.values) > 1:
-        lines.append("- sweep: " + ", ".join(f"{k} = {v:g}" for k, v in point.values.items()))
+        lines += ["", "sweep: " + ", ".join(f"{k} = {v:g}" for k, v in point.values.items())]
+    return "\n".join(lines) + "\n"
+
+
+def infeasible_markdown(point: Point) -> str:
+    """What an infeasible design shows where a feasible one has its power split."""
+    return (f"## Infeasible: {pair_name(point.pair)}, γ = {point.gamma:g}\n\n"
+            f"**{point.reason}**\n\n"
+            "The design is rejected; the traces below are what the power split did with it.\n")
+
+
+def study_markdown(results: Results) -> str:
+    """The pair table of `hess run` (monospace), then the infeasible γ of each pair with the
+    reason of the one next to the feasible range."""
+    lines = [f"## {results.study}", "", "```", pair_table(results), "```"]
+    runs = []
+    for pair in results.pairs():
+        pts = results.points_of(pair)
+        for k, p in enumerate(pts):
+            if p.feasible:
+                continue
+            if k and not pts[k - 1].feasible:
+                runs[-1][2:] = [p.gamma, p.reason, runs[-1][4] + 1]
+            else:
+                runs.append([pair, p.gamma, p.gamma, p.reason, 1])
+    if runs:
+        lines += ["", "**Infeasible designs**", ""]
+        lines += [f"- {pair_name(pair)}, γ {a:g}{'' if a == b else f'..{b:g}'} ({n}): {why}"
+                  for pair, a, b, why, n in runs]
     return "\n".join(lines) + "\n"
 
 
@@ -113,6 +190,21 @@ def best_point(results: Results) -> Point | None:
     key = results.key_metric()
     optima = [p for p in (results.optimum(pair) for pair in results.pairs()) if p is not None]
     return min(optima, key=lambda p: p.metrics[key]) if optima else None
+
+
+def select_designs(results: Results, which: str | Sequence[float] = "all") -> list[Point]:
+    """The designs to record: ``"all"``, ``"optimum"`` (each pair's optimum) or the designs at
+    the given γ values (every pair). A γ the sweep does not have is a ValueError."""
+    if which == "all":
+        return list(results.points)
+    if which == "optimum":
+        return [p for p in (results.optimum(pair) for pair in results.pairs()) if p is not None]
+    grid = sorted({p.gamma for p in results.points})
+    missing = [g for g in which if not any(abs(g - x) <= 1e-9 for x in grid)]
+    if missing:
+        raise ValueError(f"the sweep has no design at γ = {', '.join(f'{g:g}' for g in missing)}"
+                         f" (its γ: {', '.join(f'{g:g}' for g in grid)})")
+    return [p for p in results.points if any(abs(p.gamma - g) <= 1e-9 for g in which)]
 
 
 def write_recording(results: Results, path: str | Path, points: Iterable[Point] | None = None,
@@ -137,107 +229,196 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
         rec_info.designs[(p.pair, p.gamma)] = design_entity(p, decimals)
     rec_info.focus = design_entity(focus, decimals) if focus is not None else None
 
+    groups = quantities(results)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     with atomic_path(path) as tmp:
         try:
-            rec.save(str(tmp), default_blueprint=blueprint(results, rec_info.focus))
-            _log_study(rec, results)
+            rec.save(str(tmp), default_blueprint=blueprint(results, focus, rec_info.focus))
+            rec.log("/study", rr.TextDocument(study_markdown(results),
+                                              media_type="text/markdown"), static=True)
             _log_summary(rec, results)
             for p in chosen:
-                _log_design(rec, results, p, rec_info.designs[(p.pair, p.gamma)])
+                _log_design(rec, results, p, rec_info.designs[(p.pair, p.gamma)], groups)
             rec.flush()
         finally:
             rec.disconnect()
     return rec_info
 
 
-def _log_study(rec, results: Results) -> None:
+def summary_metrics(results: Results) -> list[tuple[str, str, str]]:
+    """(entity, metric key, view title) of the γ-sweep summary."""
+    return [("J_E", "J_E_kWh", "J_E [kWh] vs γ [‰]"),
+            ("J_TCO", "J_TCO_usd", "J_TCO [USD] vs γ [‰]"),
+            *[(f"dSoC_{s}", f"dSoC_{s}", f"ΔSoC {s} vs γ [‰]") for s in results.stores()]]
+
+
+def _gamma_index(gammas) -> list:
     import rerun as rr
 
-    rec.log("/study", rr.TextDocument(pair_table(results), media_type="text/plain"),
-            static=True)
+    return [rr.TimeColumn(GAMMA_TIMELINE, sequence=np.array([round(g * 1000) for g in gammas],
+                                                            dtype=np.int64))]
 
 
 def _log_summary(rec, results: Results) -> None:
     import rerun as rr
 
-    key_best = [p.metrics["J_E_kWh"] for p in results.points
-                if p.feasible and _finite(p.metrics["J_E_kWh"])]
-    best = min(key_best) if key_best else 0.0
+    feasible_je = [p.metrics["J_E_kWh"] for p in results.points
+                   if p.feasible and _finite(p.metrics["J_E_kWh"])]
+    best = min(feasible_je) if feasible_je else 0.0
     pairs = results.pairs()
     gammas = sorted({p.gamma for p in results.points})
     step = min(np.diff(gammas)) if len(gammas) > 1 else 1.0
     width = step / (len(pairs) + 1)
-    for k, pair in enumerate(pairs):
+    for k, (pair, name) in enumerate(zip(pairs, legend_names(pairs), strict=True)):
         label, color = pair_label(pair), PAIR_COLORS[k % len(PAIR_COLORS)]
         pts = [p for p in results.points_of(pair) if p.feasible]
-        g = np.array([p.gamma for p in pts], dtype=float)
-        seq = np.array([round(x * 1000) for x in g], dtype=np.int64)
-        for metric, name in (("J_E_kWh", "J_E"), ("J_TCO_usd", "J_TCO")):
-            entity = f"/summary/{name}/{label}"
-            rec.log(entity, rr.SeriesLines(names=f"{label} {name}", colors=[color]),
-                    static=True)
-            if len(pts):
-                rec.send_columns(entity, indexes=[rr.TimeColumn(GAMMA_TIMELINE, sequence=seq)],
+        opt = results.optimum(pair)
+        for entity, metric, _ in summary_metrics(results):
+            base = f"/summary/{entity}/{label}"
+            rec.log(base, rr.SeriesLines(names=name, colors=[color]), static=True)
+            if pts:
+                rec.send_columns(base, indexes=_gamma_index([p.gamma for p in pts]),
                                  columns=rr.Scalars.columns(
                                      scalars=np.array([p.metrics[metric] for p in pts])))
-        opt = results.optimum(pair)
-        if opt is not None:
-            entity = f"/summary/optimum/{label}"
-            rec.log(entity, rr.SeriesPoints(names=f"{label} optimum", colors=[color],
-                                            markers="circle", marker_sizes=[6.0]), static=True)
-            rec.send_columns(entity, indexes=[rr.TimeColumn(
-                GAMMA_TIMELINE, sequence=np.array([round(opt.gamma * 1000)], dtype=np.int64))],
-                columns=rr.Scalars.columns(scalars=np.array([opt.metrics["J_E_kWh"]])))
-        if len(pts):
+            if opt is not None:
+                rec.log(f"{base}/optimum", rr.SeriesPoints(
+                    names=f"{name} γ*", colors=[color], markers="circle",
+                    marker_sizes=[5.0]), static=True)
+                rec.send_columns(f"{base}/optimum", indexes=_gamma_index([opt.gamma]),
+                                 columns=rr.Scalars.columns(
+                                     scalars=np.array([opt.metrics[metric]])))
+        if pts:
+            g = np.array([p.gamma for p in pts], dtype=float)
             above = (np.array([p.metrics["J_E_kWh"] for p in pts]) - best) * 1000.0
-            offset = (k - (len(pairs) - 1) / 2) * width
+            centre = g + (k - (len(pairs) - 1) / 2) * width
+            # Rerun draws a bar from its abscissa to abscissa + width: shift by half a bar so
+            # the pair's bars sit side by side, centred on their γ
             rec.log(f"/summary/J_E_above_best/{label}",
-                    rr.BarChart(above, abscissa=g + offset, color=color,
+                    rr.BarChart(above, abscissa=centre - width / 2, color=color,
                                 widths=np.full(len(g), width, dtype=np.float32)), static=True)
 
 
-def _log_design(rec, results: Results, point: Point, entity: str) -> None:
+def compact(values: np.ndarray) -> np.ndarray:
+    """``values`` as float32 when that moves no value by more than PRECISION of its column's
+    span (a constant column: not at all), else unchanged (float64)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        single = values.astype(np.float32)
+        back = single.astype(np.float64)
+        error = np.where((back == values) | (np.isnan(back) & np.isnan(values)), 0.0,
+                         np.abs(back - values))
+    finite = np.isfinite(values)
+    lo = np.where(finite, values, np.inf).min(axis=0)
+    hi = np.where(finite, values, -np.inf).max(axis=0)
+    span = np.where(hi >= lo, hi - lo, 0.0)
+    return single if np.all(error <= PRECISION * span) else values
+
+
+def _scalars(values: np.ndarray):
+    """A Scalars column of one row per time step, in the dtype of ``values`` (Rerun's own
+    ``Scalars.columns`` would widen float32 to float64)."""
+    import pyarrow as pa
+    import rerun as rr
+
+    descriptor = rr.Scalars.descriptor_scalars()
+    rows, width = values.shape
+    return [rr.ComponentColumn(descriptor, rr.AnyBatchValue(descriptor, pa.array(values.ravel())),
+                               lengths=np.full(rows, width))]
+
+
+def _log_design(rec, results: Results, point: Point, entity: str, groups) -> None:
     import rerun as rr
 
     time = np.asarray(results.time_of(point), dtype=float)
-    indexes = [rr.TimeColumn("time", duration=time),
-               rr.TimeColumn("step", sequence=np.arange(len(time), dtype=np.int64))]
-    rec.log(f"{entity}/info", rr.TextDocument(design_markdown(point), media_type="text/markdown"),
-            static=True)
-    traces = results.trace(point)
-    for sub, unit, series in QUANTITIES:
-        if sub in OPTIONAL and any(key not in traces for key, _ in series):
-            continue
-        path = f"{entity}/{sub}"
-        rec.log(path, rr.SeriesLines(names=[f"{name} [{unit}]" for _, name in series]),
+    indexes = [rr.TimeColumn("time", duration=time)]
+    rec.log(f"{entity}/info", rr.TextDocument(design_markdown(point, results.stores()),
+                                              media_type="text/markdown"), static=True)
+    if not point.feasible:
+        rec.log(f"{entity}/infeasible", rr.TextDocument(infeasible_markdown(point),
+                                                        media_type="text/markdown"),
                 static=True)
-        values = np.column_stack([np.asarray(traces[key], dtype=float) for key, _ in series])
-        rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+    traces = results.trace(point)
+    for sub, _, series in groups:
+        path = f"{entity}/{sub}"
+        rec.log(path, rr.SeriesLines(names=[s.name for s in series],
+                                     colors=[s.color for s in series]), static=True)
+        values = compact(np.column_stack([traces[s.key] for s in series]))
+        rec.send_columns(path, indexes=indexes, columns=_scalars(values))
 
 
-def blueprint(results: Results, focus: str | None):
-    """Sweep summary (left) next to the focus design's traces (right)."""
+def _whole_timeline():
+    """A time axis that spans the whole timeline (the viewer's default is a window of about a
+    minute around the cursor)."""
+    import rerun as rr
     import rerun.blueprint as rrb
 
-    left = rrb.Vertical(
-        rrb.BarChartView(origin="/summary/J_E_above_best", name="J_E above the best design [Wh]"
-                                                                 " vs γ"),
-        rrb.TextDocumentView(origin="/study", name="study"),
-        row_shares=[2, 1])
+    return rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                end=rrb.TimeRangeBoundary.infinite()))
+
+
+def _plot(origin: str, name: str):
+    import rerun.blueprint as rrb
+
+    return rrb.TimeSeriesView(origin=origin, name=name, axis_x=_whole_timeline(),
+                              plot_legend=rrb.PlotLegend("LeftTop"))
+
+
+def _document(origin: str, name: str):
+    import rerun.blueprint as rrb
+
+    return rrb.TextDocumentView(origin=origin, name=name,
+                                format_options=rrb.archetypes.TextDocumentFormat(
+                                    word_wrap=False))
+
+
+def _panels(timeline: str) -> tuple:
+    """The side panels collapsed (the views get the room), the time panel on ``timeline``."""
+    import rerun.blueprint as rrb
+
+    return (rrb.TimePanel(timeline=timeline, state="collapsed"),
+            rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
+
+
+def _lines(markdown: str) -> int:
+    return markdown.count("\n") + 1
+
+
+def blueprint(results: Results, point: Point | None, focus: str | None):
+    """Two tabs: the focus design over the whole cycle (traces, its facts; an infeasible one
+    says why above its traces), and the γ-sweep summary on the ``gamma_permille`` timeline."""
+    import rerun.blueprint as rrb
+
+    stores = results.stores()
+    sweep_views = [_plot(f"/summary/{entity}", title) for entity, _, title in
+                   summary_metrics(results)]
+    bars = rrb.BarChartView(origin="/summary/J_E_above_best",
+                            name="J_E − best J_E [Wh] vs γ (colours as J_E)",
+                            plot_legend=rrb.PlotLegend(visible=False))
+    study = _document("/study", "study")
+    sweep = rrb.Vertical(rrb.Horizontal(*sweep_views[:2]),
+                         rrb.Horizontal(*sweep_views[2:], bars),
+                         study, row_shares=[3, 3, max(2, _lines(study_markdown(results)) // 4)],
+                         name=f"γ sweep (timeline {GAMMA_TIMELINE})")
     if focus is None:
-        return rrb.Blueprint(rrb.Horizontal(left), rrb.TimePanel(timeline=GAMMA_TIMELINE),
-                             collapse_panels=False)
-    right = rrb.Vertical(
-        rrb.TimeSeriesView(origin=f"{focus}/power", name="power split [W]"),
-        rrb.Horizontal(rrb.TimeSeriesView(origin=f"{focus}/soc", name="SoC per pack"),
-                       rrb.TimeSeriesView(origin=f"{focus}/temperature",
-                                          name="cell temperature per pack [K]")),
-        rrb.Horizontal(rrb.TimeSeriesView(origin=f"{focus}/speed", name="speed [m/s]"),
-                       rrb.TextDocumentView(origin=f"{focus}/info", name="design")),
-        row_shares=[2, 2, 1], name=focus)
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 2]),
-                         rrb.TimePanel(timeline="time"), collapse_panels=False)
+        return rrb.Blueprint(rrb.Tabs(sweep), *_panels(GAMMA_TIMELINE))
+    traced = {sub for sub, _, _ in quantities(results)}
+
+    def plot(sub: str):
+        return _plot(f"{focus}/{sub}", TITLES[sub])
+
+    main = [(sub, share) for sub, share in (("power", 3), ("soc", 2), ("temperature", 2))
+            if sub in traced]
+    left, shares = [plot(sub) for sub, _ in main], [share for _, share in main]
+    if not point.feasible:
+        left = [_document(f"{focus}/infeasible", "why it is infeasible"), *left]
+        shares = [1.3, *shares]
+    right = [_document(f"{focus}/info", "design"),
+             *[plot(s) for s in ("speed", "current", "voltage") if s in traced]]
+    facts = max(2.0, _lines(design_markdown(point, stores)) / 3.5)  # the facts fit unscrolled
+    cycle = rrb.Horizontal(rrb.Vertical(*left, row_shares=shares),
+                           rrb.Vertical(*right, row_shares=[facts] + [2] * (len(right) - 1)),
+                           column_shares=[3, 2],
+                           name=f"cycle: {pair_name(point.pair)}, γ = {point.gamma:g}")
+    return rrb.Blueprint(rrb.Tabs(cycle, sweep, active_tab=0), *_panels("time"))
 
 
 def replay_command(path: str | Path) -> list[str] | None:
@@ -271,4 +452,4 @@ def _sdk_version() -> str:
 
         return rerun.__version__
     except ImportError:
-        return "0.41.0"
+        return "0.46.1"
