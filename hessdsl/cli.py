@@ -14,9 +14,20 @@ import time
 import traceback
 
 from hessdsl import __version__
-from hessdsl.diagnostics import HessError, SourceCache, render_all
+from hessdsl.diagnostics import Diagnostic, HessError, SourceCache, Span, render_all
 
 EXIT_USER, EXIT_INTERNAL, EXIT_INTERRUPTED = 1, 70, 130
+
+
+def _rrd_designs(text: str) -> str | list[float]:
+    """--rrd-designs: 'all', 'optimum' or a γ range/list."""
+    if text in ("all", "optimum"):
+        return text
+    try:
+        return _parse_range(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"'{text}' is not optimum, all, a γ range start:step:stop or a list a,b,c") from None
 
 
 def _parse_range(text: str) -> list[float]:
@@ -87,8 +98,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--csv", metavar="FILE", help="write one CSV row per design point")
     r.add_argument("--traces", metavar="DIR", help="write per-design time traces (CSV)")
     r.add_argument("--quiet", action="store_true", help="no tables on stdout")
-    r.add_argument("--rrd", metavar="FILE", help="write a Rerun recording (every design's "
+    r.add_argument("--rrd", metavar="FILE", help="write a Rerun recording (the designs' "
                                                  "time traces, the sweep summary)")
+    r.add_argument("--rrd-designs", type=_rrd_designs,
+                   metavar="optimum|all|A:STEP:B",
+                   help="designs whose traces go into the --rrd recording: all (default), "
+                        "each pair's optimum, or those at the given γ (a range or a,b,c)")
     common(r)
 
     t = sub.add_parser("tui", help="interactive terminal view: live sweep, traces, outputs")
@@ -196,6 +211,8 @@ def _run(args) -> int:
     from hessdsl.solve.study import load
     from hessdsl.views.tables import pair_table, point_table
 
+    if args.rrd_designs is not None and not args.rrd:
+        raise HessError(Diagnostic(Span("--rrd-designs"), "--rrd-designs needs --rrd FILE"))
     executor = _executor(args)
     study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
     bar = _ProgressBar()
@@ -213,6 +230,13 @@ def _run(args) -> int:
             results = study.run(keep_traces=bool(args.traces or args.rrd), on_progress=bar)
     finally:
         bar.close()
+    if args.rrd:
+        from hessdsl.views.rerun_log import select_designs
+
+        try:  # before any output is written: a γ the sweep does not have stops here
+            recorded = select_designs(results, args.rrd_designs or "all")
+        except ValueError as err:
+            raise HessError(Diagnostic(Span("--rrd-designs"), str(err))) from None
     if not args.quiet:
         print(pair_table(results))
         if args.all:
@@ -226,7 +250,7 @@ def _run(args) -> int:
     if args.rrd:
         from hessdsl.views.rerun_log import write_recording
 
-        write_recording(results, args.rrd)
+        write_recording(results, args.rrd, recorded)
     return 0
 
 

@@ -183,6 +183,40 @@ def test_hess_run_rrd(results, tmp_path, capsys):
     check_design(entities, f"/pair/{p.pair[0]}-{p.pair[1]}/gamma_{p.gamma:.2f}", results, p)
 
 
+def test_select_designs(results):
+    optima = [results.optimum(pair) for pair in results.pairs()]
+    assert rerun_log.select_designs(results, "optimum") == optima
+    assert rerun_log.select_designs(results, "all") == results.points
+    picked = rerun_log.select_designs(results, [0.5, 1.0])
+    assert [(p.pair, p.gamma) for p in picked] == \
+        [(pair, g) for pair in results.pairs() for g in (0.5, 1.0)]
+    with pytest.raises(ValueError, match=r"no design at γ = 0.3, 2 \(its γ: 0, 0.25, 0.5"):
+        rerun_log.select_designs(results, [0.3, 0.5, 2])
+
+
+def test_hess_run_rrd_designs(results, tmp_path, run_cli):
+    path = tmp_path / "optima.rrd"
+    code, _, err = run_cli("run", SHORT, "--rrd", path, "--rrd-designs", "optimum", "--quiet")
+    assert code == 0, err
+    entities = chunks_by_entity(path)
+    designs = {e.rsplit("/", 1)[0] for e in entities if e.endswith("/info")}
+    optima = [results.optimum(pair) for pair in results.pairs()]
+    assert designs == {rerun_log.design_entity(p) for p in optima}
+    for p in optima:
+        check_design(entities, rerun_log.design_entity(p), results, p)
+    assert len(temporal(entities["/summary/J_E/NCA_M35A-NMC_VTC4"])) == 1  # the whole sweep
+
+    missing = tmp_path / "missing.rrd"
+    code, _, err = run_cli("run", SHORT, "--rrd", missing, "--rrd-designs", "0.3", "--quiet",
+                           "--json", tmp_path / "r.json")
+    assert code == 1 and "--rrd-designs: error: the sweep has no design at γ = 0.3" in err
+    assert not missing.exists() and not (tmp_path / "r.json").exists()
+    code, _, err = run_cli("run", SHORT, "--rrd-designs", "optimum")
+    assert code == 1 and "--rrd-designs needs --rrd FILE" in err
+    code, _, err = run_cli("run", SHORT, "--rrd", missing, "--rrd-designs", "best")
+    assert code == 2 and "'best' is not optimum, all, a γ range" in err
+
+
 def test_replay_opens_the_viewer(tmp_path, monkeypatch, capsys):
     rrd = tmp_path / "a.rrd"
     rrd.write_bytes(b"")
