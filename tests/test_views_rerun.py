@@ -57,14 +57,12 @@ def check_design(entities, base: str, results, point) -> None:
         stored = np.float32 if column.type.value_type == pa.float32() else np.float64
         values = np.array(column.to_pylist(), dtype=stored)
         assert values.shape == (n, len(series))
-        for j, s in enumerate(series):
-            exact = trace[s.key]
-            # float32 only where its rounding is below PRECISION of the series' span
-            np.testing.assert_array_equal(values[:, j], exact.astype(stored))
-            finite = np.isfinite(exact)
-            if finite.any():
-                span = np.ptp(exact[finite])
-                assert np.nanmax(np.abs(values[:, j] - exact)) <= rerun_log.PRECISION * span
+        exact = np.column_stack([trace[s.key] for s in series])
+        np.testing.assert_array_equal(values, exact.astype(stored))
+        # float32 only where its rounding is below PRECISION of the plot's range
+        finite = exact[np.isfinite(exact)]
+        if stored is np.float32 and finite.size:
+            assert np.nanmax(np.abs(values - exact)) <= rerun_log.PRECISION * np.ptp(finite)
         t_ns = np.asarray(batch.column("time").cast(pa.int64()), dtype=np.int64)
         np.testing.assert_allclose(t_ns / 1e9, results.time_of(point), rtol=0, atol=1e-9)
         entity = entities[f"{base}/{sub}"]
@@ -99,6 +97,9 @@ def test_sweep_recording_has_every_design_and_the_summary(results, tmp_path):
         assert rec.designs[(p.pair, p.gamma)] == base
         check_design(entities, base, results, p)
     assert len([e for e in entities if e.endswith("/info")]) == len(results.points)
+    power = [c.to_record_batch().schema.field("Scalars:scalars").type.value_type
+             for e, chunks in entities.items() if e.endswith("/power") for c in temporal(chunks)]
+    assert power == [pa.float32()] * len(results.points)  # watts: float32 is plenty
 
     gammas = sorted({p.gamma for p in results.points})
     width = (gammas[1] - gammas[0]) / (len(results.pairs()) + 1)

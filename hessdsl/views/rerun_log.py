@@ -12,7 +12,7 @@ Layout of a recording (``.rrd``)::
     /pair/<he>-<hp>/gamma_<γ>/speed          time traces on the ``time`` timeline (the start of
     /pair/<he>-<hp>/gamma_<γ>/power          each interval, seconds), in SI units:
     /pair/<he>-<hp>/gamma_<γ>/current        the values of ``Results.trace`` (float32 where its
-    /pair/<he>-<hp>/gamma_<γ>/voltage        rounding stays below PRECISION of the series' span);
+    /pair/<he>-<hp>/gamma_<γ>/voltage        rounding stays below PRECISION of the plot's range);
     /pair/<he>-<hp>/gamma_<γ>/soc            one series per store (the store's component name),
     /pair/<he>-<hp>/gamma_<γ>/temperature    power also the motor and DC-DC bus
     /pair/<he>-<hp>/gamma_<γ>/degradation
@@ -45,7 +45,7 @@ from hessdsl.views.tables import gamma_decimals, pair_table
 APPLICATION_ID = "hessdsl"
 GAMMA_TIMELINE = "gamma_permille"
 PRECISION = 1e-3  # a trace is stored as float32 when that moves no value by more than this
-#                   fraction of its series' span (less than a pixel of a plot 1000 px high)
+#                   fraction of its plot's range (less than a pixel of a plot 1000 px high)
 
 # Time traces of a design, one entity per quantity: (entity, unit, series of the whole drive
 # train, trace-name prefix of the one series per store, e.g. "SoC_" for SoC_hp, SoC_he).
@@ -299,17 +299,16 @@ def _log_summary(rec, results: Results) -> None:
 
 
 def compact(values: np.ndarray) -> np.ndarray:
-    """``values`` as float32 when that moves no value by more than PRECISION of its column's
-    span (a constant column: not at all), else unchanged (float64)."""
+    """``values`` (one column per series of a plot) as float32 when that moves no value by
+    more than PRECISION of the plot's range, the span of all its series (a constant plot: not
+    at all); else unchanged (float64)."""
     with np.errstate(over="ignore", invalid="ignore"):
         single = values.astype(np.float32)
         back = single.astype(np.float64)
         error = np.where((back == values) | (np.isnan(back) & np.isnan(values)), 0.0,
                          np.abs(back - values))
-    finite = np.isfinite(values)
-    lo = np.where(finite, values, np.inf).min(axis=0)
-    hi = np.where(finite, values, -np.inf).max(axis=0)
-    span = np.where(hi >= lo, hi - lo, 0.0)
+    finite = values[np.isfinite(values)]
+    span = float(finite.max() - finite.min()) if finite.size else 0.0
     return single if np.all(error <= PRECISION * span) else values
 
 
