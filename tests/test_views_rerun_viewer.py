@@ -89,9 +89,10 @@ def results():
     return hessdsl.load(SHORT).run(keep_traces=True)
 
 
-def show(v, path: Path, timeline: str, tab: int = 0):
-    """Open ``path``, select ``tab`` of the root tabs and put the cursor at the start of
-    ``timeline``; returns the views on screen once the picture has settled."""
+def show(v, path: Path, timeline: str, tab: int | str = 0):
+    """Open ``path``, select ``tab`` of the root tabs (its index or name) and put the cursor
+    at the start of ``timeline``. Returns the whole-viewer screenshot once it has settled, and
+    the views of the tab by name."""
     if v.get_state().recordings:
         v.close("all")
     opened = v.open(str(path)).store_ids
@@ -107,14 +108,19 @@ def show(v, path: Path, timeline: str, tab: int = 0):
     (tabs,) = [k for k, val in bp.items()
                if val.get("ContainerBlueprint", {}).get("container_kind") == "Tabs"]
     contents = bp[tabs]["ContainerBlueprint"]["contents"]
+    if isinstance(tab, str):
+        names = [bp[f"/{c}"]["ContainerBlueprint"].get("display_name") for c in contents]
+        tab = names.index(tab)
     v.set_blueprint({tabs: {"ContainerBlueprint": {"active_tab": contents[tab]}}},
                     of="recording", mode="partial")
+    shown = views_under(bp, contents[tab])
     line = next(t for t in rec.timelines if t.name == timeline)
     if line.time_type == "sequence":
         v.set_time(timeline, sequence=line.start, play_state="paused")
     else:
         v.set_time(timeline, duration=line.start / 1e9, play_state="paused")
-    return settle(v)
+    png = settle(v)
+    return png, {view.name: view for view in v.get_state().views if str(view.view_id) in shown}
 
 
 def settle(v, timeout: float = 15.0) -> bytes:
@@ -152,12 +158,17 @@ def text_pixels(img: np.ndarray) -> int:
     return int((img[30:].min(axis=2) > 150).sum())
 
 
-def views_on_screen(v) -> dict[str, object]:
-    return {view.name: view for view in v.get_state().views if view.visible}
+def views_under(bp: dict, item: str) -> set[str]:
+    """The ids of the views in a blueprint container (``container/<id>``), at any depth."""
+    if item.startswith("view/"):
+        return {item.removeprefix("view/")}
+    contents = bp[f"/{item}"]["ContainerBlueprint"].get("contents", [])
+    return set().union(*(views_under(bp, c) for c in
+                         ([contents] if isinstance(contents, str) else contents)))
 
 
-def check_views(v, expect_plots: set[str], expect_texts: set[str], min_cover: float = 0.9):
-    views = views_on_screen(v)
+def check_views(v, views: dict, expect_plots: set[str], expect_texts: set[str],
+                min_cover: float = 0.9):
     assert expect_plots | expect_texts <= set(views), sorted(views)
     for name in expect_plots:
         cover = plot_coverage(pixels(v.take_screenshot(views[name].view_id)))
@@ -173,35 +184,41 @@ def keep(name: str, png: bytes, tmp_path: Path) -> None:
         (DOCS_IMG / name).write_bytes(png)
 
 
-def test_default_blueprint_shows_the_optimum_over_the_whole_cycle(viewer, results, tmp_path):
-    path = tmp_path / "sweep.rrd"
+@pytest.fixture(scope="module")
+def sweep_rrd(results, tmp_path_factory):
+    path = tmp_path_factory.mktemp("rrd") / "sweep.rrd"
     rerun_log.write_recording(results, path)
-    png = show(viewer, path, "time")
+    return path
+
+
+def test_default_blueprint_shows_the_optimum_over_the_whole_cycle(viewer, results, sweep_rrd,
+                                                                  tmp_path):
+    png, views = show(viewer, sweep_rrd, "time")
     keep("rerun_cycle.png", png, tmp_path)
     assert pixels(png).shape[:2] == (SIZE[1], SIZE[0])
-    check_views(viewer, {"power [W]", "state of charge", "temperature [K]", "speed [m/s]",
-                         "current [A]", "voltage [V]"}, {"design"})
+    check_views(viewer, views, {"power [W]", "state of charge", "temperature [K]",
+                                "speed [m/s]", "current [A]", "voltage [V]"}, {"design"})
+    best = rerun_log.best_point(results)
+    assert all(view.origin.startswith(rerun_log.design_entity(best)) for view in views.values())
 
 
-def test_gamma_timeline_shows_the_sweep_summary(viewer, results, tmp_path):
-    path = tmp_path / "sweep.rrd"
-    rerun_log.write_recording(results, path)
-    png = show(viewer, path, rerun_log.GAMMA_TIMELINE, tab=1)
+def test_gamma_timeline_shows_the_sweep_summary(viewer, results, sweep_rrd, tmp_path):
+    png, views = show(viewer, sweep_rrd, rerun_log.GAMMA_TIMELINE, tab=1)
     keep("rerun_sweep.png", png, tmp_path)
-    stores = results.stores()
     # the feasible γ (0.25..1) of the grid 0..1: the lines cover the γ they have
-    check_views(viewer, {"J_E [kWh] vs γ [‰]", "J_TCO [USD] vs γ [‰]",
-                         *[f"ΔSoC {s} vs γ [‰]" for s in stores]}, {"study"}, min_cover=0.7)
-    views = views_on_screen(viewer)
+    check_views(viewer, views, {"J_E [kWh] vs γ [‰]", "J_TCO [USD] vs γ [‰]",
+                                *[f"ΔSoC {s} vs γ [‰]" for s in results.stores()]}, {"study"},
+                min_cover=0.7)
     bars = pixels(viewer.take_screenshot(
         views["J_E − best J_E [Wh] vs γ (colours as J_E)"].view_id))
     assert coloured(bars).sum() > 1000, "the bar chart is empty"
 
 
-def test_an_infeasible_design_says_why_above_its_traces(viewer, results, tmp_path):
+def test_an_infeasible_design_says_why_above_its_traces(viewer, results, sweep_rrd, tmp_path):
+    """Another design's tab: the same views on its entities, the reason above its traces."""
     bad = next(p for p in results.points if not p.feasible)
-    path = tmp_path / "infeasible.rrd"
-    rerun_log.write_recording(results, path, [bad])
-    png = show(viewer, path, "time")
+    png, views = show(viewer, sweep_rrd, "time", tab=f"{bad.pair[1]}, γ = {bad.gamma:g}")
     keep("rerun_infeasible.png", png, tmp_path)
-    check_views(viewer, {"power [W]", "speed [m/s]"}, {"why it is infeasible", "design"})
+    check_views(viewer, views, {"power [W]", "speed [m/s]", "state of charge"},
+                {"why it is infeasible", "design"})
+    assert all(view.origin.startswith(rerun_log.design_entity(bad)) for view in views.values())

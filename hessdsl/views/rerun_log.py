@@ -19,10 +19,11 @@ Layout of a recording (``.rrd``)::
     /pair/<he>-<hp>/gamma_<γ>/dc_limits      (when traced)
 
 Traces are sent in bulk with ``send_columns`` (one chunk per quantity and design). The default
-blueprint has two tabs: the focus design (the best optimum, or the one design written) over
-the whole cycle, and the γ-sweep summary, plotted on the ``gamma_permille`` timeline. Every
-store and quantity has one colour in every design. Nothing spawns a viewer: the recording
-goes straight to a file.
+blueprint has tabs: the focus design (the best optimum, or the one design written) over the
+whole cycle, the γ-sweep summary plotted on the ``gamma_permille`` timeline, then the other
+designs (all of a small recording, else the optima) in the same views. Every store and
+quantity has one colour in every design. Nothing spawns a viewer: the recording goes straight
+to a file.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from hessdsl.views.tables import gamma_decimals, pair_table
 
 APPLICATION_ID = "hessdsl"
 GAMMA_TIMELINE = "gamma_permille"
+DESIGN_TABS = 12  # a recording of at most this many designs has a tab for each
 PRECISION = 1e-3  # a trace is stored as float32 when that moves no value by more than this
 #                   fraction of its plot's range (less than a pixel of a plot 1000 px high)
 
@@ -233,7 +235,7 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     with atomic_path(path) as tmp:
         try:
-            rec.save(str(tmp), default_blueprint=blueprint(results, focus, rec_info.focus))
+            rec.save(str(tmp), default_blueprint=blueprint(results, chosen, focus, decimals))
             rec.log("/study", rr.TextDocument(study_markdown(results),
                                               media_type="text/markdown"), static=True)
             _log_summary(rec, results)
@@ -381,12 +383,21 @@ def _lines(markdown: str) -> int:
     return markdown.count("\n") + 1
 
 
-def blueprint(results: Results, point: Point | None, focus: str | None):
-    """Two tabs: the focus design over the whole cycle (traces, its facts; an infeasible one
-    says why above its traces), and the γ-sweep summary on the ``gamma_permille`` timeline."""
+def design_tabs(results: Results, chosen: Sequence[Point], focus: Point | None) -> list[Point]:
+    """The designs that get a tab of their own, the focus first: every recorded design when
+    there are at most DESIGN_TABS, else the recorded optima."""
+    optima = {id(results.optimum(pair)) for pair in results.pairs()}
+    tabs = chosen if len(chosen) <= DESIGN_TABS else [p for p in chosen if id(p) in optima]
+    return ([focus] if focus is not None else []) + [p for p in tabs if p is not focus]
+
+
+def blueprint(results: Results, chosen: Sequence[Point], focus: Point | None, decimals: int):
+    """Tabs: the focus design over the whole cycle, the γ-sweep summary (on the
+    ``gamma_permille`` timeline), then the other designs of ``design_tabs`` in the same views.
+    A design tab has the traces and the design's facts; an infeasible one says why above its
+    traces."""
     import rerun.blueprint as rrb
 
-    stores = results.stores()
     sweep_views = [_plot(f"/summary/{entity}", title) for entity, _, title in
                    summary_metrics(results)]
     bars = rrb.BarChartView(origin="/summary/J_E_above_best",
@@ -397,27 +408,39 @@ def blueprint(results: Results, point: Point | None, focus: str | None):
                          rrb.Horizontal(*sweep_views[2:], bars),
                          study, row_shares=[3, 3, max(2, _lines(study_markdown(results)) // 4)],
                          name=f"γ sweep (timeline {GAMMA_TIMELINE})")
-    if focus is None:
+    short = dict(zip(results.pairs(), legend_names(results.pairs()), strict=True))
+    cycles = [_design_tab(results, p, design_entity(p, decimals), short[p.pair])
+              for p in design_tabs(results, chosen, focus)]
+    if not cycles:
         return rrb.Blueprint(rrb.Tabs(sweep), *_panels(GAMMA_TIMELINE))
+    return rrb.Blueprint(rrb.Tabs(cycles[0], sweep, *cycles[1:], active_tab=0),
+                         *_panels("time"))
+
+
+def _design_tab(results: Results, point: Point, entity: str, short: str):
+    """One design over the whole cycle: power, SoC, temperature (left), its facts, speed,
+    current, voltage (right); the tab is named by the pair's legend name and γ."""
+    import rerun.blueprint as rrb
+
     traced = {sub for sub, _, _ in quantities(results)}
 
     def plot(sub: str):
-        return _plot(f"{focus}/{sub}", TITLES[sub])
+        return _plot(f"{entity}/{sub}", TITLES[sub])
 
     main = [(sub, share) for sub, share in (("power", 3), ("soc", 2), ("temperature", 2))
             if sub in traced]
     left, shares = [plot(sub) for sub, _ in main], [share for _, share in main]
     if not point.feasible:
-        left = [_document(f"{focus}/infeasible", "why it is infeasible"), *left]
+        left = [_document(f"{entity}/infeasible", "why it is infeasible"), *left]
         shares = [1.3, *shares]
-    right = [_document(f"{focus}/info", "design"),
+    right = [_document(f"{entity}/info", "design"),
              *[plot(s) for s in ("speed", "current", "voltage") if s in traced]]
-    facts = max(2.0, _lines(design_markdown(point, stores)) / 3.5)  # the facts fit unscrolled
-    cycle = rrb.Horizontal(rrb.Vertical(*left, row_shares=shares),
-                           rrb.Vertical(*right, row_shares=[facts] + [2] * (len(right) - 1)),
-                           column_shares=[3, 2],
-                           name=f"cycle: {pair_name(point.pair)}, γ = {point.gamma:g}")
-    return rrb.Blueprint(rrb.Tabs(cycle, sweep, active_tab=0), *_panels("time"))
+    facts = max(2.0, _lines(design_markdown(point, results.stores())) / 3.5)  # no scrolling
+    best = point is results.optimum(point.pair)
+    return rrb.Horizontal(rrb.Vertical(*left, row_shares=shares),
+                          rrb.Vertical(*right, row_shares=[facts] + [2] * (len(right) - 1)),
+                          column_shares=[3, 2],
+                          name=f"{short}, γ = {point.gamma:g}" + (" (optimum)" if best else ""))
 
 
 def replay_command(path: str | Path) -> list[str] | None:
