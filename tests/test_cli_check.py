@@ -164,7 +164,8 @@ CASES = [
     Case("not-a-subclass",
          "import HESS.*;\nmodel M\n  Packs.Pack p(cell = Converters.DCDC, E = 1 [J], "
          "V_design = 1 [V]);\nend M;\n", 3, 16, 22,
-         "'HESS.Converters.DCDC' does not extend 'HESS.Cells.GenericCell'"),
+         "'HESS.Converters.DCDC' does not extend 'HESS.Interfaces.Cell' and cannot replace "
+         "'cell': it has no 'chemistry'"),
     Case("partial-instance", "import HESS.*;\nmodel M\n  Cells.GenericCell c;\nend M;\n",
          3, 3, 17, "'HESS.Cells.GenericCell' is partial and cannot be instantiated",
          ("use one of its subclasses",)),

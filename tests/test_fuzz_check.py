@@ -215,7 +215,8 @@ def test_token_soup(scratch, text):
 TYPES = ["Real", "Real", "Integer", "Boolean", "String", "Voltage", "Current", "Power",
          "Energy", "Resistance", "Mass", "Time", "Cells.NCA_M35A", "Cells.GenericCell",
          "Packs.Pack", "Converters.DCDC", "Vehicles.Model3Glider", "Cycles.WLTC3bLow",
-         "Topologies.SemiActiveHESS", "HESS.Units.Voltage", "A", "B", "P.K", "Nowhere"]
+         "Topologies.SemiActiveHESS", "HESS.Units.Voltage", "Interfaces.Cell",
+         "Interfaces.Motor", "Vehicles.Motor", "A", "B", "P.K", "Nowhere"]
 LOCAL = ["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle", "gamma", "E_tot",
          "hess.gamma", "hess.hp.cell", "car.motor.P_max", "p.E", "c.Q", "time", "P.g"]
 FUNCS = ["der", "sqrt", "exp", "log", "sin", "abs", "min", "max", "ceil", "floor", "sign",
@@ -283,7 +284,10 @@ def element(draw, classes: list[str]) -> str:
     typ = draw(st.sampled_from(TYPES + classes))
     name = draw(st.sampled_from(["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle"]))
     value = f" = {draw(EXPR)}" if draw(st.booleans()) else ""
-    return f"  {prefix}{typ} {name}{draw(modifiers())}{value};"
+    constraint = draw(st.sampled_from(["", "", "", " constrainedby Interfaces.Cell",
+                                       " constrainedby Interfaces.Motor(P_max = 1 [W])",
+                                       *(f" constrainedby {c}" for c in classes + TYPES)]))
+    return f"  {prefix}{typ} {name}{draw(modifiers())}{value}{constraint};"
 
 
 @st.composite
@@ -546,6 +550,9 @@ REGRESSION_CASES = [
     Regression("if_string_branch.hess", 3, 27, "found 1 (dimensionless) and a string"),
     # a chain of 40 type definitions is not a cycle
     Regression("type_chain.hess", 43, 6, "type definitions form a cycle or nest more than 32"),
+    # RecursionError: the constraining class contains the component (its plug check recursed)
+    Regression("constraint_contains_itself.hess", 2, 19, "'b' is constrained by 'A', which "
+                                                         "contains it"),
 ]
 
 

@@ -215,7 +215,8 @@ def test_redeclaration_by_a_subclass(tmp_path):
 
 def test_redeclaration_by_a_non_subclass_is_an_error(tmp_path):
     (d,) = errors_of(tmp_path, CELLS, "NotASubclass")
-    assert d.message == "'Other' does not extend 'BaseCell', so it cannot replace 'cell'"
+    assert d.message == ("'Other' does not extend 'BaseCell' and cannot replace 'cell': it has "
+                         "no 'x'")
     assert (d.span.line, d.span.column) == (CELLS.splitlines().index("model NotASubclass") + 2, 10)
 
 

@@ -1,8 +1,11 @@
 """`hess check`: parse, elaborate, unit-check and sort every class of a file, without SymPy.
 
 Library models are checked structurally (each must balance with its own inputs); parameters
-without a value are allowed there, since the user of the model sets them. Studies must be
-complete: every parameter valued, every component's system balanced, every sweep valid.
+without a value are allowed there, since the user of the model sets them. A partial class
+need not balance (as in Modelica: an interface declares variables that the classes extending
+it give equations); its counts are reported, and each complete subclass is checked in full.
+Studies must be complete: every parameter valued, every component's system balanced, every
+sweep valid.
 """
 
 from __future__ import annotations
@@ -56,7 +59,8 @@ def _check_model(lib: Library, entry) -> Checked:
     flat = elab.flatten(entry, check_values=False)
     parameter_order(flat)  # parameters must not depend on each other in a cycle or on variables
     system = build_system(flat)
-    system.sort()
+    if not flat.partial:
+        system.sort()
     unset = sum(1 for v in flat.parameters() if v.value is None)
     note = f", {unset} parameters to be set by users" if unset else ""
     kind = ("partial " if flat.partial else "") + entry.kind

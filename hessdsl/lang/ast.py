@@ -129,6 +129,10 @@ class Declaration:
     description: str | None = None
     span: Span = field(default=NO_SPAN, compare=False)
     type_span: Span = field(default=NO_SPAN, compare=False)  # where the type name is written
+    # `replaceable … constrainedby Interfaces.Cell(...)`: what a replacing class must provide
+    constraint: Name | None = None
+    constraint_mods: tuple[Mod, ...] = ()
+    constraint_span: Span = field(default=NO_SPAN, compare=False)
 
     @property
     def variability(self) -> str:

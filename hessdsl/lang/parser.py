@@ -16,8 +16,8 @@ from hessdsl.resources import grammar_path
 
 KEYWORDS = (
     "model record connector package study type end within import extends parameter constant "
-    "input output replaceable redeclare partial flow equation initial connect if then elseif "
-    "else and or not true false sweep in objective"
+    "input output replaceable constrainedby redeclare partial flow equation initial connect if "
+    "then elseif else and or not true false sweep in objective"
 ).split()
 
 # What the user typed instead of a terminal name, for "expected …" messages.
@@ -260,11 +260,25 @@ class _ToAst(Transformer):
             prefixes.append(str(children[i]))
             i += 1
         type_ref = children[i]
+        *components, constraint = children[i + 1:]
+        name_, mods_, span_, desc_ = constraint or (None, (), ast.NO_SPAN, None)
         decls = []
-        for name, mods, value, desc, span in children[i + 1:]:
-            decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value, desc,
-                                         span=span, type_span=type_ref.span))
+        for name, mods, value, desc, span in components:
+            if desc is not None and desc_ is not None:
+                raise HessError(Diagnostic(span_, f"'{name}' has a description and so does its "
+                                                  "constraining clause",
+                                           ("keep one: after the constraining clause, as in "
+                                            "Modelica libraries",)))
+            decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value,
+                                         desc if desc is not None else desc_, span=span,
+                                         type_span=type_ref.span, constraint=name_,
+                                         constraint_mods=mods_, constraint_span=span_))
         return decls
+
+    @v_args(meta=True)
+    def constraining_clause(self, meta, children):
+        base, mods, desc = children
+        return base.name, mods or (), self.sp(meta), desc
 
     @v_args(meta=True)
     def extends_clause(self, meta, children):

@@ -136,6 +136,8 @@ def declaration(d: ast.Declaration) -> str:
     out = f"{prefixes}{name(d.type_name)} {d.name}{modifiers(d.mods)}"
     if d.value is not None:
         out += " = " + expr(d.value)
+    if d.constraint is not None:
+        out += f" constrainedby {name(d.constraint)}{modifiers(d.constraint_mods)}"
     return out + _description(d.description) + ";"
 
 

@@ -82,6 +82,9 @@ class Instance:
     initial: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
     bases: list[ClassEntry] = field(default_factory=list)
     broken: set[str] = field(default_factory=set)  # elements that failed (already reported)
+    # a replaceable component is seen from outside through its constraining class only:
+    interface: ClassEntry | None = None
+    interface_names: frozenset[str] | None = None
 
 
 @dataclass(eq=False)
@@ -106,6 +109,7 @@ class Elaborator:
         self._open: list[tuple[str, ...]] = []  # classes being instantiated, outermost first
         self._instances = 0  # instances made by the current flatten (a budget, see below)
         self._root_span: Span | None = None
+        self._root_partial = False
 
     # -- error collection
     def report(self, err: HessError) -> None:
@@ -232,38 +236,124 @@ class Elaborator:
             Bound(decl.value, owner, scope) if decl.value is not None else None)
         declared = self.lib.resolve(scope, decl.type_name,
                                     decl.type_span if decl.type_span.line else decl.span)
-        cls = declared
+        if decl.constraint is not None and "replaceable" not in decl.prefixes:
+            raise HessError(Diagnostic(decl.constraint_span, "constrainedby belongs to a "
+                                                             "replaceable declaration",
+                                       (f"write 'replaceable {'.'.join(decl.type_name)} "
+                                        f"{decl.name} constrainedby …'",)))
         if isinstance(declared, ClassEntry) and declared.kind != "type":
-            # a component: its class may be replaced by a modifier or binding
-            redeclared = node.redeclare if node else None
-            if redeclared is None and binding is not None:
-                redeclared = self._class_value(binding)
-                binding = None
-            if redeclared is not None:
-                new_cls, new_mods = redeclared
-                if "replaceable" not in decl.prefixes:
-                    raise HessError(Diagnostic(
-                        (node.span if node and node.span else decl.span),
-                        f"'{decl.name}' is not replaceable, so its class cannot be changed",
-                        (f"declare it 'replaceable {'.'.join(decl.type_name)} {decl.name}'",)))
-                if not self.lib.is_subclass(new_cls, declared):
-                    raise HessError(Diagnostic(
-                        (node.span if node and node.span else decl.span),
-                        f"'{new_cls.name}' does not extend '{declared.name}', so it cannot "
-                        f"replace '{decl.name}'"))
-                cls, mods = new_cls, merge(new_mods, mods)
-            if cls.node is not None and cls.node.partial and redeclared is None and \
-                    "replaceable" not in decl.prefixes:
-                raise HessError(Diagnostic(decl.type_span if decl.type_span.line else decl.span,
-                                           f"'{cls.name}' is partial and cannot be "
-                                           "instantiated",
-                                           ("use one of its subclasses",)))
-            if cls.qname in self._open:
-                raise HessError(Diagnostic(
-                    decl.span, f"'{decl.name}' is a '{cls.name}' inside a '{cls.name}': a model "
-                               "cannot contain itself, directly or through its components"))
-            return self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
+            return self._component(decl, scope, owner, declared, node, mods, binding, depth)
+        if decl.constraint is not None:
+            raise HessError(Diagnostic(decl.constraint_span, "constrainedby applies to "
+                                                             "components of a model class, "
+                                                             f"not to a {declared.name}"))
         return self._variable(decl, scope, owner, declared, mods, binding)
+
+    def _component(self, decl: ast.Declaration, scope: ClassEntry, owner: Instance,
+                   declared: ClassEntry, node: ModNode | None, mods: ModTree, binding,
+                   depth: int) -> Instance:
+        """A component; a replaceable one may get another class that fits its constraint."""
+        constraint = declared
+        if decl.constraint is not None:
+            constraint = self.lib.resolve(scope, decl.constraint, decl.constraint_span)
+            if not isinstance(constraint, ClassEntry) or constraint.kind in ("type", "package"):
+                raise HessError(Diagnostic(decl.constraint_span,
+                                           f"constrainedby needs a model class, found "
+                                           f"'{'.'.join(decl.constraint)}'"))
+            # Modelica: the constraint's modifiers apply to the component too
+            mods = merge(mods, self.mod_tree(decl.constraint_mods, owner, scope))
+        redeclared = node.redeclare if node else None
+        if redeclared is None and binding is not None:
+            redeclared = self._class_value(binding)
+        where = node.span if node and node.span else decl.span
+        cls = declared
+        if redeclared is not None:
+            new_cls, new_mods = redeclared
+            if "replaceable" not in decl.prefixes:
+                raise HessError(Diagnostic(
+                    where, f"'{decl.name}' is not replaceable, so its class cannot be changed",
+                    (f"declare it 'replaceable {'.'.join(decl.type_name)} {decl.name}'",)))
+            if new_cls.kind in ("type", "package"):
+                raise HessError(Diagnostic(where, f"'{new_cls.name}' is a {new_cls.kind}; "
+                                                  f"'{decl.name}' needs a model class"))
+            if new_cls.node.partial and not self._root_partial:
+                raise HessError(Diagnostic(where, f"'{new_cls.name}' is partial and cannot "
+                                                  f"replace '{decl.name}'",
+                                           ("use one of its subclasses",)))
+            cls, mods = new_cls, merge(new_mods, mods)
+        elif cls.node is not None and cls.node.partial and "replaceable" not in decl.prefixes:
+            raise HessError(Diagnostic(decl.type_span if decl.type_span.line else decl.span,
+                                       f"'{cls.name}' is partial and cannot be instantiated",
+                                       ("use one of its subclasses",)))
+        if cls.qname in self._open:
+            raise HessError(Diagnostic(
+                decl.span, f"'{decl.name}' is a '{cls.name}' inside a '{cls.name}': a model "
+                           "cannot contain itself, directly or through its components"))
+        inst = self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
+        if "replaceable" in decl.prefixes:
+            if cls is not constraint and not self.lib.is_subclass(cls, constraint):
+                if constraint.qname in self._open:
+                    raise HessError(Diagnostic(
+                        decl.constraint_span, f"'{decl.name}' is constrained by "
+                                              f"'{constraint.name}', which contains it",
+                        ("a constraining class cannot contain the component it constrains",)))
+                self._check_fits(inst, constraint, decl, redeclared is not None, where, depth)
+            inst.interface = constraint
+            inst.interface_names = frozenset(self._interface(constraint))
+        return inst
+
+    def _interface(self, entry: ClassEntry) -> dict[str, ast.Declaration]:
+        """The elements a class declares, its bases' included (what a constraint requires)."""
+        found: dict[str, ast.Declaration] = {}
+        stack, seen = [entry], set()
+        while stack:
+            e = stack.pop()
+            if e.qname in seen or e.node is None:
+                continue
+            seen.add(e.qname)
+            for d in e.node.declarations:
+                found.setdefault(d.name, d)
+            for ext in e.node.extends:
+                try:
+                    base = self.lib.resolve(e, ext.base, ext.span)
+                except HessError:
+                    continue  # reported where the class itself is instantiated
+                if isinstance(base, ClassEntry):
+                    stack.append(base)
+        return found
+
+    def _check_fits(self, inst: Instance, constraint: ClassEntry, decl: ast.Declaration,
+                    replaced: bool, where: Span, depth: int) -> None:
+        """Modelica's plug compatibility: a class that does not extend the constraining class
+        must still have each of its elements, of the same kind, variability and unit."""
+        shadow = self.instantiate(constraint, inst.path, {}, depth + 1)
+        problems = []
+        for name, want in shadow.elements.items():
+            got = inst.elements.get(name)
+            if got is None:
+                problems.append(f"it has no '{name}'")
+            elif isinstance(want, Instance) != isinstance(got, Instance):
+                kinds = ("variable", "component")
+                problems.append(f"'{name}' is a {kinds[isinstance(got, Instance)]} in it, "
+                                f"not a {kinds[isinstance(want, Instance)]}")
+            elif isinstance(want, VarSlot):
+                for what, a, b in (("variability", want.decl.variability, got.decl.variability),
+                                   ("type", want.base_type, got.base_type),
+                                   ("flow prefix", "flow" in want.decl.prefixes,
+                                    "flow" in got.decl.prefixes)):
+                    if a != b:
+                        problems.append(f"'{name}' has {what} {b}, not {a}")
+                if want.dims is not None and got.dims is not None and want.dims != got.dims:
+                    problems.append(f"'{name}' has unit {units.describe(got.dims)}, not "
+                                    f"{units.describe(want.dims)}")
+        if problems:
+            verb = "cannot replace" if replaced else "does not fit the constraint of"
+            raise HessError(Diagnostic(
+                where, f"'{inst.entry.name}' does not extend '{constraint.name}' and {verb} "
+                       f"'{decl.name}': "
+                       f"{'; '.join(problems[:6])}{' …' if len(problems) > 6 else ''}",
+                (f"'{decl.name}' is constrained by '{constraint.name}' "
+                 f"(declared at {decl.span}); extend it, or declare the missing elements",)))
 
     def _class_value(self, bound: Bound) -> tuple[ClassEntry, ModTree] | None:
         expr = bound.expr
@@ -324,6 +414,7 @@ class Elaborator:
                 check_values: bool = True) -> FlatModel:
         self._instances = 0
         self._root_span = entry.node.span if entry.node else None
+        self._root_partial = bool(entry.node and entry.node.partial)
         root = self.instantiate(entry, (), mods or {})
         flat = FlatModel(entry.name, entry.kind, partial=bool(entry.node and entry.node.partial),
                          span=entry.node.span if entry.node else None)
@@ -494,6 +585,12 @@ class Resolver:
     def _ref(self, e: ast.Ref, inst: Instance, scope: ClassEntry):
         cur: Instance = inst
         for i, part in enumerate(e.name):
+            if i and cur.interface_names is not None and part not in cur.interface_names:
+                raise HessError(Diagnostic(
+                    e.span, f"'{part}' is not an element of '{cur.interface.name}', the class "
+                            f"'{'.'.join(e.name[:i])}' is constrained by",
+                    ("a replaceable component is used through its constraining class only",
+                     did_you_mean(part, sorted(cur.interface_names)))))
             el = cur.elements.get(part)
             if el is None:
                 if part in cur.broken:  # its declaration failed and was reported: no cascade
