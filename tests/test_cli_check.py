@@ -195,7 +195,7 @@ CASES = [
          "model M\n  Real x(start = 0);\nequation\n  der(2*x) = 1;\nend M;\n", 4, 7, 3,
          "der() takes a variable"),
     Case("wrong-arity", "model M\n  Real x;\nequation\n  x = max(1);\nend M;\n", 4, 7, 6,
-         "'max' takes 2 arguments, found 1"),
+         "max() of one argument takes an array"),
     Case("if-without-condition",
          "model M\n  Real x;\nequation\n  x = if 1 then 2 else 3;\nend M;\n", 4, 10, 1,
          "an if needs a condition, like x > 0"),

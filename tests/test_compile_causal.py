@@ -120,7 +120,7 @@ def test_the_cell_sorts_into_a_chain(tmp_path):
     flat = Elaborator(lib).flatten(lib.find(("HESS", "Cells", "NMC_VTC4")))
     system = build_system(flat)
     assert system.inputs == ["I"]
-    assert system.states == ["It", "T", "delta"]
+    assert system.states == ["T", "delta", "It"]  # declaration order: Interfaces.Cell first
     blocks = system.sort()
     assert all(len(b.unknowns) == 1 for b in blocks)
     order = [b.unknowns[0] for b in blocks]

@@ -34,7 +34,7 @@ def compile_cell(library, name):
     """(function, its argument names, parameter values) for one cell elaborated alone."""
     flat = Elaborator(library).flatten(library.find(("HESS", "Cells", name)))
     system = build_system(flat)
-    assert system.inputs == ["I"] and system.states == ["It", "T", "delta"]
+    assert system.inputs == ["I"] and sorted(system.states) == ["It", "T", "delta"]
     params = evaluate_parameters(flat, {}, 1)
     env = {k: v for k, v in params.items() if not isinstance(v, str)}
     for s in system.states:

@@ -220,7 +220,7 @@ TYPES = ["Real", "Real", "Integer", "Boolean", "String", "Voltage", "Current", "
 LOCAL = ["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle", "gamma", "E_tot",
          "hess.gamma", "hess.hp.cell", "car.motor.P_max", "p.E", "c.Q", "time", "P.g"]
 FUNCS = ["der", "sqrt", "exp", "log", "sin", "abs", "min", "max", "ceil", "floor", "sign",
-         "eps", "Cells.NCA_M35A"]
+         "eps", "Cells.NCA_M35A", "sum", "size", "fill", "zeros", "ones"]
 ATTRS = ["start", "min", "max", "unit", "fixed", "nominal", "strat", "E", "Q", "cell",
          "hp.cell", "V_design", "P_design", "repeat", "file", "he.cell"]
 
@@ -233,7 +233,10 @@ def _expr(depth: int = 0) -> st.SearchStrategy[str]:
                   st.sampled_from(SHIPPED_UNITS + NASTY_UNITS)),
         st.sampled_from(LOCAL), st.sampled_from(STRINGS), st.sampled_from(["true", "false"]),
         st.sampled_from(["Cells.NMC_VTC4", "Cells.LTO32140", "{1, 2}", "{Cells.NMC_VTC4}",
-                         "Cycles.WLTC3b(repeat = 2)", "x", "y", "k", "der(x)", "time"]),
+                         "Cycles.WLTC3b(repeat = 2)", "x", "y", "k", "der(x)", "time",
+                         "x[1]", "x[k]", "x[:]", "z[1, 2]", "z[:, 1]", "p[2].E", "{{1, 2}, {3}}",
+                         "{{1, 2}, {3, 4}}", "sum(x)", "size(x, 1)", "fill(1, 3)", "zeros(2)",
+                         "x[0]", "x[1.5]", "p.E"]),
     )
     if depth >= 3:
         return leaf
@@ -283,6 +286,8 @@ def element(draw, classes: list[str]) -> str:
                                    "replaceable ", "flow ", "parameter input "]))
     typ = draw(st.sampled_from(TYPES + classes))
     name = draw(st.sampled_from(["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle"]))
+    name += draw(st.sampled_from(["", "", "", "[2]", "[k]", "[:]", "[2, 3]", "[x]", "[-1]",
+                                  "[1e9]"]))
     value = f" = {draw(EXPR)}" if draw(st.booleans()) else ""
     constraint = draw(st.sampled_from(["", "", "", " constrainedby Interfaces.Cell",
                                        " constrainedby Interfaces.Motor(P_max = 1 [W])",
@@ -303,7 +308,12 @@ def program(draw) -> str:
             lines += ["  constant Real g = " + draw(EXPR) + ";", "  model K", "    Real q;",
                       "  equation", "    q = g;", "  end K;"]
         lines += draw(st.lists(element(names), max_size=6))
-        eqs = draw(st.lists(st.builds(lambda a, b: f"  {a} = {b};", EXPR, EXPR), max_size=4))
+        eqs = draw(st.lists(st.one_of(
+            st.builds(lambda a, b: f"  {a} = {b};", EXPR, EXPR),
+            st.builds(lambda r, a, b: f"  for i in {r} loop\n    {a} = {b};\n  end for;",
+                      st.sampled_from(["1:3", "1:k", "{1, 2}", "x", "1:0.5:2", "3:1"]),
+                      st.sampled_from(["x[i]", "z[i, i]", "y", "p[i].E"]), EXPR)),
+            max_size=4))
         if eqs or draw(st.booleans()):
             lines.append("equation")
             lines += eqs

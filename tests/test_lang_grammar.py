@@ -291,7 +291,7 @@ def test_functions_and_if_elseif_else():
 
 def test_connect():
     cls = only_class("model M\n  Pin a, b;\nequation\n  connect(a.p, b.n);\nend M;\n")
-    assert cls.equations == (Connect(("a", "p"), ("b", "n")),)
+    assert cls.equations == (Connect(Ref(("a", "p")), Ref(("b", "n"))),)
 
 
 def test_comments_are_ignored():

@@ -45,7 +45,16 @@ class Bool(Expr):
 
 @dataclass(frozen=True)
 class Ref(Expr):
+    """`a.b`, or with subscripts `p[2].cell.V`, `z[i, j]`: ``subscripts`` is empty, or holds
+    one tuple per part of ``name`` (empty for a part without subscripts)."""
+
     name: Name
+    subscripts: tuple[tuple[Expr, ...], ...] = ()
+
+
+@dataclass(frozen=True)
+class Colon(Expr):
+    """`:` as an array size, `parameter Real soc[:] = {…}`: the size of the value."""
 
 
 @dataclass(frozen=True)
@@ -84,10 +93,11 @@ class SetLit(Expr):
 
 @dataclass(frozen=True)
 class Range(Expr):
-    """`start:step:stop`, inclusive of stop (up to rounding), as in Modelica and MATLAB."""
+    """`start:step:stop`, inclusive of stop (up to rounding), as in Modelica and MATLAB;
+    `start:stop` (step None) counts by 1."""
 
     start: Expr
-    step: Expr
+    step: Expr | None
     stop: Expr
     unit: str | None = None
 
@@ -133,6 +143,7 @@ class Declaration:
     constraint: Name | None = None
     constraint_mods: tuple[Mod, ...] = ()
     constraint_span: Span = field(default=NO_SPAN, compare=False)
+    subscripts: tuple[Expr, ...] = ()  # array sizes: `Real v[n]`, `Packs.Pack p[2]`
 
     @property
     def variability(self) -> str:
@@ -180,8 +191,18 @@ class Equation:
 
 @dataclass(frozen=True)
 class Connect:
-    a: Name
-    b: Name
+    a: Ref
+    b: Ref
+    span: Span = field(default=NO_SPAN, compare=False)
+
+
+@dataclass(frozen=True)
+class For:
+    """`for i in 1:n loop … end for;`: the equations once per value of the iterator."""
+
+    iterator: str
+    range: Expr  # a Range, or an array expression
+    equations: tuple[Equation | Connect | For, ...]
     span: Span = field(default=NO_SPAN, compare=False)
 
 
@@ -195,8 +216,8 @@ class ClassDef:
     declarations: tuple[Declaration, ...] = ()
     classes: tuple[ClassDef, ...] = ()
     imports: tuple[Import, ...] = ()
-    equations: tuple[Equation | Connect, ...] = ()
-    initial_equations: tuple[Equation | Connect, ...] = ()
+    equations: tuple[Equation | Connect | For, ...] = ()
+    initial_equations: tuple[Equation | Connect | For, ...] = ()
     sweeps: tuple[Sweep, ...] = ()
     objectives: tuple[Objective, ...] = ()
     # short type definitions `type Voltage = Real(unit = "V")` keep their base here:

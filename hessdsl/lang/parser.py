@@ -17,7 +17,7 @@ from hessdsl.resources import grammar_path
 KEYWORDS = (
     "model record connector package study type end within import extends parameter constant "
     "input output replaceable constrainedby redeclare partial flow equation initial connect if "
-    "then elseif else and or not true false sweep in objective"
+    "then elseif else and or not true false sweep in objective for loop"
 ).split()
 
 # What the user typed instead of a terminal name, for "expected …" messages.
@@ -145,6 +145,28 @@ class _ToAst(Transformer):
     def ref(self, children):
         return children[0]
 
+    @v_args(meta=True)
+    def cref(self, meta, children):
+        names, subs = children[0::2], children[1::2]
+        for p in names:
+            _check_not_keyword(self.path, p)
+        subscripts = tuple(s or () for s in subs) if any(subs) else ()
+        return ast.Ref(tuple(str(p) for p in names), subscripts, span=self.sp(meta))
+
+    def subscripts(self, children):
+        return tuple(children)
+
+    @v_args(meta=True)
+    def colon(self, meta, _):
+        return ast.Colon(span=self.sp(meta))
+
+    @v_args(meta=True)
+    def range_expr(self, meta, children):
+        start, second, third = children
+        if third is None:
+            return ast.Range(start, None, second, span=self.sp(meta))
+        return ast.Range(start, second, third, span=self.sp(meta))
+
     def description(self, children):
         return _unquote(children[0], self.path)
 
@@ -152,6 +174,8 @@ class _ToAst(Transformer):
     @v_args(meta=True)
     def call(self, meta, children):
         func, *args = children
+        if func.subscripts:
+            raise HessError(Diagnostic(func.span, "a function name has no subscripts"))
         positional, named = [], []
         for a in args:
             if a is None:
@@ -248,9 +272,9 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def component(self, meta, children):
-        name, mods, value, desc = children
+        name, subs, mods, value, desc = children
         _check_not_keyword(self.path, name)
-        return (str(name), mods or (), value, desc, self.sp(meta))
+        return (str(name), subs or (), mods or (), value, desc, self.sp(meta))
 
     @v_args(meta=True)
     def declaration(self, meta, children):
@@ -263,7 +287,7 @@ class _ToAst(Transformer):
         *components, constraint = children[i + 1:]
         name_, mods_, span_, desc_ = constraint or (None, (), ast.NO_SPAN, None)
         decls = []
-        for name, mods, value, desc, span in components:
+        for name, subs, mods, value, desc, span in components:
             if desc is not None and desc_ is not None:
                 raise HessError(Diagnostic(span_, f"'{name}' has a description and so does its "
                                                   "constraining clause",
@@ -272,7 +296,8 @@ class _ToAst(Transformer):
             decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value,
                                          desc if desc is not None else desc_, span=span,
                                          type_span=type_ref.span, constraint=name_,
-                                         constraint_mods=mods_, constraint_span=span_))
+                                         constraint_mods=mods_, constraint_span=span_,
+                                         subscripts=subs))
         return decls
 
     @v_args(meta=True)
@@ -312,7 +337,13 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def connect(self, meta, children):
-        return ast.Connect(children[0].name, children[1].name, span=self.sp(meta))
+        return ast.Connect(children[0], children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def for_equation(self, meta, children):
+        iterator, values, *equations = children
+        _check_not_keyword(self.path, iterator)
+        return ast.For(str(iterator), values, tuple(equations), span=self.sp(meta))
 
     def equation_section(self, children):
         return ("equation", tuple(children))
@@ -416,6 +447,10 @@ def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagn
             what = "unexpected end of file"
         else:
             what = f"unexpected {'keyword ' if str(tok) in KEYWORDS else ''}'{tok}'"
+        if str(tok) == "[" and READABLE["UNIT"] in expected:  # `3 [V;`: a unit left open
+            return Diagnostic(Span(path, line, column, line, column + 1),
+                              "unexpected character '['",
+                              ("a unit like [V] must close with ']' on the same line",))
         hints = []
         pos = getattr(tok, "start_pos", None)
         if "';'" in expected and pos is not None:

@@ -77,7 +77,9 @@ def _expr(e: ast.Expr) -> str:
     if isinstance(e, ast.Bool):
         return "true" if e.value else "false"
     if isinstance(e, ast.Ref):
-        return name(e.name)
+        return cref(e)
+    if isinstance(e, ast.Colon):
+        return ":"
     if isinstance(e, ast.Call):
         args = [expr(a) for a in e.args] + [f"{k} = {expr(v)}" for k, v in e.kwargs]
         return f"{name(e.func)}({', '.join(args)})"
@@ -106,8 +108,8 @@ def _expr(e: ast.Expr) -> str:
     if isinstance(e, ast.SetLit):
         return "{" + ", ".join(expr(i) for i in e.items) + "}" + _unit(e.unit)
     if isinstance(e, ast.Range):
-        return (f"{expr(e.start, ADD)}:{expr(e.step, ADD)}:{expr(e.stop, ADD)}"
-                + _unit(e.unit))
+        step = "" if e.step is None else f"{expr(e.step, ADD)}:"
+        return f"{expr(e.start, ADD)}:{step}{expr(e.stop, ADD)}" + _unit(e.unit)
     raise TypeError(f"cannot print {type(e).__name__}")
 
 
@@ -131,14 +133,39 @@ def modifiers(mods: tuple[ast.Mod, ...]) -> str:
     return "(" + ", ".join(modifier(m) for m in mods) + ")" if mods else ""
 
 
+def subscripts(items: tuple[ast.Expr, ...]) -> str:
+    return "[" + ", ".join(expr(i) for i in items) + "]" if items else ""
+
+
+def cref(r: ast.Ref) -> str:
+    """`p[2].cell.V`: each part with its subscripts."""
+    subs = r.subscripts or ((),) * len(r.name)
+    return ".".join(part + subscripts(s) for part, s in zip(r.name, subs, strict=True))
+
+
 def declaration(d: ast.Declaration) -> str:
     prefixes = "".join(p + " " for p in d.prefixes)
-    out = f"{prefixes}{name(d.type_name)} {d.name}{modifiers(d.mods)}"
+    out = f"{prefixes}{name(d.type_name)} {d.name}{subscripts(d.subscripts)}{modifiers(d.mods)}"
     if d.value is not None:
         out += " = " + expr(d.value)
     if d.constraint is not None:
         out += f" constrainedby {name(d.constraint)}{modifiers(d.constraint_mods)}"
     return out + _description(d.description) + ";"
+
+
+def _range_bound(e: ast.Expr) -> str:
+    """A bound of a sweep range: a signed number, or an expression in parentheses."""
+    if isinstance(e, ast.Num) or (isinstance(e, ast.Unary) and e.op in "+-" and
+                                  _range_bound(e.operand)[0] != "("):
+        return expr(e)
+    return f"({expr(e)})"
+
+
+def sweep_values(v: ast.SetLit | ast.Range) -> str:
+    if isinstance(v, ast.SetLit):
+        return expr(v)
+    bounds = ":".join(_range_bound(b) for b in (v.start, v.step, v.stop))
+    return bounds + _unit(v.unit)
 
 
 def import_clause(i: ast.Import) -> str:
@@ -147,9 +174,13 @@ def import_clause(i: ast.Import) -> str:
     return f"import {name(i.path)}{'.*' if i.wildcard else ''};"
 
 
-def equation(e: ast.Equation | ast.Connect) -> str:
+def equation(e: ast.Equation | ast.Connect | ast.For, indent: str = "") -> str:
     if isinstance(e, ast.Connect):
-        return f"connect({name(e.a)}, {name(e.b)});"
+        return f"connect({cref(e.a)}, {cref(e.b)});"
+    if isinstance(e, ast.For):
+        inner = [f"{indent}{INDENT}{equation(x, indent + INDENT)}" for x in e.equations]
+        return "\n".join([f"for {e.iterator} in {expr(e.range)} loop", *inner,
+                          f"{indent}end for;"])
     return f"{expr(e.lhs)} = {expr(e.rhs)}{_description(e.description)};"
 
 
@@ -164,12 +195,12 @@ def class_def(c: ast.ClassDef, indent: str = "") -> str:
     lines += [f"{inner}extends {name(x.base)}{modifiers(x.mods)};" for x in c.extends]
     lines += [inner + declaration(d) for d in c.declarations]
     lines += [class_def(k, inner) for k in c.classes]
-    lines += [f"{inner}sweep {name(s.path)} in {expr(s.values)};" for s in c.sweeps]
+    lines += [f"{inner}sweep {name(s.path)} in {sweep_values(s.values)};" for s in c.sweeps]
     lines += [f"{inner}objective {o.name};" for o in c.objectives]
     for keyword, items in (("equation", c.equations), ("initial equation", c.initial_equations)):
         if items:
             lines.append(f"{indent}{keyword}")
-            lines += [inner + equation(e) for e in items]
+            lines += [inner + equation(e, inner) for e in items]
     lines.append(f"{indent}end {c.name};")
     return "\n".join(lines)
 
@@ -196,7 +227,7 @@ def unparse(node) -> str:
         return declaration(node)
     if isinstance(node, (ast.Modification, ast.Redeclaration)):
         return modifier(node)
-    if isinstance(node, (ast.Equation, ast.Connect)):
+    if isinstance(node, (ast.Equation, ast.Connect, ast.For)):
         return equation(node)
     if isinstance(node, ast.Import):
         return import_clause(node)

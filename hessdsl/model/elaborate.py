@@ -13,7 +13,8 @@ from fractions import Fraction
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast, printer
-from hessdsl.model import units
+from hessdsl.model import arrays, units
+from hessdsl.model.arrays import Arr, ElementOf
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
 
@@ -21,8 +22,12 @@ ATTRIBUTES = ("start", "min", "max", "unit", "fixed", "nominal")
 FUNCTIONS_SAME_DIMS = ("abs", "min", "max", "ceil", "floor")
 FUNCTIONS_DIMENSIONLESS = ("exp", "log", "log10", "sin", "cos", "tan", "asin", "acos", "atan",
                            "sinh", "cosh", "tanh")
-FUNCTIONS = ("der", "sqrt", "sign", *FUNCTIONS_SAME_DIMS, *FUNCTIONS_DIMENSIONLESS)
-ARITY = {"der": (1, 1), "min": (2, 2), "max": (2, 2)}
+FUNCTIONS_ARRAY = ("sum", "size", "zeros", "ones", "fill")
+FUNCTIONS = ("der", "sqrt", "sign", *FUNCTIONS_SAME_DIMS, *FUNCTIONS_DIMENSIONLESS,
+             *FUNCTIONS_ARRAY)
+# min/max of one argument: the least/greatest element of an array
+ARITY = {"der": (1, 1), "min": (1, 2), "max": (1, 2), "size": (1, 2), "zeros": (1, 2),
+         "ones": (1, 2), "fill": (2, 3)}
 MAX_INSTANCES = 5_000  # component instances in one flat model
 ANY = "any"  # dims of a bare literal 0: fits every unit
 STRING = "string"
@@ -98,6 +103,30 @@ class VarSlot:
     binding: Bound | None
     attrs: dict[str, Bound]
     flat: FlatVar | None = None
+    label: str | None = None  # `v[2]` for an element of an array, else the declared name
+
+
+@dataclass(eq=False)
+class ArraySlot:
+    """`Real v[3]`, `Packs.Pack p[n]`: the elements (VarSlots or Instances), row-major."""
+
+    decl: ast.Declaration
+    shape: tuple[int, ...]
+    items: list
+
+
+def _element_mods(tree: ModTree, position: int, shape: tuple[int, ...], target: str) -> ModTree:
+    """The modifiers of one element of an array declaration: an array value gives each
+    element its own (`p[2](E = {1, 2} [kW*h])`), a scalar applies to every one."""
+    out: ModTree = {}
+    for key, node in tree.items():
+        value = node.value
+        if value is not None and not isinstance(value.expr, ast.Str):
+            value = Bound(ElementOf(value.expr, position, shape, False, target,
+                                    span=value.expr.span), value.instance, value.scope)
+        out[key] = ModNode(value, node.redeclare, _element_mods(node.sub, position, shape,
+                                                                target), node.span)
+    return out
 
 
 class Elaborator:
@@ -110,6 +139,7 @@ class Elaborator:
         self._instances = 0  # instances made by the current flatten (a budget, see below)
         self._root_span: Span | None = None
         self._root_partial = False
+        self.structural: set[int] = set()  # ids of VarSlots that set a size or an index
 
     # -- error collection
     def report(self, err: HessError) -> None:
@@ -241,17 +271,243 @@ class Elaborator:
                                                              "replaceable declaration",
                                        (f"write 'replaceable {'.'.join(decl.type_name)} "
                                         f"{decl.name} constrainedby …'",)))
-        if isinstance(declared, ClassEntry) and declared.kind != "type":
-            return self._component(decl, scope, owner, declared, node, mods, binding, depth)
-        if decl.constraint is not None:
+        component = isinstance(declared, ClassEntry) and declared.kind != "type"
+        if decl.constraint is not None and not component:
             raise HessError(Diagnostic(decl.constraint_span, "constrainedby applies to "
                                                              "components of a model class, "
                                                              f"not to a {declared.name}"))
-        return self._variable(decl, scope, owner, declared, mods, binding)
+        if not decl.subscripts:
+            return self._one(decl, decl.name, scope, owner, declared, node, mods, binding,
+                             depth, component)
+        shape = self._shape(decl, owner, scope, None if component else binding)
+        items = []
+        for k, index in enumerate(arrays.indices(shape)):
+            item_binding = binding
+            if binding is not None and not component:
+                item_binding = Bound(ElementOf(binding.expr, k, shape, True, decl.name,
+                                               span=binding.expr.span),
+                                     binding.instance, binding.scope)
+            items.append(self._one(decl, arrays.label(decl.name, index), scope, owner,
+                                   declared, node, _element_mods(mods, k, shape, decl.name),
+                                   item_binding, depth, component))
+        return ArraySlot(decl, shape, items)
 
-    def _component(self, decl: ast.Declaration, scope: ClassEntry, owner: Instance,
-                   declared: ClassEntry, node: ModNode | None, mods: ModTree, binding,
-                   depth: int) -> Instance:
+    def _one(self, decl, label: str, scope, owner, declared, node, mods, binding, depth,
+             component: bool):
+        if component:
+            return self._component(decl, label, scope, owner, declared, node, mods, binding,
+                                   depth)
+        slot = self._variable(decl, scope, owner, declared, mods, binding)
+        slot.label = label
+        return slot
+
+    def _shape(self, decl: ast.Declaration, owner: Instance, scope: ClassEntry,
+               binding: Bound | None) -> tuple[int, ...]:
+        """The sizes of an array declaration: parameters known when the model is built, or
+        `:` for the size of the value."""
+        shape = []
+        for dim, sub in enumerate(decl.subscripts):
+            if isinstance(sub, ast.Colon):
+                if binding is None:
+                    raise HessError(Diagnostic(sub.span, f"'{decl.name}' has a size ':' but "
+                                                         "no value to take it from",
+                                               (f"give the size, e.g. {decl.name}[3]",)))
+                value_shape = self.value_shape(binding.expr, binding.instance, binding.scope)
+                if dim >= len(value_shape):
+                    raise HessError(Diagnostic(binding.expr.span, f"the value of "
+                                                                  f"'{decl.name}' has "
+                                                                  f"{len(value_shape)} "
+                                                                  "dimensions, fewer than "
+                                                                  "its declaration"))
+                shape.append(value_shape[dim])
+                continue
+            n = self.structural_value(sub, owner, scope, {}, "the size of an array")
+            if n != int(n) or n < 0:
+                raise HessError(Diagnostic(sub.span, f"the size of '{decl.name}' must be a "
+                                                     f"whole number >= 0, found {n:g}"))
+            shape.append(int(n))
+        arrays.check_size(tuple(shape), decl.span, f"'{decl.name}'")
+        return tuple(shape)
+
+    def value_shape(self, e: ast.Expr, inst: Instance, scope: ClassEntry) -> tuple[int, ...]:
+        """The shape of an array value, known before names are resolved: a literal, a range,
+        or another array."""
+        if isinstance(e, ast.SetLit):
+            if not e.items:
+                return (0,)
+            inner = self.value_shape(e.items[0], inst, scope) if isinstance(
+                e.items[0], (ast.SetLit, ast.Range)) else ()
+            return (len(e.items), *inner)
+        if isinstance(e, ast.Range):
+            return (len(self.range_of(e, inst, scope, {})),)
+        if isinstance(e, ast.Call) and e.func in (("fill",), ("zeros",), ("ones",)):
+            sizes = e.args[1:] if e.func == ("fill",) else e.args
+            return tuple(int(self.structural_value(a, inst, scope, {}, "a size")) for a in sizes)
+        if isinstance(e, ast.Ref):
+            el = self._element_at(e, inst, scope, {})
+            if isinstance(el, ArraySlot):
+                return el.shape
+        raise HessError(Diagnostic(e.span, "the size of this value is not known when the "
+                                           "model is built",
+                                   ("write the size in the declaration, e.g. v[3]",)))
+
+    def range_of(self, e: ast.Range, inst: Instance, scope: ClassEntry, loop) -> list[float]:
+        what = "a range"
+        start = self.structural_value(e.start, inst, scope, loop, what)
+        step = 1.0 if e.step is None else self.structural_value(e.step, inst, scope, loop, what)
+        stop = self.structural_value(e.stop, inst, scope, loop, what)
+        return arrays.range_values(start, step, stop, e.span)
+
+    def _element_at(self, e: ast.Ref, inst: Instance, scope: ClassEntry, loop):
+        """The element a reference names (a VarSlot, Instance or ArraySlot), subscripts
+        applied; for sizes and indices, before the flat model exists."""
+        cur = inst
+        subs = e.subscripts or ((),) * len(e.name)
+        el = None
+        for i, part in enumerate(e.name):
+            if not isinstance(cur, Instance):
+                raise HessError(Diagnostic(e.span, f"'{'.'.join(e.name[:i])}' is not a "
+                                                   "component"))
+            el = cur.elements.get(part)
+            if el is None:
+                if part in cur.broken:
+                    raise HessError([])
+                raise HessError(Diagnostic(e.span, f"unknown name '{'.'.join(e.name[:i + 1])}'",
+                                           (did_you_mean(part, list(cur.elements)) or
+                                            "a size can use the parameters declared before it",
+                                            )))
+            if subs[i]:
+                if not isinstance(el, ArraySlot):
+                    raise HessError(Diagnostic(e.span, f"'{part}' is not an array"))
+                picks = self.picks(el, subs[i], e, inst, scope, loop)
+                if None in picks:
+                    raise HessError(Diagnostic(e.span, "':' selects several elements; one "
+                                                       "is needed here"))
+                el = arrays.select(el.items, el.shape, picks)[0][0]
+            cur = el
+        return el
+
+    def picks(self, el: ArraySlot, subs, e: ast.Ref, inst, scope, loop) -> list[int | None]:
+        """0-based indices (None for `:`) of subscripts, each checked against its size."""
+        if len(subs) != len(el.shape):
+            raise HessError(Diagnostic(e.span, f"'{el.decl.name}' has {len(el.shape)} "
+                                               f"dimension{'s' if len(el.shape) != 1 else ''}, "
+                                               f"found {len(subs)} subscripts"))
+        out: list[int | None] = []
+        for sub, n in zip(subs, el.shape, strict=True):
+            if isinstance(sub, ast.Colon):
+                out.append(None)
+                continue
+            k = self.structural_value(sub, inst, scope, loop, "an index")
+            if k != int(k):
+                raise HessError(Diagnostic(sub.span, f"an index must be a whole number, "
+                                                     f"found {k:g}"))
+            if not 1 <= k <= n:
+                raise HessError(Diagnostic(sub.span, f"index {int(k)} is out of range 1..{n} "
+                                                     f"of '{el.decl.name}'"))
+            out.append(int(k) - 1)
+        return out
+
+    def structural_value(self, e: ast.Expr, inst: Instance, scope: ClassEntry, loop,
+                         what: str, guard: tuple = ()) -> float:
+        """The number a size, an index or a for range stands for, known when the model is
+        built: literals, for-loop iterators and parameters with values (those parameters
+        cannot be swept, see check_value_sweeps)."""
+        def again(x, i=inst, s=scope, g=guard):
+            return self.structural_value(x, i, s, loop, what, g)
+
+        if isinstance(e, ast.Num):
+            if e.unit is None:
+                return e.value
+            info = units.unit(e.unit, e.span)
+            if info.dims != units.DIMENSIONLESS:
+                raise HessError(Diagnostic(e.span, f"{what} is a count, without a unit"))
+            return e.value * info.factor
+        if isinstance(e, ast.Unary) and e.op in "+-":
+            return -again(e.operand) if e.op == "-" else again(e.operand)
+        if isinstance(e, ast.Binary) and e.op in ("+", "-", "*", "/", "^"):
+            a, b = again(e.left), again(e.right)
+            if e.op == "/" and b == 0:
+                raise HessError(Diagnostic(e.span, f"{what} divides by zero"))
+            return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if b else 0.0,
+                    "^": a ** b if a > 0 or b == int(b) else math.nan}[e.op]
+        if isinstance(e, ast.Call) and len(e.func) == 1 and e.func[0] in (
+                "ceil", "floor", "abs", "min", "max", "size") and not e.kwargs:
+            name = e.func[0]
+            if name == "size" and e.args and isinstance(e.args[0], ast.Ref):
+                el = self._element_at(e.args[0], inst, scope, loop)
+                if not isinstance(el, ArraySlot):
+                    raise HessError(Diagnostic(e.args[0].span, "size() takes an array"))
+                dim = int(again(e.args[1])) if len(e.args) == 2 else 1
+                if not 1 <= dim <= len(el.shape):
+                    raise HessError(Diagnostic(e.span, f"'{el.decl.name}' has no dimension "
+                                                       f"{dim}"))
+                return float(el.shape[dim - 1])
+            values = [again(a) for a in e.args]
+            if name in ("min", "max") and len(values) == 2:
+                return min(values) if name == "min" else max(values)
+            if len(values) == 1 and name != "size":
+                x = values[0]
+                return float({"ceil": math.ceil, "floor": math.floor, "abs": abs,
+                              "min": float, "max": float}[name](x))
+        if isinstance(e, ast.Ref):
+            if len(e.name) == 1 and not e.subscripts and e.name[0] in loop:
+                return float(loop[e.name[0]])
+            el = self._element_at(e, inst, scope, loop)
+            if not isinstance(el, VarSlot):
+                raise HessError(Diagnostic(e.span, f"{what} must be a number; "
+                                                   f"'{printer.expr(e)}' is not a scalar"))
+            return self._slot_value(el, e, what, guard)
+        if isinstance(e, ElementOf):
+            if isinstance(e.array, (ast.SetLit, ast.Range)):
+                values = self.structural_array(e.array, inst, scope, loop, what)
+                return values[e.position]
+            if isinstance(e.array, ast.Ref):
+                el = self._element_at(e.array, inst, scope, loop)
+                if isinstance(el, ArraySlot) and isinstance(el.items[e.position], VarSlot):
+                    return self._slot_value(el.items[e.position], e.array, what, guard)
+            return again(e.array)
+        raise HessError(Diagnostic(e.span, f"{what} must be a number known when the model is "
+                                           f"built, found '{printer.expr(e)}'"))
+
+    def _slot_value(self, el: VarSlot, e: ast.Expr, what: str, guard: tuple) -> float:
+        """A parameter's value as a size or index (it cannot be swept from then on)."""
+        if el.decl.variability not in ("parameter", "constant") or el.binding is None:
+            state = (f"is a {el.decl.variability}" if el.decl.variability not in
+                     ("parameter", "constant") else "has no value")
+            raise HessError(Diagnostic(e.span, f"{what} must be known when the model is built, "
+                                               f"but '{el.label or el.decl.name}' {state}",
+                                       ("use a parameter with a value",)))
+        if id(el) in guard:
+            raise HessError(Diagnostic(e.span, f"'{el.label or el.decl.name}' is defined in "
+                                               "terms of itself"))
+        self.structural.add(id(el))
+        b = el.binding
+        return self.structural_value(b.expr, b.instance, b.scope, {}, what, (*guard, id(el)))
+
+    def structural_array(self, e: ast.Expr, inst: Instance, scope: ClassEntry, loop,
+                         what: str) -> list[float]:
+        """The numbers of a literal, range or parameter array (a for range), row-major."""
+        if isinstance(e, ast.Range):
+            return self.range_of(e, inst, scope, loop)
+        if isinstance(e, ast.SetLit):
+            out = []
+            for item in e.items:
+                if isinstance(item, ast.SetLit):
+                    out.extend(self.structural_array(item, inst, scope, loop, what))
+                else:
+                    out.append(self.structural_value(item, inst, scope, loop, what))
+            return out
+        if isinstance(e, ast.Ref):
+            el = self._element_at(e, inst, scope, loop)
+            if isinstance(el, ArraySlot) and all(isinstance(x, VarSlot) for x in el.items):
+                return [self._slot_value(x, e, what, ()) for x in el.items]
+        raise HessError(Diagnostic(e.span, f"{what} must be a range like 1:n or an array of "
+                                           "numbers known when the model is built"))
+
+    def _component(self, decl: ast.Declaration, label: str, scope: ClassEntry,
+                   owner: Instance, declared: ClassEntry, node: ModNode | None, mods: ModTree,
+                   binding, depth: int) -> Instance:
         """A component; a replaceable one may get another class that fits its constraint."""
         constraint = declared
         if decl.constraint is not None:
@@ -289,7 +545,7 @@ class Elaborator:
             raise HessError(Diagnostic(
                 decl.span, f"'{decl.name}' is a '{cls.name}' inside a '{cls.name}': a model "
                            "cannot contain itself, directly or through its components"))
-        inst = self.instantiate(cls, owner.path + (decl.name,), mods, depth + 1)
+        inst = self.instantiate(cls, owner.path + (label,), mods, depth + 1)
         if "replaceable" in decl.prefixes:
             if cls is not constraint and not self.lib.is_subclass(cls, constraint):
                 if constraint.qname in self._open:
@@ -357,6 +613,10 @@ class Elaborator:
 
     def _class_value(self, bound: Bound) -> tuple[ClassEntry, ModTree] | None:
         expr = bound.expr
+        if isinstance(expr, ElementOf):  # an element of a component array: {A, B} or one class
+            many = isinstance(expr.array, ast.SetLit) and len(expr.array.items) == \
+                arrays.size(expr.shape)
+            expr = expr.array.items[expr.position] if many else expr.array
         if isinstance(expr, ast.Ref):
             target = self.lib.resolve(bound.scope, expr.name, expr.span)
             return (target, {}) if isinstance(target, ClassEntry) else None
@@ -415,6 +675,7 @@ class Elaborator:
         self._instances = 0
         self._root_span = entry.node.span if entry.node else None
         self._root_partial = bool(entry.node and entry.node.partial)
+        self.structural = set()
         root = self.instantiate(entry, (), mods or {})
         flat = FlatModel(entry.name, entry.kind, partial=bool(entry.node and entry.node.partial),
                          span=entry.node.span if entry.node else None)
@@ -424,6 +685,7 @@ class Elaborator:
         for slot in slots:
             resolver.finish_variable(slot)
         self._collect_equations(root, flat, resolver)
+        flat.structural = {s.flat.name for s in slots if id(s) in self.structural}
         if check_values and not flat.partial:
             for v in flat.variables.values():
                 if v.is_parameter and v.value is None and v.name not in resolver.failed:
@@ -439,16 +701,17 @@ class Elaborator:
     def _gather(self, inst: Instance, flat: FlatModel, slots: list[VarSlot]) -> None:
         flat.components[".".join(inst.path)] = inst.entry.name
         flat.component_bases[".".join(inst.path)] = tuple(b.name for b in inst.bases)
-        for name, el in inst.elements.items():
-            if isinstance(el, Instance):
-                self._gather(el, flat, slots)
-                continue
-            full = ".".join(inst.path + (name,))
-            d = el.decl
-            el.flat = FlatVar(full, d.variability, el.base_type, el.dims, el.unit_text,
-                              inst.path, d.span, d.description)
-            flat.variables[full] = el.flat
-            slots.append(el)
+        for el in inst.elements.values():
+            for item in el.items if isinstance(el, ArraySlot) else (el,):
+                if isinstance(item, Instance):
+                    self._gather(item, flat, slots)
+                    continue
+                full = ".".join(inst.path + (item.label or item.decl.name,))
+                d = item.decl
+                item.flat = FlatVar(full, d.variability, item.base_type, item.dims,
+                                    item.unit_text, inst.path, d.span, d.description)
+                flat.variables[full] = item.flat
+                slots.append(item)
 
     def _collect_equations(self, inst: Instance, flat: FlatModel, resolver: Resolver) -> None:
         for items, target in ((inst.equations, flat.equations),
@@ -459,8 +722,9 @@ class Elaborator:
                 except HessError as err:
                     self.report(err)
         for el in inst.elements.values():
-            if isinstance(el, Instance):
-                self._collect_equations(el, flat, resolver)
+            for item in el.items if isinstance(el, ArraySlot) else (el,):
+                if isinstance(item, Instance):
+                    self._collect_equations(item, flat, resolver)
 
 
 class Resolver:
@@ -471,6 +735,8 @@ class Resolver:
         self.flat = flat
         self.failed: set[str] = set()  # variables whose binding failed (already reported)
         self._inlining: set[tuple] = set()  # package constants being inlined (cycle guard)
+        self.loop: dict[str, float] = {}  # for-loop iterators in scope and their values
+        self._arrays: dict[tuple, tuple] = {}  # array values resolved once for their elements
 
     # -- variables
     def finish_variable(self, slot: VarSlot) -> None:
@@ -484,17 +750,27 @@ class Resolver:
                                                                 "write a quoted string"))
                     v.value, v.value_file = b.expr, b.expr.span.path
                 else:
-                    v.value, dims = self.expr(b.expr, b.instance, b.scope)
+                    v.value, dims = self._scalar(self.expr(b.expr, b.instance, b.scope), b, v,
+                                                 "value")
                     self.require(dims, v, b.expr, "value")
             for key in ("start", "min", "max"):
                 if key in slot.attrs:
                     b = slot.attrs[key]
-                    e, dims = self.expr(b.expr, b.instance, b.scope)
+                    e, dims = self._scalar(self.expr(b.expr, b.instance, b.scope), b, v, key)
                     self.require(dims, v, b.expr, key)
                     setattr(v, key, e)
         except HessError as err:
             self.elab.report(err)
             self.failed.add(v.name)
+
+    def _scalar(self, resolved, b: Bound, var: FlatVar, what: str):
+        if isinstance(resolved[0], Arr):
+            raise HessError(Diagnostic(b.expr.span, f"'{var.name}' is a scalar, but its {what} "
+                                                    "is an array of size "
+                                                    f"{arrays.shape_text(resolved[0].shape)}",
+                                       ("declare it as an array, e.g. "
+                                        f"{var.name.rsplit('.', 1)[-1]}[:]",)))
+        return resolved
 
     def require(self, dims, var: FlatVar, expr: ast.Expr, what: str) -> None:
         if dims == ANY or var.dims is None:
@@ -514,30 +790,65 @@ class Resolver:
     # -- equations
     def equation(self, eq, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
         if isinstance(eq, ast.Connect):
-            return self.connect(eq, inst)
+            return self.connect(eq, inst, scope)
+        if isinstance(eq, ast.For):
+            return self._for(eq, inst, scope)
         lhs, dl = self.expr(eq.lhs, inst, scope)
         rhs, dr = self.expr(eq.rhs, inst, scope)
+        if isinstance(lhs, Arr) or isinstance(rhs, Arr):
+            shapes = [arrays.shape_text(x.shape) if isinstance(x, Arr) else "a scalar"
+                      for x in (lhs, rhs)]
+            if shapes[0] != shapes[1]:
+                raise HessError(Diagnostic(eq.span, f"size mismatch: the left side is "
+                                                    f"{shapes[0]}, the right side {shapes[1]}"))
+            self._unit_consistent(eq, dl, dr)
+            return [FlatEquation(a, b, eq.span, inst.path, eq.description)
+                    for a, b in zip(lhs.items, rhs.items, strict=True)]
+        self._unit_consistent(eq, dl, dr)
+        return [FlatEquation(lhs, rhs, eq.span, inst.path, eq.description)]
+
+    def _for(self, eq: ast.For, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
+        """The equations once per value of the iterator (which hides a name of the model)."""
+        values = self.elab.structural_array(eq.range, inst, scope, self.loop,
+                                            "the range of a for loop")
+        out: list[FlatEquation] = []
+        outer = self.loop.get(eq.iterator)
+        try:
+            for v in values:
+                self.loop[eq.iterator] = v
+                for inner in eq.equations:
+                    out.extend(self.equation(inner, inst, scope))
+                if len(out) > arrays.MAX_ELEMENTS:
+                    raise HessError(Diagnostic(eq.span, "the for loop makes more than "
+                                                        f"{arrays.MAX_ELEMENTS} equations"))
+        finally:
+            if outer is None:
+                self.loop.pop(eq.iterator, None)
+            else:
+                self.loop[eq.iterator] = outer
+        return out
+
+    def _unit_consistent(self, eq, dl, dr) -> None:
         if dl not in (ANY,) and dr not in (ANY,) and dl != dr:
             raise HessError(Diagnostic(
                 eq.span, "equation is not unit-consistent: left side has unit "
                          f"{units.describe(dl) if dl not in (STRING, BOOLEAN) else dl}, "
                          f"right side has unit "
                          f"{units.describe(dr) if dr not in (STRING, BOOLEAN) else dr}"))
-        return [FlatEquation(lhs, rhs, eq.span, inst.path, eq.description)]
 
-    def connect(self, eq: ast.Connect, inst: Instance) -> list[FlatEquation]:
+    def connect(self, eq: ast.Connect, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
         """connect(a, b): equal potentials, flows summing to zero (connector variables)."""
-        a = self._lookup_instance(eq.a, inst, eq.span)
-        b = self._lookup_instance(eq.b, inst, eq.span)
+        a = self._lookup_instance(eq.a, inst, scope)
+        b = self._lookup_instance(eq.b, inst, scope)
         if a.entry.kind != "connector" or b.entry.kind != "connector":
             raise HessError(Diagnostic(eq.span, "connect() joins two connectors",
-                                       (f"'{'.'.join(eq.a)}' is a {a.entry.kind}",)))
+                                       (f"'{printer.expr(eq.a)}' is a {a.entry.kind}",)))
         out = []
         for name, el in a.elements.items():
             other = b.elements.get(name)
             if not isinstance(el, VarSlot) or not isinstance(other, VarSlot):
                 raise HessError(Diagnostic(eq.span, f"connectors differ: '{name}' missing in "
-                                                    f"'{'.'.join(eq.b)}'"))
+                                                    f"'{printer.expr(eq.b)}'"))
             ra, rb = ast.Ref((el.flat.name,), span=eq.span), ast.Ref((other.flat.name,),
                                                                       span=eq.span)
             if "flow" in el.decl.prefixes:
@@ -547,15 +858,11 @@ class Resolver:
                 out.append(FlatEquation(ra, rb, eq.span, inst.path))
         return out
 
-    def _lookup_instance(self, name, inst: Instance, span) -> Instance:
-        cur = inst
-        for part in name:
-            el = cur.elements.get(part)
-            if not isinstance(el, Instance):
-                raise HessError(Diagnostic(span, f"'{'.'.join(name)}' is not a component",
-                                           (did_you_mean(part, list(cur.elements)),)))
-            cur = el
-        return cur
+    def _lookup_instance(self, ref: ast.Ref, inst: Instance, scope: ClassEntry) -> Instance:
+        el = self.elab._element_at(ref, inst, scope, self.loop)
+        if not isinstance(el, Instance):
+            raise HessError(Diagnostic(ref.span, f"'{printer.expr(ref)}' is not a component"))
+        return el
 
     # -- expressions
     def expr(self, e: ast.Expr, inst: Instance, scope: ClassEntry):
@@ -576,42 +883,112 @@ class Resolver:
     def _bool(self, e, inst, scope):
         return e, BOOLEAN
 
-    def _setlit(self, e, inst, scope):
-        raise HessError(Diagnostic(e.span, "a set {…} is only allowed in a sweep"))
+    def _setlit(self, e: ast.SetLit, inst, scope):
+        """An array literal `{1, 2, 3}`, `{{1, 2}, {3, 4}}`, `{0, 0.5, 1} [V]`."""
+        parts, d = [], ANY
+        for item in e.items:
+            value, di = self.expr(item, inst, scope)
+            self._numeric(di, item)
+            d = self._same(d, di, item, "the elements of an array")
+            parts.append(value)
+        arr = arrays.stack(parts, e.span)
+        if e.unit is None:
+            return arr, d
+        info = units.unit(e.unit, e.span)
+        if d not in (ANY, units.DIMENSIONLESS):
+            raise HessError(Diagnostic(e.span, "the unit after an array applies to plain "
+                                               f"numbers; these have {units.describe(d)}"))
+        scaled = [ast.Num(x.value * info.factor + info.offset, x.text, span=x.span)
+                  if isinstance(x, ast.Num) else
+                  ast.Binary("*", x, ast.Num(info.factor, repr(info.factor), span=e.span),
+                             span=e.span) for x in arr.items]
+        return Arr(scaled, arr.shape), info.dims
 
-    def _range(self, e, inst, scope):
-        raise HessError(Diagnostic(e.span, "a range a:step:b is only allowed in a sweep"))
+    def _range(self, e: ast.Range, inst, scope):
+        values = self.elab.range_of(e, inst, scope, self.loop)
+        return Arr([ast.Num(v, f"{v:g}", span=e.span) for v in values], (len(values),)), \
+            units.DIMENSIONLESS
+
+    def _colon(self, e, inst, scope):
+        raise HessError(Diagnostic(e.span, "':' is an array size or a subscript, not a value"))
+
+    def _elementof(self, e: ElementOf, inst, scope):
+        key = (id(e.array), id(inst), id(scope))
+        if key not in self._arrays:  # resolved once for all the elements of the array
+            self._arrays[key] = self.expr(e.array, inst, scope)
+        value, dims = self._arrays[key]
+        if isinstance(value, Arr):
+            if value.shape != e.shape:
+                raise HessError(Diagnostic(e.array.span, f"size mismatch: '{e.target}' has size "
+                                                         f"{arrays.shape_text(e.shape)}, its "
+                                                         "value has size "
+                                                         f"{arrays.shape_text(value.shape)}"))
+            return value.items[e.position], dims
+        if e.strict:
+            raise HessError(Diagnostic(e.array.span, f"'{e.target}' is an array of size "
+                                                     f"{arrays.shape_text(e.shape)}; its value "
+                                                     "must be an array of that size",
+                                       ("e.g. {…} or fill(value, n)",)))
+        return value, dims
 
     def _ref(self, e: ast.Ref, inst: Instance, scope: ClassEntry):
-        cur: Instance = inst
-        for i, part in enumerate(e.name):
-            if i and cur.interface_names is not None and part not in cur.interface_names:
-                raise HessError(Diagnostic(
-                    e.span, f"'{part}' is not an element of '{cur.interface.name}', the class "
-                            f"'{'.'.join(e.name[:i])}' is constrained by",
-                    ("a replaceable component is used through its constraining class only",
-                     did_you_mean(part, sorted(cur.interface_names)))))
-            el = cur.elements.get(part)
-            if el is None:
-                if part in cur.broken:  # its declaration failed and was reported: no cascade
-                    raise HessError([])
-                if i == 0:
-                    const = self._package_constant(e, scope)
-                    if const is not None:
-                        return const
-                raise HessError(Diagnostic(
-                    e.span, f"unknown name '{'.'.join(e.name[:i + 1])}'"
-                            + (f" in '{'.'.join(cur.path)}'" if i else ""),
-                    (did_you_mean(part, list(cur.elements)),)))
-            if isinstance(el, VarSlot):
-                if i != len(e.name) - 1:
+        if len(e.name) == 1 and not e.subscripts and e.name[0] in self.loop:
+            value = self.loop[e.name[0]]
+            return ast.Num(float(value), f"{value:g}", span=e.span), units.DIMENSIONLESS
+        return self._walk(e, inst, scope, inst, 0)
+
+    def _walk(self, e: ast.Ref, inst: Instance, scope: ClassEntry, cur: Instance, i: int):
+        """Part ``i`` of ``e`` in ``cur``: a scalar, or an Arr over array elements (and over
+        the elements of component arrays on the way: `p.E` of `Packs.Pack p[3]`)."""
+        part = e.name[i]
+        if i and cur.interface_names is not None and part not in cur.interface_names:
+            raise HessError(Diagnostic(
+                e.span, f"'{part}' is not an element of '{cur.interface.name}', the class "
+                        f"'{'.'.join(e.name[:i])}' is constrained by",
+                ("a replaceable component is used through its constraining class only",
+                 did_you_mean(part, sorted(cur.interface_names)))))
+        el = cur.elements.get(part)
+        if el is None:
+            if part in cur.broken:  # its declaration failed and was reported: no cascade
+                raise HessError([])
+            if i == 0 and not e.subscripts:
+                const = self._package_constant(e, scope)
+                if const is not None:
+                    return const
+            raise HessError(Diagnostic(
+                e.span, f"unknown name '{'.'.join(e.name[:i + 1])}'"
+                        + (f" in '{'.'.join(cur.path)}'" if i else ""),
+                (did_you_mean(part, list(cur.elements)),)))
+        subs = e.subscripts[i] if e.subscripts else ()
+        if isinstance(el, ArraySlot):
+            picks = (self.elab.picks(el, subs, e, inst, scope, self.loop) if subs
+                     else [None] * len(el.shape))
+            items, shape = arrays.select(el.items, el.shape, picks)
+        elif subs:
+            raise HessError(Diagnostic(e.span, f"'{part}' is not an array, it has no subscripts"))
+        else:
+            items, shape = [el], None
+        last = i == len(e.name) - 1
+        values = []
+        for item in items:
+            if isinstance(item, VarSlot):
+                if not last:
                     raise HessError(Diagnostic(e.span, f"'{part}' is a variable, not a component"))
-                return ast.Ref((el.flat.name,), span=e.span), self._var_dims(el)
-            cur = el
-        raise HessError(Diagnostic(e.span, f"'{'.'.join(e.name)}' is a component, not a value",
-                                   (did_you_mean("x", [])
-                                    or f"use one of its variables, e.g. "
-                                       f"{'.'.join(e.name)}.{next(iter(cur.elements), 'x')}",)))
+                values.append((ast.Ref((item.flat.name,), span=e.span), self._var_dims(item)))
+            elif last:
+                raise HessError(Diagnostic(
+                    e.span, f"'{printer.expr(e)}' is a component, not a value",
+                    (f"use one of its variables, e.g. {printer.expr(e)}."
+                     f"{next(iter(item.elements), 'x')}",)))
+            else:
+                values.append(self._walk(e, inst, scope, item, i + 1))
+        if shape is None or shape == ():  # a scalar, or every dimension indexed
+            return values[0]
+        dims = values[0][1] if values else ANY
+        if values and isinstance(values[0][0], Arr):
+            inner = values[0][0].shape
+            return Arr([x for v, _ in values for x in v.items], shape + inner), dims
+        return Arr([v for v, _ in values], shape), dims
 
     def _var_dims(self, slot: VarSlot):
         if slot.base_type == "String":
@@ -646,6 +1023,12 @@ class Resolver:
 
     def _unary(self, e: ast.Unary, inst, scope):
         operand, d = self.expr(e.operand, inst, scope)
+        if isinstance(operand, Arr):
+            if e.op == "not":
+                raise HessError(Diagnostic(e.span, "'not' needs a condition, not an array"))
+            self._numeric(d, e.operand)
+            return Arr([ast.Unary(e.op, x, span=e.span) for x in operand.items],
+                       operand.shape), d
         if e.op == "not":
             if d != BOOLEAN:
                 raise HessError(Diagnostic(e.span, "'not' needs a condition"))
@@ -660,6 +1043,42 @@ class Resolver:
     def _binary(self, e: ast.Binary, inst, scope):
         left, dl = self.expr(e.left, inst, scope)
         right, dr = self.expr(e.right, inst, scope)
+        if isinstance(left, Arr) or isinstance(right, Arr):
+            return self._array_binary(e, left, right, dl, dr)
+        return self._scalar_binary(e, left, right, dl, dr)
+
+    def _array_binary(self, e: ast.Binary, left, right, dl, dr):
+        """Modelica's array arithmetic: + - between equal sizes, * / by a scalar, * between
+        arrays the scalar or matrix product; the units as for scalars."""
+        la, ra = isinstance(left, Arr), isinstance(right, Arr)
+        one = ast.Num(1.0, "1", span=e.span)
+        _, d = self._scalar_binary(e, one, right if not ra else one, dl, dr)
+
+        def scalar(a, b):
+            return ast.Binary(e.op, a, b, span=e.span)
+
+        if e.op in ("+", "-") and la and ra:
+            if left.shape != right.shape:
+                raise HessError(Diagnostic(e.span, f"size mismatch for '{e.op}': "
+                                                   f"{arrays.shape_text(left.shape)} and "
+                                                   f"{arrays.shape_text(right.shape)}"))
+            pairs = zip(left.items, right.items, strict=True)
+            return Arr([scalar(a, b) for a, b in pairs], left.shape), d
+        if e.op == "*" and la and ra:
+            return arrays.product(left, right, e.span, scalar), d
+        if e.op == "*" or (e.op == "/" and not ra):
+            if la:
+                return Arr([scalar(a, right) for a in left.items], left.shape), d
+            return Arr([scalar(left, b) for b in right.items], right.shape), d
+        hint = {"+": "'+' and '-' join arrays of one size; for a scalar, write a for loop",
+                "-": "'+' and '-' join arrays of one size; for a scalar, write a for loop",
+                "/": "divide an array by a scalar"}.get(e.op, "write a for loop over the "
+                                                              "elements")
+        raise HessError(Diagnostic(e.span, f"'{e.op}' is not defined between "
+                                           f"{'an array' if la else 'a scalar'} and "
+                                           f"{'an array' if ra else 'a scalar'}", (hint,)))
+
+    def _scalar_binary(self, e: ast.Binary, left, right, dl, dr):
         out = ast.Binary(e.op, left, right, span=e.span)
         if e.op in ("and", "or"):
             if dl != BOOLEAN or dr != BOOLEAN:
@@ -711,6 +1130,15 @@ class Resolver:
             branches.append((c, v))
         other, do = self.expr(e.otherwise, inst, scope)
         d = self._same(d, do, e.otherwise, "the branches of an if")
+        values = [v for _, v in branches] + [other]
+        if any(isinstance(v, Arr) for v in values):  # elementwise, one condition for all
+            shapes = {v.shape if isinstance(v, Arr) else None for v in values}
+            if len(shapes) > 1:
+                raise HessError(Diagnostic(e.span, "the branches of an if are arrays of "
+                                                   "different sizes (or arrays and scalars)"))
+            (shape,) = shapes
+            return Arr([ast.If(tuple((c, v.items[k]) for c, v in branches), other.items[k],
+                               span=e.span) for k in range(arrays.size(shape))], shape), d
         return ast.If(tuple(branches), other, span=e.span), d
 
     def _call(self, e: ast.Call, inst, scope):
@@ -724,12 +1152,78 @@ class Resolver:
         if not lo <= len(e.args) <= hi:
             raise HessError(Diagnostic(e.span, f"'{name}' takes {lo} argument"
                                                f"{'s' if lo > 1 else ''}, found {len(e.args)}"))
+        if name in ("zeros", "ones", "fill"):
+            return self._filled(e, name, inst, scope)
         args, dims = [], []
         for a in e.args:
             r, d = self.expr(a, inst, scope)
             self._numeric(d, a)
             args.append(r)
             dims.append(d)
+        if name in ("sum", "size") or any(isinstance(a, Arr) for a in args):
+            return self._array_call(e, name, args, dims)
+        if name in ("min", "max") and len(args) == 1:
+            raise HessError(Diagnostic(e.span, f"{name}() of one argument takes an array"))
+        return self._scalar_call(e, name, args, dims)
+
+    def _filled(self, e: ast.Call, name: str, inst, scope):
+        """zeros(n, …), ones(n, …), fill(value, n, …): sizes known when the model is built."""
+        sizes = e.args[1:] if name == "fill" else e.args
+        shape = []
+        for a in sizes:
+            n = self.elab.structural_value(a, inst, scope, self.loop, f"the size of {name}()")
+            if n != int(n) or n < 0:
+                raise HessError(Diagnostic(a.span, f"a size must be a whole number >= 0, "
+                                                   f"found {n:g}"))
+            shape.append(int(n))
+        arrays.check_size(tuple(shape), e.span, f"{name}()")
+        if name == "fill":
+            value, d = self.expr(e.args[0], inst, scope)
+            if isinstance(value, Arr):
+                raise HessError(Diagnostic(e.args[0].span, "fill() repeats a scalar"))
+        else:
+            value, d = ast.Num(float(name == "ones"), "1" if name == "ones" else "0",
+                               span=e.span), (units.DIMENSIONLESS if name == "ones" else ANY)
+        return Arr([value] * arrays.size(tuple(shape)), tuple(shape)), d
+
+    def _array_call(self, e: ast.Call, name: str, args, dims):
+        """sum(), size(), min()/max() of an array, and the scalar functions elementwise."""
+        first = args[0]
+        if name in ("sum", "size") or (name in ("min", "max") and len(args) == 1):
+            if not isinstance(first, Arr) or len([a for a in args if isinstance(a, Arr)]) > 1:
+                raise HessError(Diagnostic(e.span, f"{name}() takes an array"
+                                                   + (" and a dimension" if name == "size"
+                                                      else "")))
+        if name == "sum":
+            return arrays.total(first.items, e.span), dims[0]
+        if name == "size":
+            if len(args) == 1:
+                if len(first.shape) != 1:
+                    raise HessError(Diagnostic(e.span, "size(a) of an array with several "
+                                                       "dimensions: write size(a, k)"))
+                n = first.shape[0]
+            else:
+                k = _constant_value(args[1])
+                if k is None or k != int(k) or not 1 <= k <= len(first.shape):
+                    raise HessError(Diagnostic(e.args[1].span, "the dimension of size() must "
+                                                               f"be 1..{len(first.shape)}"))
+                n = first.shape[int(k) - 1]
+            return ast.Num(float(n), str(n), span=e.span), units.DIMENSIONLESS
+        if name in ("min", "max") and len(args) == 1:
+            if not first.items:
+                raise HessError(Diagnostic(e.span, f"{name}() of an empty array"))
+            out = first.items[0]
+            for x in first.items[1:]:
+                out = ast.Call((name,), (out, x), span=e.span)
+            return out, dims[0]
+        if len(args) != 1:
+            raise HessError(Diagnostic(e.span, f"{name}() of arrays: write a for loop over "
+                                               "the elements"))
+        results = [self._scalar_call(e, name, [x], dims) for x in first.items]
+        d = results[0][1] if results else dims[0]
+        return Arr([r for r, _ in results], first.shape), d
+
+    def _scalar_call(self, e: ast.Call, name: str, args, dims):
         out = ast.Call((name,), tuple(args), span=e.span)
         d0 = units.DIMENSIONLESS if dims[0] == ANY else dims[0]
         if name == "der":
@@ -893,6 +1387,10 @@ def check_value_sweeps(study: StudyDef, flat: FlatModel) -> list[Diagnostic]:
         elif not var.is_parameter:
             problems.append(Diagnostic(s.span, f"sweep: '{s.path}' is a {var.variability}, "
                                                "only parameters can be swept"))
+        elif s.path in flat.structural:
+            problems.append(Diagnostic(s.span, f"sweep: '{s.path}' sets an array size or an "
+                                               "index, which is fixed when the model is built",
+                                       ("sweep a parameter that does not size an array",)))
         elif var.dims is not None and s.dims != var.dims:
             problems.append(Diagnostic(
                 s.span, f"sweep values have unit {units.describe(s.dims)} but '{s.path}' is "

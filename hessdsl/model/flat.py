@@ -65,6 +65,8 @@ class FlatModel:
     component_bases: dict[str, tuple[str, ...]] = field(default_factory=dict)  # path -> all bases
     partial: bool = False
     span: Span | None = None
+    # parameters that set an array size or index: fixed when the model is built, not sweepable
+    structural: set[str] = field(default_factory=set)
 
     def parameters(self) -> list[FlatVar]:
         return [v for v in self.variables.values() if v.is_parameter]
