@@ -216,7 +216,8 @@ TYPES = ["Real", "Real", "Integer", "Boolean", "String", "Voltage", "Current", "
          "Energy", "Resistance", "Mass", "Time", "Cells.NCA_M35A", "Cells.GenericCell",
          "Packs.Pack", "Converters.DCDC", "Vehicles.Model3Glider", "Cycles.WLTC3bLow",
          "Topologies.SemiActiveHESS", "HESS.Units.Voltage", "Interfaces.Cell",
-         "Interfaces.Motor", "Vehicles.Motor", "A", "B", "P.K", "Nowhere"]
+         "Interfaces.Motor", "Vehicles.Motor", "Interfaces.Pin", "Interfaces.TwoPin", "A", "B",
+         "P.K", "Nowhere"]
 LOCAL = ["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle", "gamma", "E_tot",
          "hess.gamma", "hess.hp.cell", "car.motor.P_max", "p.E", "c.Q", "time", "P.g"]
 FUNCS = ["der", "sqrt", "exp", "log", "sin", "abs", "min", "max", "ceil", "floor", "sign",
@@ -312,7 +313,9 @@ def program(draw) -> str:
             st.builds(lambda a, b: f"  {a} = {b};", EXPR, EXPR),
             st.builds(lambda r, a, b: f"  for i in {r} loop\n    {a} = {b};\n  end for;",
                       st.sampled_from(["1:3", "1:k", "{1, 2}", "x", "1:0.5:2", "3:1"]),
-                      st.sampled_from(["x[i]", "z[i, i]", "y", "p[i].E"]), EXPR)),
+                      st.sampled_from(["x[i]", "z[i, i]", "y", "p[i].E"]), EXPR),
+            st.sampled_from(["  connect(x, y);", "  connect(p.p, c.n);", "  connect(p[1], x);",
+                             "  connect(x, x);", "  connect(c, hess);"])),
             max_size=4))
         if eqs or draw(st.booleans()):
             lines.append("equation")

@@ -9,44 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lang_models import compiled, flatten, parameters
 
-from hessdsl.compile.codegen import generate_function, load_functions
-from hessdsl.compile.solve import causalize
-from hessdsl.compile.symbolic import to_sympy
-from hessdsl.compile.system import build_system
 from hessdsl.lang import printer
 from hessdsl.lang.parser import parse
-from hessdsl.model.elaborate import Elaborator
-from hessdsl.model.evaluate import evaluate, evaluate_parameters
-from hessdsl.model.library import Library, library_roots
+from hessdsl.model.evaluate import evaluate
 
 DATA = Path(__file__).resolve().parent / "data" / "lang" / "arrays"
 ERRORS = DATA / "errors.hess"
-
-
-def flatten(path: Path, name: str):
-    lib = Library(library_roots(path))
-    entries = {e.qname[-1]: e for e in lib.entries_of_file(lib.load_file(path))}
-    return Elaborator(lib).flatten(entries[name])
-
-
-def parameters(flat) -> dict[str, float]:
-    return {k: float(v[0]) for k, v in evaluate_parameters(flat, {}, 1).items()
-            if not isinstance(v, str)}
-
-
-def compiled(flat, outputs: list[str]):
-    """The model's equations through SymPy and codegen, as the solver gets them: a function
-    of its inputs and parameters returning ``outputs``."""
-    system = build_system(flat)
-    env = {k: np.array([v]) for k, v in parameters(flat).items()}
-    residuals = [to_sympy(e.lhs) - to_sympy(e.rhs) for e in system.equations]
-    assigns = causalize(residuals, [e.span for e in system.equations], list(system.unknowns),
-                        env, {}, system.name)
-    computed = {n for n, _ in assigns}
-    args = sorted({str(s) for _, e in assigns for s in e.free_symbols} - computed)
-    fn = load_functions(generate_function("model", args, assigns, outputs))["model"]
-    return lambda **given: fn(*[given.get(a, env.get(a)) for a in args])
 
 
 # ---- syntax ------------------------------------------------------------------------------

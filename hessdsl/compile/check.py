@@ -59,10 +59,27 @@ def _check_model(lib: Library, entry) -> Checked:
     flat = elab.flatten(entry, check_values=False)
     parameter_order(flat)  # parameters must not depend on each other in a cycle or on variables
     system = build_system(flat)
-    if not flat.partial:
-        system.sort()
     unset = sum(1 for v in flat.parameters() if v.value is None)
     note = f", {unset} parameters to be set by users" if unset else ""
+    if entry.kind == "connector":
+        potential = len(system.unknowns) - len(flat.boundary_flows)
+        return Checked(entry.name, "connector", f"{potential} potential and "
+                                                f"{len(flat.boundary_flows)} flow variables")
+    if flat.boundary_flows and not flat.partial:
+        # Modelica's local balance: each flow of its own connectors gets its equation where
+        # the model is connected (or is 0 there), so it cannot be sorted alone
+        flows, eqs, unknowns = (len(flat.boundary_flows), len(system.equations),
+                                len(system.unknowns))
+        if eqs + flows != unknowns:
+            raise HessError(Diagnostic(flat.span, f"'{entry.name}' is not locally balanced: "
+                                                  f"{eqs} equations and {flows} connector "
+                                                  f"flows for {unknowns} unknowns",
+                                       ("a model with connectors needs one equation per "
+                                        "unknown, less one per flow variable of its "
+                                        "connectors",)))
+        note += f", locally balanced with {flows} connector flows"
+    elif not flat.partial:
+        system.sort()
     kind = ("partial " if flat.partial else "") + entry.kind
     return Checked(entry.name, kind, f"{summary(system)}, {len(flat.parameters())} parameters"
                                      f"{note}")

@@ -13,7 +13,7 @@ from fractions import Fraction
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast, printer
-from hessdsl.model import arrays, units
+from hessdsl.model import arrays, connections, units
 from hessdsl.model.arrays import Arr, ElementOf
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
@@ -217,6 +217,22 @@ class Elaborator:
             except HessError as err:
                 self.report(err)
                 inst.broken.add(decl.name)
+        if entry.kind == "connector":
+            for name, el in inst.elements.items():
+                if isinstance(el, Instance) or (isinstance(el, ArraySlot) and el.items and
+                                                isinstance(el.items[0], Instance)):
+                    self.report(HessError(Diagnostic(
+                        seen[name].span, f"connector '{entry.name}' holds a component "
+                                         f"'{name}'; a connector holds variables only",
+                        ("nested connectors are not supported: declare the variables "
+                         "themselves",))))
+            potential, flow = connections.variables(inst)
+            if len(potential) != len(flow):
+                self.report(HessError(Diagnostic(
+                    entry.node.span, f"connector '{entry.name}' is unbalanced: {len(flow)} flow "
+                                     f"and {len(potential)} potential variables",
+                    ("Modelica needs as many flow as potential variables, e.g. a Pin with "
+                     "Voltage v and flow Current i",))))
         for name, node in effective.items():
             if not node.used and name not in inst.elements:
                 self.report(HessError(Diagnostic(
@@ -676,6 +692,7 @@ class Elaborator:
         self._root_span = entry.node.span if entry.node else None
         self._root_partial = bool(entry.node and entry.node.partial)
         self.structural = set()
+        self._connectors: list[Instance] = []
         root = self.instantiate(entry, (), mods or {})
         flat = FlatModel(entry.name, entry.kind, partial=bool(entry.node and entry.node.partial),
                          span=entry.node.span if entry.node else None)
@@ -685,6 +702,8 @@ class Elaborator:
         for slot in slots:
             resolver.finish_variable(slot)
         self._collect_equations(root, flat, resolver)
+        links, flat.boundary_flows = connections.equations(self._connectors, resolver.connections)
+        flat.equations.extend(links)
         flat.structural = {s.flat.name for s in slots if id(s) in self.structural}
         if check_values and not flat.partial:
             for v in flat.variables.values():
@@ -701,6 +720,8 @@ class Elaborator:
     def _gather(self, inst: Instance, flat: FlatModel, slots: list[VarSlot]) -> None:
         flat.components[".".join(inst.path)] = inst.entry.name
         flat.component_bases[".".join(inst.path)] = tuple(b.name for b in inst.bases)
+        if inst.entry.kind == "connector":
+            self._connectors.append(inst)
         for el in inst.elements.values():
             for item in el.items if isinstance(el, ArraySlot) else (el,):
                 if isinstance(item, Instance):
@@ -716,6 +737,7 @@ class Elaborator:
     def _collect_equations(self, inst: Instance, flat: FlatModel, resolver: Resolver) -> None:
         for items, target in ((inst.equations, flat.equations),
                               (inst.initial, flat.initial_equations)):
+            resolver.initial = target is flat.initial_equations
             for eq, scope in items:
                 try:
                     target.extend(resolver.equation(eq, inst, scope))
@@ -736,6 +758,8 @@ class Resolver:
         self.failed: set[str] = set()  # variables whose binding failed (already reported)
         self._inlining: set[tuple] = set()  # package constants being inlined (cycle guard)
         self.loop: dict[str, float] = {}  # for-loop iterators in scope and their values
+        self.connections: list[connections.Connection] = []
+        self.initial = False  # resolving an initial equation section
         self._arrays: dict[tuple, tuple] = {}  # array values resolved once for their elements
 
     # -- variables
@@ -837,26 +861,39 @@ class Resolver:
                          f"{units.describe(dr) if dr not in (STRING, BOOLEAN) else dr}"))
 
     def connect(self, eq: ast.Connect, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
-        """connect(a, b): equal potentials, flows summing to zero (connector variables)."""
+        """connect(a, b) joins two connection sets; their equations are made once all
+        connects are known (connections.equations)."""
+        if self.initial:
+            raise HessError(Diagnostic(eq.span, "connect() belongs in an equation section, not "
+                                                "an initial equation section"))
         a = self._lookup_instance(eq.a, inst, scope)
         b = self._lookup_instance(eq.b, inst, scope)
-        if a.entry.kind != "connector" or b.entry.kind != "connector":
-            raise HessError(Diagnostic(eq.span, "connect() joins two connectors",
-                                       (f"'{printer.expr(eq.a)}' is a {a.entry.kind}",)))
-        out = []
-        for name, el in a.elements.items():
-            other = b.elements.get(name)
-            if not isinstance(el, VarSlot) or not isinstance(other, VarSlot):
-                raise HessError(Diagnostic(eq.span, f"connectors differ: '{name}' missing in "
-                                                    f"'{printer.expr(eq.b)}'"))
-            ra, rb = ast.Ref((el.flat.name,), span=eq.span), ast.Ref((other.flat.name,),
-                                                                      span=eq.span)
-            if "flow" in el.decl.prefixes:
-                out.append(FlatEquation(ast.Binary("+", ra, rb, span=eq.span),
-                                        ast.Num(0.0, "0", span=eq.span), eq.span, inst.path))
-            else:
-                out.append(FlatEquation(ra, rb, eq.span, inst.path))
-        return out
+        for ref, c in ((eq.a, a), (eq.b, b)):
+            if c.entry.kind != "connector":
+                raise HessError(Diagnostic(ref.span, "connect() joins two connectors",
+                                           (f"'{printer.expr(ref)}' is a {c.entry.kind}",)))
+        if a is b:
+            raise HessError(Diagnostic(eq.span, f"'{printer.expr(eq.a)}' is connected to "
+                                                "itself"))
+        (pa, fa), (pb, fb) = connections.variables(a), connections.variables(b)
+        for what, xs, ys in (("potential", pa, pb), ("flow", fa, fb)):
+            names_a, names_b = [x.label or x.decl.name for x in xs], \
+                [y.label or y.decl.name for y in ys]
+            if names_a != names_b:
+                raise HessError(Diagnostic(eq.span, f"connectors differ: {what} variables "
+                                                    f"{names_a} of '{printer.expr(eq.a)}' and "
+                                                    f"{names_b} of '{printer.expr(eq.b)}'",
+                                           ("connect two connectors of one class",)))
+            for x, y in zip(xs, ys, strict=True):
+                if x.dims != y.dims:
+                    raise HessError(Diagnostic(eq.span, f"connectors differ: '{x.decl.name}' "
+                                                        f"has unit {units.describe(x.dims)} in "
+                                                        f"'{printer.expr(eq.a)}' and "
+                                                        f"{units.describe(y.dims)} in "
+                                                        f"'{printer.expr(eq.b)}'"))
+        self.connections.append(connections.Connection(
+            a, len(eq.a.name) == 1, b, len(eq.b.name) == 1, eq.span, inst.path))
+        return []
 
     def _lookup_instance(self, ref: ast.Ref, inst: Instance, scope: ClassEntry) -> Instance:
         el = self.elab._element_at(ref, inst, scope, self.loop)

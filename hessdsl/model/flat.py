@@ -67,6 +67,8 @@ class FlatModel:
     span: Span | None = None
     # parameters that set an array size or index: fixed when the model is built, not sweepable
     structural: set[str] = field(default_factory=set)
+    # flows of the top model's own connectors: set where a user connects the model
+    boundary_flows: list[str] = field(default_factory=list)
 
     def parameters(self) -> list[FlatVar]:
         return [v for v in self.variables.values() if v.is_parameter]
