@@ -15,6 +15,7 @@ from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast, printer
 from hessdsl.model import arrays, connections, units
 from hessdsl.model.arrays import Arr, ElementOf
+from hessdsl.model.evaluate import references
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
 
@@ -704,6 +705,7 @@ class Elaborator:
         self._collect_equations(root, flat, resolver)
         links, flat.boundary_flows = connections.equations(self._connectors, resolver.connections)
         flat.equations.extend(links)
+        self._apply_initial_equations(flat)
         flat.structural = {s.flat.name for s in slots if id(s) in self.structural}
         if check_values and not flat.partial:
             for v in flat.variables.values():
@@ -716,6 +718,40 @@ class Elaborator:
                         v.span, f"parameter '{v.name}' has no value", (hint,))))
         self.fail_if_errors()
         return flat
+
+    def _apply_initial_equations(self, flat: FlatModel) -> None:
+        """`initial equation x = e;` with x a state and e of parameters is x's start value
+        (the solvers start every state from its start value); any other initial equation is
+        refused at its line rather than ignored."""
+        first: dict[str, Span] = {}
+        for eq in flat.initial_equations:
+            state, value = None, None
+            for a, b in ((eq.lhs, eq.rhs), (eq.rhs, eq.lhs)):
+                if isinstance(a, ast.Ref) and flat.variables[a.name[0]].is_state:
+                    state, value = flat.variables[a.name[0]], b
+                    break
+            if state is None:
+                owner = ".".join(eq.owner)
+                states = [v.name for v in flat.states() if v.owner == eq.owner]
+                self.report(HessError(Diagnostic(
+                    eq.span, "an initial equation gives a state its value: 'x = …' with x a "
+                             "variable under der()",
+                    (f"the states of '{owner or flat.name}': {', '.join(states)}" if states
+                     else f"'{owner or flat.name}' has no states",))))
+                continue
+            others = sorted(r for r in references(value) if not flat.variables[r].is_parameter)
+            if others:
+                self.report(HessError(Diagnostic(
+                    eq.span, f"the initial value of '{state.name}' may use parameters only, "
+                             f"not '{others[0]}'")))
+                continue
+            if state.name in first:
+                self.report(HessError(Diagnostic(
+                    eq.span, f"'{state.name}' has two initial equations",
+                    (f"the first is at {first[state.name]}",))))
+                continue
+            first[state.name] = eq.span
+            state.start = value
 
     def _gather(self, inst: Instance, flat: FlatModel, slots: list[VarSlot]) -> None:
         flat.components[".".join(inst.path)] = inst.entry.name
@@ -777,6 +813,17 @@ class Resolver:
                     v.value, dims = self._scalar(self.expr(b.expr, b.instance, b.scope), b, v,
                                                  "value")
                     self.require(dims, v, b.expr, "value")
+            if "nominal" in slot.attrs:
+                raise HessError(Diagnostic(slot.attrs["nominal"].expr.span,
+                                           "'nominal' is not supported: the solver does not "
+                                           "scale variables", ("remove it",)))
+            if "fixed" in slot.attrs and not (isinstance(slot.attrs["fixed"].expr, ast.Bool)
+                                              and slot.attrs["fixed"].expr.value):
+                raise HessError(Diagnostic(slot.attrs["fixed"].expr.span,
+                                           "only 'fixed = true' is supported: every state "
+                                           "starts from its start value",
+                                           ("remove it, or give the state an initial "
+                                            "equation",)))
             for key in ("start", "min", "max"):
                 if key in slot.attrs:
                     b = slot.attrs[key]
