@@ -2,7 +2,8 @@
 
 steep_study.hess accelerates from 5 to 35 m/s in one second (1.2-1.7 MW at the motor): the
 small γ fail the power constraint, every other γ — the single hp pack at γ = 1 included —
-fails at step 2, where the packs' current limits cannot deliver the motor power.
+fails at step 2, where the motor would draw more than its P_max (and the packs' current
+limits could not deliver that power either).
 """
 
 # ruff: noqa: E741  (I is a current)
@@ -61,8 +62,10 @@ def test_every_point_is_infeasible_with_its_binding_constraint(steep):
         else:
             assert re.search(rf"\bstep {FAIL_STEP}\b", p.reason), f"{where}: {p.reason}"
             assert "t = 2 s" in p.reason, p.reason
-            # the limit that closes the interval is named (a current limit here)
-            assert re.search(r"(hp|he)\.cell\.(I|V|SoC)\b", p.reason), p.reason
+            # the first limit the step breaks is named: 1.2-1.7 MW at the motor, past its
+            # 239 kW (the packs' current limits would close the interval at the same step)
+            assert p.reason.startswith("motor power limit: car.P_em = "), p.reason
+            assert "> max 239 kW" in p.reason, p.reason
     for pair in results.pairs():
         assert results.optimum(pair) is None
 

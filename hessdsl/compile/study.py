@@ -114,9 +114,31 @@ def find_roles(flat: FlatModel, span: Span) -> dict[str, str]:
                                                  f"whose class extends {base}"))
         else:
             problems.append(Diagnostic(span, f"the study has several {role}s: {', '.join(hits)}"))
+    if not problems:
+        problems = unenforced_limits(flat, roles)
     if problems:
         raise HessError(problems)
     return roles
+
+
+def unenforced_limits(flat: FlatModel, roles: dict[str, str]) -> list[Diagnostic]:
+    """min/max the solver would not enforce, refused: it enforces those on parameters (design
+    constraints), on the topology's variables (the power split) and on the vehicle's outputs
+    (per step of the cycle)."""
+    outputs = {f"{roles['vehicle']}.{o}" for o in VEHICLE_OUTPUTS}
+    topology = roles["topology"] + "."
+    problems = []
+    for v in flat.variables.values():
+        if (v.min is None and v.max is None) or v.is_parameter or v.name in outputs \
+                or v.name.startswith(topology):
+            continue
+        where = (v.min if v.min is not None else v.max).span
+        problems.append(Diagnostic(
+            where if where.line else v.span,
+            f"the limit on '{v.name}' would not be enforced",
+            (f"the solver enforces min/max on parameters, on the variables of "
+             f"'{roles['topology']}' and on {', '.join(sorted(outputs))}",)))
+    return problems
 
 
 def _value_points(study: StudyDef, overrides: dict[str, list[float]]) -> list[dict[str, float]]:

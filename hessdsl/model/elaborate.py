@@ -54,6 +54,7 @@ class ModNode:
     sub: ModTree = field(default_factory=dict)
     span: Span | None = None
     used: bool = False
+    description: str | None = None  # `max = motor.P_max "motor power limit"`: names a limit
 
 
 ModTree = dict[str, ModNode]
@@ -70,6 +71,7 @@ def merge(outer: ModTree, inner: ModTree) -> ModTree:
                 redeclare=node.redeclare if node.redeclare is not None else base.redeclare,
                 sub=merge(node.sub, base.sub),
                 span=node.span or base.span,
+                description=node.description or base.description,
             )
         else:
             out[name] = node
@@ -105,6 +107,7 @@ class VarSlot:
     attrs: dict[str, Bound]
     flat: FlatVar | None = None
     label: str | None = None  # `v[2]` for an element of an array, else the declared name
+    notes: dict[str, str] = field(default_factory=dict)  # descriptions of attributes
 
 
 @dataclass(eq=False)
@@ -126,7 +129,8 @@ def _element_mods(tree: ModTree, position: int, shape: tuple[int, ...], target: 
             value = Bound(ElementOf(value.expr, position, shape, False, target,
                                     span=value.expr.span), value.instance, value.scope)
         out[key] = ModNode(value, node.redeclare, _element_mods(node.sub, position, shape,
-                                                                target), node.span)
+                                                                target), node.span,
+                           description=node.description)
     return out
 
 
@@ -165,7 +169,8 @@ class Elaborator:
                                span=m.span)
             else:
                 node = ModNode(value=Bound(m.value, instance, scope) if m.value else None,
-                               sub=self.mod_tree(m.mods, instance, scope), span=m.span)
+                               sub=self.mod_tree(m.mods, instance, scope), span=m.span,
+                               description=m.description)
             # a.b.c = v  →  a(b(c = v))
             for name in reversed(m.path[1:]):
                 node = ModNode(sub={name: node}, span=m.span)
@@ -663,6 +668,7 @@ class Elaborator:
         base_type = type_cls.name
         mods = merge(mods, type_mods)
         attrs: dict[str, Bound] = {}
+        notes: dict[str, str] = {}
         for name, node in mods.items():
             if name not in ATTRIBUTES:
                 raise HessError(Diagnostic(node.span or decl.span,
@@ -672,6 +678,8 @@ class Elaborator:
             node.used = True
             if node.value is not None:
                 attrs[name] = node.value
+                if node.description:
+                    notes[name] = node.description
         unit_span = decl.span
         if "unit" in attrs:
             u = attrs.pop("unit").expr
@@ -684,7 +692,8 @@ class Elaborator:
             dims = units.unit(unit_text, unit_span).dims if unit_text else units.DIMENSIONLESS
         else:
             dims = None
-        return VarSlot(decl, owner, scope, base_type, unit_text, dims, binding, attrs)
+        return VarSlot(decl, owner, scope, base_type, unit_text, dims, binding, attrs,
+                       notes=notes)
 
     # -- flattening
     def flatten(self, entry: ClassEntry, mods: ModTree | None = None,
@@ -830,6 +839,7 @@ class Resolver:
                     e, dims = self._scalar(self.expr(b.expr, b.instance, b.scope), b, v, key)
                     self.require(dims, v, b.expr, key)
                     setattr(v, key, e)
+            v.limit_notes = {k: slot.notes[k] for k in ("min", "max") if k in slot.notes}
         except HessError as err:
             self.elab.report(err)
             self.failed.add(v.name)

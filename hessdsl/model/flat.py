@@ -30,6 +30,7 @@ class FlatVar:
     min: ast.Expr | None = None
     max: ast.Expr | None = None
     is_state: bool = False
+    limit_notes: dict[str, str] = field(default_factory=dict)  # "max": "motor power limit"
 
     @property
     def is_parameter(self) -> bool:

@@ -69,6 +69,7 @@ def slim_flat(group: Group) -> FlatModel:
     """The flat model cut down to the variables the solver reads (picklable, a few kB)."""
     flat = group.flat
     names = set(group.split["states"]) | {c["variable"] for c in group.split["constraints"]}
+    names |= set(group.vehicle["outputs"])  # their min/max, see pmp.vehicle_limit_failures
     names |= {v.name for v in flat.variables.values()
               if v.is_parameter and (v.min is not None or v.max is not None)}
     return FlatModel(flat.name, flat.kind, {k: v for k, v in flat.variables.items()

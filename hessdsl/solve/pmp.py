@@ -89,6 +89,30 @@ def design_constraint_failures(group) -> list[str | None]:
     return reasons
 
 
+def vehicle_limit_failures(group, drive: Drive, reasons: list[str | None]) -> None:
+    """min/max on what the vehicle computes per step (P_em(max = motor.P_max "motor power
+    limit")): the first step beyond it makes the design infeasible, as FASTSim reports a
+    missed trace; the reason is the limit's description."""
+    for name, values in zip(group.vehicle["outputs"], (drive.P_em, drive.P_shaft,
+                                                         drive.P_loss_em), strict=True):
+        var = group.flat.variables[name]
+        for which, expr in (("min", var.min), ("max", var.max)):
+            if expr is None:
+                continue
+            limit = np.broadcast_to(np.asarray(evaluate(expr, group.params), dtype=float),
+                                    (group.n,))
+            slack = 1e-12 * np.abs(limit)
+            bad = values < limit - slack if which == "min" else values > limit + slack
+            for d in np.flatnonzero(bad.any(axis=0)):
+                if reasons[d] is None:
+                    k = int(np.argmax(bad[:, d]))
+                    what = var.limit_notes.get(which, f"{which} of {var.name}")
+                    reasons[d] = (f"{what}: {var.name} = {_fmt(values[k], d, var)} "
+                                  f"{'<' if which == 'min' else '>'} {which} "
+                                  f"{_fmt(limit, d, var)} at step {k} "
+                                  f"(t = {float(drive.t0[k]):.6g} s) ({var.span})")
+
+
 def _fmt(arr, d, var) -> str:
     """A design value in the parameter's own unit (powers in kW)."""
     flat = np.asarray(arr, dtype=float).ravel()
@@ -131,6 +155,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     totals = complete_totals({k: tot[:, i] for i, k in enumerate(TOTALS)}, drive)
     reasons = design_constraint_failures(group)
     design_failures = np.array([r is not None for r in reasons])
+    vehicle_limit_failures(group, drive, reasons)  # a step of the cycle, not the sizing
     constraints = group.split["constraints"]
     for d in range(n):
         if reasons[d] is None and fail[d, 0] >= 0:
