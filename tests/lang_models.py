@@ -44,3 +44,21 @@ def compiled(flat, outputs: list[str]):
         return tuple(np.atleast_1d(np.asarray(x, dtype=float)) for x in out)
 
     return run
+
+
+def motor_power(cycle_csv: Path, mass: float, p_max: float, extra_loss=None) -> np.ndarray:
+    """P_em of the Model3Glider (paper-study §1-3) per interval of a cycle, written out
+    independently of the .hess files; ``extra_loss(t_mid)`` adds to the motor's loss."""
+    cyc = np.genfromtxt(cycle_csv, delimiter=",", names=True)
+    t, s = cyc["cycSecs"], cyc["cycMps"]
+    v, a = (s[1:] + s[:-1]) / 2, np.diff(s) / np.diff(t)
+    grade = cyc["cycGrade"][:-1] if "cycGrade" in cyc.dtype.names else 0 * v
+    force = (mass * a + 0.5 * 1.2 * 0.23 * 2.22 * v**2 + np.where(v > 0, 0.009 * mass * 9.81, 0)
+             + mass * 9.81 * np.sin(np.arctan(grade)))
+    tau_w = force * 0.334
+    omega = v / 0.334 * 9.0
+    tau = np.where(tau_w > 0, tau_w / (9.0 * 0.97), tau_w * 0.97 / 9.0)
+    loss = 0.05 * tau**2 + 0.2 * omega + 1e-6 * omega**3 + 300
+    if extra_loss is not None:
+        loss = loss + extra_loss((t[1:] + t[:-1]) / 2)
+    return np.where(v > 0, np.maximum(tau * omega + loss, -p_max), 0)

@@ -221,7 +221,7 @@ TYPES = ["Real", "Real", "Integer", "Boolean", "String", "Voltage", "Current", "
 LOCAL = ["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle", "gamma", "E_tot",
          "hess.gamma", "hess.hp.cell", "car.motor.P_max", "p.E", "c.Q", "time", "P.g"]
 FUNCS = ["der", "sqrt", "exp", "log", "sin", "abs", "min", "max", "ceil", "floor", "sign",
-         "eps", "Cells.NCA_M35A", "sum", "size", "fill", "zeros", "ones"]
+         "eps", "Cells.NCA_M35A", "sum", "size", "fill", "zeros", "ones", "A", "B", "M"]
 ATTRS = ["start", "min", "max", "unit", "fixed", "nominal", "strat", "E", "Q", "cell",
          "hp.cell", "V_design", "P_design", "repeat", "file", "he.cell"]
 
@@ -303,7 +303,7 @@ def program(draw) -> str:
     lines = ["import HESS.*;", "import HESS.Units.*;"] if draw(st.booleans()) else []
     for name in names:
         kind = draw(st.sampled_from(["model", "model", "study", "record", "connector",
-                                     "package", "partial model"]))
+                                     "package", "partial model", "function"]))
         lines.append(f"{kind} {name}")
         if kind == "package" and draw(st.booleans()):
             lines += ["  constant Real g = " + draw(EXPR) + ";", "  model K", "    Real q;",
@@ -322,6 +322,9 @@ def program(draw) -> str:
             lines += eqs
         if draw(st.booleans()):
             lines += ["initial equation", f"  x = {draw(EXPR)};"]
+        if draw(st.booleans()):
+            lines += ["algorithm", f"  {draw(st.sampled_from(['y', 'x', 'z[1]', 'p.E']))} := "
+                                   f"{draw(EXPR)};"]
         lines.append(f"end {name};")
     return "\n".join(lines) + "\n"
 

@@ -8,23 +8,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+from lang_models import motor_power
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "tests" / "data" / "lang" / "limits"
-
-
-def motor_power(mass: float, p_max: float) -> np.ndarray:
-    """P_em of the Model3Glider on US06 from its equations, written out independently."""
-    cyc = np.genfromtxt(REPO / "models/HESS/Cycles/data/us06.csv", delimiter=",", names=True)
-    s = cyc["cycMps"]
-    v, a, grade = (s[1:] + s[:-1]) / 2, np.diff(s), cyc["cycGrade"][:-1]
-    force = (mass * a + 0.5 * 1.2 * 0.23 * 2.22 * v**2 + np.where(v > 0, 0.009 * mass * 9.81, 0)
-             + mass * 9.81 * np.sin(np.arctan(grade)))
-    tau_w = force * 0.334
-    omega = v / 0.334 * 9.0
-    tau = np.where(tau_w > 0, tau_w / (9.0 * 0.97), tau_w * 0.97 / 9.0)
-    loss = 0.05 * tau**2 + 0.2 * omega + 1e-6 * omega**3 + 300
-    return np.where(v > 0, np.maximum(tau * omega + loss, -p_max), 0)
 
 
 def test_motoring_beyond_p_max_is_infeasible_at_the_first_step(run_cli, tmp_path):
@@ -32,7 +19,8 @@ def test_motoring_beyond_p_max_is_infeasible_at_the_first_step(run_cli, tmp_path
     assert code == 0, err
     (pair,) = json.loads((tmp_path / "r.json").read_text())["pairs"]
     for point in pair["points"]:
-        p_em = motor_power(1380 + point["mass_cells_kg"], 60e3)
+        p_em = motor_power(REPO / "models/HESS/Cycles/data/us06.csv",
+                           1380 + point["mass_cells_kg"], 60e3)
         k = int(np.argmax(p_em > 60e3))
         assert not point["feasible"]
         assert point["reason"].startswith(

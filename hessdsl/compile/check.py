@@ -44,6 +44,9 @@ def check_file(path: str, lib_paths=()) -> tuple[list[Checked], list[Diagnostic]
                 out.extend(_check_study(path, lib_paths, entry.qname[-1]))
             elif entry.kind in ("model", "record", "connector"):
                 out.append(_check_model(lib, entry))
+            elif entry.kind == "function":
+                n_in, n_out = Elaborator(lib).check_function(entry)
+                out.append(Checked(entry.name, "function", f"{n_in} inputs, {n_out} outputs"))
             elif entry.kind == "package":
                 out.append(Checked(entry.name, "package",
                                    f"{len(set(lib.child_names(entry)))} classes"))

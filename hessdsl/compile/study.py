@@ -28,7 +28,7 @@ from hessdsl.model.elaborate import (
     class_sweep_mods,
     read_sweeps,
 )
-from hessdsl.model.evaluate import evaluate, evaluate_parameters
+from hessdsl.model.evaluate import evaluate, evaluate_parameters, references
 from hessdsl.model.flat import FlatModel
 from hessdsl.model.library import ClassEntry, Library, library_roots
 
@@ -115,10 +115,22 @@ def find_roles(flat: FlatModel, span: Span) -> dict[str, str]:
         else:
             problems.append(Diagnostic(span, f"the study has several {role}s: {', '.join(hits)}"))
     if not problems:
-        problems = unenforced_limits(flat, roles)
+        problems = unenforced_limits(flat, roles) + time_outside_the_vehicle(flat, roles)
     if problems:
         raise HessError(problems)
     return roles
+
+
+def time_outside_the_vehicle(flat: FlatModel, roles: dict[str, str]) -> list[Diagnostic]:
+    """The built-in `time` is the cycle's clock, which only the vehicle's equations see (the
+    storage is stepped per interval without one)."""
+    if "time" not in flat.variables:
+        return []
+    return [Diagnostic(e.span, "'time' is known to the vehicle's equations only",
+                       (f"the solver computes '{roles['vehicle']}' along the cycle's clock; "
+                        "the storage is stepped without one",))
+            for e in flat.equations if e.owner[:1] != (roles["vehicle"],)
+            and "time" in references(e.lhs) | references(e.rhs)]
 
 
 def unenforced_limits(flat: FlatModel, roles: dict[str, str]) -> list[Diagnostic]:

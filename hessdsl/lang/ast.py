@@ -197,6 +197,16 @@ class Connect:
 
 
 @dataclass(frozen=True)
+class Assign:
+    """`y := expr;` in a function's algorithm section."""
+
+    target: Ref
+    value: Expr
+    description: str | None = None
+    span: Span = field(default=NO_SPAN, compare=False)
+
+
+@dataclass(frozen=True)
 class For:
     """`for i in 1:n loop … end for;`: the equations once per value of the iterator."""
 
@@ -208,7 +218,7 @@ class For:
 
 @dataclass(frozen=True)
 class ClassDef:
-    kind: str  # model, record, connector, package, study, type
+    kind: str  # model, record, connector, package, study, function, type
     name: str
     description: str | None = None
     partial: bool = False
@@ -218,6 +228,7 @@ class ClassDef:
     imports: tuple[Import, ...] = ()
     equations: tuple[Equation | Connect | For, ...] = ()
     initial_equations: tuple[Equation | Connect | For, ...] = ()
+    algorithm: tuple[Assign, ...] = ()  # functions: the statements, in order
     sweeps: tuple[Sweep, ...] = ()
     objectives: tuple[Objective, ...] = ()
     # short type definitions `type Voltage = Real(unit = "V")` keep their base here:

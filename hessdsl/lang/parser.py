@@ -17,7 +17,7 @@ from hessdsl.resources import grammar_path
 KEYWORDS = (
     "model record connector package study type end within import extends parameter constant "
     "input output replaceable constrainedby redeclare partial flow equation initial connect if "
-    "then elseif else and or not true false sweep in objective for loop"
+    "then elseif else and or not true false sweep in objective for loop function algorithm"
 ).split()
 
 # What the user typed instead of a terminal name, for "expected …" messages.
@@ -351,6 +351,14 @@ class _ToAst(Transformer):
     def initial_section(self, children):
         return ("initial", tuple(children))
 
+    def algorithm_section(self, children):
+        return ("algorithm", tuple(children))
+
+    @v_args(meta=True)
+    def statement(self, meta, children):
+        target, value, desc = children
+        return ast.Assign(target, value, desc, span=self.sp(meta))
+
     # -- classes
     @v_args(meta=True)
     def type_def(self, meta, children):
@@ -374,6 +382,7 @@ class _ToAst(Transformer):
                                     ("extends", "decl", "cls", "imp", "sweep", "obj")}
         equations: list = []
         initial: list = []
+        algorithm: list = []
         for el in children[i + 3:-1]:
             if isinstance(el, list):
                 buckets["decl"].extend(el)
@@ -391,12 +400,15 @@ class _ToAst(Transformer):
                 equations.extend(el[1])
             elif isinstance(el, tuple) and el and el[0] == "initial":
                 initial.extend(el[1])
+            elif isinstance(el, tuple) and el and el[0] == "algorithm":
+                algorithm.extend(el[1])
         return ast.ClassDef(
             kind, str(name), desc, partial,
             extends=tuple(buckets["extends"]), declarations=tuple(buckets["decl"]),
             classes=tuple(buckets["cls"]), imports=tuple(buckets["imp"]),
             equations=tuple(equations), initial_equations=tuple(initial),
-            sweeps=tuple(buckets["sweep"]), objectives=tuple(buckets["obj"]), span=span)
+            algorithm=tuple(algorithm), sweeps=tuple(buckets["sweep"]),
+            objectives=tuple(buckets["obj"]), span=span)
 
     def within_clause(self, children):
         return ("within", children[0].name)

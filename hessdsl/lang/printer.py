@@ -201,6 +201,10 @@ def class_def(c: ast.ClassDef, indent: str = "") -> str:
         if items:
             lines.append(f"{indent}{keyword}")
             lines += [inner + equation(e, inner) for e in items]
+    if c.algorithm:
+        lines.append(f"{indent}algorithm")
+        lines += [f"{inner}{cref(a.target)} := {expr(a.value)}{_description(a.description)};"
+                  for a in c.algorithm]
     lines.append(f"{indent}end {c.name};")
     return "\n".join(lines)
 

@@ -301,6 +301,11 @@ class Elaborator:
         if not decl.subscripts:
             return self._one(decl, decl.name, scope, owner, declared, node, mods, binding,
                              depth, component)
+        if owner.entry.kind == "function" and not component and binding is None and any(
+                isinstance(sub, ast.Colon) for sub in decl.subscripts):
+            # `input Real x[:]`: any size; one element stands for the declared type
+            return ArraySlot(decl, None, [self._one(decl, decl.name, scope, owner, declared,
+                                                    node, mods, None, depth, False)])
         shape = self._shape(decl, owner, scope, None if component else binding)
         items = []
         for k, index in enumerate(arrays.indices(shape)):
@@ -563,6 +568,9 @@ class Elaborator:
             raise HessError(Diagnostic(decl.type_span if decl.type_span.line else decl.span,
                                        f"'{cls.name}' is partial and cannot be instantiated",
                                        ("use one of its subclasses",)))
+        if cls.kind == "function":
+            raise HessError(Diagnostic(where, f"'{cls.name}' is a function; call it, e.g. "
+                                              f"{cls.qname[-1]}(…)"))
         if cls.qname in self._open:
             raise HessError(Diagnostic(
                 decl.span, f"'{decl.name}' is a '{cls.name}' inside a '{cls.name}': a model "
@@ -711,6 +719,13 @@ class Elaborator:
         resolver = Resolver(self, flat)
         for slot in slots:
             resolver.finish_variable(slot)
+            v = slot.flat
+            if not v.is_parameter and v.value is not None and v.dims is not None:
+                # `Real x = 2*y;`, `m(tau = tau)`: a declaration equation, as in Modelica
+                flat.equations.append(FlatEquation(ast.Ref((v.name,), span=v.value.span),
+                                                   v.value, slot.binding.expr.span, v.owner,
+                                                   "declaration equation"))
+                v.value = None
         self._collect_equations(root, flat, resolver)
         links, flat.boundary_flows = connections.equations(self._connectors, resolver.connections)
         flat.equations.extend(links)
@@ -727,6 +742,59 @@ class Elaborator:
                         v.span, f"parameter '{v.name}' has no value", (hint,))))
         self.fail_if_errors()
         return flat
+
+    def function(self, entry: ClassEntry) -> Instance:
+        """A function class as an instance: its variables with their types (cached)."""
+        cache = self.__dict__.setdefault("_functions", {})
+        if entry.qname not in cache:
+            cache[entry.qname] = self.instantiate(entry, (entry.qname[-1],), {})
+        return cache[entry.qname]
+
+    def function_body(self, entry: ClassEntry) -> list[ast.Assign]:
+        """The algorithm, or an equation section of explicit `output = expression`."""
+        body = list(entry.node.algorithm)
+        for eq in entry.node.equations:
+            if not isinstance(eq, ast.Equation) or not isinstance(eq.lhs, ast.Ref):
+                raise HessError(Diagnostic(eq.span, "a function's equation sets one variable: "
+                                                    "'y = expression'",
+                                           ("or write an algorithm: y := expression;",)))
+            body.append(ast.Assign(eq.lhs, eq.rhs, eq.description, span=eq.span))
+        if entry.node.initial_equations:
+            raise HessError(Diagnostic(entry.node.initial_equations[0].span,
+                                       "a function has no initial equations"))
+        return body
+
+    def check_function(self, entry: ClassEntry) -> tuple[int, int]:
+        """(inputs, outputs) of a function whose body resolves with every input given."""
+        fn = self.function(entry)
+        self.fail_if_errors()
+        inputs = [n for n, el in fn.elements.items() if "input" in el.decl.prefixes]
+        flat = FlatModel(entry.name, "function")
+        args = []
+        for n in inputs:
+            el = fn.elements[n]
+            if isinstance(el, ArraySlot):
+                shape = el.shape or (2,) * len(el.decl.subscripts)
+                args.append(ast.Call(("fill",), (ast.Ref((n,), span=el.decl.span),
+                                                 *(ast.Num(float(k), str(k)) for k in shape)),
+                                     span=el.decl.span))
+            else:
+                args.append(ast.Ref((n,), span=el.decl.span))
+            item = el.items[0] if isinstance(el, ArraySlot) else el
+            flat.variables[n] = FlatVar(n, "input", item.base_type, item.dims, item.unit_text,
+                                        (), item.decl.span)
+        probe = Instance((), entry)
+        for n in inputs:  # the probe's own inputs stand for the arguments
+            item = fn.elements[n].items[0] if isinstance(fn.elements[n], ArraySlot) \
+                else fn.elements[n]
+            probe.elements[n] = VarSlot(item.decl, probe, entry, item.base_type, item.unit_text,
+                                        item.dims, None, {}, flat=flat.variables[n])
+        probe.entry = ClassEntry(entry.qname + ("<call>",), ast.ClassDef("model", "call"),
+                                 entry.file, entry)
+        call = ast.Call(entry.qname, tuple(args), span=entry.node.span)
+        Resolver(self, flat).expr(call, probe, entry)
+        outputs = [n for n, el in fn.elements.items() if "output" in el.decl.prefixes]
+        return len(inputs), len(outputs)
 
     def _apply_initial_equations(self, flat: FlatModel) -> None:
         """`initial equation x = e;` with x a state and e of parameters is x's start value
@@ -805,6 +873,8 @@ class Resolver:
         self.loop: dict[str, float] = {}  # for-loop iterators in scope and their values
         self.connections: list[connections.Connection] = []
         self.initial = False  # resolving an initial equation section
+        self.frames: list[dict[str, tuple]] = []  # the variables of the functions being inlined
+        self._calling: list[tuple[str, ...]] = []
         self._arrays: dict[tuple, tuple] = {}  # array values resolved once for their elements
 
     # -- variables
@@ -1029,7 +1099,155 @@ class Resolver:
         if len(e.name) == 1 and not e.subscripts and e.name[0] in self.loop:
             value = self.loop[e.name[0]]
             return ast.Num(float(value), f"{value:g}", span=e.span), units.DIMENSIONLESS
+        if inst.entry.kind == "function":
+            return self._function_ref(e, inst, scope)
+        if e.name == ("time",) and not e.subscripts and "time" not in inst.elements:
+            return self._time(e)
         return self._walk(e, inst, scope, inst, 0)
+
+    def _time(self, e: ast.Ref):
+        """The built-in `time`, in s: a known input of the model (the vehicle's clock)."""
+        if "time" not in self.flat.variables:
+            self.flat.variables["time"] = FlatVar("time", "input", "Real",
+                                                  units.unit("s", e.span).dims, "s", (), e.span,
+                                                  "the built-in time")
+        return ast.Ref(("time",), span=e.span), self.flat.variables["time"].dims
+
+    def _function_ref(self, e: ast.Ref, inst: Instance, scope: ClassEntry):
+        """A name in a function body: one of its own variables, once it has a value."""
+        if len(e.name) > 1 and not e.subscripts:
+            const = self._package_constant(e, scope)
+            if const is not None:
+                return const
+        name = e.name[0]
+        frame = self.frames[-1]
+        if len(e.name) > 1 or name not in frame:
+            if name in inst.elements and len(e.name) == 1:
+                raise HessError(Diagnostic(e.span, f"'{name}' is used before it is assigned"))
+            raise HessError(Diagnostic(e.span, f"unknown name '{printer.expr(e)}' in function "
+                                               f"'{inst.entry.name}'",
+                                       ("a function sees its inputs, outputs and locals only",
+                                        did_you_mean(name, list(inst.elements)))))
+        value, dims = frame[name]
+        subs = e.subscripts[0] if e.subscripts else ()
+        if not subs:
+            return value, dims
+        rank = len(value.shape) if isinstance(value, Arr) else 0
+        if rank != len(subs):
+            raise HessError(Diagnostic(e.span, f"'{name}' has {rank} dimensions, found "
+                                               f"{len(subs)} subscripts"))
+        picks: list[int | None] = []
+        for sub, n in zip(subs, value.shape, strict=True):
+            if isinstance(sub, ast.Colon):
+                picks.append(None)
+                continue
+            k = self.elab.structural_value(sub, inst, scope, self.loop, "an index")
+            if k != int(k) or not 1 <= k <= n:
+                raise HessError(Diagnostic(sub.span, f"index {k:g} is out of range 1..{n} of "
+                                                     f"'{name}'"))
+            picks.append(int(k) - 1)
+        items, shape = arrays.select(value.items, value.shape, picks)
+        return (Arr(items, shape) if shape else items[0]), dims
+
+    def _user_function(self, e: ast.Call, entry: ClassEntry, inst: Instance, scope: ClassEntry):
+        """A call of a `function` class, inlined: its algorithm run on the resolved
+        arguments, so the caller's equation holds the function's closed form."""
+        if entry.qname in self._calling:
+            raise HessError(Diagnostic(e.span, f"'{entry.name}' calls itself; recursive "
+                                               "functions are not supported"))
+        fn = self.elab.function(entry)
+        inputs = [n for n, el in fn.elements.items() if "input" in el.decl.prefixes]
+        outputs = [n for n, el in fn.elements.items() if "output" in el.decl.prefixes]
+        if not outputs:
+            raise HessError(Diagnostic(entry.node.span, f"function '{entry.name}' has no "
+                                                        "output"))
+        if len(e.args) > len(inputs):
+            raise HessError(Diagnostic(e.span, f"'{entry.name}' takes {len(inputs)} inputs, "
+                                               f"found {len(e.args)} arguments"))
+        given = dict(zip(inputs, e.args, strict=False))
+        for key, value in e.kwargs:
+            if key not in inputs:
+                raise HessError(Diagnostic(value.span, f"'{entry.name}' has no input '{key}'",
+                                           (did_you_mean(key, inputs),)))
+            if key in given:
+                raise HessError(Diagnostic(value.span, f"input '{key}' is given twice"))
+            given[key] = value
+        frame: dict[str, tuple] = {}
+        for name in inputs:
+            if name in given:
+                value, dims = self.expr(given[name], inst, scope)
+                where = given[name].span
+            else:
+                slot = fn.elements[name]
+                default = getattr(slot, "binding", None)
+                if default is None:
+                    raise HessError(Diagnostic(e.span, f"'{entry.name}' needs its input "
+                                                       f"'{name}'"))
+                self.frames.append(frame)
+                try:
+                    value, dims = self.expr(default.expr, fn, entry)
+                finally:
+                    self.frames.pop()
+                where = default.expr.span
+            frame[name] = self._assigned(fn.elements[name], value, dims, where, entry, "input")
+        self.frames.append(frame)
+        self._calling.append(entry.qname)
+        try:
+            for name, el in fn.elements.items():
+                binding = getattr(el, "binding", None)
+                if name not in inputs and binding is not None:
+                    value, dims = self.expr(binding.expr, fn, entry)
+                    frame[name] = self._assigned(el, value, dims, binding.expr.span, entry,
+                                                 "value")
+            for stmt in self.elab.function_body(entry):
+                target = stmt.target
+                if len(target.name) > 1 or target.subscripts or \
+                        target.name[0] not in fn.elements:
+                    raise HessError(Diagnostic(target.span, "an assignment sets an output or "
+                                                            "a local of the function"))
+                if target.name[0] in inputs:
+                    raise HessError(Diagnostic(target.span, f"cannot assign to input "
+                                                            f"'{target.name[0]}'"))
+                value, dims = self.expr(stmt.value, fn, entry)
+                frame[target.name[0]] = self._assigned(fn.elements[target.name[0]], value,
+                                                       dims, stmt.span, entry, "value")
+            if outputs[0] not in frame:
+                raise HessError(Diagnostic(entry.node.span, f"output '{outputs[0]}' of "
+                                                            f"'{entry.name}' is never "
+                                                            "assigned"))
+            return frame[outputs[0]]
+        finally:
+            self.frames.pop()
+            self._calling.pop()
+
+    def _assigned(self, el, value, dims, span: Span, entry: ClassEntry, what: str):
+        """A value for a function variable, checked against its declaration."""
+        slot = el.items[0] if isinstance(el, ArraySlot) else el
+        name = el.decl.name
+        if isinstance(el, ArraySlot) != isinstance(value, Arr):
+            kind = "an array" if isinstance(el, ArraySlot) else "a scalar"
+            raise HessError(Diagnostic(span, f"the {what} of '{name}' in '{entry.name}' must be "
+                                             f"{kind}"))
+        if isinstance(el, ArraySlot) and el.shape is not None and el.shape != value.shape:
+            raise HessError(Diagnostic(span, f"size mismatch: '{name}' of '{entry.name}' has size "
+                                             f"{arrays.shape_text(el.shape)}, its {what} "
+                                             f"{arrays.shape_text(value.shape)}"))
+        if isinstance(el, ArraySlot) and el.shape is None and len(value.shape) != len(
+                el.decl.subscripts):
+            raise HessError(Diagnostic(span, f"'{name}' of '{entry.name}' has "
+                                             f"{len(el.decl.subscripts)} dimensions, its {what} "
+                                             f"{len(value.shape)}"))
+        want = self._var_dims(slot)
+        if dims != ANY and want is not None and dims != want:
+            def describe(d):
+                return f"a {d}" if d in (STRING, BOOLEAN) else units.describe(d)
+
+            what = (f"the argument '{name}' of '{entry.name}'" if what == "input" else
+                    f"the value of '{name}' in '{entry.name}'")
+            raise HessError(Diagnostic(span, f"{what} has unit {describe(dims)}, but '{name}' "
+                                             f"is declared in {slot.unit_text or '1'} "
+                                             f"({describe(want)})"))
+        return value, (want if want is not None else dims)
 
     def _walk(self, e: ast.Ref, inst: Instance, scope: ClassEntry, cur: Instance, i: int):
         """Part ``i`` of ``e`` in ``cur``: a scalar, or an Arr over array elements (and over
@@ -1238,6 +1456,12 @@ class Resolver:
     def _call(self, e: ast.Call, inst, scope):
         name = ".".join(e.func)
         if name not in FUNCTIONS:
+            try:
+                entry = self.elab.lib.resolve(scope, e.func, e.span)
+            except HessError:
+                entry = None
+            if isinstance(entry, ClassEntry) and entry.kind == "function":
+                return self._user_function(e, entry, inst, scope)
             raise HessError(Diagnostic(e.span, f"unknown function '{name}'",
                                        (did_you_mean(name, FUNCTIONS),)))
         if e.kwargs:

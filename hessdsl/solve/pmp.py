@@ -58,6 +58,7 @@ def drive_for(group, intervals, distance_m: float) -> Drive:
     env[f"{car}.a"] = intervals.accel[:, None]
     env[f"{car}.grade"] = intervals.grade[:, None]
     env[f"{car}.m_cells"] = np.asarray(group.params[f"{topo}.m_cells"])[None, :]
+    env["time"] = (intervals.t0 + intervals.dt / 2)[:, None]  # the built-in, mid-interval
     with np.errstate(all="ignore"):
         outs = group.functions["vehicle"](*[env[a] for a in group.vehicle["args"]])
     shape = (intervals.n, group.n)
