@@ -164,7 +164,8 @@ CASES = [
     Case("not-a-subclass",
          "import HESS.*;\nmodel M\n  Packs.Pack p(cell = Converters.DCDC, E = 1 [J], "
          "V_design = 1 [V]);\nend M;\n", 3, 16, 22,
-         "'HESS.Converters.DCDC' does not extend 'HESS.Cells.GenericCell'"),
+         "'HESS.Converters.DCDC' does not extend 'HESS.Interfaces.Cell' and cannot replace "
+         "'cell': it has no 'chemistry'"),
     Case("partial-instance", "import HESS.*;\nmodel M\n  Cells.GenericCell c;\nend M;\n",
          3, 3, 17, "'HESS.Cells.GenericCell' is partial and cannot be instantiated",
          ("use one of its subclasses",)),
@@ -195,7 +196,7 @@ CASES = [
          "model M\n  Real x(start = 0);\nequation\n  der(2*x) = 1;\nend M;\n", 4, 7, 3,
          "der() takes a variable"),
     Case("wrong-arity", "model M\n  Real x;\nequation\n  x = max(1);\nend M;\n", 4, 7, 6,
-         "'max' takes 2 arguments, found 1"),
+         "max() of one argument takes an array"),
     Case("if-without-condition",
          "model M\n  Real x;\nequation\n  x = if 1 then 2 else 3;\nend M;\n", 4, 10, 1,
          "an if needs a condition, like x > 0"),

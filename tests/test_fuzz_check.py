@@ -215,11 +215,13 @@ def test_token_soup(scratch, text):
 TYPES = ["Real", "Real", "Integer", "Boolean", "String", "Voltage", "Current", "Power",
          "Energy", "Resistance", "Mass", "Time", "Cells.NCA_M35A", "Cells.GenericCell",
          "Packs.Pack", "Converters.DCDC", "Vehicles.Model3Glider", "Cycles.WLTC3bLow",
-         "Topologies.SemiActiveHESS", "HESS.Units.Voltage", "A", "B", "P.K", "Nowhere"]
+         "Topologies.SemiActiveHESS", "HESS.Units.Voltage", "Interfaces.Cell",
+         "Interfaces.Motor", "Vehicles.Motor", "Interfaces.Pin", "Interfaces.TwoPin", "A", "B",
+         "P.K", "Nowhere"]
 LOCAL = ["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle", "gamma", "E_tot",
          "hess.gamma", "hess.hp.cell", "car.motor.P_max", "p.E", "c.Q", "time", "P.g"]
 FUNCS = ["der", "sqrt", "exp", "log", "sin", "abs", "min", "max", "ceil", "floor", "sign",
-         "eps", "Cells.NCA_M35A"]
+         "eps", "Cells.NCA_M35A", "sum", "size", "fill", "zeros", "ones", "A", "B", "M"]
 ATTRS = ["start", "min", "max", "unit", "fixed", "nominal", "strat", "E", "Q", "cell",
          "hp.cell", "V_design", "P_design", "repeat", "file", "he.cell"]
 
@@ -232,7 +234,10 @@ def _expr(depth: int = 0) -> st.SearchStrategy[str]:
                   st.sampled_from(SHIPPED_UNITS + NASTY_UNITS)),
         st.sampled_from(LOCAL), st.sampled_from(STRINGS), st.sampled_from(["true", "false"]),
         st.sampled_from(["Cells.NMC_VTC4", "Cells.LTO32140", "{1, 2}", "{Cells.NMC_VTC4}",
-                         "Cycles.WLTC3b(repeat = 2)", "x", "y", "k", "der(x)", "time"]),
+                         "Cycles.WLTC3b(repeat = 2)", "x", "y", "k", "der(x)", "time",
+                         "x[1]", "x[k]", "x[:]", "z[1, 2]", "z[:, 1]", "p[2].E", "{{1, 2}, {3}}",
+                         "{{1, 2}, {3, 4}}", "sum(x)", "size(x, 1)", "fill(1, 3)", "zeros(2)",
+                         "x[0]", "x[1.5]", "p.E"]),
     )
     if depth >= 3:
         return leaf
@@ -282,8 +287,13 @@ def element(draw, classes: list[str]) -> str:
                                    "replaceable ", "flow ", "parameter input "]))
     typ = draw(st.sampled_from(TYPES + classes))
     name = draw(st.sampled_from(["x", "y", "z", "k", "p", "s", "c", "hess", "car", "cycle"]))
+    name += draw(st.sampled_from(["", "", "", "[2]", "[k]", "[:]", "[2, 3]", "[x]", "[-1]",
+                                  "[1e9]"]))
     value = f" = {draw(EXPR)}" if draw(st.booleans()) else ""
-    return f"  {prefix}{typ} {name}{draw(modifiers())}{value};"
+    constraint = draw(st.sampled_from(["", "", "", " constrainedby Interfaces.Cell",
+                                       " constrainedby Interfaces.Motor(P_max = 1 [W])",
+                                       *(f" constrainedby {c}" for c in classes + TYPES)]))
+    return f"  {prefix}{typ} {name}{draw(modifiers())}{value}{constraint};"
 
 
 @st.composite
@@ -293,18 +303,28 @@ def program(draw) -> str:
     lines = ["import HESS.*;", "import HESS.Units.*;"] if draw(st.booleans()) else []
     for name in names:
         kind = draw(st.sampled_from(["model", "model", "study", "record", "connector",
-                                     "package", "partial model"]))
+                                     "package", "partial model", "function"]))
         lines.append(f"{kind} {name}")
         if kind == "package" and draw(st.booleans()):
             lines += ["  constant Real g = " + draw(EXPR) + ";", "  model K", "    Real q;",
                       "  equation", "    q = g;", "  end K;"]
         lines += draw(st.lists(element(names), max_size=6))
-        eqs = draw(st.lists(st.builds(lambda a, b: f"  {a} = {b};", EXPR, EXPR), max_size=4))
+        eqs = draw(st.lists(st.one_of(
+            st.builds(lambda a, b: f"  {a} = {b};", EXPR, EXPR),
+            st.builds(lambda r, a, b: f"  for i in {r} loop\n    {a} = {b};\n  end for;",
+                      st.sampled_from(["1:3", "1:k", "{1, 2}", "x", "1:0.5:2", "3:1"]),
+                      st.sampled_from(["x[i]", "z[i, i]", "y", "p[i].E"]), EXPR),
+            st.sampled_from(["  connect(x, y);", "  connect(p.p, c.n);", "  connect(p[1], x);",
+                             "  connect(x, x);", "  connect(c, hess);"])),
+            max_size=4))
         if eqs or draw(st.booleans()):
             lines.append("equation")
             lines += eqs
         if draw(st.booleans()):
             lines += ["initial equation", f"  x = {draw(EXPR)};"]
+        if draw(st.booleans()):
+            lines += ["algorithm", f"  {draw(st.sampled_from(['y', 'x', 'z[1]', 'p.E']))} := "
+                                   f"{draw(EXPR)};"]
         lines.append(f"end {name};")
     return "\n".join(lines) + "\n"
 
@@ -546,6 +566,9 @@ REGRESSION_CASES = [
     Regression("if_string_branch.hess", 3, 27, "found 1 (dimensionless) and a string"),
     # a chain of 40 type definitions is not a cycle
     Regression("type_chain.hess", 43, 6, "type definitions form a cycle or nest more than 32"),
+    # RecursionError: the constraining class contains the component (its plug check recursed)
+    Regression("constraint_contains_itself.hess", 2, 19, "'b' is constrained by 'A', which "
+                                                         "contains it"),
 ]
 
 

@@ -62,7 +62,7 @@ MISTAKES = [
             "'hess.he.cell' is still the partial class", hint="replace it, e.g. hess(he.cell =",
             line_of="Topologies.SemiActiveHESS hess(", only=True),
     Mistake("binding-typo", STUDY, "P_design = car.motor.P_max", "P_design = car.motor.Pmax",
-            "unknown name", hint="did you mean 'P_max'?"),
+            "'Pmax' is not an element of", hint="did you mean 'P_max'?"),
     Mistake("sweep-path-typo", STUDY, "sweep hess.gamma in", "sweep hess.gama in",
             "sweep: no parameter 'hess.gama'", hint="did you mean 'gamma'?"),
     Mistake("sweep-class-typo", STUDY, "Cells.LTO32140}", "Cells.LTO3214}",

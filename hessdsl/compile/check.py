@@ -1,8 +1,11 @@
 """`hess check`: parse, elaborate, unit-check and sort every class of a file, without SymPy.
 
 Library models are checked structurally (each must balance with its own inputs); parameters
-without a value are allowed there, since the user of the model sets them. Studies must be
-complete: every parameter valued, every component's system balanced, every sweep valid.
+without a value are allowed there, since the user of the model sets them. A partial class
+need not balance (as in Modelica: an interface declares variables that the classes extending
+it give equations); its counts are reported, and each complete subclass is checked in full.
+Studies must be complete: every parameter valued, every component's system balanced, every
+sweep valid.
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ def check_file(path: str, lib_paths=()) -> tuple[list[Checked], list[Diagnostic]
                 out.extend(_check_study(path, lib_paths, entry.qname[-1]))
             elif entry.kind in ("model", "record", "connector"):
                 out.append(_check_model(lib, entry))
+            elif entry.kind == "function":
+                n_in, n_out = Elaborator(lib).check_function(entry)
+                out.append(Checked(entry.name, "function", f"{n_in} inputs, {n_out} outputs"))
             elif entry.kind == "package":
                 out.append(Checked(entry.name, "package",
                                    f"{len(set(lib.child_names(entry)))} classes"))
@@ -56,9 +62,27 @@ def _check_model(lib: Library, entry) -> Checked:
     flat = elab.flatten(entry, check_values=False)
     parameter_order(flat)  # parameters must not depend on each other in a cycle or on variables
     system = build_system(flat)
-    system.sort()
     unset = sum(1 for v in flat.parameters() if v.value is None)
     note = f", {unset} parameters to be set by users" if unset else ""
+    if entry.kind == "connector":
+        potential = len(system.unknowns) - len(flat.boundary_flows)
+        return Checked(entry.name, "connector", f"{potential} potential and "
+                                                f"{len(flat.boundary_flows)} flow variables")
+    if flat.boundary_flows and not flat.partial:
+        # Modelica's local balance: each flow of its own connectors gets its equation where
+        # the model is connected (or is 0 there), so it cannot be sorted alone
+        flows, eqs, unknowns = (len(flat.boundary_flows), len(system.equations),
+                                len(system.unknowns))
+        if eqs + flows != unknowns:
+            raise HessError(Diagnostic(flat.span, f"'{entry.name}' is not locally balanced: "
+                                                  f"{eqs} equations and {flows} connector "
+                                                  f"flows for {unknowns} unknowns",
+                                       ("a model with connectors needs one equation per "
+                                        "unknown, less one per flow variable of its "
+                                        "connectors",)))
+        note += f", locally balanced with {flows} connector flows"
+    elif not flat.partial:
+        system.sort()
     kind = ("partial " if flat.partial else "") + entry.kind
     return Checked(entry.name, kind, f"{summary(system)}, {len(flat.parameters())} parameters"
                                      f"{note}")

@@ -45,7 +45,16 @@ class Bool(Expr):
 
 @dataclass(frozen=True)
 class Ref(Expr):
+    """`a.b`, or with subscripts `p[2].cell.V`, `z[i, j]`: ``subscripts`` is empty, or holds
+    one tuple per part of ``name`` (empty for a part without subscripts)."""
+
     name: Name
+    subscripts: tuple[tuple[Expr, ...], ...] = ()
+
+
+@dataclass(frozen=True)
+class Colon(Expr):
+    """`:` as an array size, `parameter Real soc[:] = {…}`: the size of the value."""
 
 
 @dataclass(frozen=True)
@@ -84,10 +93,11 @@ class SetLit(Expr):
 
 @dataclass(frozen=True)
 class Range(Expr):
-    """`start:step:stop`, inclusive of stop (up to rounding), as in Modelica and MATLAB."""
+    """`start:step:stop`, inclusive of stop (up to rounding), as in Modelica and MATLAB;
+    `start:stop` (step None) counts by 1."""
 
     start: Expr
-    step: Expr
+    step: Expr | None
     stop: Expr
     unit: str | None = None
 
@@ -129,6 +139,11 @@ class Declaration:
     description: str | None = None
     span: Span = field(default=NO_SPAN, compare=False)
     type_span: Span = field(default=NO_SPAN, compare=False)  # where the type name is written
+    # `replaceable … constrainedby Interfaces.Cell(...)`: what a replacing class must provide
+    constraint: Name | None = None
+    constraint_mods: tuple[Mod, ...] = ()
+    constraint_span: Span = field(default=NO_SPAN, compare=False)
+    subscripts: tuple[Expr, ...] = ()  # array sizes: `Real v[n]`, `Packs.Pack p[2]`
 
     @property
     def variability(self) -> str:
@@ -176,14 +191,34 @@ class Equation:
 
 @dataclass(frozen=True)
 class Connect:
-    a: Name
-    b: Name
+    a: Ref
+    b: Ref
+    span: Span = field(default=NO_SPAN, compare=False)
+
+
+@dataclass(frozen=True)
+class Assign:
+    """`y := expr;` in a function's algorithm section."""
+
+    target: Ref
+    value: Expr
+    description: str | None = None
+    span: Span = field(default=NO_SPAN, compare=False)
+
+
+@dataclass(frozen=True)
+class For:
+    """`for i in 1:n loop … end for;`: the equations once per value of the iterator."""
+
+    iterator: str
+    range: Expr  # a Range, or an array expression
+    equations: tuple[Equation | Connect | For, ...]
     span: Span = field(default=NO_SPAN, compare=False)
 
 
 @dataclass(frozen=True)
 class ClassDef:
-    kind: str  # model, record, connector, package, study, type
+    kind: str  # model, record, connector, package, study, function, type
     name: str
     description: str | None = None
     partial: bool = False
@@ -191,8 +226,9 @@ class ClassDef:
     declarations: tuple[Declaration, ...] = ()
     classes: tuple[ClassDef, ...] = ()
     imports: tuple[Import, ...] = ()
-    equations: tuple[Equation | Connect, ...] = ()
-    initial_equations: tuple[Equation | Connect, ...] = ()
+    equations: tuple[Equation | Connect | For, ...] = ()
+    initial_equations: tuple[Equation | Connect | For, ...] = ()
+    algorithm: tuple[Assign, ...] = ()  # functions: the statements, in order
     sweeps: tuple[Sweep, ...] = ()
     objectives: tuple[Objective, ...] = ()
     # short type definitions `type Voltage = Real(unit = "V")` keep their base here:

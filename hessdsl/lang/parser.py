@@ -24,8 +24,8 @@ from hessdsl.resources import grammar_path
 
 KEYWORDS = (
     "model record connector package study type end within import extends parameter constant "
-    "input output replaceable redeclare partial flow equation initial connect if then elseif "
-    "else and or not true false sweep in objective"
+    "input output replaceable constrainedby redeclare partial flow equation initial connect if "
+    "then elseif else and or not true false sweep in objective for loop function algorithm"
 ).split()
 
 # What the user typed instead of a terminal name, for "expected …" messages.
@@ -153,6 +153,28 @@ class _ToAst(Transformer):
     def ref(self, children):
         return children[0]
 
+    @v_args(meta=True)
+    def cref(self, meta, children):
+        names, subs = children[0::2], children[1::2]
+        for p in names:
+            _check_not_keyword(self.path, p)
+        subscripts = tuple(s or () for s in subs) if any(subs) else ()
+        return ast.Ref(tuple(str(p) for p in names), subscripts, span=self.sp(meta))
+
+    def subscripts(self, children):
+        return tuple(children)
+
+    @v_args(meta=True)
+    def colon(self, meta, _):
+        return ast.Colon(span=self.sp(meta))
+
+    @v_args(meta=True)
+    def range_expr(self, meta, children):
+        start, second, third = children
+        if third is None:
+            return ast.Range(start, None, second, span=self.sp(meta))
+        return ast.Range(start, second, third, span=self.sp(meta))
+
     def description(self, children):
         return _unquote(children[0], self.path)
 
@@ -160,6 +182,8 @@ class _ToAst(Transformer):
     @v_args(meta=True)
     def call(self, meta, children):
         func, *args = children
+        if func.subscripts:
+            raise HessError(Diagnostic(func.span, "a function name has no subscripts"))
         positional, named = [], []
         for a in args:
             if a is None:
@@ -256,9 +280,9 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def component(self, meta, children):
-        name, mods, value, desc = children
+        name, subs, mods, value, desc = children
         _check_not_keyword(self.path, name)
-        return (str(name), mods or (), value, desc, self.sp(meta))
+        return (str(name), subs or (), mods or (), value, desc, self.sp(meta))
 
     @v_args(meta=True)
     def declaration(self, meta, children):
@@ -268,11 +292,26 @@ class _ToAst(Transformer):
             prefixes.append(str(children[i]))
             i += 1
         type_ref = children[i]
+        *components, constraint = children[i + 1:]
+        name_, mods_, span_, desc_ = constraint or (None, (), ast.NO_SPAN, None)
         decls = []
-        for name, mods, value, desc, span in children[i + 1:]:
-            decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value, desc,
-                                         span=span, type_span=type_ref.span))
+        for name, subs, mods, value, desc, span in components:
+            if desc is not None and desc_ is not None:
+                raise HessError(Diagnostic(span_, f"'{name}' has a description and so does its "
+                                                  "constraining clause",
+                                           ("keep one: after the constraining clause, as in "
+                                            "Modelica libraries",)))
+            decls.append(ast.Declaration(tuple(prefixes), type_ref.name, name, mods, value,
+                                         desc if desc is not None else desc_, span=span,
+                                         type_span=type_ref.span, constraint=name_,
+                                         constraint_mods=mods_, constraint_span=span_,
+                                         subscripts=subs))
         return decls
+
+    @v_args(meta=True)
+    def constraining_clause(self, meta, children):
+        base, mods, desc = children
+        return base.name, mods or (), self.sp(meta), desc
 
     @v_args(meta=True)
     def extends_clause(self, meta, children):
@@ -306,13 +345,27 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def connect(self, meta, children):
-        return ast.Connect(children[0].name, children[1].name, span=self.sp(meta))
+        return ast.Connect(children[0], children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def for_equation(self, meta, children):
+        iterator, values, *equations = children
+        _check_not_keyword(self.path, iterator)
+        return ast.For(str(iterator), values, tuple(equations), span=self.sp(meta))
 
     def equation_section(self, children):
         return ("equation", tuple(children))
 
     def initial_section(self, children):
         return ("initial", tuple(children))
+
+    def algorithm_section(self, children):
+        return ("algorithm", tuple(children))
+
+    @v_args(meta=True)
+    def statement(self, meta, children):
+        target, value, desc = children
+        return ast.Assign(target, value, desc, span=self.sp(meta))
 
     # -- classes
     @v_args(meta=True)
@@ -337,6 +390,7 @@ class _ToAst(Transformer):
                                     ("extends", "decl", "cls", "imp", "sweep", "obj")}
         equations: list = []
         initial: list = []
+        algorithm: list = []
         for el in children[i + 3:-1]:
             if isinstance(el, list):
                 buckets["decl"].extend(el)
@@ -354,12 +408,15 @@ class _ToAst(Transformer):
                 equations.extend(el[1])
             elif isinstance(el, tuple) and el and el[0] == "initial":
                 initial.extend(el[1])
+            elif isinstance(el, tuple) and el and el[0] == "algorithm":
+                algorithm.extend(el[1])
         return ast.ClassDef(
             kind, str(name), desc, partial,
             extends=tuple(buckets["extends"]), declarations=tuple(buckets["decl"]),
             classes=tuple(buckets["cls"]), imports=tuple(buckets["imp"]),
             equations=tuple(equations), initial_equations=tuple(initial),
-            sweeps=tuple(buckets["sweep"]), objectives=tuple(buckets["obj"]), span=span)
+            algorithm=tuple(algorithm), sweeps=tuple(buckets["sweep"]),
+            objectives=tuple(buckets["obj"]), span=span)
 
     def within_clause(self, children):
         return ("within", children[0].name)
@@ -426,6 +483,10 @@ def _syntax_error(path: str, err: lark.exceptions.LarkError, text: str) -> Diagn
             what = "unexpected end of file"
         else:
             what = f"unexpected {'keyword ' if str(tok) in KEYWORDS else ''}'{tok}'"
+        if str(tok) == "[" and READABLE["UNIT"] in expected:  # `3 [V;`: a unit left open
+            return Diagnostic(Span(path, line, column, line, column + 1),
+                              "unexpected character '['",
+                              ("a unit like [V] must close with ']' on the same line",))
         hints = []
         unfinished = _unfinished_line(err, text)
         if unfinished is not None:

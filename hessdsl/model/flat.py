@@ -30,6 +30,7 @@ class FlatVar:
     min: ast.Expr | None = None
     max: ast.Expr | None = None
     is_state: bool = False
+    limit_notes: dict[str, str] = field(default_factory=dict)  # "max": "motor power limit"
 
     @property
     def is_parameter(self) -> bool:
@@ -65,6 +66,10 @@ class FlatModel:
     component_bases: dict[str, tuple[str, ...]] = field(default_factory=dict)  # path -> all bases
     partial: bool = False
     span: Span | None = None
+    # parameters that set an array size or index: fixed when the model is built, not sweepable
+    structural: set[str] = field(default_factory=set)
+    # flows of the top model's own connectors: set where a user connects the model
+    boundary_flows: list[str] = field(default_factory=list)
 
     def parameters(self) -> list[FlatVar]:
         return [v for v in self.variables.values() if v.is_parameter]
