@@ -74,7 +74,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override the study's γ grid")
     which_study(r)
     r.add_argument("--method", choices=("pmp", "dp"), default="pmp",
-                   help="power split: PMP (default) or dynamic programming over the hp SoC, a "
+                   help="power split: PMP (default) or dynamic programming over the SoC of the "
+                        "sustained store, a "
                         "global reference for the energy objectives (docs/optimality.md)")
     r.add_argument("--executor", choices=("local", "dask"),
                    help="where the design chunks are solved: in this process (local, the "

@@ -294,9 +294,9 @@ def test_a_study_without_roles_names_each_missing_role(tmp_path, capsys):
         "HESS.Vehicles.Vehicle",
         f"{path}:1:1: error: the study has no cycle: declare a component whose class extends "
         "HESS.Cycles.Cycle",
-        f"{path}:1:1: error: the study has no supported storage topology",
+        f"{path}:1:1: error: the study has no topology: declare a component whose class extends "
+        "HESS.Topologies.Topology",
     ]
-    assert blocks(err)[2][-1] == "  hint: supported topologies: HESS.Topologies.SemiActiveHESS"
 
 
 def test_missing_parameter_in_a_study_points_at_the_library_and_says_how(tmp_path, capsys):
@@ -304,10 +304,10 @@ def test_missing_parameter_in_a_study_points_at_the_library_and_says_how(tmp_pat
     path.write_text(STUDY.format("").replace(", P_design = car.motor.P_max", ""),
                     encoding="utf-8")
     rc, _, err = hess_check(capsys, path)
-    topology = MODELS / "HESS" / "Topologies" / "SemiActiveHESS.hess"
+    topology = MODELS / "HESS" / "Topologies" / "Topology.hess"
     assert rc == 1
     (block,) = blocks(err)
-    assert block[0] == f"{topology}:12:19: error: parameter 'hess.P_design' has no value"
+    assert block[0] == f"{topology}:20:19: error: parameter 'hess.P_design' has no value"
     assert block[1].startswith("    parameter Power P_design")
     assert block[2].startswith(caret(19, 2))
     assert block[3] == "  hint: set it with a modifier, e.g. hess(P_design = …)"

@@ -199,7 +199,7 @@ def _tiny_problem(steps=4, k0=30):
 def test_dp_equals_exhaustive_enumeration_on_a_tiny_case():
     part, drive, model, aux = _tiny_problem()
     N, G, h = len(drive.dt), 7, 2e-4
-    soc0 = float(model.env(0, model.states_at(aux, 0))[f"{model.P}hp.cell.SoC"].ravel()[0])
+    soc0 = float(np.ravel(model.env(0, model.states_at(aux, 0))[model.soc_name])[0])
     a = np.full((N + 1, 1), soc0 - h * (G // 2))
     b = np.full((N + 1, 1), soc0 + h * (G // 2))
     V, flo, fhi = dp.backward(model, aux, a, b, dp.Options(grid=G, landing_only=True))
@@ -211,8 +211,7 @@ def test_dp_equals_exhaustive_enumeration_on_a_tiny_case():
     # its admissibility from every compiled limited variable, its cost dt·P_ec
     fn, args, outs = part.functions, part.split["args"], part.split["outputs"]
     cons = part.split["constraints"]
-    soc_name = outs["values"][next(i for i, c in enumerate(cons)
-                                   if c["variable"] == f"{model.P}hp.cell.SoC")]
+    soc_name = outs["values"][model.i_soc]
     lim = model.lim[:, :, 0]
     cost = np.full((N, G, G), np.inf)
     for k in range(N):
@@ -275,8 +274,8 @@ def test_rollout_books_like_the_pmp_kernel():
     model = dp.Model(batch, drive)
     tot, _, tr, fail = dp.rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k])
     assert fail == [None] * batch.n
-    for key in ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_dc", "SoC_hp", "SoC_he",
-                "delta_hp", "T_peak_he"):
+    for key in ("J_energy", "E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_dcdc", "SoC_hp",
+                "SoC_he", "delta_hp", "T_peak_he"):
         assert np.allclose(tot[key], pmp.totals[key], rtol=1e-9, atol=1e-12), key
     # and the admissible interval is the kernel's
     assert np.allclose(tr["P_dc_min"], pmp.traces["P_dc_min"], rtol=1e-7, atol=1e-3)

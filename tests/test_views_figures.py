@@ -51,12 +51,16 @@ def test_fig4_shows_the_breakdown_and_soc_of_the_results(runs):
         pts = feasible(results, pair)
         d = data[pair]
         assert d["gamma"].tolist() == [p.gamma for p in pts]
-        for key, _ in figures.BREAKDOWN:
+        assert [k for k, _ in d["breakdown"]] == ["E_shaft_kWh", "E_loss_em_kWh",
+                                                  "E_loss_dc_kWh", "E_loss_hp_kWh",
+                                                  "E_loss_he_kWh"]
+        for key, _ in d["breakdown"]:
             assert d[key].tolist() == [p.metrics[key] for p in pts]
-        stacked = sum(d[key] for key, _ in figures.BREAKDOWN)
+        stacked = sum(d[key] for key, _ in d["breakdown"])
         np.testing.assert_allclose(stacked, [p.metrics["J_E_kWh"] for p in pts], rtol=1e-9)
-        assert d["soc_used_hp"].tolist() == [-p.metrics["dSoC_hp"] for p in pts]
-        assert d["soc_used_he"].tolist() == [-p.metrics["dSoC_he"] for p in pts]
+        assert list(d["soc_used"]) == ["hp", "he"]
+        assert d["soc_used"]["hp"].tolist() == [-p.metrics["dSoC_hp"] for p in pts]
+        assert d["soc_used"]["he"].tolist() == [-p.metrics["dSoC_he"] for p in pts]
         assert d["optimum_gamma"] == results.optimum(pair).gamma
         # γ = 0 fails the design constraint (P_avail < P_design), γ = 0.25 meets it
         assert d["constraint_gamma"] == 0.25
@@ -66,7 +70,7 @@ def test_fig4_shows_the_breakdown_and_soc_of_the_results(runs):
         assert top.containers[0].datavalues.tolist() == d["E_shaft_kWh"].tolist()
         assert [b.get_x() + b.get_width() / 2 for b in top.containers[0]] == \
             pytest.approx(d["gamma"].tolist())
-        assert bottom.lines[0].get_ydata().tolist() == d["soc_used_hp"].tolist()
+        assert bottom.lines[0].get_ydata().tolist() == d["soc_used"]["hp"].tolist()
         assert any(line.get_xdata()[0] == 0.25 for line in top.lines)  # constraint line
 
 
@@ -143,7 +147,7 @@ def test_a_cycle_sweep_is_drawn_as_a_grid_of_cycles_by_pairs(tmp_path):
         assert pair[2] in top.get_title() and pair[2] in bottom.get_title()
         if len(d["gamma"]):
             assert top.containers[0].datavalues.tolist() == d["E_shaft_kWh"].tolist()
-            assert bottom.lines[0].get_ydata().tolist() == d["soc_used_hp"].tolist()
+            assert bottom.lines[0].get_ydata().tolist() == d["soc_used"]["hp"].tolist()
     for draw in (figures.fig5, figures.fig_tco):
         fig, data = draw(results)
         assert len(fig.axes) == rows

@@ -17,7 +17,7 @@ def test_missing_efficiencies_keep_the_columns_aligned():
     # the first pair's designs as if the he pack carried nothing (eff_he, eff_dc undefined)
     first = results.pairs()[0]
     results.points = [replace(p, metrics={**p.metrics, "E_ec_he_kWh": 0.0},
-                              extra={**p.extra, "E_he_abs_kWh": 0.0})
+                              extra={**p.extra, "E_conv_abs_kWh": 0.0})
                       if p.pair == first else p for p in results.points]
     best = results.optimum(first)
     assert efficiencies(best)["eff_he"] is None and efficiencies(best)["eff_dc"] is None
@@ -31,7 +31,8 @@ def test_missing_efficiencies_keep_the_columns_aligned():
         for r in rows:
             assert r[end - 1] != " ", (column, r)  # right-aligned under its header
             assert end == len(r) or r[end] == " ", (column, r)
-    assert rows[0].split()[-4:-2] == ["-", "-"]
+    cells = rows[0].split()  # … eff he, eff hp, eff dc, eff em, feasible γ
+    assert (cells[-5], cells[-3]) == ("-", "-")
 
 
 def test_optimum_matrix_of_a_cycle_sweep():

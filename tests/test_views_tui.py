@@ -21,20 +21,20 @@ import hessdsl
 from hessdsl.views.tui.app import HessApp
 from hessdsl.views.tui.screens import StudyPicker, parse_grid
 from hessdsl.views.tui.widgets import (
-    COLUMNS,
     EnergyBar,
     ErrorPanel,
     PointInfo,
     SweepPlot,
     SweepTable,
     TracePlot,
+    columns,
     row_key,
 )
 
 REPO = Path(__file__).resolve().parent.parent
 SHORT = REPO / "tests" / "data" / "short_study.hess"
 SIZE = (160, 50)
-KEYS = [k for k, _ in COLUMNS]
+KEYS = [k for k, _ in columns(["he", "hp"])]  # the stores of the short study
 
 
 def sync(test):
@@ -133,7 +133,7 @@ async def test_selecting_a_row_shows_its_traces_and_breakdown(expected, tmp_path
         assert app.query_one(EnergyBar).values == pytest.approx({
             k: point.metrics[k] for k in ("E_shaft_kWh", "E_loss_em_kWh", "E_loss_dc_kWh",
                                           "E_loss_hp_kWh", "E_loss_he_kWh")}, rel=1e-9)
-        assert app.query_one("#trace-power", TracePlot).keys == ("P_em", "P_dc", "P_hp")
+        assert app.query_one("#trace-power", TracePlot).keys == ("P_em", "P_dc", "P_hp", "P_he")
         assert app.query_one("#trace-soc", TracePlot).keys == ("SoC_hp", "SoC_he")
         assert app.query_one("#trace-temp", TracePlot).keys == ("T_hp", "T_he")
         # the traces drawn are the API's (589 steps: no decimation)

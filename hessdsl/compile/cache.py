@@ -35,7 +35,7 @@ def _compiler_digest() -> str:
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "names.py", "power_split.py", "solve.py",
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "power_split.py", "solve.py",
                "study.py", "symbolic.py", "system.py")
 
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hessdsl.compile.study import OBJECTIVES, elaborate_study, find_roles
+from hessdsl.compile.study import check_objective, elaborate_study, find_roles, study_contract
 from hessdsl.compile.system import build_system, summary
-from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
+from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.evaluate import parameter_order
 from hessdsl.model.library import Library, library_roots
@@ -56,7 +56,8 @@ def _check_model(lib: Library, entry) -> Checked:
     flat = elab.flatten(entry, check_values=False)
     parameter_order(flat)  # parameters must not depend on each other in a cycle or on variables
     system = build_system(flat)
-    system.sort()
+    if not flat.partial:  # a partial class (an interface) is balanced by the classes extending it
+        system.sort()
     unset = sum(1 for v in flat.parameters() if v.value is None)
     note = f", {unset} parameters to be set by users" if unset else ""
     kind = ("partial " if flat.partial else "") + entry.kind
@@ -66,14 +67,12 @@ def _check_model(lib: Library, entry) -> Checked:
 
 def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
     _, study, flats = elaborate_study(path, lib_paths, name)
-    if study.objective is not None and study.objective not in OBJECTIVES:
-        raise HessError(Diagnostic(study.objective_span, f"unknown objective '{study.objective}'",
-                                   (did_you_mean(study.objective, OBJECTIVES),
-                                    "objectives: " + ", ".join(OBJECTIVES))))
     out = []
     for labels, flat in flats:
         parameter_order(flat)
         roles = find_roles(flat, study.entry.node.span)
+        check_objective(study, flat, study_contract(study, flat, roles),
+                        study.objective or "energy")
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))

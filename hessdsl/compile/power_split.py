@@ -1,15 +1,18 @@
 """Compile a storage topology into the numeric functions the power-split solver calls.
 
-From the flat equations of the topology component (e.g. `hess`) and its control input
-(`P_dc`), SymPy derives:
+From the flat equations of the topology component (e.g. `hess`) and its contract (its one
+control, its demand and its stores: hessdsl.compile.contract), SymPy derives:
 
 - ``pre``: everything that depends on the states only (OCV, resistance, SoC…), once per step;
 - ``forward``: everything else, given the motor power and the control;
 - ``rate``/``drate``/``newton`` (slope and curvature) per objective, closed expressions of the
   control;
-- ``stationary_pos``/``stationary_neg``: the minimiser of the energy rate (with a constant
-  co-state ``lam`` on a chosen current) on each side of the converter's kink at P_dc = 0,
-  from the stationarity condition solved in closed form;
+- ``stationary_<objective>_pos``/``_neg``: the minimisers of an objective's rate (a
+  charge-sustaining one with a constant co-state ``lam`` on the sustained store's current) on
+  each side of the kink at control = 0, where SymPy solves the stationarity condition in
+  closed form (objectives without one are minimised numerically by the kernel);
+- ``rest``: per store, the control at which it carries no power (a store that does not
+  exist holds the control there);
 - ``bound_<i>``: for every variable with `min`/`max`, the control at which it reaches a given
   bound (an inverse problem: the same equations, sorted with that variable known and the
   control unknown). Bounds on quantities of the states only (SoC) apply after the step.
@@ -25,11 +28,11 @@ import numpy as np
 import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
+from hessdsl.compile.contract import SUSTAINING, Contract
 from hessdsl.compile.names import BOUND, DT, LAM
 from hessdsl.compile.solve import causalize, inline, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
-from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
 
@@ -41,6 +44,7 @@ class Constraint:
     min_expr: object  # flat expression or None
     max_expr: object
     control: str  # this constraint's own copy of the control in the generated functions
+    store: str | None  # the store it belongs to (it applies only where that store exists)
 
 
 @dataclass
@@ -54,6 +58,8 @@ class PowerSplitCode:
     constraints: list[dict] = field(default_factory=list)
     states: list[str] = field(default_factory=list)
     derivatives: dict[str, str] = field(default_factory=dict)  # state -> der name
+    closed_form: list[str] = field(default_factory=list)  # objectives with closed minimisers
+    objectives: list[str] = field(default_factory=list)  # every objective with a rate
 
 
 def _abstract(expr, var):
@@ -107,11 +113,25 @@ def _abs_as_piecewise(expr):
     return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
 
 
-def compile_power_split(flat: FlatModel, system: System, control: str, demand: str,
-                        objectives: dict[str, str], cs_current: str,
-                        nominal: dict) -> PowerSplitCode:
-    """``objectives`` maps an objective name to the variable holding its rate; the
-    charge-sustaining variant adds ``lam*cs_current`` to the energy rate."""
+def _algebraic_in(expr, var) -> bool:
+    """No function of ``var`` (exp, log, abs, a further kink: Piecewise) and no power with
+    ``var`` in its exponent: sp.solve may find closed roots; otherwise the kernel minimises
+    numerically."""
+    for f in expr.atoms(sp.Function, sp.Pow, sp.Piecewise):
+        if isinstance(f, sp.Pow):
+            if var in f.exp.free_symbols:
+                return False
+        elif var in f.free_symbols:
+            return False
+    return True
+
+
+def compile_power_split(flat: FlatModel, system: System, contract: Contract,
+                        objectives: list[str], nominal: dict) -> PowerSplitCode:
+    """``objectives``: the objective names the topology defines (its variables of those
+    names are the rates); one whose name ends in ``_cs`` adds ``lam`` times the current of
+    the sustained store (a constant co-state, found by shooting)."""
+    control, demand = contract.controls[0], contract.demand
     res = residuals(system)
     spans = [e.span for e in system.equations]
     env = dict(nominal)
@@ -150,36 +170,54 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
     c, u = symbol(control), sp.Symbol("u_side", positive=True)
     lam = symbol(LAM)
     keep = set(pre_names)
-    for objective, var in objectives.items():
-        rate = _abs_as_piecewise(inline(symbol(var), post, keep))
-        if objective == "energy":
-            rate = rate + lam * inline(symbol(cs_current), post, keep)
+    sustained = contract.sustained(nominal)
+    closed: list[str] = []
+    for objective in objectives:
+        rate = _abs_as_piecewise(inline(symbol(f"{contract.topology}.{objective}"), post, keep))
+        extra = []
+        if objective.endswith(SUSTAINING) and sustained:
+            rate = rate + lam * inline(symbol(sustained[0].var("I")), post, keep)
+            extra = [LAM]
         d1 = _strip_dirac(sp.diff(rate, c))
         d2 = _strip_dirac(sp.diff(d1, c))
-        extra = [LAM] if objective == "energy" else []
         emit(f"rate_{objective}", [("value", rate)], ["value"], extra)
         emit(f"drate_{objective}", [("value", d1)], ["value"], extra)
         # slope and curvature together (shared subexpressions) for Newton's method
         emit(f"newton_{objective}", [("slope", d1), ("curvature", d2)], ["slope", "curvature"],
              extra)
-        if objective == "energy":
-            for side, sign in (("pos", 1), ("neg", -1)):
-                d_side, coefficients = _abstract(sp.diff(rate.subs(c, sign * u), u), u)
+        sides = []
+        for side, sign in (("pos", 1), ("neg", -1)):
+            d_side = sp.diff(rate.subs(c, sign * u), u)
+            roots = []
+            if _algebraic_in(d_side, u):
+                d_side, coefficients = _abstract(d_side, u)
                 try:
                     # no checking: a spurious root of the squared equation is only one more
                     # admissible candidate; the solver keeps the candidate with the least rate
                     roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
                 except NotImplementedError:
                     roots = []
-                roots = [r.xreplace(coefficients) for r in roots]
-                if not roots:
-                    raise HessError(Diagnostic(
-                        system.equations[0].span,
-                        f"the energy rate of '{system.name}' has no closed-form minimiser on "
-                        f"the {'positive' if sign > 0 else 'negative'} side of {control}",
-                        ("use the tco objective's numeric method instead",)))
-                cands = [(f"value_{i}", sign * r) for i, r in enumerate(roots)]
-                emit(f"stationary_{side}", cands, [n for n, _ in cands], [LAM])
+            sides.append((side, [sign * r.xreplace(coefficients) for r in roots]))
+        if all(roots for _, roots in sides):
+            closed.append(objective)
+            for side, roots in sides:
+                cands = [(f"value_{i}", r) for i, r in enumerate(roots)]
+                emit(f"stationary_{objective}_{side}", cands, [n for n, _ in cands], extra)
+
+    # the control at which each store carries no power: where a store that does not exist
+    # (strings = 0) holds the control
+    rest_assigns = []
+    for j, store in enumerate(contract.stores):
+        p_store = store.var("P")
+        r = [x.xreplace({symbol(p_store): sp.Integer(0)}) for x in res]
+        unknowns = [x for x in system.unknowns if x != p_store] + [control]
+        inv_env = dict(forward_nominal)
+        inv_env.pop(control, None)
+        inv = causalize_for(r, spans, unknowns, inv_env, {control: 0.0},
+                            f"{system.name} (store {store.name} at rest)", control)
+        rename = {symbol(n): symbol(f"{n}#rest{j}") for n, _ in inv}
+        rest_assigns += [(f"{n}#rest{j}", e.xreplace(rename)) for n, e in inv]
+    emit("rest", rest_assigns, [f"{control}#rest{j}" for j in range(len(contract.stores))])
 
     # constraints: every variable of the topology with min/max
     constraints = []
@@ -222,7 +260,9 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
         # the variable as a function of the control, to validate the inverse (a bound may lie
         # beyond the solution branch, e.g. a current past the maximum-power point)
         value_assigns.append((f"value#{i}", value.xreplace({c: own_control})))
-        constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}"))
+        owner = contract.store_of(name)
+        constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}",
+                                      owner.name if owner else None))
     emit("bounds", inverse_assigns, [k.control for k in constraints])
     emit("values", value_assigns, [f"value#{i}" for i in range(len(constraints))])
 
@@ -230,9 +270,9 @@ def compile_power_split(flat: FlatModel, system: System, control: str, demand: s
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
         constraints=[{"variable": k.variable, "after_step": k.after_step,
-                      "control": k.control, "bound": f"{BOUND}_{i}"}
+                      "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store}
                      for i, k in enumerate(constraints)],
-        states=list(system.states),
+        states=list(system.states), closed_form=closed, objectives=list(objectives),
         derivatives={s: der_name(s) for s in system.states})
 
 

@@ -40,12 +40,14 @@ def _linear_solution(residual, u):
     return -rest if slope == 1 else (rest if slope == -1 else -rest / slope)
 
 
-def _without_cancellation(expr):
-    """a + c*sqrt(b) → (a² - c²b)/(a - c*sqrt(b)) with the numerator simplified.
+def _without_cancellation(expr, env: dict):
+    """a + c*sqrt(b) → (a² - c²b)/(a - c*sqrt(b)) with the numerator simplified, where a and
+    c*sqrt(b) have opposite signs at the nominal values ``env``.
 
     The smaller root of a quadratic, as SymPy writes it (Voc/2R - sqrt(Voc² - 4RP)/2R),
     subtracts two nearly equal numbers when P is small: 1e-8 relative error at 1 W on a
-    400 V pack. The rationalised form has no cancellation (1e-16)."""
+    400 V pack. The rationalised form has no cancellation (1e-16). The larger root (same
+    signs) is left alone: rationalised, its denominator would cancel (0/0 at P = 0)."""
     if not expr.is_Add:
         return expr
     roots = [t for t in expr.args
@@ -54,6 +56,10 @@ def _without_cancellation(expr):
         return expr
     root = roots[0]
     rest = expr - root
+    with np.errstate(all="ignore"):
+        same = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env)) > 0
+    if np.all(same):
+        return expr
     numerator = sp.factor(sp.expand(rest**2 - root**2))
     if numerator.count_ops() > rest.count_ops() + root.count_ops():
         return expr  # no simplification happened: keep the form the user can read
@@ -119,7 +125,7 @@ def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict
                                        ("check the equation: it may be contradictory",)))
         chosen = _choose(candidates, syms, env, start)
         for u in syms:
-            expr = chosen[u] if explicit is not None else _without_cancellation(chosen[u])
+            expr = chosen[u] if explicit is not None else _without_cancellation(chosen[u], env)
             assignments.append((str(u), expr))
             env[str(u)] = _numeric(expr, env)
     return assignments

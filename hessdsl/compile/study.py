@@ -1,12 +1,13 @@
 """Compile a study file: elaborate every class-sweep combination, find the components by role,
 and produce (or load from cache) the numeric functions of the vehicle and the storage topology.
 
-Roles are found by base class, so a user's own vehicle or cell models work as long as they
-extend the standard ones:
+Roles are found by base class, so a user's own models work as long as they extend the
+standard interfaces:
 
-- vehicle:  extends HESS.Vehicles.Vehicle        (inputs v, a, grade, m_cells → P_em …)
-- cycle:    extends HESS.Cycles.Cycle            (parameters naming a CSV file)
-- topology: extends HESS.Topologies.SemiActiveHESS (packs hp/he, DC-DC, control P_dc)
+- vehicle:  extends HESS.Vehicles.Vehicle     (inputs v, a, grade → P_shaft, P_loss_em …)
+- cycle:    extends HESS.Cycles.Cycle         (parameters naming a CSV file)
+- topology: extends HESS.Topologies.Topology  (stores, demand, controls, objectives: see
+  hessdsl.compile.contract)
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ import numpy as np
 
 from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
+from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
 from hessdsl.compile.system import System, build_system
-from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model.elaborate import (
     Elaborator,
     StudyDef,
@@ -35,16 +37,12 @@ from hessdsl.model.library import ClassEntry, Library, library_roots
 ROLE_BASES = {
     "vehicle": "HESS.Vehicles.Vehicle",
     "cycle": "HESS.Cycles.Cycle",
-    "topology": "HESS.Topologies.SemiActiveHESS",
+    "topology": TOPOLOGY,
 }
-SUPPORTED_TOPOLOGIES = ("HESS.Topologies.SemiActiveHESS",)
+# the short names of the standard library's objectives (HESS.Topologies.Topology)
 OBJECTIVES = ("energy", "tco", "energy_cs")
-
-# The SemiActiveHESS contract: names inside the topology component the solver relies on.
-CONTROL, DEMAND = "P_dc", "P_em"
-RATE_VARIABLES = {"energy": "P_ec", "tco": "cost_rate"}
-CS_CURRENT = "hp.I"
-VEHICLE_OUTPUTS = ("P_em", "P_shaft", "P_loss_em")
+# what the solver reports from the vehicle interface besides the demand
+VEHICLE_OUTPUTS = ("P_shaft", "P_loss_em")
 
 
 @dataclass
@@ -58,6 +56,10 @@ class Group:
     roles: dict[str, str]
     vehicle: dict  # {"source", "args", "outputs"}
     split: dict  # PowerSplitCode as a dict
+    contract: Contract = None  # what the solver reads from the topology
+    # the parameters the kernel runs on: a store that does not exist (strings = 0) as one
+    # string, so that at rest (P = 0) every rate it contributes to is exactly 0, not 0/0
+    kernel_params: dict = field(default_factory=dict)
     functions: dict = field(default_factory=dict)  # vehicle and topology, over numpy arrays
 
     @property
@@ -102,16 +104,8 @@ def find_roles(flat: FlatModel, span: Span) -> dict[str, str]:
         if len(hits) == 1:
             roles[role] = hits[0]
         elif not hits:
-            if role == "topology":
-                others = [f"'{p}' ({flat.components[p]})" for p in flat.components
-                          if p and "." not in p and "Topolog" in flat.components[p]]
-                problems.append(Diagnostic(
-                    span, "the study has no supported storage topology" +
-                          (f"; found {', '.join(others)}" if others else ""),
-                    ("supported topologies: " + ", ".join(SUPPORTED_TOPOLOGIES),)))
-            else:
-                problems.append(Diagnostic(span, f"the study has no {role}: declare a component "
-                                                 f"whose class extends {base}"))
+            problems.append(Diagnostic(span, f"the study has no {role}: declare a component "
+                                             f"whose class extends {base}"))
         else:
             problems.append(Diagnostic(span, f"the study has several {role}s: {', '.join(hits)}"))
     if problems:
@@ -163,10 +157,6 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
     t0 = time.perf_counter()
     lib, study, flats = elaborate_study(path, lib_paths, study_name)
     objective = objective or study.objective or "energy"
-    if objective not in OBJECTIVES:
-        raise HessError(Diagnostic(study.objective_span or Span(path),
-                                   f"unknown objective '{objective}'",
-                                   ("objectives: " + ", ".join(OBJECTIVES),)))
     t_parse = time.perf_counter() - t0
     groups: list[Group] = []
     hits = 0
@@ -174,6 +164,8 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
     overrides = dict(value_overrides or {})
     for labels, flat in flats:
         roles = find_roles(flat, study.entry.node.span)
+        contract = study_contract(study, flat, roles)
+        check_objective(study, flat, contract, objective)
         if gamma_override is not None:
             overrides[f"{roles['topology']}.gamma"] = gamma_override
         for p in overrides:
@@ -196,12 +188,13 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                       repr(sorted(roles.items())))
         payload = generated.get(k) or cache.load(k)
         if not _complete(payload):
-            payload = _generate(flat, roles, params)
+            payload = _generate(flat, roles, contract, params)
             cache.store(k, payload)
         else:
             hits += 1
         generated[k] = payload
-        group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"])
+        group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"],
+                      contract, absent_as_one_string(flat, contract, params, points))
         group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
                                          payload["split"]["array_source"])
         groups.append(group)
@@ -210,11 +203,26 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                          {"parse": t_parse, "compile": t_total - t_parse}, hits)
 
 
+def absent_as_one_string(flat: FlatModel, contract: Contract, params: dict,
+                         points: list[dict[str, float]]) -> dict:
+    """``params`` with every store of strings = 0 re-evaluated at one string (see
+    Group.kernel_params); ``params`` itself where every store exists."""
+    strings = {s.var("strings"): np.asarray(params[s.var("strings")], dtype=float)
+               for s in contract.stores}
+    if all(np.all(v > 0) for v in strings.values()):
+        return params
+    overrides = {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})}
+    overrides.update({k: np.where(v > 0, v, 1.0) for k, v in strings.items()})
+    return evaluate_parameters(flat, overrides, len(points))
+
+
 def _complete(payload: dict | None) -> bool:
     """A cached entry written by another version of the generator is a miss, not a crash."""
     try:
         return all(key in payload["split"] for key in ("source", "array_source", "args",
-                                                        "outputs", "constraints", "states")) \
+                                                        "outputs", "constraints", "states",
+                                                        "closed_form", "objectives")) \
+            and "contract" in payload \
             and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
     except (KeyError, TypeError):
         return False
@@ -231,7 +239,36 @@ def nominal_env(flat: FlatModel, system: System, params: dict) -> dict:
     return env
 
 
-def _generate(flat: FlatModel, roles: dict[str, str], params: dict) -> dict:
+def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> Contract:
+    """The topology's contract, with problems located at its declaration in the study."""
+    topo = roles["topology"]
+    span = declaration_span(study.entry.node, topo, study.entry.node.span)
+    contract = read_contract(flat, topo, roles["vehicle"], span)
+    if len(contract.controls) != 1:
+        found = ", ".join(c.rsplit(".", 1)[-1] for c in contract.controls) or "none"
+        raise HessError(Diagnostic(span, f"topology '{topo}' ({contract.cls}) has "
+                                         f"{len(contract.controls)} controls ({found}): the "
+                                         "solver handles topologies with exactly one control",
+                                   ("a control is an input of the topology that no equation "
+                                    "sets; the demand is bound to the vehicle",)))
+    return contract
+
+
+def topology_objectives(flat: FlatModel, contract: Contract) -> list[str]:
+    """The library's objectives (OBJECTIVES) this topology defines a rate for."""
+    return [o for o in OBJECTIVES if f"{contract.topology}.{o}" in flat.variables]
+
+
+def check_objective(study: StudyDef, flat: FlatModel, contract: Contract, objective: str):
+    known = topology_objectives(flat, contract)
+    if objective not in known:
+        raise HessError(Diagnostic(
+            study.objective_span or study.entry.node.span, f"unknown objective '{objective}'",
+            (did_you_mean(objective, known),
+             "objectives: " + (", ".join(known) or f"none in {contract.cls}"))))
+
+
+def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params: dict) -> dict:
     """Cache miss: SymPy derives and codegen writes the functions."""
     from hessdsl.compile.codegen import generate_function
     from hessdsl.compile.power_split import compile_power_split, residuals
@@ -243,15 +280,13 @@ def _generate(flat: FlatModel, roles: dict[str, str], params: dict) -> dict:
                           if flat.variables[s].start is None]:
         raise HessError(Diagnostic(span, f"state '{missing}' needs a start value",
                                    ("write e.g. 'Real x(start = 0)'",)))
-    split = compile_power_split(
-        flat, hess, f"{topo}.{CONTROL}", f"{topo}.{DEMAND}",
-        {k: f"{topo}.{v}" for k, v in RATE_VARIABLES.items()}, f"{topo}.{CS_CURRENT}",
-        nominal_env(flat, hess, params))
+    split = compile_power_split(flat, hess, contract, topology_objectives(flat, contract),
+                                nominal_env(flat, hess, params))
     car = build_system(flat, (roles["vehicle"],))
     env = nominal_env(flat, car, params)
     assigns = causalize(residuals(car), [e.span for e in car.equations], list(car.unknowns), env,
                         {}, car.name)
-    outs = [f"{roles['vehicle']}.{o}" for o in VEHICLE_OUTPUTS]
+    outs = [contract.vehicle_demand] + [f"{roles['vehicle']}.{o}" for o in VEHICLE_OUTPUTS]
     for o in outs:
         if o not in dict(assigns):
             raise HessError(Diagnostic(flat.span or Span(flat.name),
@@ -265,5 +300,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], params: dict) -> dict:
         "split": {"source": split.source, "array_source": split.array_source,
                   "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
-                  "derivatives": split.derivatives},
+                  "derivatives": split.derivatives, "closed_form": split.closed_form,
+                  "objectives": split.objectives},
+        "contract": contract.as_dict(),
     }

@@ -16,7 +16,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from hessdsl.results.store import METRICS, Results, efficiencies, pair_label
+from hessdsl.results.store import Results, efficiencies, metric_names, pair_label
 
 
 @contextlib.contextmanager
@@ -54,30 +54,40 @@ def csv_text(results: Results) -> str:
     metric of the JSON contract and the efficiencies."""
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    eff_names = ("eff_hp", "eff_he", "eff_dc", "eff_em")
-    w.writerow(["he", "hp", "sweep", "cycle", "gamma", "feasible", "reason", *METRICS,
-                *eff_names])
+    stores = list(dict.fromkeys(s for p in results.points for s in p.store_names))
+    metrics = metric_names(stores)
+    eff_names = [*[f"eff_{s}" for s in stores], "eff_dc", "eff_em",
+                 *[f"eff_through_{s}" for s in stores]]
+    several = len({p.topology for p in results.points}) > 1
+    w.writerow([*(["topology"] if several else []), *stores, "sweep", "cycle", "gamma",
+                "feasible", "reason", *metrics, *eff_names])
     for p in results.points:
         eff = efficiencies(p) if p.feasible else {}
         cycle = results.cycle_of(p)
-        w.writerow([p.pair[0], p.pair[1], "; ".join(p.pair[2:]),
+        cells = dict(zip(p.store_names, p.cells, strict=True))
+        w.writerow([*([p.topology] if several else []), *[cells.get(s, "") for s in stores],
+                    "; ".join(p.pair[len(p.stores):]),
                     f"{cycle['name']} x{cycle['repeat']}",
-                    repr(p.gamma), int(p.feasible), p.reason or "",
-                    *[repr(p.metrics[m]) if p.feasible else "" for m in METRICS],
+                    "" if p.gamma is None else repr(p.gamma), int(p.feasible), p.reason or "",
+                    *[repr(p.metrics[m]) if p.feasible and m in p.metrics else ""
+                      for m in metrics],
                     *["" if eff.get(e) is None else repr(eff[e]) for e in eff_names]])
     return out.getvalue()
 
 
 def write_traces(results: Results, folder: str | Path) -> list[Path]:
-    """CSV per design point: t, v, P_em, P_dc, P_hp, P_he, then I, V, SoC, T, δ per pack
-    (empty cells for the V, SoC, T, δ of a pack that does not exist)."""
+    """CSV per design point: t, v, the demand, the control, the power of each store, then
+    I, V, SoC, T, δ per store (empty cells for the V, SoC, T, δ of a store that does not
+    exist)."""
     folder = Path(folder)
     written = []
-    columns = ["P_em", "P_dc", "P_hp", "P_he", "I_hp", "V_hp", "SoC_hp", "T_hp", "delta_hp",
-               "I_he", "V_he", "SoC_he", "T_he", "delta_he"]
     units = {"P": "W", "I": "A", "V": "V", "S": "1", "T": "K", "d": "1"}
     for p in results.points:
         tr = results.trace(p)
+        names = [k for k in tr if k != "v" and not k.endswith(("_min", "_max"))]
+        power = [f"P_{s}" for s in p.store_names]
+        rest = [f"{q}_{s}" for s in p.store_names for q in ("I", "V", "SoC", "T", "delta")]
+        columns = [names[-1], *[k for k in names[:-1] if k not in power + rest], *power, *rest]
         out = io.StringIO()
         w = csv.writer(out, lineterminator="\n")
         w.writerow(["t_s", "v_mps", *[f"{c}_{units[c[0]]}" for c in columns]])
@@ -86,7 +96,7 @@ def write_traces(results: Results, folder: str | Path) -> list[Path]:
             w.writerow([f"{time[k]:.6g}", f"{tr['v'][k]:.6g}",
                         *[f"{tr[c][k]:.7g}" if math.isfinite(tr[c][k]) else ""
                           for c in columns]])
-        name = f"{pair_label(p.pair)}_gamma_{p.gamma:.4f}.csv"
+        name = f"{pair_label(p.pair, len(p.stores))}_gamma_{p.gamma:.4f}.csv"
         write_atomic(folder / name, out.getvalue())
         written.append(folder / name)
     return written

@@ -10,19 +10,26 @@ import numpy as np
 
 KWH = 3.6e6  # J per kWh
 
-METRICS = ("J_E_kWh", "J_TCO_usd", "E_ec_hp_kWh", "E_ec_he_kWh", "E_t_hp_kWh", "E_t_he_kWh",
-           "E_shaft_kWh", "E_em_kWh", "E_loss_em_kWh", "E_loss_dc_kWh", "E_loss_hp_kWh",
-           "E_loss_he_kWh", "mass_cells_kg", "Ns_hp", "Np_hp", "Ns_he", "Np_he", "dSoC_hp",
-           "dSoC_he", "delta_hp", "delta_he", "T_peak_hp_K", "T_peak_he_K")
+
+
+def metric_names(stores) -> list[str]:
+    """The reported quantities of results-json.md, per store by its component name."""
+    def each(pattern):
+        return [pattern.format(s) for s in stores]
+
+    return ["J_E_kWh", "J_TCO_usd", *each("E_ec_{}_kWh"), *each("E_t_{}_kWh"), "E_shaft_kWh",
+            "E_em_kWh", "E_loss_em_kWh", "E_loss_dc_kWh", *each("E_loss_{}_kWh"),
+            "mass_cells_kg", *[k for st in stores for k in (f"Ns_{st}", f"Np_{st}")],
+            *each("dSoC_{}"), *each("delta_{}"), *each("T_peak_{}_K")]
 
 
 @dataclass
 class Point:
     """One design point: a pair of cells, the swept values, and every reported quantity."""
 
-    pair: tuple[str, ...]  # (he model, hp model, labels of other swept values …)
-    chemistry: tuple[str, str]
-    gamma: float
+    pair: tuple[str, ...]  # (the cell of each store, labels of other swept values …)
+    chemistry: tuple[str, ...]  # of each store
+    gamma: float | None  # None where the topology has no γ
     values: dict[str, float]  # swept values (all value sweeps, by path)
     feasible: bool
     reason: str | None
@@ -32,11 +39,22 @@ class Point:
     index: int = 0  # design index within the group
     cycle: int = 0  # index into Results.cycles
     column: int = 0  # column of this design in the time traces of its cycle
+    topology: str = ""  # the topology's class
+    stores: tuple[dict, ...] = ()  # name, class, cell, chemistry of every store
+
+    @property
+    def store_names(self) -> list[str]:
+        return [s["name"] for s in self.stores]
+
+    @property
+    def cells(self) -> tuple[str, ...]:
+        """The cell of each store (the part of ``pair`` that names the cells)."""
+        return self.pair[:len(self.stores)]
 
     def as_json(self) -> dict:
         out = {"gamma": _json_number(self.gamma), "feasible": self.feasible,
                "reason": self.reason}
-        for k in METRICS:
+        for k in metric_names(self.store_names):
             v = self.metrics.get(k)
             out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
         if len(self.values) > 1:
@@ -50,9 +68,11 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.+-]+", "_", text).strip("_")
 
 
-def pair_label(pair: tuple[str, ...]) -> str:
-    """'NCA_M35A-NMC_VTC4', then the labels of other swept values: '…__E_tot_75_kWh'."""
-    return "__".join([f"{_safe(pair[0])}-{_safe(pair[1])}", *[_safe(x) for x in pair[2:]]])
+def pair_label(pair: tuple[str, ...], cells: int = 2) -> str:
+    """'NCA_M35A-NMC_VTC4' (the first ``cells`` entries: a cell per store), then the labels
+    of other swept values: '…__E_tot_75_kWh'."""
+    return "__".join(["-".join(_safe(c) for c in pair[:cells]),
+                      *[_safe(x) for x in pair[cells:]]])
 
 
 def _json_number(v):
@@ -71,19 +91,22 @@ def _cycle_json(info: dict) -> dict:
 
 
 def efficiencies(p: Point) -> dict[str, float | None]:
-    """Paper Table IV (paper-study §7) at a design point."""
+    """Paper Table IV (paper-study §7) at a design point, per store by name, then the
+    throughput efficiency of each store (topologies.md: 1 − E_loss/∫|P_ec| dt, meaningful
+    also where one store charges another)."""
     m = p.metrics
 
     def ratio(a, b):
         return a / b if b and math.isfinite(a) and math.isfinite(b) and b != 0 else None
 
-    he_abs = p.extra.get("E_he_abs_kWh", 0.0)
-    return {
-        "eff_hp": ratio(m["E_t_hp_kWh"], m["E_ec_hp_kWh"]),
-        "eff_he": ratio(m["E_t_he_kWh"], m["E_ec_he_kWh"]),
-        "eff_dc": (1 - m["E_loss_dc_kWh"] / he_abs) if he_abs else None,
-        "eff_em": ratio(m["E_shaft_kWh"], m["E_em_kWh"]),
-    }
+    through = p.extra.get("E_conv_abs_kWh", 0.0)
+    out = {f"eff_{s}": ratio(m[f"E_t_{s}_kWh"], m[f"E_ec_{s}_kWh"]) for s in p.store_names}
+    out["eff_dc"] = (1 - m["E_loss_dc_kWh"] / through) if through else None
+    out["eff_em"] = ratio(m["E_shaft_kWh"], m["E_em_kWh"])
+    for s in p.store_names:
+        moved = p.extra.get(f"E_abs_{s}_kWh", 0.0)
+        out[f"eff_through_{s}"] = (1 - m[f"E_loss_{s}_kWh"] / moved) if moved else None
+    return out
 
 
 @dataclass
@@ -117,13 +140,17 @@ class Results:
                 seen.append(p.pair)
         return seen
 
+    def cells_in(self, pair) -> int:
+        """How many entries of ``pair`` name cells (one per store of its topology)."""
+        return len(self.points_of(pair)[0].stores)
+
     def grid(self) -> tuple[list[tuple[str, ...]], list[tuple[str, ...]]]:
-        """The cell pairs (he, hp) and the combinations of the other swept values (cycle=…,
-        E_tot=…; one empty one when nothing else is swept), in the order of the results: every
-        pair is a cell pair followed by one such combination."""
+        """The cell combinations (a cell per store) and the combinations of the other swept
+        values (cycle=…, E_tot=…; one empty one when nothing else is swept), in the order of
+        the results: every pair is a cell combination followed by one such combination."""
         pairs = self.pairs()
-        return (list(dict.fromkeys(p[:2] for p in pairs)),
-                list(dict.fromkeys(p[2:] for p in pairs)))
+        return (list(dict.fromkeys(p[:self.cells_in(p)] for p in pairs)),
+                list(dict.fromkeys(p[self.cells_in(p):] for p in pairs)))
 
     def points_of(self, pair) -> list[Point]:
         return [p for p in self.points if p.pair == pair]
@@ -159,11 +186,15 @@ class Results:
         for pair in self.pairs():
             pts = self.points_of(pair)
             best = self.optimum(pair)
-            entry = {"he": pair[0], "hp": pair[1], "he_chemistry": pts[0].chemistry[0],
-                     "hp_chemistry": pts[0].chemistry[1],
-                     "points": [p.as_json() for p in pts], "optimum": None}
-            if len(pair) > 2:
-                entry["sweep"] = list(pair[2:])
+            first = pts[0]
+            entry = {}
+            for st in first.stores:
+                entry[st["name"]] = st["cell"]
+                entry[f"{st['name']}_chemistry"] = st["chemistry"]
+            entry.update({"topology": first.topology, "stores": [dict(s) for s in first.stores],
+                          "points": [p.as_json() for p in pts], "optimum": None})
+            if len(pair) > len(first.stores):
+                entry["sweep"] = list(pair[len(first.stores):])
             if len(self.cycles) > 1:
                 entry["cycle"] = _cycle_json(self.cycle_of(pts[0]))
             if best is not None:

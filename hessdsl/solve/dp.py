@@ -1,6 +1,8 @@
-"""Deterministic dynamic programming over the hp pack's SoC: a global reference for PMP.
+"""Deterministic dynamic programming over one store's SoC: a global reference for PMP.
 
-The power split of each design is solved backward in time on a grid of the hp pack's state of
+The grid store is the one a charge-sustaining objective holds (``sustained = true`` in the
+topology; else the topology's first store); "hp" below stands for it, as in the paper's
+topology. The power split of each design is solved backward in time on a grid of its state of
 charge (``grid`` points between its limits), with linear interpolation of the cost-to-go, all
 grid points and control candidates of a step evaluated at once over numpy arrays. All physics
 comes from the functions compiled from the .hess models (``group.functions``: pre, bounds,
@@ -40,15 +42,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hessdsl.compile.contract import SUSTAINING
+from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.evaluate import evaluate
 from hessdsl.results.store import KWH, Results
 from hessdsl.solve.kernel import (
     INTERVAL_TOLERANCE,
-    TOTALS,
-    TRACES,
+    STORE_TRACES,
     absent_value,
     kernel_source,
+    leaf,
     load_kernel,
     parameter_names,
 )
@@ -61,12 +65,13 @@ from hessdsl.solve.pmp import (
     mark_numerical_failures,
     simulate,
     step_reason,
+    store_exists,
 )
 from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, subset
 
 GRID = 201  # grid points of the hp SoC between its limits
 CANDIDATES = 25  # dense P_dc candidates per grid point and step
-OBJECTIVES = ("energy", "energy_cs")
+OBJECTIVES = ("energy", "energy_cs")  # the library's; the DP runs on the _cs variant's rate
 LIMIT_TOLERANCE = 1e-7  # relative slack of a candidate on a limit (rounding of the inverse)
 SNAP = 1e-7  # a next state within SNAP grid cells of a grid point is on it
 PENALTY = 1e12  # J per unit SoC outside the feasible tube (forward pass only)
@@ -118,9 +123,9 @@ class Model:
         self.fn = group.functions
         self.args = group.split["args"]
         self.outs = group.split["outputs"]
-        topo = group.roles["topology"]
-        self.P = P = f"{topo}."
-        self.control, self.demand = f"{P}P_dc", f"{P}P_em"
+        contract = self.contract = group.contract
+        self.control, self.demand = contract.controls[0], contract.demand
+        self.held = grid_store(group)
         self.states = list(group.split["states"])
         self.ders = group.split["derivatives"]
         self.constraints = group.split["constraints"]
@@ -137,25 +142,38 @@ class Model:
                 evaluate(group.flat.variables[s].start, env), dtype=float), (self.n,)).copy()
                 for s in self.states}
         self.lim = limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
-        self.kernel = load_kernel(kernel_source(group.split, topo, self.control, self.demand))
-        self.exists = {b: np.asarray(env[f"{P}{b}.Np"]) > 0 for b in ("hp", "he")}
-        self.on = [next((b for b in ("hp", "he") if c["variable"].startswith(f"{P}{b}.")), None)
-                   for c in self.constraints]
+        self.soc_name = self.held.var("SoC")
+        where = group.flat.variables[self.soc_name].span
+        self.rate = sustaining(group.split, where)
+        self.kernel = load_kernel(kernel_source(group.split, contract, self.rate))
+        exists = store_exists(group)
+        self.exists = {st.name: exists[:, j] for j, st in enumerate(contract.stores)}
+        self.on = [c["store"] for c in self.constraints]
+        start = self.env(0, {s: v.reshape(-1, 1, 1) for s, v in self.start.items()})
+        # the store's SoC limit: the after-step limit of its own that is its SoC
         soc = [i for i, c in enumerate(self.constraints)
-               if c["variable"] == f"{P}hp.cell.SoC" and c["after_step"]]
+               if c["after_step"] and c["store"] == self.held.name
+               and np.array_equal(np.asarray(start[c["variable"]]),
+                                  np.asarray(start[self.soc_name]))]
         if len(soc) != 1:
-            raise HessError(Diagnostic(group.flat.variables[f"{P}gamma"].span,
-                                       "dynamic programming needs a limit on hp.cell.SoC"))
+            raise HessError(Diagnostic(where, "dynamic programming needs a min/max limit on "
+                                              f"the SoC of store '{self.held.name}'"))
         self.i_soc = soc[0]
         self.soc_lim = (self.lim[self.i_soc, 0], self.lim[self.i_soc, 1])
-        charge = [s for s in self.states if s.startswith(f"{P}hp.")
-                  and s not in (f"{P}hp.cell.T", f"{P}hp.cell.delta")]
+        charge = [s for s in self.held.states if self._moves_soc(start, s)]
         if len(charge) != 1:
-            raise HessError(Diagnostic(group.flat.variables[f"{P}gamma"].span,
-                                       "dynamic programming needs one charge state of the hp "
-                                       f"cell, found {charge}"))
+            raise HessError(Diagnostic(where, "dynamic programming needs one state of store "
+                                              f"'{self.held.name}' that sets its SoC, found "
+                                              f"{charge}"))
         self.charge = charge[0]
         self._affine = None  # hp SoC -> charge state, per design
+
+    def _moves_soc(self, env, state: str) -> bool:
+        """Does the grid store's SoC (in ``pre``) change with ``state``?"""
+        moved = dict(env)
+        moved[state] = np.asarray(env[state]) * 1.01 + 1.0
+        moved.update(self.call("pre", ChainMap(moved, self.params)))
+        return not np.allclose(np.asarray(moved[self.soc_name]), np.asarray(env[self.soc_name]))
 
     # -- calls of the generated functions
     def call(self, fname: str, env, **subs) -> dict[str, np.ndarray]:
@@ -167,7 +185,7 @@ class Model:
     def env(self, k: int, states: dict[str, np.ndarray]) -> ChainMap:
         """Everything of step k at the given states: parameters, inputs, the pre outputs."""
         step = {self.demand: self.drive.P_em[k].reshape(-1, 1, 1), "dt": float(self.drive.dt[k]),
-                "lam": 0.0}
+                LAM: 0.0}
         step.update(states)
         env = ChainMap(step, self.params)
         step.update(self.call("pre", env))
@@ -184,7 +202,7 @@ class Model:
     def charge_for(self, soc: np.ndarray, states: dict) -> np.ndarray:
         """The hp charge state at which pre's hp SoC is ``soc`` (D, M): the inverse of an
         affine map fitted once and checked at every use (secant iterations otherwise)."""
-        name = f"{self.P}hp.cell.SoC"
+        name = self.soc_name
 
         def soc_of(x):
             st = dict(states)
@@ -207,8 +225,9 @@ class Model:
             x = x - err / slope
         if np.any(np.abs(soc_of(x) - soc) > 1e-9):
             raise HessError(Diagnostic(self.group.flat.variables[name].span,
-                                       "dynamic programming: hp SoC is not invertible in the "
-                                       "charge state"))
+                                       f"dynamic programming: the SoC of store "
+                                       f"'{self.held.name}' is not invertible in its charge "
+                                       "state"))
         return x
 
     # -- the admissible interval: the kernel's own compiled rule, over the grid
@@ -250,7 +269,7 @@ class Model:
             ok &= inside
         if lo is not None:
             ok &= self.within(env, u, lo, hi)
-        rate = self.call("rate_energy", env, **{self.control: u, "lam": 0.0})["value"]
+        rate = self.call(f"rate_{self.rate}", env, **{self.control: u, LAM: 0.0})["value"]
         s_next = np.asarray(vals[self.outs["values"][self.i_soc]], dtype=float)
         ok &= np.isfinite(rate) & np.isfinite(s_next)
         return np.where(ok, rate, np.inf), s_next, ok
@@ -266,11 +285,11 @@ class Model:
     def rate_current(self, env, u: np.ndarray):
         """Energy rate P_ec and hp pack current at controls u, from ``rate_energy`` alone: the
         compiled rate is P_ec + lam·I_hp (the charge-sustaining co-state term)."""
-        fn, args = self.fn["rate_energy"], self.args["rate_energy"]
+        fn, args = self.fn[f"rate_{self.rate}"], self.args[f"rate_{self.rate}"]
         with np.errstate(all="ignore"):
-            r0 = fn(*[u if a == self.control else 0.0 if a == "lam" else env[a]
+            r0 = fn(*[u if a == self.control else 0.0 if a == LAM else env[a]
                       for a in args])[0]
-            r1 = fn(*[u if a == self.control else 1.0 if a == "lam" else env[a]
+            r1 = fn(*[u if a == self.control else 1.0 if a == LAM else env[a]
                       for a in args])[0]
         return r0, r1 - r0
 
@@ -283,7 +302,7 @@ class Model:
         neg_lo = np.minimum(lo, neg_hi)
         out = []
         for side, a, b in (("pos", pos_lo, pos_hi), ("neg", neg_lo, neg_hi)):
-            roots = self.call(f"stationary_{side}", env, lam=lam)
+            roots = self.call(f"stationary_{self.rate}_{side}", env, **{LAM: lam})
             for name, x in roots.items():
                 if only_lam and name not in self._lam_roots(env, side):
                     continue
@@ -295,8 +314,8 @@ class Model:
         """Names of the stationary roots that change with lam (found once, at this step)."""
         key = f"_lam_{side}"
         if not hasattr(self, key):
-            r0 = self.call(f"stationary_{side}", env, lam=0.0)
-            r1 = self.call(f"stationary_{side}", env, lam=1.0)
+            r0 = self.call(f"stationary_{self.rate}_{side}", env, **{LAM: 0.0})
+            r1 = self.call(f"stationary_{self.rate}_{side}", env, **{LAM: 1.0})
             setattr(self, key, {k for k in r0 if not np.array_equal(
                 np.asarray(r0[k]), np.asarray(r1[k]), equal_nan=True)})
         return getattr(self, key)
@@ -452,25 +471,28 @@ def _pick(U, F, S):
 
 # -- trajectories
 def rollout(model: Model, policy: Callable, keep_traces: bool = True, replay: bool = False):
-    """Simulate every design from its start states with P_dc = policy(k, env, lo, hi), the
+    """Simulate every design from its start states with control = policy(k, env, lo, hi), the
     forward model advancing all states (explicit Euler) and the totals booked like the kernel's
     (``replay``: given controls, no admissible interval). Returns (totals, states (N+1, D) per
     state, traces, first failure per design)."""
-    N, D, P = len(model.drive.dt), model.n, model.P
+    N, D, contract = len(model.drive.dt), model.n, model.contract
     st = {s: model.start[s].copy() for s in model.states}
     traj = {s: np.empty((N + 1, D)) for s in model.states}
-    tot = {k: np.zeros(D) for k in TOTALS}
-    tr = {k: np.zeros((N, D)) for k in TRACES} if keep_traces else {}
+    tot = {k: np.zeros(D) for k in model.kernel.TOTALS}
+    tr = {k: np.zeros((N, D)) for k in model.kernel.TRACES} if keep_traces else {}
     fail: list = [None] * D
     on = model.exists
+    stores = contract.stores
+    control = leaf(model.control)
     for s in model.states:
         traj[s][0] = st[s]
     env = model.env(0, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
-    for b in ("hp", "he"):
-        tot[f"SoC0_{b}"] = np.where(on[b], env[f"{P}{b}.cell.SoC"].ravel(), 0.0)
-        tot[f"T_peak_{b}"] = np.where(on[b], env[f"{P}{b}.cell.T"].ravel(), 0.0)
+    for b in stores:
+        tot[f"SoC0_{b.name}"] = np.where(on[b.name], env[b.var("SoC")].ravel(), 0.0)
+        tot[f"T_peak_{b.name}"] = np.where(on[b.name], env[b.var("T")].ravel(), 0.0)
     for k in range(N):
         env = model.env(k, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
+        _peak(tot, env, stores, on)  # of the states after the step before (the kernel's rule)
         if replay:
             u = np.asarray(policy(k, env, None, None), dtype=float).reshape(D, 1, 1)
             lo = hi = u
@@ -487,38 +509,48 @@ def rollout(model: Model, policy: Callable, keep_traces: bool = True, replay: bo
         if u is None:
             u = np.asarray(policy(k, env, lo, hi), dtype=float).reshape(D, 1, 1)
         out = model.call("forward", env, **{model.control: u})
+        step = ChainMap(out, env)
         dt = float(model.drive.dt[k])
-        for b in ("hp", "he"):
-            cur = np.ravel(out[f"{P}{b}.I"])
-            volt, voc = np.ravel(out[f"{P}{b}.V"]), np.ravel(env[f"{P}{b}.Voc"])
-            tot[f"E_ec_{b}"] += np.where(on[b], voc * cur * dt, 0.0)
-            tot[f"E_t_{b}"] += np.where(on[b], volt * cur * dt, 0.0)
-            tot[f"E_loss_{b}"] += np.where(on[b], (voc - volt) * cur * dt, 0.0)
-        tot["E_loss_dc"] += np.where(on["he"], np.ravel(out[f"{P}dcdc.P_loss"]) * dt, 0.0)
-        tot["E_he_abs"] += np.where(on["he"], np.abs(np.ravel(out[f"{P}dcdc.P_bat"])) * dt, 0.0)
+        for o in model.group.split["objectives"]:
+            tot[f"J_{o}"] += np.ravel(step[f"{contract.topology}.{o}"]) * dt
+        for b in stores:
+            cur = np.ravel(step[b.var("I")])
+            volt, voc = np.ravel(step[b.var("V")]), np.ravel(step[b.var("Voc")])
+            present = on[b.name]
+            tot[f"E_ec_{b.name}"] += np.where(present, voc * cur * dt, 0.0)
+            tot[f"E_t_{b.name}"] += np.where(present, volt * cur * dt, 0.0)
+            tot[f"E_loss_{b.name}"] += np.where(present, (voc - volt) * cur * dt, 0.0)
+            tot[f"E_abs_{b.name}"] += np.where(present, np.abs(voc * cur) * dt, 0.0)
+        for cv in contract.converters:
+            tot[f"E_loss_{leaf(cv)}"] += np.ravel(step[f"{cv}.P_loss"]) * dt
+            tot[f"E_abs_{leaf(cv)}"] += np.abs(np.ravel(step[f"{cv}.P_bat"])) * dt
         if keep_traces:
-            tr["P_dc"][k], tr["P_dc_min"][k], tr["P_dc_max"][k] = u.ravel(), lo.ravel(), hi.ravel()
-            for b in ("hp", "he"):
-                for name, src in ((f"P_{b}", out[f"{P}{b}.P"]), (f"I_{b}", out[f"{P}{b}.I"]),
-                                  (f"V_{b}", out[f"{P}{b}.V"]),
-                                  (f"SoC_{b}", env[f"{P}{b}.cell.SoC"]),
-                                  (f"T_{b}", env[f"{P}{b}.cell.T"]),
-                                  (f"delta_{b}", env[f"{P}{b}.cell.delta"])):
-                    tr[name][k] = np.where(on[b], np.broadcast_to(np.ravel(src), (D,)),
+            tr[control][k] = u.ravel()
+            tr[f"{control}_min"][k], tr[f"{control}_max"][k] = lo.ravel(), hi.ravel()
+            for b in stores:
+                for t, member in STORE_TRACES.items():
+                    name = f"{t}_{b.name}"
+                    tr[name][k] = np.where(on[b.name],
+                                           np.broadcast_to(np.ravel(step[b.var(member)]), (D,)),
                                            absent_value(name))
         for s in model.states:
-            b = "hp" if s.startswith(f"{P}hp.") else "he"
-            st[s] = np.where(on[b], st[s] + dt * np.ravel(out[model.ders[s]]), st[s])
+            owner = contract.store_of(s)
+            moves = on[owner.name] if owner else True
+            st[s] = np.where(moves, st[s] + dt * np.ravel(out[model.ders[s]]), st[s])
             traj[s][k + 1] = st[s]
-        for b in ("hp", "he"):
-            T = st[f"{P}{b}.cell.T"]
-            tot[f"T_peak_{b}"] = np.where(on[b] & (T > tot[f"T_peak_{b}"]), T,
-                                          tot[f"T_peak_{b}"])
     env = model.env(N - 1, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
-    for b in ("hp", "he"):
-        tot[f"SoC_{b}"] = np.where(on[b], env[f"{P}{b}.cell.SoC"].ravel(), 0.0)
-        tot[f"delta_{b}"] = np.where(on[b], st[f"{P}{b}.cell.delta"], 0.0)
+    _peak(tot, env, stores, on)
+    for b in stores:
+        tot[f"SoC_{b.name}"] = np.where(on[b.name], env[b.var("SoC")].ravel(), 0.0)
+        tot[f"delta_{b.name}"] = np.where(on[b.name], np.ravel(env[b.var("ageing")]), 0.0)
     return tot, traj, tr, fail
+
+
+def _peak(tot: dict, env, stores, on: dict) -> None:
+    for b in stores:
+        T = np.ravel(env[b.var("T")])
+        peak = f"T_peak_{b.name}"
+        tot[peak] = np.where(on[b.name] & (T > tot[peak]), T, tot[peak])
 
 
 def tube(model: Model, aux: dict, objective: str, soc0: np.ndarray):
@@ -532,7 +564,7 @@ def tube(model: Model, aux: dict, objective: str, soc0: np.ndarray):
     a = np.empty((N + 1, D))
     b = np.empty((N + 1, D))
     a[:], b[:] = lim
-    if objective != "energy_cs":
+    if not objective.endswith(SUSTAINING):
         return a, b
     window = CS_TOLERANCE * (1 - 1e-6)
     a[N] = np.maximum(lim[0], soc0 - window)
@@ -637,10 +669,10 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
     model = Model(group, drive)
     N, D = len(drive.dt), group.n
     pmp = simulate(group, drive, "energy", keep_traces=True)
-    controls = pmp.traces["P_dc"] if aux_controls is None else aux_controls
+    controls = pmp.traces[leaf(model.control)] if aux_controls is None else aux_controls
     _, aux, _, _ = rollout(model, lambda k, env, lo, hi: controls[k], keep_traces=False,
                            replay=True)
-    soc0 = model.env(0, model.states_at(aux, 0))[f"{model.P}hp.cell.SoC"].ravel()
+    soc0 = np.ravel(model.env(0, model.states_at(aux, 0))[model.soc_name])
     a, b = tube(model, aux, objective, soc0)
     V, flo, fhi = backward(model, aux, a, b, opt)
     value0 = interp(_Next(V[0], a[0], b[0], flo[0], fhi[0]), soc0.reshape(D, 1, 1))[:, 0, 0]
@@ -650,7 +682,8 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
         return choose(model, env, lo, hi, nxt, opt, penalty=True)[0]
 
     tot, traj, tr, fail = rollout(model, policy, keep_traces)
-    totals = complete_totals(tot, drive)
+    totals = complete_totals(group, tot, drive)
+    swing = f"dSoC_{model.held.name}"
     reasons = design_constraint_failures(group)
     design_failures = np.array([r is not None for r in reasons])
     for d in range(D):
@@ -658,15 +691,17 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
             reasons[d] = f"the DP needs a feasible PMP lambda = 0 trajectory: {pmp.reasons[d]}"
         if reasons[d] is None and fail[d] is not None:
             reasons[d] = step_reason(fail[d][0], d, drive, fail[d][1], fail[d][2],
-                                      model.constraints, fail[d][3], fail[d][4])
+                                      model.constraints, fail[d][3], fail[d][4],
+                                      leaf(model.control), leaf(model.demand))
         if reasons[d] is None and not np.isfinite(value0[d]):
             reasons[d] = ("charge-sustaining is out of reach for the DP: no admissible path "
-                          "ends at the initial hp SoC" if objective == "energy_cs" else
+                          f"ends at the initial {model.held.name} SoC"
+                          if objective.endswith(SUSTAINING) else
                           "the DP found no admissible path")
-        if reasons[d] is None and objective == "energy_cs" and \
-                abs(totals["dSoC_hp"][d]) > CS_TOLERANCE:
-            reasons[d] = (f"the DP trajectory ends at dSoC_hp = {totals['dSoC_hp'][d]:.3g} "
-                          f"(|dSoC_hp| > {CS_TOLERANCE})")
+        if reasons[d] is None and objective.endswith(SUSTAINING) and \
+                abs(totals[swing][d]) > CS_TOLERANCE:
+            reasons[d] = (f"the DP trajectory ends at {swing} = {totals[swing][d]:.3g} "
+                          f"(|{swing}| > {CS_TOLERANCE})")
     first_bad: list = [None] * D
     for s in model.states:  # the first step after which a state is not finite
         bad = ~np.isfinite(traj[s][1:])
@@ -679,23 +714,44 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
     final = {s: traj[s][-1] for s in model.states}
     if keep_traces:
         tr["v"] = np.broadcast_to(drive.v_mean[:, None], (N, D))
-        tr["P_em"] = drive.P_em
+        tr[leaf(model.demand)] = drive.P_em
     sim = Simulation(totals, feasible, reasons, final, tr)
     sim.design_failures = design_failures  # what Study._point reads (sizing held or not)
     return Solution(sim, V, a, b, flo, fhi, aux, value0)
 
 
 def _single_pack(group, drive: Drive, objective: str, keep_traces: bool) -> Simulation:
-    """A single pack fixes P_dc at every step: the DP has nothing to choose, PMP is exact."""
+    """A single store fixes the control at every step: the DP has nothing to choose, PMP is
+    exact."""
     sim = simulate(group, drive, "energy", keep_traces=keep_traces)
-    if objective == "energy_cs":
-        topo = group.roles["topology"]
-        alone = np.asarray(group.params[f"{topo}.he.Np"]) == 0
+    if objective.endswith(SUSTAINING):
+        held = grid_store(group)
+        exists = store_exists(group)
+        alone = exists[:, group.contract.stores.index(held)] & ~np.all(exists, axis=1)
+        swing = sim.totals[f"dSoC_{held.name}"]
         for d in range(group.n):
-            if sim.feasible[d] and alone[d] and abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
-                sim.reasons[d] = "charge-sustaining is impossible with the hp pack alone"
+            if sim.feasible[d] and alone[d] and abs(swing[d]) > CS_TOLERANCE:
+                sim.reasons[d] = (f"charge-sustaining is impossible with the {held.name} "
+                                  "pack alone")
                 sim.feasible[d] = False
     return sim
+
+
+def grid_store(group):
+    """The store whose SoC the DP grids: the sustained one, else the topology's first."""
+    held = group.contract.sustained(group.params)
+    return held[0] if held else group.contract.stores[0]
+
+
+def sustaining(split: dict, where) -> str:
+    """The objective whose compiled rate (and closed-form minimisers) the DP runs on: the
+    charge-sustaining variant of the energy objective, whose co-state term gives the store's
+    current."""
+    name = OBJECTIVES[0] + SUSTAINING
+    if name not in split["closed_form"]:
+        raise HessError(Diagnostic(where, f"dynamic programming needs the objective '{name}' "
+                                         "with a closed-form minimiser"))
+    return name
 
 
 def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "energy",
@@ -753,10 +809,7 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
     for batch, members, idx, c in plan:
         if len(idx) == 0:
             continue
-        topo = batch.roles["topology"]
-        both = (np.asarray(batch.params[f"{topo}.hp.Np"]) > 0) & \
-            (np.asarray(batch.params[f"{topo}.he.Np"]) > 0)
-        both = np.broadcast_to(both, (batch.n,))
+        both = np.all(store_exists(batch), axis=1)
         chunks = [idx[~both[idx]]] if np.any(~both[idx]) else []
         pair = idx[both[idx]]
         chunks += [pair[i:i + MAX_DESIGNS] for i in range(0, len(pair), MAX_DESIGNS)]

@@ -78,7 +78,7 @@ def slim_flat(group: Group) -> FlatModel:
 def group_spec(group: Group) -> dict:
     """Everything of a group but its designs' parameters and its functions."""
     return {"labels": group.labels, "flat": slim_flat(group), "roles": group.roles,
-            "vehicle": group.vehicle, "split": group.split}
+            "vehicle": group.vehicle, "split": group.split, "contract": group.contract}
 
 
 _FUNCTIONS: dict[str, dict] = {}  # per worker process: generated functions by source digest
@@ -105,24 +105,24 @@ def _use_cache_dir(folder: str | None) -> None:
         os.environ["HESS_CACHE_DIR"] = folder
 
 
-def solve_chunk(spec: dict, params: dict, value_points: list, intervals, distance_m: float,
-                objective: str, keep_traces: bool, cache_folder: str | None = None):
+def solve_chunk(spec: dict, params: dict, kernel_params: dict, value_points: list, intervals,
+                distance_m: float, objective: str, keep_traces: bool,
+                cache_folder: str | None = None):
     """Worker side: rebuild the group, compute the motor power, solve as ``Study._solve``.
 
     Returns ``(simulation, lam)``, or ``("error", diagnostics)`` for a user error (a
     HessError does not survive pickling with its diagnostics)."""
-    from hessdsl.solve.pmp import drive_for, simulate
-    from hessdsl.solve.study import charge_sustaining
+    from hessdsl.solve.pmp import drive_for
+    from hessdsl.solve.study import solve_group
 
     _use_cache_dir(cache_folder)
     os.environ.setdefault("HESS_THREADS", "1")  # the cluster already runs a worker per core
     group = Group(spec["labels"], spec["flat"], params, value_points, spec["roles"],
-                  spec["vehicle"], spec["split"], _functions(spec))
+                  spec["vehicle"], spec["split"], spec["contract"], kernel_params,
+                  _functions(spec))
     try:
-        drive = drive_for(group, intervals, distance_m)
-        if objective != "energy_cs":
-            return simulate(group, drive, objective, keep_traces=keep_traces), None
-        return charge_sustaining(group, drive, keep_traces)
+        return solve_group(group, drive_for(group, intervals, distance_m), objective,
+                           keep_traces)
     except HessError as err:
         return "error", err.diagnostics
 
@@ -232,7 +232,8 @@ class DaskExecutor:
                 size = self.chunk or max(2, min(per_task, TASK_ELEMENTS // max(iv.n, 1)))
                 for pos in split_chunk(part.n, size):
                     sub = subset(part, pos) if len(pos) != part.n else part
-                    fut = client.submit(solve_chunk, spec, sub.params, sub.value_points, iv,
+                    fut = client.submit(solve_chunk, spec, sub.params, sub.kernel_params,
+                                        sub.value_points, iv,
                                         distance, objective, keep_traces, folder, pure=False)
                     pending[fut] = (sub, where[pos], c)
                     self.tasks += 1

@@ -30,17 +30,33 @@ import numpy as np
 from hessdsl.compile import cache
 from hessdsl.compile.names import DT, LAM
 
-TOTALS = ("E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_hp", "E_loss_he", "E_loss_dc",
-          "E_he_abs", "SoC0_hp", "SoC0_he", "SoC_hp", "SoC_he", "delta_hp", "delta_he",
-          "T_peak_hp", "T_peak_he")
-TRACES = ("P_dc", "P_hp", "P_he", "I_hp", "I_he", "V_hp", "V_he", "SoC_hp", "SoC_he", "T_hp",
-          "T_he", "delta_hp", "delta_he", "P_dc_min", "P_dc_max")
+STORE_TOTALS = ("E_ec", "E_t", "E_loss", "E_abs", "SoC0", "SoC", "delta", "T_peak")
+CONVERTER_TOTALS = ("E_loss", "E_abs")
+STORE_TRACES = {"P": "P", "I": "I", "V": "V", "SoC": "SoC", "T": "T", "delta": "ageing"}
 FAIL = ("step", "lo", "hi", "lo_by", "hi_by", "nan_step", "nan_state")
-MINIMISERS = {"energy": "energy", "energy_cs": "energy", "tco": "tco"}  # per objective
 INTERVAL_TOLERANCE = 1e-9
 NEWTON_ITERATIONS = 40
 # relative step at which Newton stops: the rate is flat there, so its error is ~1e-14
 NEWTON_TOLERANCE = 1e-7
+
+
+def leaf(name: str) -> str:
+    return name.rsplit(".", 1)[-1]
+
+
+def total_names(split: dict, contract) -> list[str]:
+    """The kernel's totals: the integral of every objective rate (``J_<objective>``), then
+    per store (``E_ec_<store>`` …) and per converter (``E_loss_<converter>`` …)."""
+    return [f"J_{o}" for o in split["objectives"]] + \
+        [f"{t}_{s.name}" for s in contract.stores for t in STORE_TOTALS] + \
+        [f"{t}_{leaf(c)}" for c in contract.converters for t in CONVERTER_TOTALS]
+
+
+def trace_names(contract) -> list[str]:
+    """The kernel's time traces: the control and its admissible interval, then per store."""
+    control = leaf(contract.controls[0])
+    return [control, f"{control}_min", f"{control}_max"] + \
+        [f"{t}_{s.name}" for s in contract.stores for t in STORE_TRACES]
 
 
 class _Names(dict):
@@ -51,8 +67,8 @@ class _Names(dict):
 
 
 def absent_value(trace: str) -> float:
-    """What a trace of a pack that does not exist (γ = 0 or 1) shows: no power and no current;
-    its voltage, SoC, temperature and ageing are undefined (NaN: a gap in plots, not 0 K)."""
+    """What a trace of a store that does not exist shows: no power and no current; its
+    voltage, SoC, temperature and ageing are undefined (NaN: a gap in plots, not 0 K)."""
     return 0.0 if trace.startswith(("P_", "I_")) else float("nan")
 
 
@@ -67,15 +83,18 @@ def parameter_names(split: dict, states: list[str]) -> list[str]:
     return sorted(names - computed - set(states) - special)
 
 
-def kernel_source(split: dict, topo: str, control: str, demand: str,
-                  minimiser: str = "energy") -> str:
-    """Python source of the kernel module (numba-compiled on import) for one ``minimiser``
-    (see MINIMISERS): each objective compiles only the code it runs."""
+def kernel_source(split: dict, contract, objective: str) -> str:
+    """Python source of the kernel module (numba-compiled on import) minimising the rate of
+    ``objective``: each objective compiles only the code it runs."""
+    control, demand = contract.controls[0], contract.demand
     states = split["states"]
     params = parameter_names(split, states)
     params = [p for p in params if p not in (control, demand)]
     L = _Names()
-    P = f"{topo}."
+    stores = contract.stores
+    index = {s.name: j for j, s in enumerate(stores)}
+    totals = total_names(split, contract)
+    traces = trace_names(contract)
     constraints = split["constraints"]
 
     def call(fname, subs=None, out=None):
@@ -84,17 +103,12 @@ def kernel_source(split: dict, topo: str, control: str, demand: str,
         outs = out if out is not None else [L[o] for o in split["outputs"][fname]]
         return f"({', '.join(outs)},) = {fname}({args})"
 
-    def pack_of(name):
-        for b in ("hp", "he"):
-            if name.startswith(f"{P}{b}."):
-                return b
-        return None
+    def tot(name):
+        return f"TOT[d, {totals.index(name)}]"
 
     inputs = interval_inputs(split)
     interval_args = [L[a] for a in inputs] + \
         [f"{x}_{i}" for i in range(len(constraints)) for x in ("b0", "b1", "c_on")]
-    n_pos = len(split["outputs"]["stationary_pos"])
-    n_neg = len(split["outputs"]["stationary_neg"])
     body: list[str] = []
     add = body.append
     add("    D = PAR.shape[0]")
@@ -104,21 +118,21 @@ def kernel_source(split: dict, topo: str, control: str, demand: str,
         add(f"        {L[p]} = PAR[d, {j}]")
     for j, s in enumerate(states):
         add(f"        {L[s]} = S0[d, {j}]")
-    add("        on_hp = EX[d, 0]")
-    add("        on_he = EX[d, 1]")
+    for j in range(len(stores)):
+        add(f"        on_{j} = EX[d, {j}]")
+    add("        all_on = " + " and ".join(f"on_{j}" for j in range(len(stores))))
     add(f"        {L[LAM]} = LAM[d]")
-    for i in range(len(constraints)):
+    for i, c in enumerate(constraints):
         add(f"        b0_{i} = LIM[{i}, 0, d]")
         add(f"        b1_{i} = LIM[{i}, 1, d]")
-        pk = pack_of(constraints[i]["variable"])
-        add(f"        c_on_{i} = {'on_' + pk if pk else 'True'}")
+        gate = f"on_{index[c['store']]}" if c["store"] else "True"
+        add(f"        c_on_{i} = {gate}")
     add(f"        {L[demand]} = PEM[0, d]")
     add(f"        {L[DT]} = DT[0]")
     add("        " + call("pre"))
-    for b in ("hp", "he"):
-        add(f"        TOT[d, {TOTALS.index('SoC0_' + b)}] = "
-            f"{L[P + b + '.cell.SoC']} if on_{b} else 0.0")
-        add(f"        peak_{b} = {L[P + b + '.cell.T']} if on_{b} else 0.0")
+    for j, st in enumerate(stores):
+        add(f"        {tot('SoC0_' + st.name)} = {L[st.var('SoC')]} if on_{j} else 0.0")
+        add(f"        peak_{j} = {L[st.var('T')]} if on_{j} else 0.0")
     add("        failed = False")
     add("        for k in range(N):")
     add(f"            {L[demand]} = PEM[k, d]")
@@ -127,10 +141,16 @@ def kernel_source(split: dict, topo: str, control: str, demand: str,
     add("            " + call("pre"))
     # 1. admissible interval (the one rule, shared with the DP through admissible_array)
     add(f"            lo, hi, lo_by, hi_by = admissible({', '.join(interval_args)})")
-    # a single pack carries everything: the control is fixed, and must meet that pack's limits
+    # a store that does not exist carries no power: it fixes the control, and the control
+    # must meet the other stores' limits there
     add(f"            tol = {INTERVAL_TOLERANCE} * (1.0 + abs({L[demand]}))")
-    add("            single = (not on_hp) or (not on_he)")
-    add(f"            fixed = {L[demand]} if not on_hp else 0.0")
+    add("            single = not all_on")
+    add("            fixed = 0.0")
+    add("            if single:")
+    add("                " + call("rest", None, [f"rest_{j}" for j in range(len(stores))]))
+    for j in range(len(stores)):
+        add(f"                if not on_{j}:")
+        add(f"                    fixed = rest_{j}")
     add("            if single and (fixed < lo - tol or fixed > hi + tol) and lo <= hi + tol:")
     add("                if fixed < lo:")
     add("                    hi = fixed")
@@ -157,59 +177,68 @@ def kernel_source(split: dict, topo: str, control: str, demand: str,
     add("            neg_lo = min(lo, neg_hi)")
     add("            best = lo")
     add("            best_rate = numpy.inf")
-    add("            " + call("stationary_pos", None, [f"sp{i}" for i in range(n_pos)]))
-    add("            " + call("stationary_neg", None, [f"sn{i}" for i in range(n_neg)]))
-    if minimiser == "energy":
+    closed = split["closed_form"]
+    # where the objective has no closed-form minimiser, Newton starts from another one's
+    guide = objective if objective in closed else next(iter(closed), None)
+    n_pos = n_neg = 0
+    if guide is not None:
+        n_pos = len(split["outputs"][f"stationary_{guide}_pos"])
+        n_neg = len(split["outputs"][f"stationary_{guide}_neg"])
+        add("            " + call(f"stationary_{guide}_pos", None,
+                                  [f"sp{i}" for i in range(n_pos)]))
+        add("            " + call(f"stationary_{guide}_neg", None,
+                                  [f"sn{i}" for i in range(n_neg)]))
+    if objective in closed:
         cands = [f"min(max(sp{i}, pos_lo), pos_hi)" for i in range(n_pos)] + \
                 [f"min(max(sn{i}, neg_lo), neg_hi)" for i in range(n_neg)] + \
                 ["lo", "hi", "min(max(0.0, lo), hi)"]
         for c in cands:
             add(f"            cand = {c}")
-            _rate_check(add, call, "rate_energy", L, control, "            ")
+            _rate_check(add, call, f"rate_{objective}", L, control, "            ")
     else:
-        _tco_minimiser(add, call, L, control, n_pos, n_neg)
+        _newton_minimiser(add, call, L, control, objective, n_pos, n_neg)
     add(f"            {L[control]} = best")
     # 3. forward, bookkeeping, update
     add("            " + call("forward"))
-    for b in ("hp", "he"):
-        Ib, Vb, Vocb = L[f"{P}{b}.I"], L[f"{P}{b}.V"], L[f"{P}{b}.Voc"]
-        add(f"            if on_{b}:")
-        add(f"                TOT[d, {TOTALS.index('E_ec_' + b)}] += {Vocb} * {Ib} * dt")
-        add(f"                TOT[d, {TOTALS.index('E_t_' + b)}] += {Vb} * {Ib} * dt")
-        add(f"                TOT[d, {TOTALS.index('E_loss_' + b)}] += ({Vocb} - {Vb}) * {Ib} * dt")
-    add("            if on_he:")
-    add(f"                TOT[d, {TOTALS.index('E_loss_dc')}] += {L[P + 'dcdc.P_loss']} * dt")
-    add(f"                TOT[d, {TOTALS.index('E_he_abs')}] += abs({L[P + 'dcdc.P_bat']}) * dt")
+    for o in split["objectives"]:
+        add(f"            {tot('J_' + o)} += {L[contract.topology + '.' + o]} * dt")
+    for j, st in enumerate(stores):
+        Ib, Vb, Vocb = L[st.var("I")], L[st.var("V")], L[st.var("Voc")]
+        add(f"            if on_{j}:")
+        add(f"                {tot('E_ec_' + st.name)} += {Vocb} * {Ib} * dt")
+        add(f"                {tot('E_t_' + st.name)} += {Vb} * {Ib} * dt")
+        add(f"                {tot('E_loss_' + st.name)} += ({Vocb} - {Vb}) * {Ib} * dt")
+        add(f"                {tot('E_abs_' + st.name)} += abs({Vocb} * {Ib}) * dt")
+    for cv in contract.converters:
+        add(f"            {tot('E_loss_' + leaf(cv))} += {L[cv + '.P_loss']} * dt")
+        add(f"            {tot('E_abs_' + leaf(cv))} += abs({L[cv + '.P_bat']}) * dt")
     add("            if KEEP:")
-    trace_src = {"P_dc": L[control], "P_dc_min": "lo", "P_dc_max": "hi"}
-    for b in ("hp", "he"):
-        trace_src.update({f"P_{b}": L[f"{P}{b}.P"], f"I_{b}": L[f"{P}{b}.I"],
-                          f"V_{b}": L[f"{P}{b}.V"], f"SoC_{b}": L[f"{P}{b}.cell.SoC"],
-                          f"T_{b}": L[f"{P}{b}.cell.T"], f"delta_{b}": L[f"{P}{b}.cell.delta"]})
-    for t, name in enumerate(TRACES):
-        b = name.rsplit("_", 1)[-1]
-        absent = "0.0" if absent_value(name) == 0.0 else "numpy.nan"
-        gate = f" if on_{b} else {absent}" if b in ("hp", "he") and not name.startswith("P_dc") \
-            else ""
-        add(f"                TR[{t}, k, d] = {trace_src[name]}{gate}")
+    trace_src = {traces[0]: L[control], traces[1]: "lo", traces[2]: "hi"}
+    for j, st in enumerate(stores):
+        for t, member in STORE_TRACES.items():
+            absent = "0.0" if absent_value(f"{t}_") == 0.0 else "numpy.nan"
+            trace_src[f"{t}_{st.name}"] = f"{L[st.var(member)]} if on_{j} else {absent}"
+    for t, name in enumerate(traces):
+        add(f"                TR[{t}, k, d] = {trace_src[name]}")
     for j, s in enumerate(states):
-        b = pack_of(s)
-        add(f"            if on_{b}:")
+        owner = contract.store_of(s)
+        gate = f"on_{index[owner.name]}" if owner else "True"
+        add(f"            if {gate}:")
         add(f"                {L[s]} = {L[s]} + dt * {L['der(' + s + ')']}")
         add(f"                if FAIL[d, 5] < 0 and not numpy.isfinite({L[s]}):")
         add("                    FAIL[d, 5] = k")
         add(f"                    FAIL[d, 6] = {j}")
     add("            " + call("pre"))
-    for b in ("hp", "he"):
-        add(f"            if on_{b} and {L[P + b + '.cell.T']} > peak_{b}:")
-        add(f"                peak_{b} = {L[P + b + '.cell.T']}")
+    for j, st in enumerate(stores):
+        add(f"            if on_{j} and {L[st.var('T')]} > peak_{j}:")
+        add(f"                peak_{j} = {L[st.var('T')]}")
     for j, s in enumerate(states):
         add(f"        S0[d, {j}] = {L[s]}")
-    for b in ("hp", "he"):
-        add(f"        if on_{b}:")
-        add(f"            TOT[d, {TOTALS.index('SoC_' + b)}] = {L[P + b + '.cell.SoC']}")
-        add(f"            TOT[d, {TOTALS.index('delta_' + b)}] = {L[P + b + '.cell.delta']}")
-        add(f"        TOT[d, {TOTALS.index('T_peak_' + b)}] = peak_{b}")
+    for j, st in enumerate(stores):
+        add(f"        if on_{j}:")
+        add(f"            {tot('SoC_' + st.name)} = {L[st.var('SoC')]}")
+        add(f"            {tot('delta_' + st.name)} = {L[st.var('ageing')]}")
+        add(f"        {tot('T_peak_' + st.name)} = peak_{j}")
     header = [
         '"""Generated by hessdsl: the power-split kernel of one topology. Do not edit."""',
         "import numba",
@@ -224,6 +253,8 @@ def kernel_source(split: dict, topo: str, control: str, demand: str,
     header.append(f"PARAMETERS = {params!r}")
     header.append(f"STATES = {states!r}")
     header.append(f"INTERVAL_INPUTS = {inputs!r}")
+    header.append(f"TOTALS = {totals!r}")
+    header.append(f"TRACES = {traces!r}")
     header.append("")
     header += _admissible_source(split, L, call, inputs, interval_args, jit)
     # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
@@ -232,10 +263,11 @@ def kernel_source(split: dict, topo: str, control: str, demand: str,
     return "\n".join(header + body) + "\n"
 
 
-def _tco_minimiser(add, call, L, control, n_pos: int, n_neg: int) -> None:
-    """The TCO rate's minimiser over [lo, hi]: convex on each side of the kink, so the
-    minimiser is an end unless the slope changes sign inside; Newton starts from the energy
-    objective's minimiser, which the ageing term only nudges.
+def _newton_minimiser(add, call, L, control, objective: str, n_pos: int, n_neg: int) -> None:
+    """The minimiser of a rate without closed form over [lo, hi] (e.g. TCO): convex on each
+    side of the kink, so the minimiser is an end unless the slope changes sign inside; Newton
+    starts from another objective's closed-form minimiser (``sp*``, ``sn*``; for TCO the
+    energy objective's, which the ageing term only nudges), else from the middle.
 
     The slopes are taken just inside the side's ends: at the kink P_dc = 0 itself the compiled
     rate follows the other side's branch (a wrong sign there sent Newton into ~40 bisection
@@ -249,15 +281,15 @@ def _tco_minimiser(add, call, L, control, n_pos: int, n_neg: int) -> None:
         add("            ga = 0.0")
         add("            gb = 0.0")
         add("            if nb - na > ea + eb:")
-        add("                " + call("drate_tco", {control: "na + ea"}, ["ga"]))
-        add("                " + call("drate_tco", {control: "nb - eb"}, ["gb"]))
+        add("                " + call(f"drate_{objective}", {control: "na + ea"}, ["ga"]))
+        add("                " + call(f"drate_{objective}", {control: "nb - eb"}, ["gb"]))
         add("            if ga < 0.0 and gb > 0.0:")
         add("                x = 0.5 * (na + nb)")
         for i in range(count):
             add(f"                if {prefix}{i} > na and {prefix}{i} < nb:")
             add(f"                    x = {prefix}{i}")
         add(f"                for _ in range({NEWTON_ITERATIONS}):")
-        add("                    " + call("newton_tco", {control: "x"}, ["g", "h"]))
+        add("                    " + call(f"newton_{objective}", {control: "x"}, ["g", "h"]))
         add("                    if g > 0:")
         add("                        nb = x")
         add("                    else:")
@@ -270,10 +302,10 @@ def _tco_minimiser(add, call, L, control, n_pos: int, n_neg: int) -> None:
         add("                        break")
         add("                    x = new")
         add("                cand = x")
-        _rate_check(add, call, "rate_tco", L, control, "                ")
+        _rate_check(add, call, f"rate_{objective}", L, control, "                ")
     for c in ("lo", "hi", "min(max(0.0, lo), hi)"):
         add("            cand = " + c)
-        _rate_check(add, call, "rate_tco", L, control, "            ")
+        _rate_check(add, call, f"rate_{objective}", L, control, "            ")
 
 
 def interval_inputs(split: dict) -> list[str]:

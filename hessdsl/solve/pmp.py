@@ -16,15 +16,7 @@ import numpy as np
 
 from hessdsl.model import units
 from hessdsl.model.evaluate import evaluate
-from hessdsl.solve.kernel import (
-    FAIL,
-    MINIMISERS,
-    TOTALS,
-    TRACES,
-    kernel_source,
-    load_kernel,
-    run_kernel,
-)
+from hessdsl.solve.kernel import FAIL, kernel_source, leaf, load_kernel, run_kernel
 
 
 @dataclass
@@ -52,12 +44,14 @@ class Simulation:
 
 def drive_for(group, intervals, distance_m: float) -> Drive:
     """Motor power of every interval for every design (vehicle mass depends on the design)."""
-    car, topo = group.roles["vehicle"], group.roles["topology"]
+    car, contract = group.roles["vehicle"], group.contract
     env = dict(group.params)
     env[f"{car}.v"] = intervals.v_mean[:, None]
     env[f"{car}.a"] = intervals.accel[:, None]
     env[f"{car}.grade"] = intervals.grade[:, None]
-    env[f"{car}.m_cells"] = np.asarray(group.params[f"{topo}.m_cells"])[None, :]
+    if contract.mass is not None:  # the topology's mass, fed back to the vehicle
+        topology_mass, vehicle_mass = contract.mass
+        env[vehicle_mass] = np.asarray(group.params[topology_mass])[None, :]
     with np.errstate(all="ignore"):
         outs = group.functions["vehicle"](*[env[a] for a in group.vehicle["args"]])
     shape = (intervals.n, group.n)
@@ -104,23 +98,21 @@ def _fmt(arr, d, var) -> str:
 def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | None = None,
              keep_traces: bool = False) -> Simulation:
     """Run the power split over the whole drive for every design of ``group``."""
-    topo = group.roles["topology"]
-    P = f"{topo}."
-    control, demand = f"{P}P_dc", f"{P}P_em"
-    module = load_kernel(kernel_source(group.split, topo, control, demand, MINIMISERS[objective]))
+    contract = group.contract
+    module = load_kernel(kernel_source(group.split, contract, objective))
     n, steps = group.n, len(drive.dt)
-    env = dict(group.params)
-    with np.errstate(all="ignore"):  # absent packs divide by Np = 0; they are masked out
+    env = group.kernel_params
+    with np.errstate(all="ignore"):
         par = np.ascontiguousarray(np.column_stack(
             [np.broadcast_to(np.asarray(env[p], dtype=float), (n,)) for p in module.PARAMETERS]
         )) if module.PARAMETERS else np.zeros((n, 0))
         s0 = np.ascontiguousarray(np.column_stack([
             np.broadcast_to(np.asarray(evaluate(group.flat.variables[s].start, env),
                                        dtype=float), (n,)) for s in module.STATES]))
-    exists = np.column_stack([np.asarray(env[f"{P}{b}.Np"]) > 0 for b in ("hp", "he")])
+    exists = store_exists(group)
     limits = limit_arrays(group, env, group.split["constraints"], n)
-    tot = np.zeros((n, len(TOTALS)))
-    tr = np.zeros((len(TRACES), steps, n) if keep_traces else (len(TRACES), 1, 1))
+    tot = np.zeros((n, len(module.TOTALS)))
+    tr = np.zeros((len(module.TRACES), steps, n) if keep_traces else (len(module.TRACES), 1, 1))
     fail = np.zeros((n, len(FAIL)))
     fail[:, 0] = fail[:, 5] = -1
     lam = np.zeros(n) if lam is None else np.ascontiguousarray(lam, dtype=float)
@@ -128,14 +120,16 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
                         "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
                         "KEEP": keep_traces, "TOT": tot,
                         "TR": tr, "FAIL": fail}, n)
-    totals = complete_totals({k: tot[:, i] for i, k in enumerate(TOTALS)}, drive)
+    totals = complete_totals(group, {k: tot[:, i] for i, k in enumerate(module.TOTALS)},
+                             drive)
     reasons = design_constraint_failures(group)
     design_failures = np.array([r is not None for r in reasons])
     constraints = group.split["constraints"]
     for d in range(n):
         if reasons[d] is None and fail[d, 0] >= 0:
             reasons[d] = step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
-                                      constraints, int(fail[d, 3]), int(fail[d, 4]))
+                                      constraints, int(fail[d, 3]), int(fail[d, 4]),
+                                      leaf(contract.controls[0]), leaf(contract.demand))
     mark_numerical_failures(reasons, totals, drive, [
         (int(fail[d, 5]), module.STATES[int(fail[d, 6])]) if fail[d, 5] >= 0 else None
         for d in range(n)])
@@ -143,23 +137,29 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     final = {s: s0[:, j] for j, s in enumerate(module.STATES)}
     traces = {}
     if keep_traces:
-        traces = {k: tr[i] for i, k in enumerate(TRACES)}
+        traces = {k: tr[i] for i, k in enumerate(module.TRACES)}
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
-        traces["P_em"] = drive.P_em
+        traces[leaf(contract.demand)] = drive.P_em
     return Simulation(totals, feasible, reasons, final, traces, design_failures)
 
 
-def complete_totals(tot: dict, drive: Drive) -> dict:
-    """The kernel's per-pack totals plus what depends on the drive only (motor energies) and
-    the SoC swing; shared by every method that fills the kernel's totals."""
+def store_exists(group) -> np.ndarray:
+    """(designs, stores): which stores exist (strings > 0) in each design."""
+    return np.column_stack([np.broadcast_to(np.asarray(group.params[s.var("strings")]) > 0,
+                                            (group.n,)) for s in group.contract.stores])
+
+
+def complete_totals(group, tot: dict, drive: Drive) -> dict:
+    """The kernel's totals plus what depends on the drive only (motor energies) and each
+    store's SoC swing; shared by every method that fills the kernel's totals."""
     totals = dict(tot)
     dt = np.asarray(drive.dt, dtype=float)[:, None]
     with np.errstate(all="ignore"):  # non-finite totals make the design a numerical failure
         totals["E_em"] = (drive.P_em * dt).sum(axis=0)
         totals["E_shaft"] = (drive.P_shaft * dt).sum(axis=0)
         totals["E_loss_em"] = (drive.P_loss_em * dt).sum(axis=0)
-        for b in ("hp", "he"):
-            totals[f"dSoC_{b}"] = totals[f"SoC_{b}"] - totals[f"SoC0_{b}"]
+        for st in group.contract.stores:
+            totals[f"dSoC_{st.name}"] = totals[f"SoC_{st.name}"] - totals[f"SoC0_{st.name}"]
     return totals
 
 
@@ -188,13 +188,14 @@ def limit_arrays(group, env, constraints, n) -> np.ndarray:
     return out
 
 
-def step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by) -> str:
+def step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by, control: str,
+                demand: str) -> str:
     def need(i, relation, value):
-        if i < 0:
-            return f"a single pack fixes P_dc = {value / 1e3:.4g} kW"
-        return f"the limits of {constraints[i]['variable']} need P_dc {relation} " \
+        if i < 0:  # a store that does not exist holds the control where it carries no power
+            return f"a single pack fixes {control} = {value / 1e3:.4g} kW"
+        return f"the limits of {constraints[i]['variable']} need {control} {relation} " \
                f"{value / 1e3:.4g} kW"
 
-    return (f"no admissible P_dc at step {k} (t = {drive.t0[k]:g} s, P_em = "
+    return (f"no admissible {control} at step {k} (t = {drive.t0[k]:g} s, {demand} = "
             f"{drive.P_em[k, d] / 1e3:.4g} kW): {need(lo_by, '>=', lo)}, "
             f"{need(hi_by, '<=', hi)}")

@@ -10,17 +10,22 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl.compile.contract import DISTANCE, FIXED, SUSTAINING
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.lang import ast
 from hessdsl.results.store import KWH, Point, Results
 from hessdsl.solve import cycle as cycles
-from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate
+from hessdsl.solve.kernel import leaf
+from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate, store_exists
 
 CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
 CS_ITERATIONS = 30
 CHUNK_ELEMENTS = 20_000_000  # steps x designs solved at once (each array 160 MB at most)
 TRACE_MEMORY_LIMIT = 8 * 2**30  # bytes of time traces kept for a run
 CS_LAMBDA_PER_CELL = 0.1  # V per series cell: first guess of the co-state's bracket
+# the objectives every point reports (J_E_kWh, J_TCO_usd), where the topology defines them
+REPORTED_OBJECTIVES = ("energy", "tco")
 
 
 @dataclass
@@ -105,9 +110,12 @@ def load_cycle(settings: tuple, span: Span) -> DriveCycle:
 
 def subset(group: Group, idx: np.ndarray) -> Group:
     """The designs ``idx`` of a group (arrays sliced, everything else shared)."""
-    params = {k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (group.n,) else v)
-              for k, v in group.params.items()}
-    return replace(group, params=params, value_points=[group.value_points[i] for i in idx])
+    def part(values: dict) -> dict:
+        return {k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (group.n,) else v)
+                for k, v in values.items()}
+
+    return replace(group, params=part(group.params), kernel_params=part(group.kernel_params),
+                   value_points=[group.value_points[i] for i in idx])
 
 
 def concatenate(parts: list[Group]) -> Group:
@@ -115,13 +123,18 @@ def concatenate(parts: list[Group]) -> Group:
     first = parts[0]
     if len(parts) == 1:
         return first
-    params = {}
-    for k, v in first.params.items():
-        if isinstance(v, np.ndarray) and v.shape[:1] == (first.n,):
-            params[k] = np.concatenate([p.params[k] for p in parts])
-        else:
-            params[k] = v
-    return replace(first, params=params,
+
+    def joined(which) -> dict:
+        out = {}
+        for k, v in which(first).items():
+            if isinstance(v, np.ndarray) and v.shape[:1] == (first.n,):
+                out[k] = np.concatenate([which(p)[k] for p in parts])
+            else:
+                out[k] = v
+        return out
+
+    return replace(first, params=joined(lambda g: g.params),
+                   kernel_params=joined(lambda g: g.kernel_params),
                    value_points=[pt for p in parts for pt in p.value_points])
 
 
@@ -243,7 +256,8 @@ class Study:
         return drive_for(part, cyc.intervals, cyc.samples.distance_m)
 
     def _check_trace_memory(self) -> None:
-        need = sum(cyc.intervals.n * n * 8 * 17
+        traces = max(len(g.contract.stores) * 6 + 5 for g in self.compiled.groups)
+        need = sum(cyc.intervals.n * n * 8 * traces
                    for cyc, n in zip(self.cycles, self.designs_per_cycle, strict=True))
         if need > TRACE_MEMORY_LIMIT:
             raise HessError(Diagnostic(
@@ -291,12 +305,13 @@ class Study:
         return results
 
     def _sweep_labels(self, group: Group, values: dict) -> list[str]:
-        """Labels of the sweeps other than γ and the two cells (e.g. 'cycle=UDDS',
+        """Labels of the sweeps other than γ and the stores' cells (e.g. 'cycle=UDDS',
         'E_tot=75 kW*h'): each combination has its own optimum."""
         topo = group.roles["topology"]
         out = []
         for s in self.compiled.study.sweeps:
-            if s.kind == "class" and s.path not in (f"{topo}.he.cell", f"{topo}.hp.cell"):
+            if s.kind == "class" and not any(s.path.startswith(st.path + ".")
+                                             for st in group.contract.stores):
                 out.append(f"{s.path.rsplit('.', 1)[-1]}={group.labels[s.path]}")
             elif s.kind == "value" and s.path != f"{topo}.gamma" and s.path in values:
                 label = dict(zip(s.values, s.labels, strict=True)).get(values[s.path])
@@ -306,81 +321,142 @@ class Study:
 
     # -- inner problem per objective
     def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool):
-        if objective != "energy_cs":
-            return simulate(group, drive, objective, keep_traces=keep_traces), None
-        return charge_sustaining(group, drive, keep_traces)
+        return solve_group(group, drive, objective, keep_traces)
 
     def _point(self, gi, group: Group, part: Group, sim: Simulation, drive: Drive, j: int,
                d: int, lam) -> Point:
-        topo = group.roles["topology"]
+        contract = group.contract
         P = part.params
         tot = {k: float(v[j]) for k, v in sim.totals.items()}
 
-        def param(name):
-            v = P[f"{topo}.{name}"]
+        def param(name, default=float("nan")):
+            v = P.get(name)
+            if v is None:
+                return default
             return v if isinstance(v, str) else float(np.asarray(v)[j] if np.ndim(v) else v)
 
         d_c = drive.distance_m
-        J_E = tot["E_ec_hp"] + tot["E_ec_he"]
-        # TCO scales the cycle to the vehicle's lifetime distance: undefined for a standstill
-        J_TCO = (param("hp.J_b") * (param("d_l") * tot["delta_hp"] / d_c + 1)
-                 + param("he.J_b") * (param("d_l") * tot["delta_he"] / d_c + 1)
-                 + param("J_Q") * J_E * param("d_l") / d_c) if d_c > 0 else float("nan")
+        objectives = {o: self._objective_total(contract, param, tot, o, d_c)
+                      for o in REPORTED_OBJECTIVES if f"J_{o}" in tot}
+        J_E, J_TCO = (objectives.get(o, float("nan")) for o in REPORTED_OBJECTIVES)
+        stores = contract.stores
+        exists = {s.name: param(s.var("strings")) > 0 for s in stores}
+
+        def per_store(key, value):
+            return {key.format(s.name): value(s) for s in stores}
+
+        mass = param(contract.mass[0]) if contract.mass else \
+            sum(param(s.var("m_store")) for s in stores)
         metrics = {
             "J_E_kWh": J_E / KWH, "J_TCO_usd": J_TCO,
-            "E_ec_hp_kWh": tot["E_ec_hp"] / KWH, "E_ec_he_kWh": tot["E_ec_he"] / KWH,
-            "E_t_hp_kWh": tot["E_t_hp"] / KWH, "E_t_he_kWh": tot["E_t_he"] / KWH,
+            **per_store("E_ec_{}_kWh", lambda s: tot[f"E_ec_{s.name}"] / KWH),
+            **per_store("E_t_{}_kWh", lambda s: tot[f"E_t_{s.name}"] / KWH),
             "E_shaft_kWh": tot["E_shaft"] / KWH, "E_em_kWh": tot["E_em"] / KWH,
-            "E_loss_em_kWh": tot["E_loss_em"] / KWH, "E_loss_dc_kWh": tot["E_loss_dc"] / KWH,
-            "E_loss_hp_kWh": tot["E_loss_hp"] / KWH, "E_loss_he_kWh": tot["E_loss_he"] / KWH,
-            "mass_cells_kg": param("m_cells"),
-            "Ns_hp": param("hp.Ns") if param("hp.Np") > 0 else 0, "Np_hp": param("hp.Np"),
-            "Ns_he": param("he.Ns") if param("he.Np") > 0 else 0, "Np_he": param("he.Np"),
-            "dSoC_hp": tot["dSoC_hp"], "dSoC_he": tot["dSoC_he"],
-            "delta_hp": tot["delta_hp"], "delta_he": tot["delta_he"],
-            "T_peak_hp_K": tot["T_peak_hp"], "T_peak_he_K": tot["T_peak_he"],
+            "E_loss_em_kWh": tot["E_loss_em"] / KWH,
+            "E_loss_dc_kWh": sum(tot[f"E_loss_{leaf(c)}"] for c in contract.converters) / KWH,
+            **per_store("E_loss_{}_kWh", lambda s: tot[f"E_loss_{s.name}"] / KWH),
+            "mass_cells_kg": mass,
+            **{k: v for s in stores for k, v in (
+                (f"Ns_{s.name}", param(s.var("series")) if exists[s.name] else 0),
+                (f"Np_{s.name}", param(s.var("strings"))))},
+            **per_store("dSoC_{}", lambda s: tot[f"dSoC_{s.name}"]),
+            **per_store("delta_{}", lambda s: tot[f"delta_{s.name}"]),
+            **per_store("T_peak_{}_K", lambda s: tot[f"T_peak_{s.name}"]),
         }
-        extra = {"E_he_abs_kWh": tot["E_he_abs"] / KWH,
-                 "P_avail_kW": param("P_avail") / 1e3, "P_design_kW": param("P_design") / 1e3,
-                 "design_constraints_ok": float(not sim.design_failures[j]),
-                 "E_hp_kWh": param("hp.E_rated") / KWH, "E_he_kWh": param("he.E_rated") / KWH}
+        extra = {"E_conv_abs_kWh": sum(tot[f"E_abs_{leaf(c)}"] for c in contract.converters)
+                 / KWH, "converters": float(len(contract.converters)),
+                 **{f"E_loss_{leaf(c)}_kWh": tot[f"E_loss_{leaf(c)}"] / KWH
+                    for c in contract.converters},
+                 **per_store("E_abs_{}_kWh", lambda s: tot[f"E_abs_{s.name}"] / KWH),
+                 **per_store("E_{}_kWh", lambda s: param(s.var("E_store")) / KWH),
+                 "P_design_kW": param(f"{contract.topology}.P_design") / 1e3,
+                 "design_constraints_ok": float(not sim.design_failures[j])}
+        covered = design_power(group)
+        if covered is not None:
+            extra["P_avail_kW"] = param(covered) / 1e3
         if lam is not None:
             extra["lam_V"] = float(lam[j])
-        he = group.flat.components[f"{topo}.he.cell"].rsplit(".", 1)[-1]
-        hp = group.flat.components[f"{topo}.hp.cell"].rsplit(".", 1)[-1]
-        chem = (str(group.params[f"{topo}.he.cell.chemistry"]),
-                str(group.params[f"{topo}.hp.cell.chemistry"]))
+        info = store_info(group)
         values = dict(part.value_points[j])
-        pair = (he, hp, *self._sweep_labels(group, values))
+        pair = (*[s["cell"] for s in info], *self._sweep_labels(group, values))
         feasible, reason = bool(sim.feasible[j]), sim.reasons[j]
         bad = [k for k, v in metrics.items() if not np.isfinite(v) and k != "J_TCO_usd"]
         if feasible and (bad or (d_c > 0 and not np.isfinite(J_TCO))):
             feasible = False
             reason = f"numerical failure: {(bad or ['J_TCO_usd'])[0]} is not finite"
-        return Point(pair, chem, param("gamma"), values, feasible, reason, metrics, extra,
-                     gi, d, int(self.design_cycle[gi][d]), int(self.design_column[gi][d]))
+        gamma = param(f"{contract.topology}.gamma", None)
+        return Point(pair, tuple(s["chemistry"] for s in info), gamma, values, feasible, reason,
+                     metrics, extra, gi, d, int(self.design_cycle[gi][d]),
+                     int(self.design_column[gi][d]), contract.cls, tuple(info))
+
+    @staticmethod
+    def _objective_total(contract, param, tot: dict, objective: str, d_c: float) -> float:
+        """J = NAME_fixed + (NAME_distance / d_cycle) * integral of the rate NAME (the
+        conventions of HESS.Topologies.Topology); without NAME_distance, the integral itself.
+        Scaled to a distance, it is undefined for a standstill cycle."""
+        name = f"{contract.topology}.{objective}"
+        fixed = param(name + FIXED, 0.0)
+        distance = param(name + DISTANCE, None)
+        if distance is None:
+            return fixed + tot[f"J_{objective}"]
+        return fixed + distance / d_c * tot[f"J_{objective}"] if d_c > 0 else float("nan")
 
 
-def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):
-    """Shoot the constant co-state λ on the hp current so the hp pack ends at its start SoC.
+def design_power(group: Group) -> str | None:
+    """The design-constraint parameter of the topology bounded below by its P_design (the
+    power the stores can deliver on the bus), if it declares one."""
+    demand = f"{group.contract.topology}.P_design"
+    for v in group.flat.variables.values():
+        if v.is_parameter and isinstance(v.min, ast.Ref) and v.min.name == (demand,):
+            return v.name
+    return None
 
-    ΔSoC_hp grows monotonically with λ. Per design, a bracket [λ_lo, λ_hi] around the root is
+
+def store_info(group: Group) -> list[dict]:
+    """Name, class, cell (the class of its subcomponent) and chemistry (that subcomponent's
+    String parameters) of every store, as the JSON lists them."""
+    out = []
+    for s in group.contract.stores:
+        parts = [p for p in group.flat.components if p.startswith(s.path + ".")
+                 and "." not in p[len(s.path) + 1:]]
+        text = [str(group.params[v.name]) for v in group.flat.variables.values()
+                if v.base_type == "String" and v.is_parameter and ".".join(v.owner) in parts]
+        out.append({"name": s.name, "class": s.cls,
+                    "cell": "+".join(leaf(group.flat.components[p]) for p in parts) or leaf(s.cls),
+                    "chemistry": "+".join(text)})
+    return out
+
+
+def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool):
+    """(simulation, co-states or None): a charge-sustaining objective (name ending in _cs)
+    shoots the co-state of the sustained store, any other is one simulation."""
+    if objective.endswith(SUSTAINING) and group.contract.sustained(group.params):
+        return charge_sustaining(group, drive, objective, keep_traces)
+    return simulate(group, drive, objective, keep_traces=keep_traces), None
+
+
+def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: bool):
+    """Shoot the constant co-state λ on the sustained store's current so that store ends at
+    its start SoC.
+
+    ΔSoC grows monotonically with λ. Per design, a bracket [λ_lo, λ_hi] around the root is
     grown from λ = 0, then closed by regula falsi with the Illinois modification; every
     iteration re-simulates only the designs that have not converged (vectorised over them)."""
-    topo = group.roles["topology"]
     n = group.n
-    both = (np.asarray(group.params[f"{topo}.hp.Np"]) > 0) & \
-        (np.asarray(group.params[f"{topo}.he.Np"]) > 0)
+    held = group.contract.sustained(group.params)[0]
+    others = " and ".join(s.name for s in group.contract.stores if s is not held)
+    swing = f"dSoC_{held.name}"
+    both = np.all(store_exists(group), axis=1)
 
     def dsoc(lam, idx):
-        sim = simulate(subset(group, idx), _drive_subset(drive, idx), "energy_cs", lam[idx])
-        return np.nan_to_num(sim.totals["dSoC_hp"], nan=1.0)
+        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx])
+        return np.nan_to_num(sim.totals[swing], nan=1.0)
 
     lo = np.zeros(n)
-    first = simulate(group, drive, "energy_cs", lo)
-    f_lo = np.nan_to_num(first.totals["dSoC_hp"], nan=1.0)
+    first = simulate(group, drive, objective, lo)
+    f_lo = np.nan_to_num(first.totals[swing], nan=1.0)
     both &= ~first.design_failures  # the sizing fails whatever λ is: nothing to shoot
-    scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[f"{topo}.hp.Ns"], dtype=float)
+    scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[held.var("series")], dtype=float)
     hi = np.where(f_lo < 0, scale, -scale)
     f_hi = np.zeros(n)
     todo = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE))
@@ -416,20 +492,20 @@ def charge_sustaining(group: Group, drive: Drive, keep_traces: bool):
         kept[active] = np.where(left, 1, -1)
         active = active[np.abs(fc) > CS_TOLERANCE]
     lam = np.where(both, lam, 0.0)
-    sim = simulate(group, drive, "energy_cs", lam, keep_traces)
+    sim = simulate(group, drive, objective, lam, keep_traces)
+    end = sim.totals[swing]
     for d in range(n):
         if not sim.feasible[d]:
             continue
         if both[d] and unbracketed[d]:
-            sim.reasons[d] = (f"charge-sustaining is out of reach: the hp pack still ends at "
-                              f"dSoC_hp = {sim.totals['dSoC_hp'][d]:.3g} with lam = "
-                              f"{lam[d]:.4g} V (the he pack cannot carry the cycle alone)")
-        elif both[d] and abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
-            sim.reasons[d] = (f"charge-sustaining shooting did not reach |dSoC_hp| <= "
-                              f"{CS_TOLERANCE} (got {sim.totals['dSoC_hp'][d]:.2e} with "
-                              f"lam = {lam[d]:.4g} V)")
-        elif not both[d] and abs(sim.totals["dSoC_hp"][d]) > CS_TOLERANCE:
-            sim.reasons[d] = "charge-sustaining is impossible with the hp pack alone"
+            sim.reasons[d] = (f"charge-sustaining is out of reach: the {held.name} pack still "
+                              f"ends at {swing} = {end[d]:.3g} with lam = {lam[d]:.4g} V "
+                              f"(the {others} pack cannot carry the cycle alone)")
+        elif both[d] and abs(end[d]) > CS_TOLERANCE:
+            sim.reasons[d] = (f"charge-sustaining shooting did not reach |{swing}| <= "
+                              f"{CS_TOLERANCE} (got {end[d]:.2e} with lam = {lam[d]:.4g} V)")
+        elif not both[d] and abs(end[d]) > CS_TOLERANCE:
+            sim.reasons[d] = f"charge-sustaining is impossible with the {held.name} pack alone"
         else:
             continue
         sim.feasible[d] = False

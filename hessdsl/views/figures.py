@@ -23,11 +23,16 @@ from matplotlib.figure import Figure
 from hessdsl.results.export import atomic_path
 from hessdsl.results.store import Point, Results
 
-BREAKDOWN = (("E_shaft_kWh", "$E_\\mathrm{s,em}$ motor shaft"),
-             ("E_loss_em_kWh", "$E_\\mathrm{l,em}$ motor loss"),
-             ("E_loss_dc_kWh", "$E_\\mathrm{l,dc}$ DC-DC loss"),
-             ("E_loss_hp_kWh", "$E_\\mathrm{l,hp}$ hp battery loss"),
-             ("E_loss_he_kWh", "$E_\\mathrm{l,he}$ he battery loss"))
+COMMON_BREAKDOWN = (("E_shaft_kWh", "$E_\\mathrm{s,em}$ motor shaft"),
+                    ("E_loss_em_kWh", "$E_\\mathrm{l,em}$ motor loss"),
+                    ("E_loss_dc_kWh", "$E_\\mathrm{l,dc}$ DC-DC loss"))
+
+
+def breakdown(stores: list[str]) -> tuple[tuple[str, str], ...]:
+    """The stacked elements of Fig. 4 (they add up to J_E): shaft, motor and converter
+    losses, then each store's internal loss ((stores in reverse: the paper's hp, he order)."""
+    return COMMON_BREAKDOWN + tuple(
+        (f"E_loss_{s}_kWh", f"$E_\\mathrm{{l,{s}}}$ {s} battery loss") for s in reversed(stores))
 COLORS = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860")
 
 
@@ -43,8 +48,9 @@ def pair_title(points: list[Point], sep: str = " ") -> str:
     """'NCA-NMC (NCA_M35A + NMC_VTC4)' from the pair's points, then (after ``sep``) the labels
     of the other swept values."""
     p = points[0]
-    cells = f"{p.chemistry[0]}-{p.chemistry[1]} ({p.pair[0]} + {p.pair[1]})"
-    return sep.join([cells, " ".join(p.pair[2:])]) if len(p.pair) > 2 else cells
+    n = len(p.stores)
+    cells = f"{'-'.join(p.chemistry)} ({' + '.join(p.pair[:n])})"
+    return sep.join([cells, " ".join(p.pair[n:])]) if len(p.pair) > n else cells
 
 
 def meets_power_constraint(p: Point) -> bool:
@@ -54,7 +60,7 @@ def meets_power_constraint(p: Point) -> bool:
 
 def power_constraint_gamma(points: list[Point]) -> float | None:
     """The smallest γ of the sweep whose sizing meets the power constraint."""
-    ok = [p.gamma for p in points if meets_power_constraint(p)]
+    ok = [p.gamma for p in points if meets_power_constraint(p) and p.gamma is not None]
     return min(ok) if ok else None
 
 
@@ -67,7 +73,8 @@ def panels(results: Results) -> tuple[dict[tuple, tuple[int, int]], int, int]:
     column per cell pair, a row per combination of the other swept values (cycle, E_tot, …),
     in the order of the results."""
     cells, rests = results.grid()
-    where = {p: (rests.index(p[2:]), cells.index(p[:2])) for p in results.pairs()}
+    where = {p: (rests.index(p[results.cells_in(p):]), cells.index(p[:results.cells_in(p)]))
+             for p in results.pairs()}
     return where, max(len(rests), 1), max(len(cells), 1)
 
 
@@ -88,13 +95,16 @@ def fig4_data(results: Results) -> dict:
     for pair in results.pairs():
         pts = _feasible(results, pair)
         opt = results.optimum(pair)
+        stores = results.points_of(pair)[0].store_names
         out[pair] = {
             "title": pair_title(results.points_of(pair)),
             "gamma": np.array([p.gamma for p in pts]),
-            **{k: np.array([p.metrics[k] for p in pts]) for k, _ in BREAKDOWN},
+            "breakdown": breakdown(stores),
+            **{k: np.array([p.metrics[k] for p in pts]) for k, _ in breakdown(stores)},
             "J_E_kWh": np.array([p.metrics["J_E_kWh"] for p in pts]),
-            "soc_used_hp": np.array([-p.metrics["dSoC_hp"] for p in pts]),
-            "soc_used_he": np.array([-p.metrics["dSoC_he"] for p in pts]),
+            # the SoC each store used (stores in reverse: the paper's hp, he order)
+            "soc_used": {s: np.array([-p.metrics[f"dSoC_{s}"] for p in pts])
+                         for s in reversed(stores)},
             "constraint_gamma": power_constraint_gamma(results.points_of(pair)),
             "optimum_gamma": None if opt is None else opt.gamma,
         }
@@ -118,14 +128,15 @@ def fig4(results: Results) -> tuple[Figure, dict]:
         top.set_visible(True)
         bottom.set_visible(True)
         base = np.zeros(len(d["gamma"]))
-        for (key, label), color in zip(BREAKDOWN, COLORS, strict=False):
+        for (key, label), color in zip(d["breakdown"], COLORS, strict=False):
             top.bar(d["gamma"], d[key], width, bottom=base, label=label, color=color)
             base = base + d[key]
         if len(d["gamma"]):
             lo = 0.97 * float(np.min(d["E_shaft_kWh"]))
             top.set_ylim(lo, lo + 1.15 * (float(np.max(base)) - lo))
-        bottom.plot(d["gamma"], d["soc_used_hp"], "o-", ms=3, label="hp pack", color=COLORS[3])
-        bottom.plot(d["gamma"], d["soc_used_he"], "s-", ms=3, label="he pack", color=COLORS[0])
+        for k, (store, used) in enumerate(d["soc_used"].items()):
+            bottom.plot(d["gamma"], used, "os^vD"[k % 5] + "-", ms=3, label=f"{store} pack",
+                        color=(COLORS[3], COLORS[0], *COLORS)[k % (len(COLORS) + 2)])
         for ax in (top, bottom):
             if d["constraint_gamma"] is not None:
                 ax.axvline(d["constraint_gamma"], color="k", ls="--", lw=1,
@@ -141,7 +152,7 @@ def fig4(results: Results) -> tuple[Figure, dict]:
         bottom.set_title(f"{title}: SoC used", fontsize=9)
         top.set_ylabel("energy [kWh] (axis not from 0)")
         bottom.set_ylabel("SoC used  −ΔSoC [-]")
-        bottom.set_xlabel("γ  (energy share of the hp pack)")
+        bottom.set_xlabel("γ  (the topology's energy share)")
         bottom.legend(fontsize=7)
     row, col = where[results.pairs()[0]] if data else (0, 0)
     handles, labels = axes[2 * row][col].get_legend_handles_labels()
@@ -157,10 +168,11 @@ def fig4(results: Results) -> tuple[Figure, dict]:
 # -- Fig. 5 ---------------------------------------------------------------------------------
 
 def densities(p: Point) -> tuple[float, float]:
-    """(power density W/kg, energy density Wh/kg) of a design's cells: P_avail and rated
-    E_hp + E_he over the cell mass."""
+    """(power density W/kg, energy density Wh/kg) of a design's cells: the power available on
+    the bus (the design constraint on P_design) and the stores' rated energy over the cell
+    mass."""
     mass = p.metrics["mass_cells_kg"]
-    energy = (p.extra["E_hp_kWh"] + p.extra["E_he_kWh"]) * 1000.0
+    energy = sum(p.extra[f"E_{s}_kWh"] for s in p.store_names) * 1000.0
     return p.extra["P_avail_kW"] * 1000.0 / mass, energy / mass
 
 
@@ -193,13 +205,13 @@ def _rows_of_axes(results: Results, height: float):
     return fig, where, list(fig.subplots(rows, 1, squeeze=False)[:, 0])
 
 
-def _finish_rows(fig: Figure, axes: list, where: dict, title: str, xlabel: str,
+def _finish_rows(fig: Figure, axes: list, rests: list[tuple], title: str, xlabel: str,
                  ylabel: str) -> None:
     """The figure's title above all, each row's swept values (cycle=…, E_tot=…) above it,
     axis labels, grid and legend on every axes."""
     fig.suptitle(title, fontsize=10)
     for row, ax in enumerate(axes):
-        rest = next((p[2:] for p, (r, _) in where.items() if r == row), ())
+        rest = rests[row] if row < len(rests) else ()
         if rest:
             ax.set_title(" ".join(rest), fontsize=9)
         ax.set_xlabel(xlabel)
@@ -222,10 +234,10 @@ def fig5(results: Results, lossless: Results | None = None) -> tuple[Figure, dic
         if d["lossless_optimum"] is not None:
             ax.plot(*d["lossless_optimum"], "^", ms=10, color=color, mec="k",
                     label=f"optimum, lossless DC-DC γ = {d['lossless_optimum_gamma']:g}")
-    _finish_rows(fig, axes, where,
+    _finish_rows(fig, axes, results.grid()[1],
                  f"{results.study}: energy vs power density of the feasible designs",
-                 "power density  P_avail / cell mass [W/kg]",
-                 "energy density  (E_hp + E_he) / cell mass [Wh/kg]")
+                 "power density  bus power / cell mass [W/kg]",
+                 "energy density  rated energy / cell mass [Wh/kg]")
     return fig, data
 
 
@@ -256,10 +268,10 @@ def fig_tco(results: Results) -> tuple[Figure, dict]:
                     label=f"minimum γ = {d['minimum'][0]:g}")
         if d["constraint_gamma"] is not None:
             ax.axvline(d["constraint_gamma"], color=color, ls=":", lw=1)
-    _finish_rows(fig, axes, where,
+    _finish_rows(fig, axes, results.grid()[1],
                  f"{results.study}: total cost of ownership over γ\n(control objective "
                  f"{results.objective}; dotted: power constraint)",
-                 "γ  (energy share of the hp pack)", "J_TCO [USD]")
+                 "γ  (the topology's energy share)", "J_TCO [USD]")
     return fig, data
 
 
@@ -288,19 +300,22 @@ def write_figures(results: Results, out_dir: str | Path, lossless: Results | Non
 
 
 def lossless_study(study, lib_paths=(), gamma: list[float] | None = None):
-    """The same study with the DC-DC converter's efficiency set to 1 (paper Fig. 5 triangle).
+    """The same study with every converter's efficiency ``eta`` set to 1 (paper Fig. 5
+    triangle).
 
     ``study`` is a loaded :class:`hessdsl.solve.study.Study`; its γ grid is reused unless
     ``gamma`` is given."""
     from hessdsl.solve.study import load
 
     compiled = study.compiled
-    topo = compiled.groups[0].roles["topology"]
+    group = compiled.groups[0]
+    topo = group.roles["topology"]
     if gamma is None:
         gamma = sorted({pt[f"{topo}.gamma"] for g in compiled.groups for pt in g.value_points
                         if f"{topo}.gamma" in pt}) or None
     return load(compiled.path, lib_paths, compiled.objective, gamma, compiled.name,
-                overrides={f"{topo}.dcdc.eta": [1.0]})
+                overrides={f"{c}.eta": [1.0] for c in group.contract.converters
+                           if f"{c}.eta" in group.flat.variables})
 
 
 def study_figures(study, out_dir: str | Path, objective: str | None = None, lib_paths=(),

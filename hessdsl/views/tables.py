@@ -27,33 +27,54 @@ def cycle_text(c: dict) -> str:
             f"{c['steps']} steps)")
 
 
+def _combination(results: Results, pair) -> str:
+    """'NCA_M35A + NMC_VTC4' (a cell per store), then the other swept values."""
+    cells = results.cells_in(pair)
+    return " ".join([" + ".join(pair[:cells]), *pair[cells:]])
+
+
+def _gamma(g, spec: str) -> str:
+    return _fmt(g, spec)
+
+
 def pair_table(results: Results) -> str:
-    """One block per cell pair: optimum γ*, J_E*, J_TCO*, masses, Table IV efficiencies."""
+    """One block per cell combination: optimum γ*, J_E*, J_TCO*, masses, Table IV
+    efficiencies, the per-store columns named by the topology's stores."""
     described = ", ".join(cycle_text(c) for c in results.cycles)
     lines = [f"{results.study}: objective {results.objective}, "
              f"cycle{'s' if len(results.cycles) > 1 else ''} {described}", ""]
-    head = (f"{'pair':<28} {'γ*':>5} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} "
-            f"{'Np hp/he':>9} {'ΔSoC hp':>8} {'ΔSoC he':>8} {'eff hp':>7} {'eff he':>7} "
-            f"{'eff dc':>7} {'eff em':>7} {'feasible γ':>12}")
-    width = max([28] + [len(" ".join([f"{p[0]} + {p[1]}", *p[2:]])) for p in results.pairs()])
-    head = head.replace(f"{'pair':<28}", f"{'combination':<{width}}")
-    lines += [head, "-" * len(head)]
+    width = max([28] + [len(_combination(results, p)) for p in results.pairs()])
+    header = None
     for pair in results.pairs():
         pts = results.points_of(pair)
+        stores = pts[0].store_names
+        if stores != header:  # a header per set of stores (a topology sweep changes them)
+            header = stores
+            np_head = "N_p " + "/".join(stores)
+            head = (f"{'combination':<{width}} {'γ*':>5} {'J_E kWh':>9} {'J_TCO USD':>10} "
+                    f"{'cells kg':>8} {np_head:>9} "
+                    + " ".join(f"{'ΔSoC ' + s:>8}" for s in stores) + " "
+                    + " ".join(f"{'eff ' + s:>7}" for s in stores)
+                    + f" {'eff dc':>7} {'eff em':>7} {'feasible γ':>12}")
+            lines += [head, "-" * len(head)]
         best = results.optimum(pair)
-        name = " ".join([f"{pair[0]} + {pair[1]}", *pair[2:]])
-        feasible = [p.gamma for p in pts if p.feasible]
-        span = f"{min(feasible):g}..{max(feasible):g}" if feasible else "none"
+        name = _combination(results, pair)
+        feasible = [p.gamma for p in pts if p.feasible and p.gamma is not None]
+        span = f"{min(feasible):g}..{max(feasible):g}" if feasible else \
+            ("none" if not any(p.feasible for p in pts) else "-")
         if best is None:
             lines.append(f"{name:<{width}} no feasible design: {results.binding_reason(pair)}")
             continue
         m, e = best.metrics, efficiencies(best)
+        counts = "/".join(str(int(m[f"Np_{s}"])) for s in stores)
+        lead = len(str(int(m[f"Np_{stores[0]}"])))
+        counts = " " * max(0, 4 - lead) + counts
         lines.append(
-            f"{name:<{width}} {best.gamma:>5.2f} {m['J_E_kWh']:>9.4f} {m['J_TCO_usd']:>10.0f} "
-            f"{m['mass_cells_kg']:>8.1f} {int(m['Np_hp']):>4}/{int(m['Np_he']):<4} "
-            f"{m['dSoC_hp']:>8.3f} {m['dSoC_he']:>8.3f} {_fmt(e['eff_hp'], '7.4f')} "
-            f"{_fmt(e['eff_he'], '7.4f')} {_fmt(e['eff_dc'], '7.4f')} "
-            f"{_fmt(e['eff_em'], '7.4f')} {span:>12}")
+            f"{name:<{width}} {_gamma(best.gamma, '5.2f')} {m['J_E_kWh']:>9.4f} "
+            f"{m['J_TCO_usd']:>10.0f} {m['mass_cells_kg']:>8.1f} {counts:<9} "
+            + " ".join(f"{m[f'dSoC_{s}']:>8.3f}" for s in stores) + " "
+            + " ".join(_fmt(e[f"eff_{s}"], "7.4f") for s in stores)
+            + f" {_fmt(e['eff_dc'], '7.4f')} {_fmt(e['eff_em'], '7.4f')} {span:>12}")
     matrix = optimum_matrix(results)
     if matrix:
         lines += ["", matrix]
@@ -73,7 +94,7 @@ def optimum_matrix(results: Results) -> str:
     if rests == [()]:
         return ""
     key = results.key_metric()
-    decimals = gamma_decimals(p.gamma for p in results.points)
+    decimals = gamma_decimals(p.gamma for p in results.points if p.gamma is not None)
     unit = "USD" if key == "J_TCO_usd" else "kWh"
     spec = ".0f" if key == "J_TCO_usd" else ".4f"
     rows = [[" ".join(rest)] for rest in rests]
@@ -81,10 +102,11 @@ def optimum_matrix(results: Results) -> str:
         for cell in cells:
             pair = (*cell, *rest)
             best = results.optimum(pair) if pair in pairs else None
+            gamma = "" if best is None or best.gamma is None else \
+                f"γ* {best.gamma:.{decimals}f}  "
             rows[r].append("-" if best is None else
-                           f"γ* {best.gamma:.{decimals}f}  {format(best.metrics[key], spec)} "
-                           f"{unit}")
-    head = ["", *[f"{he} + {hp}" for he, hp in cells]]
+                           f"{gamma}{format(best.metrics[key], spec)} {unit}")
+    head = ["", *[" + ".join(cell) for cell in cells]]
     widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
     line = "  ".join
     out = [f"optimum by {' and '.join(sorted({x.split('=')[0] for r in rests for x in r}))}",
@@ -95,20 +117,22 @@ def optimum_matrix(results: Results) -> str:
 
 
 def point_table(results: Results) -> str:
-    """Every design point, compact: γ, feasibility, J_E, J_TCO, mass, ΔSoC."""
+    """Every design point, compact: γ, feasibility, J_E, J_TCO, mass, ΔSoC of each store."""
     lines = []
     for pair in results.pairs():
-        lines += ["", " ".join([f"{pair[0]} + {pair[1]}", *pair[2:]]),
-                  f"{'γ':>6} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} {'ΔSoC hp':>8} "
-                  f"{'ΔSoC he':>8}  note"]
+        stores = results.points_of(pair)[0].store_names
+        lines += ["", _combination(results, pair),
+                  f"{'γ':>6} {'J_E kWh':>9} {'J_TCO USD':>10} {'cells kg':>8} "
+                  + " ".join(f"{'ΔSoC ' + s:>8}" for s in stores) + "  note"]
         for p in results.points_of(pair):
+            mass = p.metrics["mass_cells_kg"]
             if p.feasible:
                 m = p.metrics
-                lines.append(f"{p.gamma:>6.3f} {m['J_E_kWh']:>9.4f} {m['J_TCO_usd']:>10.0f} "
-                             f"{m['mass_cells_kg']:>8.1f} {m['dSoC_hp']:>8.3f} "
-                             f"{m['dSoC_he']:>8.3f}")
+                lines.append(f"{_gamma(p.gamma, '6.3f')} {m['J_E_kWh']:>9.4f} "
+                             f"{m['J_TCO_usd']:>10.0f} {mass:>8.1f} "
+                             + " ".join(f"{m[f'dSoC_{s}']:>8.3f}" for s in stores))
             else:
-                mass = p.metrics["mass_cells_kg"]
-                lines.append(f"{p.gamma:>6.3f} {'-':>9} {'-':>10} {mass:>8.1f} {'-':>8} "
-                             f"{'-':>8}  infeasible: {p.reason}")
+                lines.append(f"{_gamma(p.gamma, '6.3f')} {'-':>9} {'-':>10} {mass:>8.1f} "
+                             + " ".join(f"{'-':>8}" for _ in stores)
+                             + f"  infeasible: {p.reason}")
     return "\n".join(lines)

@@ -162,12 +162,9 @@ class HessApp(App):
             with Vertical(id="detail-left"):
                 yield PointInfo(id="info")
                 yield EnergyBar(id="energy")
-            yield TracePlot("power [kW]", (("P_em", "P_em", 1e-3), ("P_dc", "P_dc", 1e-3),
-                                           ("P_hp", "P_hp", 1e-3)), id="trace-power")
-            yield TracePlot("SoC", (("SoC_hp", "hp", 1.0), ("SoC_he", "he", 1.0)),
-                            id="trace-soc")
-            yield TracePlot("cell T [K]", (("T_hp", "hp", 1.0), ("T_he", "he", 1.0)),
-                            id="trace-temp")
+            yield TracePlot("power [kW]", "P", 1e-3, bus=True, id="trace-power")
+            yield TracePlot("SoC", "SoC", id="trace-soc")
+            yield TracePlot("cell T [K]", "T", id="trace-temp")
         yield Footer()
 
     def on_mount(self) -> None:
@@ -428,7 +425,8 @@ class HessApp(App):
             except KeyError:
                 traces = None
         for plot in self.query(TracePlot):
-            plot.draw(results.time_of(point) if traces is not None else None, traces)
+            plot.draw(results.time_of(point) if traces is not None else None, traces,
+                      point.store_names if point is not None else ())
 
     # -- keys ---------------------------------------------------------------------------------
     def action_objective(self) -> None:
@@ -474,8 +472,8 @@ class HessApp(App):
         if self.results is None or point is None:
             self.notify("select a design first", severity="warning")
             return
-        target = self.out_dir / (f"{self._stem()}_{pair_label(point.pair)}_gamma_"
-                                 f"{point.gamma:g}.rrd")
+        label = pair_label(point.pair, len(point.stores))
+        target = self.out_dir / f"{self._stem()}_{label}_gamma_{point.gamma:g}.rrd"
         self._write_rrd(self.results, target, [point])
 
     def action_rrd_sweep(self) -> None:

@@ -16,8 +16,16 @@ from hessdsl.results.store import Point, Results, efficiencies
 LOCATION = re.compile(r"\s*\(([^()]*?)([^/\\()]+):(\d+):(\d+)\)\s*$")
 PLOT_COLORS = ("cyan", "orange", "green", "magenta", "red", "blue")
 BREAKDOWN = (("E_shaft_kWh", "E_shaft", "blue"), ("E_loss_em_kWh", "E_loss_em", "dark_orange"),
-             ("E_loss_dc_kWh", "E_loss_dc", "green"), ("E_loss_hp_kWh", "E_loss_hp", "red"),
-             ("E_loss_he_kWh", "E_loss_he", "magenta"))
+             ("E_loss_dc_kWh", "E_loss_dc", "green"))
+STORE_COLORS = ("red", "magenta", "yellow", "cyan")
+
+
+def breakdown(point: Point) -> tuple[tuple[str, str, str], ...]:
+    """The energy breakdown of a design: shaft, motor and converter losses, each store's loss
+    (stores in reverse order: the paper's hp, he)."""
+    stores = list(reversed(point.store_names))
+    return BREAKDOWN + tuple((f"E_loss_{s}_kWh", f"E_loss_{s}", STORE_COLORS[k % 4])
+                             for k, s in enumerate(stores))
 
 
 def short_reason(reason: str | None) -> str:
@@ -36,11 +44,13 @@ def pair_names(results: Results | None, pairs) -> dict:
     chem = {}
     for pair in pairs:
         pts = results.points_of(pair) if results is not None else []
-        chem[pair] = " ".join([f"{pts[0].chemistry[0]}-{pts[0].chemistry[1]}", *pair[2:]]) \
+        chem[pair] = " ".join(["-".join(pts[0].chemistry), *pair[len(pts[0].stores):]]) \
             if pts else None
     if None not in chem.values() and len(set(chem.values())) == len(chem):
         return chem
-    return {pair: " ".join([f"{pair[0]}+{pair[1]}", *pair[2:]]) for pair in pairs}
+    cells = {pair: results.cells_in(pair) if results is not None else 2 for pair in pairs}
+    return {pair: " ".join(["+".join(pair[:cells[pair]]), *pair[cells[pair]:]])
+            for pair in pairs}
 
 
 def _num(x, spec: str) -> str:
@@ -70,10 +80,13 @@ class Cell:
         return self.text.plain
 
 
-COLUMNS = (("pair", "pair"), ("gamma", "γ"), ("feasible", "feasible"), ("J_E", "J_E kWh"),
-           ("J_TCO", "J_TCO USD"), ("mass", "cells kg"), ("dSoC_hp", "ΔSoC hp"),
-           ("dSoC_he", "ΔSoC he"), ("eff_hp", "η hp"), ("eff_he", "η he"), ("eff_dc", "η dc"),
-           ("eff_em", "η em"), ("note", "note"))
+def columns(stores: list[str]) -> list[tuple[str, str]]:
+    """(key, label) of the table's columns, the per-store ones named by the stores."""
+    return [("pair", "pair"), ("gamma", "γ"), ("feasible", "feasible"), ("J_E", "J_E kWh"),
+            ("J_TCO", "J_TCO USD"), ("mass", "cells kg"),
+            *[(f"dSoC_{s}", f"ΔSoC {s}") for s in stores],
+            *[(f"eff_{s}", f"η {s}") for s in stores], ("eff_dc", "η dc"), ("eff_em", "η em"),
+            ("note", "note")]
 
 
 def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
@@ -92,11 +105,13 @@ def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
 
     feasible = Cell("★ best" if best else ("yes" if ok else "no"), "★ best" if best else
                     ("yes" if ok else "no"), "bold yellow" if best else style)
-    return [Cell(pair_name, pair_name, style), Cell(point.gamma, f"{point.gamma:g}", style),
+    gamma = "-" if point.gamma is None else f"{point.gamma:g}"
+    stores = point.store_names
+    return [Cell(pair_name, pair_name, style), Cell(point.gamma, gamma, style),
             feasible, metric("J_E_kWh", ".5f"), metric("J_TCO_usd", ".1f"),
             Cell(m["mass_cells_kg"], _num(m["mass_cells_kg"], ".1f"), style),
-            metric("dSoC_hp", ".4f"), metric("dSoC_he", ".4f"), ratio("eff_hp"),
-            ratio("eff_he"), ratio("eff_dc"), ratio("eff_em"),
+            *[metric(f"dSoC_{s}", ".4f") for s in stores], *[ratio(f"eff_{s}") for s in stores],
+            ratio("eff_dc"), ratio("eff_em"),
             Cell(short_reason(point.reason), short_reason(point.reason), style)]
 
 
@@ -113,9 +128,19 @@ class SweepTable(DataTable):
         super().__init__(cursor_type="row", zebra_stripes=True, **kwargs)
         self.points: dict[str, Point] = {}
         self.sorted_by: tuple[str, bool] | None = None
+        self.stores: list[str] | None = None
 
     def on_mount(self) -> None:
-        for key, label in COLUMNS:
+        self.set_stores([])  # the stores' columns come with the first point
+
+    def set_stores(self, stores: list[str]) -> None:
+        """The columns of a topology's stores (the table is rebuilt when they change)."""
+        if stores == self.stores:
+            return
+        self.clear(columns=True)
+        self.points.clear()
+        self.stores = list(stores)
+        for key, label in columns(self.stores):
             self.add_column(label, key=key)
 
     def reset(self) -> None:
@@ -124,6 +149,7 @@ class SweepTable(DataTable):
         self.sorted_by = None
 
     def add_point(self, point: Point, pair_name: str, best: bool) -> None:
+        self.set_stores(point.store_names)
         key = row_key(point)
         self.points[key] = point
         self.add_row(*row_cells(point, pair_name, best), key=key)
@@ -219,37 +245,54 @@ def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 1500):
     return (t[::step], *[y[::step] for y in ys])
 
 
+def trace_series(traces: dict, stores: list[str], quantity: str, scale: float,
+                 bus: bool) -> list[tuple[str, str, float]]:
+    """(trace key, label, scale) of one quantity of every store (in the paper's order: hp,
+    he), after the bus's own traces (the demand, then the controls) where ``bus``."""
+    per_store = {f"{q}_{s}" for s in stores for q in ("P", "I", "V", "SoC", "T", "delta")}
+    own = [k for k in traces if k != "v" and k not in per_store
+           and not k.endswith(("_min", "_max"))]
+    first = [own[-1], *own[:-1]] if bus and own else []  # the demand is stored last
+    return [(k, k, scale) for k in first] + \
+        [(f"{quantity}_{s}", f"{quantity}_{s}" if bus else s, scale)
+         for s in reversed(stores)]
+
+
 class TracePlot(CachedPlot):
-    """Time traces of the selected design (series: (trace key, label, scale))."""
+    """Time traces of the selected design: one quantity (P, SoC, T …) of every store, after
+    the bus's demand and controls where ``bus``."""
 
     DEFAULT_CSS = "TracePlot { width: 1fr; height: 1fr; }"
 
-    def __init__(self, title: str, series: tuple[tuple[str, str, float], ...], **kwargs):
+    def __init__(self, title: str, quantity: str, scale: float = 1.0, bus: bool = False,
+                 **kwargs):
         super().__init__(**kwargs)
         self.title = title
-        self.series = series
+        self.quantity, self.scale, self.bus = quantity, scale, bus
         self.keys: tuple[str, ...] = ()
         self.data: dict[str, list[float]] = {}  # what is drawn (tests read it)
 
-    def draw(self, time: np.ndarray | None, traces: dict | None) -> None:
+    def draw(self, time: np.ndarray | None, traces: dict | None,
+             stores: list[str] = ()) -> None:
         plt = self.plt
         plt.clear_figure()
         plt.title(self.title)
         self.keys = ()
         self.data = {}
         if traces is not None and time is not None:
+            series = trace_series(traces, list(stores), self.quantity, self.scale, self.bus)
             plt.xlabel("t [s]")
             cols = decimate(np.asarray(time), *[np.asarray(traces[k]) * s
-                                                for k, _, s in self.series])
+                                                for k, _, s in series])
             self.data["t"] = cols[0].tolist()
-            for (key, label, _), y, color in zip(self.series, cols[1:], PLOT_COLORS,
+            for (key, label, _), y, color in zip(series, cols[1:], PLOT_COLORS,
                                                  strict=False):
                 self.data[key] = y.tolist()
                 shown = np.isfinite(y)  # NaN: the pack does not exist
                 if shown.any():
                     plt.plot(cols[0][shown].tolist(), y[shown].tolist(), label=label,
                              color=color, marker="braille")
-            self.keys = tuple(k for k, _, _ in self.series)
+            self.keys = tuple(k for k, _, _ in series)
         self.changed()
 
 
@@ -268,19 +311,20 @@ class EnergyBar(Static):
             self.update("")
             return
         m = point.metrics
-        self.values = {key: float(m[key]) for key, _, _ in BREAKDOWN}
+        parts = breakdown(point)
+        self.values = {key: float(m[key]) for key, _, _ in parts}
         total = sum(self.values.values())
         text = Text()
         text.append("energy breakdown", style="bold")
         text.append(f"   J_E = {_num(m['J_E_kWh'], '.5f')} kWh\n")
-        parts = [max(v, 0.0) for v in self.values.values()]
-        whole = sum(parts) or 1.0
-        cells = [int(round(width * v / whole)) for v in parts]
+        shares = [max(v, 0.0) for v in self.values.values()]
+        whole = sum(shares) or 1.0
+        cells = [int(round(width * v / whole)) for v in shares]
         cells[0] += width - sum(cells)
-        for n, (_, _, color) in zip(cells, BREAKDOWN, strict=True):
+        for n, (_, _, color) in zip(cells, parts, strict=True):
             text.append("█" * max(n, 0), style=color)
         text.append("\n")
-        for key, label, color in BREAKDOWN:
+        for key, label, color in parts:
             v = self.values[key]
             share = 100 * v / total if total else float("nan")
             text.append("■ ", style=color)
@@ -306,12 +350,14 @@ class PointInfo(Static):
             self.update(self.text)
             return
         m, e = point.metrics, point.extra
-        lines = [f"{pair_name}  γ = {point.gamma:g}",
-                 f"{point.pair[0]} (he) + {point.pair[1]} (hp)",
-                 f"hp {int(m['Ns_hp'])}s×{int(m['Np_hp'])}p {_num(e.get('E_hp_kWh'), '.1f')} kWh"
-                 f"  he {int(m['Ns_he'])}s×{int(m['Np_he'])}p "
-                 f"{_num(e.get('E_he_kWh'), '.1f')} kWh",
-                 f"cells {_num(m['mass_cells_kg'], '.1f')} kg  P_avail "
+        stores = list(reversed(point.store_names))  # the paper's order: hp, he
+        cells = dict(zip(point.store_names, point.cells, strict=True))
+        gamma = "" if point.gamma is None else f"  γ = {point.gamma:g}"
+        lines = [f"{pair_name}{gamma}",
+                 " + ".join(f"{c} ({s})" for s, c in cells.items()),
+                 "  ".join(f"{s} {int(m[f'Ns_{s}'])}s×{int(m[f'Np_{s}'])}p "
+                           f"{_num(e.get(f'E_{s}_kWh'), '.1f')} kWh" for s in stores),
+                 f"cells {_num(m['mass_cells_kg'], '.1f')} kg  bus power "
                  f"{_num(e.get('P_avail_kW'), '.0f')} kW"]
         if cycle is not None:
             lines.append(f"cycle {cycle['name']} ×{cycle['repeat']} "
@@ -319,8 +365,8 @@ class PointInfo(Static):
         if point.feasible:
             lines.append(f"J_E {_num(m['J_E_kWh'], '.5f')} kWh  J_TCO "
                          f"{_num(m['J_TCO_usd'], '.1f')} USD")
-            lines.append(f"T peak hp {_num(m['T_peak_hp_K'], '.2f')} K  he "
-                         f"{_num(m['T_peak_he_K'], '.2f')} K")
+            lines.append("T peak " + "  ".join(f"{s} {_num(m[f'T_peak_{s}_K'], '.2f')} K"
+                                                for s in stores))
         else:
             lines.append(f"infeasible: {reason_with_file(point.reason)}")
         self.text = "\n".join(lines)

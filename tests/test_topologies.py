@@ -1,0 +1,224 @@
+"""Storage topologies: the solver reads the wiring from the model (topologies.md).
+
+- the identities of topologies.md: SemiActiveHP(he = A, hp = B, γ) is SemiActiveHESS(he = B,
+  hp = A, 1 − γ); FullyActiveHESS at γ = 0 is SemiActiveHESS at γ = 0 and at γ = 1 it is
+  SemiActiveHP at γ = 1 (a store that does not exist carries no power in every wiring);
+- a topology a user writes from the interfaces, with stores of their own names, runs exactly
+  like the stdlib one it copies (through `hess run --json`, keyed by the user's names);
+- the energy balance closes on every feasible point of every topology, and the numeric
+  minimiser (FullyActiveHESS: no closed form) matches a per-step brute force;
+- no component or variable name of the standard library is a string literal in hessdsl/, and
+  the members the solver reads are the ones the .hess interfaces declare.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import tokenize
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hessdsl
+from hessdsl.compile import contract
+from hessdsl.compile.contract import CONVERTER_VARIABLES, STORE_PARAMETERS, STORE_VARIABLES
+from hessdsl.model.elaborate import Elaborator
+from hessdsl.model.evaluate import evaluate
+from hessdsl.model.library import Library, library_roots
+from hessdsl.solve.pmp import drive_for, simulate
+from hessdsl.solve.study import subset
+
+HERE = Path(__file__).parent
+STUDIES = HERE / "data" / "topologies" / "studies.hess"
+PACKAGE = HERE.parent / "hessdsl"
+# names of the standard library's topologies, packs, converters and cells that the solver
+# once read by name (issue 10); the interfaces' own members are the contract. ("chemistry"
+# and "cell" are keys of the JSON contract, results-json.md, so they are not listed.)
+STDLIB_NAMES = ("hp", "he", "dcdc", "P_dc", "P_ec", "P_em", "cost_rate", "m_cells", "J_b", "Np",
+                "Ns", "E_rated", "P_avail", "d_l", "J_Q", "E_he_abs")
+DOTTED = ("cell.T", "cell.delta", "cell.SoC", "cell.I")
+# the Rerun recording is being reworked under issue 16; it still labels the paper's two packs
+NOT_YET = {"views/rerun_log.py"}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    names = ("Semi", "Mirror", "UserMirror", "Paper", "Active")
+    return {n: hessdsl.load(STUDIES, study_name=n).run() for n in names}
+
+
+def _by_gamma(results):
+    return {round(p.gamma, 9): p for p in results.points}
+
+
+def test_mirror_is_the_swapped_semi_active_circuit(runs):
+    semi, mirror = _by_gamma(runs["Semi"]), _by_gamma(runs["Mirror"])
+    for g, p in mirror.items():
+        q = semi[round(1 - g, 9)]
+        assert p.feasible == q.feasible, (g, p.reason, q.reason)
+        if not p.feasible:
+            continue
+        assert p.metrics["J_E_kWh"] == pytest.approx(q.metrics["J_E_kWh"], rel=1e-9)
+        for a, b in (("hp", "he"), ("he", "hp")):  # the stores swap their roles
+            for key in ("E_ec_{}_kWh", "E_t_{}_kWh", "E_loss_{}_kWh", "dSoC_{}"):
+                assert p.metrics[key.format(a)] == pytest.approx(q.metrics[key.format(b)],
+                                                                 rel=1e-9, abs=1e-12)
+    assert sum(p.feasible for p in mirror.values()) >= 4
+
+
+def test_a_users_own_topology_runs_like_the_stdlib_one(run_cli, tmp_path):
+    out = {}
+    for name in ("Mirror", "UserMirror"):
+        code, _, err = run_cli("run", STUDIES, "--name", name, "--json", tmp_path / f"{name}.json")
+        assert code == 0, err
+        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    ours, theirs = out["UserMirror"]["pairs"][0], out["Mirror"]["pairs"][0]
+    assert ours["topology"] == "MyWiring.Mirror"
+    assert theirs["topology"] == "HESS.Topologies.SemiActiveHP"
+    assert [s["name"] for s in ours["stores"]] == ["bulk", "boost"]
+    assert ours["stores"][1] == {"name": "boost", "class": "HESS.Packs.Pack",
+                                 "cell": "NMC_VTC4", "chemistry": "NMC"}
+    rename = {"bulk": "he", "boost": "hp"}
+    for p, q in zip(ours["points"], theirs["points"], strict=True):
+        assert p["feasible"] == q["feasible"] and p["gamma"] == q["gamma"]
+        for key, value in p.items():
+            if key in ("reason", "feasible", "gamma"):
+                continue
+            theirs_key = re.sub(r"(bulk|boost)", lambda m: rename[m.group(1)], key)
+            assert value == pytest.approx(q[theirs_key], rel=1e-12, abs=1e-15), key
+    assert ours["optimum"]["J_E_kWh"] == pytest.approx(theirs["optimum"]["J_E_kWh"], rel=1e-12)
+    assert ours["optimum"]["eff_boost"] == pytest.approx(theirs["optimum"]["eff_hp"], rel=1e-12)
+
+
+def test_fully_active_ends_are_the_single_pack_wirings(runs):
+    active, paper, mirror = (_by_gamma(runs[n]) for n in ("Active", "Paper", "Mirror"))
+    for g, other in ((0.0, paper), (1.0, mirror)):
+        p, q = active[g], other[g]
+        assert p.feasible and q.feasible, (p.reason, q.reason)
+        for key in ("J_E_kWh", "E_loss_dc_kWh", "E_ec_hp_kWh", "E_ec_he_kWh", "dSoC_hp",
+                    "dSoC_he", "E_t_hp_kWh", "E_t_he_kWh"):
+            assert p.metrics[key] == pytest.approx(q.metrics[key], rel=1e-9, abs=1e-12), key
+    assert active[0.0].metrics["Np_hp"] == 0 and active[1.0].metrics["Np_he"] == 0
+
+
+@pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Paper", "Active"])
+def test_energy_balance_closes_on_every_feasible_point(runs, name):
+    feasible = [p for p in runs[name].points if p.feasible]
+    assert feasible
+    for p in feasible:
+        m = p.metrics
+        stores = p.store_names
+        for s in stores:  # per store: electrochemical = terminal + internal loss
+            assert m[f"E_ec_{s}_kWh"] == pytest.approx(m[f"E_t_{s}_kWh"] + m[f"E_loss_{s}_kWh"],
+                                                       rel=1e-6, abs=1e-9)
+        # the bus: what the stores deliver is the motor's demand plus the converters' losses
+        assert sum(m[f"E_t_{s}_kWh"] for s in stores) == pytest.approx(
+            m["E_em_kWh"] + m["E_loss_dc_kWh"], rel=1e-6, abs=1e-9)
+        # J_E is the integral of the model's energy rate: the stores' electrochemical energy
+        assert m["J_E_kWh"] == pytest.approx(sum(m[f"E_ec_{s}_kWh"] for s in stores),
+                                             rel=1e-9, abs=1e-12)
+        eff = hessdsl.results.store.efficiencies(p)
+        for s in stores:  # None where the store moved no energy
+            assert eff[f"eff_through_{s}"] is None or 0.9 < eff[f"eff_through_{s}"] <= 1.0
+
+
+def test_the_numeric_minimiser_matches_a_per_step_brute_force():
+    """FullyActiveHESS has kinks at 0 and at P_em (both converters): no closed form, the
+    bisection-guarded Newton minimiser runs. Replay its controls step by step and search the
+    admissible interval densely at every step: no grid point has a lower rate."""
+    study = hessdsl.load(STUDIES, study_name="Active", gamma=[0.5])
+    batch = study.batches()[0].group
+    assert "energy" not in batch.split["closed_form"]
+    part = subset(batch, np.arange(1))
+    intervals = study.cycle.intervals
+    drive = drive_for(part, intervals, study.cycle.samples.distance_m)
+    sim = simulate(part, drive, "energy", keep_traces=True)
+    fn, args, outs = part.functions, part.split["args"], part.split["outputs"]
+    control, demand = part.contract.controls[0], part.contract.demand
+    env = {k: (float(np.asarray(v)[0]) if isinstance(v, np.ndarray) else v)
+           for k, v in part.params.items()}
+    for s in part.split["states"]:
+        env[s] = float(evaluate(part.flat.variables[s].start, env))
+    worse = 0
+    for k in range(120):
+        env[demand], env["dt"] = float(drive.P_em[k, 0]), float(drive.dt[k])
+        env.update(zip(outs["pre"], fn["pre"](*[env[a] for a in args["pre"]]), strict=True))
+        lo, hi = sim.traces["P_he_bus_min"][k, 0], sim.traces["P_he_bus_max"][k, 0]
+        chosen = sim.traces["P_he_bus"][k, 0]
+        grid = np.concatenate([np.linspace(lo, hi, 4001), [0.0, env[demand]]])
+        grid = grid[(grid >= lo) & (grid <= hi)]
+
+        def rate(u):
+            e = dict(env)
+            e[control] = u
+            return np.asarray(fn["rate_energy"](*[e[a] for a in args["rate_energy"]])[0])
+
+        best = np.nanmin(rate(grid))
+        mine = float(rate(np.array([chosen]))[0])
+        worse += mine > best + 1e-6 * (1 + abs(best))
+        env[control] = chosen
+        env.update(zip(outs["forward"], fn["forward"](*[env[a] for a in args["forward"]]),
+                       strict=True))
+        for s, d in part.split["derivatives"].items():
+            env[s] = env[s] + env["dt"] * env[d]
+    assert worse == 0
+
+
+def _check(run_cli, tmp_path, text):
+    path = tmp_path / "study.hess"
+    path.write_text(text, encoding="utf-8")
+    code, out, err = run_cli("check", path)
+    return path, code, err
+
+
+def test_check_refuses_what_the_solver_cannot_handle_at_the_topology(run_cli, tmp_path):
+    text = ("import HESS.*;\n\nstudy S \"passive\"\n  Vehicles.Model3Glider car;\n"
+            "  Cycles.WLTC3bLow cycle;\n  Topologies.PassiveHESS hess(he.cell = Cells.NCA_M35A, "
+            "hp.cell = Cells.NMC_VTC4, P_design = 50 [kW]);\n"
+            "end S;\n")
+    path, code, err = _check(run_cli, tmp_path, text)
+    assert code == 1
+    assert f"{path}:6:26: error: topology 'hess' (HESS.Topologies.PassiveHESS) has 0 controls" \
+        in err, err
+
+
+def _string_literals(path: Path):
+    """(line, text) of every string literal of a Python file, f-string pieces included."""
+    tokens = tokenize.generate_tokens(io.StringIO(path.read_text(encoding="utf-8")).readline)
+    for tok in tokens:
+        if tok.type == tokenize.STRING:
+            yield tok.start[0], tok.string
+
+
+def test_no_standard_library_name_is_a_string_in_the_solver():
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.relative_to(PACKAGE).as_posix() in NOT_YET:
+            continue
+        for line, text in _string_literals(path):
+            body = re.sub(r"^[A-Za-z]*(\"\"\"|'''|\"|')|(\"\"\"|'''|\"|')$", "", text)
+            body = re.sub(r"\{[^{}]*\}", "", body)  # the code inside an f-string is not a name
+            if text.lstrip("rbuRBUfF").startswith(('"""', "'''")):
+                continue  # docstrings and comments explain, they are not read
+            words = set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", body))
+            for name in [n for n in STDLIB_NAMES if n in words] + \
+                    [n for n in DOTTED if n in body]:
+                found.append(f"{path.relative_to(PACKAGE.parent)}:{line}: {name} in {text}")
+    assert not found, "\n".join(found)
+
+
+def _members(qname: str) -> set[str]:
+    lib = Library(library_roots(str(STUDIES), []))
+    entry = lib.find(tuple(qname.split(".")))
+    flat = Elaborator(lib).flatten(entry, check_values=False)
+    return set(flat.variables)
+
+
+def test_the_solver_reads_only_what_the_interfaces_declare():
+    assert set(STORE_PARAMETERS + STORE_VARIABLES) <= _members(contract.STORAGE)
+    assert set(CONVERTER_VARIABLES) <= _members(contract.CONVERTER)
+    topology = _members(contract.TOPOLOGY)
+    assert {"energy", "energy_cs", "tco", "tco_fixed", "tco_distance", "P_design"} <= topology
