@@ -152,11 +152,11 @@ MISTAKES = [
             "if-equations are not supported"),
     Mistake("duplicate-equation", PACK, "  V = Ns*cell.V;", "  V = Ns*cell.V;\n  V = Ns*cell.V;",
             "this equation repeats the one at line", line_of="  V = Ns*cell.V;\n  V = Ns*cell.V;"),
-    Mistake("missing-equation", PACK, "  I = Np*cell.I;", "", "under-determined",
-            line_of="  Current I \"pack current"),
+    Mistake("missing-equation", PACK, "  R = Ns/Np*cell.R;\n", "", "under-determined",
+            line_of="  Resistance R \"internal resistance"),
     Mistake("topology-unit-slip", SEMI, "hp.P = P_em - P_dc;", "hp.P = P_em - P_dc + 1;",
             "'+' needs operands with the same unit, found W"),
-    Mistake("rate-unit-slip", SEMI, "he.Voc*he.I;", "he.Voc;",
+    Mistake("rate-unit-slip", "HESS/Topologies/TwoPacks.hess", "he.Voc*he.I;", "he.Voc;",
             "'+' needs operands with the same unit, found W"),
     # ---- the library: values ------------------------------------------------------------------
     Mistake("efficiency-above-one", SEMI, "dcdc(eta = 0.98)", "dcdc(eta = 1.98)",
@@ -217,7 +217,8 @@ def test_a_mistake_is_an_error_at_the_users_line(tmp_path, library_copy, run_cli
     assert code == 1, err
     where = tmp_path / m.at if m.at else edited
     marker = m.line_of or m.new
-    first = text[: text.index(marker)].count("\n") + 1  # the lines the edit (or marker) spans
+    shown = (where.read_text(encoding="utf-8") if m.at else text)
+    first = shown[: shown.index(marker)].count("\n") + 1  # the lines the edit (or marker) spans
     last = first + marker.count("\n")
     blocks = error_blocks(err)
     if m.only:

@@ -12,9 +12,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hessdsl.compile.study import OBJECTIVES, design_parameters, elaborate_study, find_roles
+from hessdsl.compile.study import (
+    check_objective,
+    design_parameters,
+    elaborate_study,
+    find_roles,
+    study_contract,
+)
 from hessdsl.compile.system import build_system, summary
-from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
+from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.evaluate import parameter_order
 from hessdsl.model.library import Library, library_roots
@@ -90,15 +96,13 @@ def _check_model(lib: Library, entry) -> Checked:
 
 def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
     _, study, flats = elaborate_study(path, lib_paths, name)
-    if study.objective is not None and study.objective not in OBJECTIVES:
-        raise HessError(Diagnostic(study.objective_span, f"unknown objective '{study.objective}'",
-                                   (did_you_mean(study.objective, OBJECTIVES),
-                                    "objectives: " + ", ".join(OBJECTIVES))))
     out = []
     for labels, flat in flats:
         parameter_order(flat)
         design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
+        check_objective(study, flat, study_contract(study, flat, roles),
+                        study.objective or "energy")
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))
