@@ -307,7 +307,7 @@ def test_missing_parameter_in_a_study_points_at_the_library_and_says_how(tmp_pat
     topology = MODELS / "HESS" / "Topologies" / "Topology.hess"
     assert rc == 1
     (block,) = blocks(err)
-    assert block[0] == f"{topology}:20:19: error: parameter 'hess.P_design' has no value"
+    assert block[0] == f"{topology}:21:19: error: parameter 'hess.P_design' has no value"
     assert block[1].startswith("    parameter Power P_design")
     assert block[2].startswith(caret(19, 2))
     assert block[3] == "  hint: set it with a modifier, e.g. hess(P_design = …)"

@@ -46,8 +46,9 @@ NOT_YET = {"views/rerun_log.py"}
 
 @pytest.fixture(scope="module")
 def runs():
-    names = ("Semi", "Mirror", "UserMirror", "Paper", "Active")
-    return {n: hessdsl.load(STUDIES, study_name=n).run() for n in names}
+    names = ("Semi", "Mirror", "UserMirror", "Paper", "Active", "SingleHp", "SingleHe", "Passive")
+    return {n: hessdsl.load(STUDIES, study_name=n).run(keep_traces=n == "Passive")
+            for n in names}
 
 
 def _by_gamma(results):
@@ -104,7 +105,8 @@ def test_fully_active_ends_are_the_single_pack_wirings(runs):
     assert active[0.0].metrics["Np_hp"] == 0 and active[1.0].metrics["Np_he"] == 0
 
 
-@pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Paper", "Active"])
+@pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Paper", "Active",
+                                  "SingleHp", "SingleHe", "Passive"])
 def test_energy_balance_closes_on_every_feasible_point(runs, name):
     feasible = [p for p in runs[name].points if p.feasible]
     assert feasible
@@ -123,6 +125,41 @@ def test_energy_balance_closes_on_every_feasible_point(runs, name):
         eff = hessdsl.results.store.efficiencies(p)
         for s in stores:  # None where the store moved no energy
             assert eff[f"eff_through_{s}"] is None or 0.9 < eff[f"eff_through_{s}"] <= 1.0
+
+
+def test_a_single_pack_is_the_hybrid_with_one_store_left(runs):
+    """SinglePack(hp cell) = SemiActiveHESS(γ = 1); SinglePack(he cell) = SemiActiveHP(γ = 0):
+    the store that does not exist carries no power, the one left is alone on the bus."""
+    for single, hybrid, gamma, store in (("SingleHp", "Paper", 1.0, "hp"),
+                                         ("SingleHe", "Mirror", 0.0, "he")):
+        (p,) = runs[single].points
+        q = _by_gamma(runs[hybrid])[gamma]
+        assert p.feasible and q.feasible, (p.reason, q.reason)
+        assert p.gamma is None and p.store_names == ["pack"]
+        assert p.metrics["J_E_kWh"] == pytest.approx(q.metrics["J_E_kWh"], rel=1e-9)
+        for key in ("E_ec_{}_kWh", "E_t_{}_kWh", "E_loss_{}_kWh", "dSoC_{}", "T_peak_{}_K"):
+            assert p.metrics[key.format("pack")] == pytest.approx(q.metrics[key.format(store)],
+                                                                  rel=1e-9, abs=1e-12)
+        assert p.metrics["E_loss_dc_kWh"] == q.metrics["E_loss_dc_kWh"] == 0
+
+
+def test_passive_wiring_is_simulated_as_one_circuit(runs):
+    """No control: both packs share the bus voltage and their powers add up to the demand
+    at every step; a store that does not exist makes the design infeasible (the solver cannot
+    take it out of the wiring), not silently wrong."""
+    results = runs["Passive"]
+    by = _by_gamma(results)
+    for g in (0.0, 1.0):
+        assert not by[g].feasible and "does not exist (strings = 0)" in by[g].reason
+    for g in (0.25, 0.5, 0.75):
+        p = by[g]
+        assert p.feasible, p.reason
+        tr = results.trace(p)
+        np.testing.assert_allclose(tr["V_hp"], tr["V_he"], rtol=1e-9)
+        np.testing.assert_allclose(tr["P_hp"] + tr["P_he"], tr["P_em"], rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(tr["V_hp"] * tr["I_hp"], tr["P_hp"], rtol=1e-9, atol=1e-6)
+        assert p.metrics["E_loss_dc_kWh"] == 0 and hessdsl.results.store.efficiencies(p)[
+            "eff_dc"] is None
 
 
 def test_the_numeric_minimiser_matches_a_per_step_brute_force():
@@ -175,14 +212,15 @@ def _check(run_cli, tmp_path, text):
 
 
 def test_check_refuses_what_the_solver_cannot_handle_at_the_topology(run_cli, tmp_path):
-    text = ("import HESS.*;\n\nstudy S \"passive\"\n  Vehicles.Model3Glider car;\n"
-            "  Cycles.WLTC3bLow cycle;\n  Topologies.PassiveHESS hess(he.cell = Cells.NCA_M35A, "
-            "hp.cell = Cells.NMC_VTC4, P_design = 50 [kW]);\n"
-            "end S;\n")
+    text = ("import HESS.*;\n\nmodel Spare \"the paper's wiring and an input nothing sets\"\n"
+            "  extends HESS.Topologies.SemiActiveHESS;\n  input HESS.Units.Power P_spare;\n"
+            "end Spare;\n\nstudy S \"two controls\"\n  Vehicles.Model3Glider car;\n"
+            "  Cycles.WLTC3bLow cycle;\n  Spare hess(he.cell = Cells.NCA_M35A, "
+            "hp.cell = Cells.NMC_VTC4, P_design = 50 [kW]);\nend S;\n")
     path, code, err = _check(run_cli, tmp_path, text)
     assert code == 1
-    assert f"{path}:6:26: error: topology 'hess' (HESS.Topologies.PassiveHESS) has 0 controls" \
-        in err, err
+    assert f"{path}:11:9: error: topology 'hess' (Spare) has 2 controls (P_dc, P_spare): " \
+        "the solver handles topologies with one control or none" in err, err
 
 
 def _string_literals(path: Path):

@@ -130,8 +130,10 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
                         objectives: list[str], nominal: dict) -> PowerSplitCode:
     """``objectives``: the objective names the topology defines (its variables of those
     names are the rates); one whose name ends in ``_cs`` adds ``lam`` times the current of
-    the sustained store (a constant co-state, found by shooting)."""
-    control, demand = contract.controls[0], contract.demand
+    the sustained store (a constant co-state, found by shooting). A topology without a
+    control (passive wiring) gets ``pre``, ``forward`` and ``values`` only: it is simulated,
+    and its limits are checked, not imposed."""
+    control, demand = (contract.controls or [None])[0], contract.demand
     res = residuals(system)
     spans = [e.span for e in system.equations]
     env = dict(nominal)
@@ -142,7 +144,7 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
             start[name] = evaluate(var.start, nominal)
     assignments = causalize(res, spans, list(system.unknowns), env, start, system.name)
     forward_nominal = dict(env)
-    inputs = {control, demand}
+    inputs = {demand} | ({control} if control else set())
     control_dependent = _depends(assignments, inputs)
     pre = [(n, e) for n, e in assignments if n not in control_dependent]
     post = [(n, e) for n, e in assignments if n in control_dependent]
@@ -167,9 +169,29 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     emit("pre", pre, pre_names)
     emit("forward", post, [n for n, _ in post])
 
+    keep = set(pre_names)
+    closed = _objectives(contract, objectives, post, keep, nominal, emit) if control else []
+    if control:
+        _rests(contract, system, res, spans, forward_nominal, emit)
+    constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
+                               control_dependent, forward_nominal, emit)
+    return PowerSplitCode(
+        source="\n".join(sources), array_source="\n".join(array_sources), args=args,
+        outputs=outputs,
+        constraints=[{"variable": k.variable, "after_step": k.after_step,
+                      "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store}
+                     for i, k in enumerate(constraints)],
+        states=list(system.states), closed_form=closed, objectives=list(objectives),
+        derivatives={s: der_name(s) for s in system.states})
+
+
+def _objectives(contract: Contract, objectives: list[str], post, keep: set, nominal: dict,
+                emit) -> list[str]:
+    """rate/drate/newton of every objective, and its closed-form minimisers on each side of
+    0 where SymPy finds them; returns the objectives that have them."""
+    control = contract.controls[0]
     c, u = symbol(control), sp.Symbol("u_side", positive=True)
     lam = symbol(LAM)
-    keep = set(pre_names)
     sustained = contract.sustained(nominal)
     closed: list[str] = []
     for objective in objectives:
@@ -203,9 +225,13 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
             for side, roots in sides:
                 cands = [(f"value_{i}", r) for i, r in enumerate(roots)]
                 emit(f"stationary_{objective}_{side}", cands, [n for n, _ in cands], extra)
+    return closed
 
-    # the control at which each store carries no power: where a store that does not exist
-    # (strings = 0) holds the control
+
+def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict, emit):
+    """The control at which each store carries no power: where a store that does not exist
+    (strings = 0) holds the control."""
+    control = contract.controls[0]
     rest_assigns = []
     for j, store in enumerate(contract.stores):
         p_store = store.var("P")
@@ -219,7 +245,14 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         rest_assigns += [(f"{n}#rest{j}", e.xreplace(rename)) for n, e in inv]
     emit("rest", rest_assigns, [f"{control}#rest{j}" for j in range(len(contract.stores))])
 
-    # constraints: every variable of the topology with min/max
+
+def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans, pre, post,
+                 pre_names, control_dependent, forward_nominal: dict, emit) -> list:
+    """Every limited variable of the topology: its value (``values``) and, with a control,
+    the control at which it reaches a given bound (``bounds``)."""
+    control = (contract.controls or [None])[0]
+    c = symbol(control) if control else None
+    keep = set(pre_names)
     constraints = []
     inverse_assigns, value_assigns = [], []
     state_set = set(system.states)
@@ -230,6 +263,7 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         var = flat.variables[name]
         i = len(constraints)
         bound, own_control = symbol(f"{BOUND}_{i}"), symbol(f"{control}#{i}")
+        owner = contract.store_of(name)
         if name in control_dependent:
             # inverse problem: `name` known (= bound), control unknown
             r = [x.xreplace({symbol(name): bound}) for x in res]
@@ -248,6 +282,11 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
             ders = {symbol(der_name(s)): inline(symbol(der_name(s)), post, keep)
                     for s in system.states}
             value = inline(shifted.xreplace(ders), post, keep)
+        if control is None:  # nothing to invert: the value is checked against its bounds
+            value_assigns.append((f"value#{i}", value))
+            constraints.append(Constraint(name, after, var.min, var.max, None,
+                                          owner.name if owner else None))
+            continue
         inv_env = dict(forward_nominal)
         inv_env[str(bound)] = forward_nominal.get(name, np.nan)
         inv_env[DT] = 1.0
@@ -260,20 +299,12 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         # the variable as a function of the control, to validate the inverse (a bound may lie
         # beyond the solution branch, e.g. a current past the maximum-power point)
         value_assigns.append((f"value#{i}", value.xreplace({c: own_control})))
-        owner = contract.store_of(name)
         constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}",
                                       owner.name if owner else None))
-    emit("bounds", inverse_assigns, [k.control for k in constraints])
+    if control is not None:
+        emit("bounds", inverse_assigns, [k.control for k in constraints])
     emit("values", value_assigns, [f"value#{i}" for i in range(len(constraints))])
-
-    return PowerSplitCode(
-        source="\n".join(sources), array_source="\n".join(array_sources), args=args,
-        outputs=outputs,
-        constraints=[{"variable": k.variable, "after_step": k.after_step,
-                      "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store}
-                     for i, k in enumerate(constraints)],
-        states=list(system.states), closed_form=closed, objectives=list(objectives),
-        derivatives={s: der_name(s) for s in system.states})
+    return constraints
 
 
 def causalize_for(res, spans, unknowns, env, start, model, target):

@@ -244,11 +244,11 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
     topo = roles["topology"]
     span = declaration_span(study.entry.node, topo, study.entry.node.span)
     contract = read_contract(flat, topo, roles["vehicle"], span)
-    if len(contract.controls) != 1:
-        found = ", ".join(c.rsplit(".", 1)[-1] for c in contract.controls) or "none"
+    if len(contract.controls) > 1:
+        found = ", ".join(c.rsplit(".", 1)[-1] for c in contract.controls)
         raise HessError(Diagnostic(span, f"topology '{topo}' ({contract.cls}) has "
                                          f"{len(contract.controls)} controls ({found}): the "
-                                         "solver handles topologies with exactly one control",
+                                         "solver handles topologies with one control or none",
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
     return contract

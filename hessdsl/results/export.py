@@ -96,7 +96,9 @@ def write_traces(results: Results, folder: str | Path) -> list[Path]:
             w.writerow([f"{time[k]:.6g}", f"{tr['v'][k]:.6g}",
                         *[f"{tr[c][k]:.7g}" if math.isfinite(tr[c][k]) else ""
                           for c in columns]])
-        name = f"{pair_label(p.pair, len(p.stores))}_gamma_{p.gamma:.4f}.csv"
+        gamma = "" if p.gamma is None else f"_gamma_{p.gamma:.4f}"
+        name = f"{pair_label(p.pair, len(p.stores))}{gamma}_{p.index}.csv" \
+            if p.gamma is None else f"{pair_label(p.pair, len(p.stores))}{gamma}.csv"
         write_atomic(folder / name, out.getvalue())
         written.append(folder / name)
     return written

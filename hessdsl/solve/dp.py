@@ -44,7 +44,7 @@ import numpy as np
 
 from hessdsl.compile.contract import SUSTAINING
 from hessdsl.compile.names import LAM
-from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
 from hessdsl.results.store import KWH, Results
 from hessdsl.solve.kernel import (
@@ -124,6 +124,10 @@ class Model:
         self.args = group.split["args"]
         self.outs = group.split["outputs"]
         contract = self.contract = group.contract
+        if not contract.controls:
+            raise HessError(Diagnostic(group.flat.span or Span(group.flat.name),
+                                       f"dynamic programming needs a control: {contract.cls} "
+                                       "has none (hess run simulates it)"))
         self.control, self.demand = contract.controls[0], contract.demand
         self.held = grid_store(group)
         self.states = list(group.split["states"])

@@ -113,7 +113,8 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     limits = limit_arrays(group, env, group.split["constraints"], n)
     tot = np.zeros((n, len(module.TOTALS)))
     tr = np.zeros((len(module.TRACES), steps, n) if keep_traces else (len(module.TRACES), 1, 1))
-    fail = np.zeros((n, len(FAIL)))
+    constraints = group.split["constraints"]
+    fail = np.zeros((n, len(FAIL) + len(constraints)))  # + each limit's value (no control)
     fail[:, 0] = fail[:, 5] = -1
     lam = np.zeros(n) if lam is None else np.ascontiguousarray(lam, dtype=float)
     run_kernel(module, {"PAR": par, "S0": s0, "EX": exists, "LIM": limits, "PEM": drive.P_em,
@@ -124,12 +125,20 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
                              drive)
     reasons = design_constraint_failures(group)
     design_failures = np.array([r is not None for r in reasons])
-    constraints = group.split["constraints"]
+    absent = ~store_exists(group)
     for d in range(n):
+        if reasons[d] is None and not contract.controls and absent[d].any():
+            missing = [s.name for s, gone in zip(contract.stores, absent[d], strict=True)
+                       if gone]
+            reasons[d] = (f"store '{missing[0]}' does not exist (strings = 0): a topology "
+                          "without a control cannot keep it out of its wiring")
         if reasons[d] is None and fail[d, 0] >= 0:
-            reasons[d] = step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
+            reasons[d] = (step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
                                       constraints, int(fail[d, 3]), int(fail[d, 4]),
                                       leaf(contract.controls[0]), leaf(contract.demand))
+                          if contract.controls else
+                          limits_reason(int(fail[d, 0]), d, drive, fail[d], group,
+                                        leaf(contract.demand)))
     mark_numerical_failures(reasons, totals, drive, [
         (int(fail[d, 5]), module.STATES[int(fail[d, 6])]) if fail[d, 5] >= 0 else None
         for d in range(n)])
@@ -186,6 +195,27 @@ def limit_arrays(group, env, constraints, n) -> np.ndarray:
         for j, (expr, default) in enumerate(((var.min, -np.inf), (var.max, np.inf))):
             out[i, j] = default if expr is None else evaluate(expr, env)
     return out
+
+
+def limits_reason(k, d, drive, row, group, demand: str) -> str:
+    """A topology without a control broke limits: the first step, each limit broken there
+    with its value and bounds, and how many steps break limits."""
+    constraints = group.split["constraints"]
+    broken = []
+    for i, c in enumerate(constraints):
+        y = row[len(FAIL) + i]
+        if np.isnan(y):
+            continue  # held at that step
+        var = group.flat.variables[c["variable"]]
+        lim = limit_arrays(group, group.kernel_params, [c], group.n)[0, :, d]
+        value = "has no value (no real root)" if np.isinf(y) else f"= {y:.6g}"
+        broken.append(f"{c['variable']} {value}, limits [{lim[0]:.6g}, {lim[1]:.6g}] "
+                      f"({var.span})")
+    what = "; ".join(broken)
+    count = int(row[1])
+    return (f"limits broken at step {k} (t = {drive.t0[k]:g} s, {demand} = "
+            f"{drive.P_em[k, d] / 1e3:.4g} kW): {what}; {count} step"
+            f"{'s' if count != 1 else ''} break limits (the topology has no control)")
 
 
 def step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by, control: str,

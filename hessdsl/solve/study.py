@@ -430,9 +430,17 @@ def store_info(group: Group) -> list[dict]:
 def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool):
     """(simulation, co-states or None): a charge-sustaining objective (name ending in _cs)
     shoots the co-state of the sustained store, any other is one simulation."""
-    if objective.endswith(SUSTAINING) and group.contract.sustained(group.params):
+    held = group.contract.sustained(group.params) if objective.endswith(SUSTAINING) else []
+    if held and group.contract.controls:
         return charge_sustaining(group, drive, objective, keep_traces)
-    return simulate(group, drive, objective, keep_traces=keep_traces), None
+    sim = simulate(group, drive, objective, keep_traces=keep_traces)
+    for s in held:  # nothing to shoot: the wiring alone decides where the store ends
+        swing = sim.totals[f"dSoC_{s.name}"]
+        for d in np.flatnonzero(sim.feasible & (np.abs(swing) > CS_TOLERANCE)):
+            sim.feasible[d] = False
+            sim.reasons[d] = (f"charge-sustaining is impossible without a control: store "
+                              f"'{s.name}' ends at dSoC_{s.name} = {swing[d]:.3g}")
+    return sim, None
 
 
 def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: bool):

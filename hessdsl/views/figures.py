@@ -65,7 +65,8 @@ def power_constraint_gamma(points: list[Point]) -> float | None:
 
 
 def _feasible(results: Results, pair) -> list[Point]:
-    return sorted((p for p in results.points_of(pair) if p.feasible), key=lambda p: p.gamma)
+    return sorted((p for p in results.points_of(pair) if p.feasible),
+                  key=lambda p: (p.gamma is None, p.gamma or 0.0))
 
 
 def panels(results: Results) -> tuple[dict[tuple, tuple[int, int]], int, int]:
