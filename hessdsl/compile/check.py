@@ -7,13 +7,14 @@ complete: every parameter valued, every component's system balanced, every sweep
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hessdsl.compile.study import OBJECTIVES, elaborate_study, find_roles
 from hessdsl.compile.system import build_system, summary
 from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.evaluate import parameter_order
+from hessdsl.model.flat import FlatModel, Sweep
 from hessdsl.model.library import Library, library_roots
 
 
@@ -22,11 +23,15 @@ class Checked:
     name: str
     kind: str
     text: str
+    flat: FlatModel | None = None  # the elaborated model (a study: of this class choice)
+    sweeps: list[Sweep] = field(default_factory=list)  # of a study
 
 
-def check_file(path: str, lib_paths=()) -> tuple[list[Checked], list[Diagnostic], Library]:
-    """Summaries of the clean classes and the diagnostics of the broken ones."""
-    lib = Library(library_roots(path, list(lib_paths)))
+def check_file(path: str, lib_paths=(), lib: Library | None = None,
+               ) -> tuple[list[Checked], list[Diagnostic], Library]:
+    """Summaries of the clean classes and the diagnostics of the broken ones. ``lib``: a
+    library to read through (the language server's, with the editor's unsaved texts)."""
+    lib = lib or Library(library_roots(path, list(lib_paths)))
     out: list[Checked] = []
     problems: list[Diagnostic] = []
     try:
@@ -38,7 +43,7 @@ def check_file(path: str, lib_paths=()) -> tuple[list[Checked], list[Diagnostic]
     for entry in entries:
         try:
             if entry.kind == "study":
-                out.extend(_check_study(path, lib_paths, entry.qname[-1]))
+                out.extend(_check_study(path, lib_paths, entry.qname[-1], lib))
             elif entry.kind in ("model", "record", "connector"):
                 out.append(_check_model(lib, entry))
             elif entry.kind == "package":
@@ -61,11 +66,11 @@ def _check_model(lib: Library, entry) -> Checked:
     note = f", {unset} parameters to be set by users" if unset else ""
     kind = ("partial " if flat.partial else "") + entry.kind
     return Checked(entry.name, kind, f"{summary(system)}, {len(flat.parameters())} parameters"
-                                     f"{note}")
+                                     f"{note}", flat)
 
 
-def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
-    _, study, flats = elaborate_study(path, lib_paths, name)
+def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]:
+    _, study, flats = elaborate_study(path, lib_paths, name, lib)
     if study.objective is not None and study.objective not in OBJECTIVES:
         raise HessError(Diagnostic(study.objective_span, f"unknown objective '{study.objective}'",
                                    (did_you_mean(study.objective, OBJECTIVES),
@@ -86,5 +91,6 @@ def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
                 n_points *= len(s.values)
         out.append(Checked(f"{study.entry.name}" + (f" [{choice}]" if choice else ""), "study",
                            "; ".join(parts) + f"; {n_points} design points, objective "
-                                              f"{study.objective or 'energy'}"))
+                                              f"{study.objective or 'energy'}",
+                           flat, study.sweeps))
     return out

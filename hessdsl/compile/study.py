@@ -135,9 +135,10 @@ def _value_points(study: StudyDef, overrides: dict[str, list[float]]) -> list[di
             for combo in itertools.product(*[v for _, v in sweeps])]
 
 
-def elaborate_study(path: str, lib_paths=(), study_name: str | None = None):
+def elaborate_study(path: str, lib_paths=(), study_name: str | None = None,
+                    lib: Library | None = None):
     """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`."""
-    lib = Library(library_roots(path, list(lib_paths)))
+    lib = lib or Library(library_roots(path, list(lib_paths)))
     elab = Elaborator(lib)
     entry = find_study(lib, path, study_name)
     study = read_sweeps(elab, entry)

@@ -66,8 +66,12 @@ def library_roots(main_file: str | Path | None = None, extra: list[str | Path] =
 class Library:
     """Loads and caches files; resolves qualified and scoped class names."""
 
-    def __init__(self, roots: list[Path]):
+    def __init__(self, roots: list[Path], buffers: dict[str, str] | None = None,
+                 parsed: dict[str, tuple[str, ast.File]] | None = None):
         self.roots = roots
+        self.buffers = buffers or {}  # unsaved editor texts by path, read instead of the files
+        self._parsed = parsed if parsed is not None else {}  # path -> (text, tree), which a
+        # language server keeps across checks so that an edit re-parses one file only
         self.files: dict[str, ast.File] = {}
         self.texts: dict[str, str] = {}
         self._top: dict[str, ClassEntry | None] = {}
@@ -77,9 +81,14 @@ class Library:
     def load_file(self, path: str | Path) -> ast.File:
         key = str(Path(path))
         if key not in self.files:
-            text = read_source(key)
+            text = self.buffers.get(key)
+            if text is None:
+                text = read_source(key)
             self.texts[key] = text
-            self.files[key] = parse(text, key)
+            known = self._parsed.get(key)
+            if known is None or known[0] != text:
+                known = self._parsed[key] = (text, parse(text, key))
+            self.files[key] = known[1]
         return self.files[key]
 
     def add_text(self, text: str, path: str) -> ast.File:

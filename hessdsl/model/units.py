@@ -99,9 +99,9 @@ except ImportError:  # pragma: no cover
     TokenizeErrorType = SyntaxError
 
 
-_COMMON_UNITS = ("V", "mV", "kV", "A", "mA", "A*h", "mA*h", "Ohm", "mOhm", "W", "kW", "MW",
-                 "J", "kJ", "kW*h", "W*h", "kg", "g", "m", "km", "s", "h", "min", "K", "degC",
-                 "N", "N*m", "rad/s", "m/s", "km/h", "m/s^2", "USD")
+COMMON_UNITS = ("V", "mV", "kV", "A", "mA", "A*h", "mA*h", "Ohm", "mOhm", "W", "kW", "MW",
+                "J", "kJ", "kW*h", "W*h", "kg", "g", "m", "km", "s", "h", "min", "K", "degC",
+                "N", "N*m", "rad/s", "m/s", "km/h", "m/s^2", "USD")
 
 
 def unit(text: str, span: Span) -> UnitInfo:
@@ -109,7 +109,7 @@ def unit(text: str, span: Span) -> UnitInfo:
     result = _parse(text)
     if isinstance(result, str):
         bad = result.split("'")[1] if "'" in result else text
-        raise error(span, result, did_you_mean(bad, _COMMON_UNITS))
+        raise error(span, result, did_you_mean(bad, COMMON_UNITS))
     return result
 
 
