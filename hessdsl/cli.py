@@ -67,6 +67,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("files", nargs="+")
     common(c)
 
+    ls = sub.add_parser("lsp", help="the language server for editors (stdio; docs/editors.md)")
+    common(ls)
+
     fm = sub.add_parser("fmt", help="rewrite .hess files in the canonical layout (comments "
                                     "kept)")
     fm.add_argument("files", nargs="+", help="files to rewrite; - formats standard input to "
@@ -133,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "check":
             return _check(args, sources)
+        if args.command == "lsp":
+            from hessdsl.lsp.server import serve
+
+            return serve(args.lib)
         if args.command == "fmt":
             return _fmt(args, sources)
         if args.command == "run":

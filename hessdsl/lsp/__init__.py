@@ -1,0 +1,1 @@
+"""The .hess language server: `hess lsp` (docs/editors.md)."""
