@@ -308,15 +308,21 @@ def _target(model: Model, text: str, pos: Pos) -> _Target | None:
 # ---- hover and definition --------------------------------------------------------------------
 
 
-def hover(analysis: Analysis, pos: Pos) -> Hover | None:
+def _located(analysis: Analysis, pos: Pos):
+    """(model, target, resolver, top-level class, innermost class) of the name at ``pos``."""
     model = analysis.model
-    if model is None:
-        return None
-    target = _target(model, analysis.text, pos)
+    target = _target(model, analysis.text, pos) if model is not None else None
     if target is None:
         return None
     r = Resolver(model)
-    top, scope = r.entry_of(target.chain)
+    return (model, target, r, *r.entry_of(target.chain))
+
+
+def hover(analysis: Analysis, pos: Pos) -> Hover | None:
+    found = _located(analysis, pos)
+    if found is None:
+        return None
+    model, target, r, top, scope = found
     span = dataclasses.replace(target.span, path=analysis.path)
     if target.instance_prefix is not None and top is not None:
         text = _instance_hover(model, r, top, scope, target)
@@ -452,14 +458,10 @@ def _pretty(unit: str) -> str:
 
 
 def definition(analysis: Analysis, pos: Pos) -> Location | None:
-    model = analysis.model
-    if model is None:
+    found = _located(analysis, pos)
+    if found is None:
         return None
-    target = _target(model, analysis.text, pos)
-    if target is None:
-        return None
-    r = Resolver(model)
-    top, scope = r.entry_of(target.chain)
+    model, target, r, top, scope = found
     if target.instance_prefix is not None and scope is not None:
         flats = model.flats(top.name) if scope is top else []
         root = top if scope is top else scope
