@@ -73,6 +73,11 @@ end M; // done
 """
 
 
+def test_a_header_above_within_stays_at_the_top():
+    text = "// header\n// two\n\nwithin HESS;\n\n// about A\nmodel A\nend A;\n"
+    assert fmt(text) == text
+
+
 def test_layout_is_normalised():
     text = ("model   M\nparameter Real a=1;Real x ;\n\n\n\nequation\n x=a+2*( a ) ;\n"
             "end M ;")

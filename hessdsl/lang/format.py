@@ -7,9 +7,9 @@ walked in parallel, so every node has a source span and a printed span. A commen
 line goes before the printed line of the statement that follows it (or before the `end` of
 its class); a comment after code goes at the end of the printed line where the code before
 it ends. One blank line is kept where the source had one or more before a statement or a
-comment. Lines longer than ``WIDTH`` break between the modifiers of a declaration, aligned
-after the opening parenthesis. The result parses to the same tree as the source (checked),
-and formatting it again changes nothing.
+comment. Lines whose code (a description aside) is longer than ``WIDTH`` break between the
+modifiers of a declaration, aligned after the opening parenthesis. The result parses to the
+same tree as the source (checked), and formatting it again changes nothing.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from hessdsl.lang import ast, printer
 from hessdsl.lang.parser import _lark, parse
 
 WIDTH = 100
+_WITHIN = re.compile(r"^\s*within\b")
 
 
 @dataclass
@@ -113,8 +114,13 @@ def format_text(text: str, path: str = "<string>") -> str:
             notes[twin.span.line - 1].blank_before = True
     classes = [(n, t) for n, t in pairs if isinstance(n, ast.ClassDef)]
     starts = sorted(owners.items())
+    within = next((n for n, line in enumerate(src_lines, 1) if _WITHIN.match(line)), None)
+    head: list[Comment] = []  # above `within`: the file's header, kept first
     tail: list[Comment] = []
     for c in comments(text):
+        if within is not None and c.end_line < within:
+            head.append(c)
+            continue
         if not c.own_line:
             ending = [(n, t) for n, t in pairs
                       if n.span.end_line == c.line and n.span.end_column <= c.column]
@@ -127,6 +133,9 @@ def format_text(text: str, path: str = "<string>") -> str:
                 continue
         _place_own_line(c, starts, classes, notes, tail)
     body = _render(out_lines, notes)
+    if head:
+        body = "".join(("\n" if c.blank_before else "") + c.text + "\n" for c in head) + (
+            "\n" if within > 1 and not src_lines[within - 2].strip() else "") + body
     if tail:
         body = body.rstrip("\n") + "\n" + "".join(
             ("\n" if c.blank_before else "") + c.text + "\n" for c in tail)
@@ -181,7 +190,7 @@ def _wrap(line: str) -> list[str]:
     """A line over WIDTH broken between the items of its first bracket that holds several
     (modifiers, set elements, arguments), filling each line as far as it goes: aligned after
     the bracket when that takes two lines, else on lines of their own, indented one step."""
-    if len(line) <= WIDTH:
+    if _code_width(line) <= WIDTH:
         return [line]
     for start in _openings(line):
         parts, rest = _items(line, start)
@@ -194,6 +203,16 @@ def _wrap(line: str) -> list[str]:
         return aligned
     indent = line[:len(line) - len(line.lstrip())] + printer.INDENT
     return [line[:start], *_fill(indent, parts, indent, rest)]
+
+
+_DESCRIPTION = re.compile(r' "(?:\\.|[^"\\])*"(;?)$')
+
+
+def _code_width(line: str) -> int:
+    """The width of a line without its trailing description: a long description string stays
+    on the line of its statement."""
+    m = _DESCRIPTION.search(line)
+    return len(line) if m is None else m.start() + len(m.group(1))
 
 
 def _fill(first: str, parts: list[str], indent: str, rest: str) -> list[str]:
