@@ -48,3 +48,78 @@ def test_queries_never_raise_on_shipped_files_and_while_typing(workspace, path):
         workspace.buffers[key] = "\n".join(typed) + "\n"
         ask_everywhere(workspace.analyse(key), 17)
     del workspace.buffers[key]
+
+
+MODELS = REPO / "models" / "HESS"
+
+
+def analysed(workspace, path: Path, text: str | None = None):
+    key = str(path.resolve())
+    workspace.buffers[key] = path.read_text(encoding="utf-8")
+    workspace.analyse(key)  # the file as saved parses: the model to answer from
+    if text is not None:
+        workspace.buffers[key] = text
+    analysis = workspace.analyse(key)
+    del workspace.buffers[key]
+    return analysis
+
+
+def position(text: str, needle: str, offset: int = 0) -> tuple[int, int]:
+    for n, line in enumerate(text.splitlines(), 1):
+        if needle in line:
+            return n, line.index(needle) + 1 + offset
+    raise AssertionError(needle)
+
+
+def test_definition_of_an_extends_target_and_a_type(workspace):
+    cell = MODELS / "Cells" / "NMC_VTC4.hess"
+    analysis = analysed(workspace, cell)
+    loc = definition(analysis, position(analysis.text, "GenericCell("))
+    assert Path(loc.path).name == "GenericCell.hess" and loc.span.line == position(
+        (MODELS / "Cells" / "GenericCell.hess").read_text(), "model GenericCell")[0]
+    pack = analysed(workspace, MODELS / "Packs" / "Pack.hess")
+    loc = definition(pack, position(pack.text, "Voltage V_design"))
+    assert Path(loc.path).name == "Units.hess"
+    assert "Voltage" in (MODELS / "Units.hess").read_text().splitlines()[loc.span.line - 1]
+
+
+def test_completion_in_equations_extends_and_attributes(workspace):
+    pack = MODELS / "Packs" / "Pack.hess"
+    text = pack.read_text(encoding="utf-8")
+    typed = text.replace("  P = V*I;", "  P = V*I*cell.")
+    got = {c.label: c.kind for c in complete(analysed(workspace, pack, typed),
+                                             position(typed, "V*I*cell.", 9))}
+    assert {"V", "I", "Q", "V_max"} <= set(got) and got["V"] == "variable"
+    typed = text.replace("  P = V*I;", "  P = V*I*")
+    got = {c.label: c.kind for c in complete(analysed(workspace, pack, typed),
+                                             position(typed, "V*I*", 4))}
+    assert {"Ns", "Np", "cell", "sqrt", "der"} <= set(got) and got["cell"] == "component"
+    typed = text.replace("  Voltage V \"terminal voltage\";", "  Voltage V(st")
+    got = {c.label for c in complete(analysed(workspace, pack, typed),
+                                     position(typed, "V(st", 2))}
+    assert {"start", "min", "max", "unit"} <= got
+    typed = text.replace("  Voltage V \"terminal voltage\";", "  extends ")
+    got = {c.label for c in complete(analysed(workspace, pack, typed),
+                                     position(typed, "extends ", 8))}
+    assert {"Cells", "Real", "Pack"} <= got
+
+
+def test_a_quick_fix_for_a_misspelt_keyword(workspace, tmp_path):
+    path = tmp_path / "m.hess"
+    path.write_text("model M\n  paramter Real a = 1;\nend M;\n", encoding="utf-8")
+    key = str(path.resolve())
+    workspace.buffers[key] = path.read_text()
+    analysis = workspace.analyse(key)
+    (fix,) = fixes(analysis, Span(key, 2, 1, 2, 10))
+    assert (fix.new_text, fix.span.line, fix.span.column, fix.span.end_column) == (
+        "parameter", 2, 3, 11)
+    del workspace.buffers[key]
+
+
+def test_hover_a_class_sweep_item_and_a_function(workspace):
+    study = REPO / "models" / "paper_study.hess"
+    analysis = analysed(workspace, study)
+    found = hover(analysis, position(analysis.text, "Cells.LTO32140", 7))
+    assert found.markdown.startswith("**model** `HESS.Cells.LTO32140`")
+    pack = analysed(workspace, MODELS / "Packs" / "Pack.hess")
+    assert hover(pack, position(pack.text, "ceil(")).markdown == "built-in function `ceil()`"

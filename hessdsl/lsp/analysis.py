@@ -534,17 +534,19 @@ def _modifier_prefix(statement: str) -> list[str]:
     """The component path a modifier name is written in: `Pack hess(he(E` → ['hess', 'he'],
     `extends Base(cell(` → ['cell']; [] when the cursor is in a value (`= …`), an equation
     or a sweep path."""
-    stack: list[tuple[list[str], int]] = []  # the dotted name before each open parenthesis
-    boundary = 0
+    stack: list[tuple[list[str] | None, int]] = []  # per open parenthesis: the dotted name
+    boundary = 0  # before it, None for a call or parentheses in a value
     for i, ch in enumerate(statement):
         if ch == "(":
-            words = re.findall(r"[A-Za-z_][\w.]*", statement[boundary:i])
-            stack.append((words[-1].split(".") if words else [], i))
+            segment = statement[boundary:i]
+            words = re.findall(r"[A-Za-z_][\w.]*", segment)
+            in_value = "=" in segment or (stack and stack[-1][0] is None)
+            stack.append((None if in_value else (words[-1].split(".") if words else []), i))
         elif ch == ")" and stack:
             stack.pop()
         if ch in "(),":
             boundary = i + 1
-    if not stack or "=" in statement[boundary:]:
+    if not stack or "=" in statement[boundary:] or any(n is None for n, _ in stack):
         return []
     names = [n for n, _ in stack]
     if statement[:stack[0][1]].split()[:1] == ["extends"]:
