@@ -104,6 +104,18 @@ async def test_hover_a_parameter_shows_its_value_in_the_declared_unit(client):
     assert "SemiActiveHESS.hess:" in text
 
 
+async def test_hover_in_a_model_shows_the_value_there_and_in_the_open_study(client):
+    topo = MODELS / "HESS" / "Topologies" / "SemiActiveHESS.hess"
+    await published(client, topo.as_uri(), lambda: open_doc(client, topo))
+    found = await client.text_document_hover_async(types.HoverParams(
+        **at(topo, *where(topo, "hp(E = gamma*E_tot", 3))))
+    text = found.contents.value
+    assert text.startswith("**parameter** `hp.E`: `Energy` [J]")
+    assert "\n\n= 1.08e+08 J (30 kW·h)\n\n" in text  # gamma*E_tot with the defaults
+    assert text.endswith("in `PaperStudy` (`hess.hp.E`): = 1.08e+08 J (30 kW·h) at "
+                         "hess.gamma = 0.5")
+
+
 async def test_hover_a_component_and_a_class(client):
     hp = (await client.text_document_hover_async(types.HoverParams(
         **at(PAPER, *where(PAPER, "hess.hp.cell", 6))))).contents.value

@@ -318,7 +318,9 @@ def _located(analysis: Analysis, pos: Pos):
     return (model, target, r, *r.entry_of(target.chain))
 
 
-def hover(analysis: Analysis, pos: Pos) -> Hover | None:
+def hover(analysis: Analysis, pos: Pos, others: list[Analysis] = ()) -> Hover | None:
+    """What the name at ``pos`` is. ``others``: the other open files; a parameter of a model
+    also shows its value in each open study that uses the model."""
     found = _located(analysis, pos)
     if found is None:
         return None
@@ -326,6 +328,9 @@ def hover(analysis: Analysis, pos: Pos) -> Hover | None:
     span = dataclasses.replace(target.span, path=analysis.path)
     if target.instance_prefix is not None and top is not None:
         text = _instance_hover(model, r, top, scope, target)
+        if text and scope is top:
+            text += _in_studies(others, top.name, ".".join(target.instance_prefix +
+                                                           target.parts))
         if text:
             return Hover(text, span)
     entry = r.resolve_class(scope, target.parts)
@@ -362,6 +367,24 @@ def _instance_hover(model: Model, r: Resolver, top: ClassEntry, scope: ClassEntr
                                        entry.node else None) if x)
     hit = r.walk(top, path, flat)
     return _declaration_hover(name, *hit) if hit else None
+
+
+def _in_studies(others: list[Analysis], qname: str, name: str) -> str:
+    """`in PaperStudy (hess.hp.E): = 30 kW·h at hess.gamma = 0.5` for each open study with a
+    component of class ``qname``."""
+    out = []
+    for other in others:
+        for run in other.model.checked if other.model else ():
+            if not run.sweeps or run.flat is None:
+                continue
+            for path, cls in run.flat.components.items():
+                var = run.flat.variables.get(f"{path}.{name}") if path else None
+                if var is not None and var.is_parameter and (
+                        cls == qname or qname in run.flat.component_bases.get(path, ())):
+                    value = _value_text(other.model, run, var)
+                    out.append(f"in `{run.flat.name}` (`{var.name}`): {value}")
+            break  # the first class choice of a study: values rarely differ between them
+    return "".join(f"\n\n{line}" for line in dict.fromkeys(out))
 
 
 def _declaration_hover(name: str, decl: ast.Declaration, declaring: ClassEntry,

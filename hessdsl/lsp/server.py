@@ -175,7 +175,8 @@ def build(lib_paths=()) -> HessLanguageServer:
     @server.feature(types.TEXT_DOCUMENT_HOVER)
     def hover(ls: HessLanguageServer, params: types.HoverParams):
         result = analysed(ls, params.text_document.uri)
-        found = an.hover(result, _pos(params.position)) if result else None
+        others = [a for p, a in ls.hess.analyses.items() if result and p != result.path]
+        found = an.hover(result, _pos(params.position), others) if result else None
         if found is None:
             return None
         return types.Hover(contents=types.MarkupContent(kind=types.MarkupKind.Markdown,
