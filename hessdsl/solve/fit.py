@@ -19,8 +19,8 @@ Two modes:
   three-parameter fit over a scan of ``B``.
 
 The result is written as a ``.hess`` model ``NAME extends GenericCell(...)`` built as a syntax
-tree and printed with :func:`hessdsl.lang.printer.unparse`, then elaborated again before it
-is written. Data files are read strictly; every problem is a located
+tree, printed with :func:`hessdsl.lang.printer.unparse` in the layout of `hess fmt`, then
+elaborated again before it is written. Data files are read strictly; every problem is a located
 :class:`~hessdsl.diagnostics.HessError`. See ``docs/fit.md``.
 """
 
@@ -667,20 +667,6 @@ def _class_entry(lib, qname: str, label: str):
     return entry
 
 
-def _layout(text: str, cls) -> str:
-    """The printer's one-line extends clause, one modifier per line (same syntax tree)."""
-    from hessdsl.lang.printer import modifier, name
-
-    ext = cls.extends[0]
-    one_line = f"  extends {name(ext.base)}("
-    start = text.find(one_line)
-    if start < 0 or not ext.mods:
-        return text
-    end = text.index(";\n", start)
-    body = ",\n".join("    " + modifier(m) for m in ext.mods)
-    return text[:start] + f"  extends {name(ext.base)}(\n{body});" + text[end + 1:]
-
-
 def _generated_file(path: Path, name: str, description: str, within, base_qname, mods):
     from hessdsl.lang import ast
 
@@ -695,7 +681,7 @@ def _generated_file(path: Path, name: str, description: str, within, base_qname,
         ref = base
     cls = ast.ClassDef("model", name, description,
                        extends=(ast.Extends(ref, tuple(mods)),))
-    return ast.File(str(path), tuple(within) or None, imports, (cls,)), cls
+    return ast.File(str(path), tuple(within) or None, imports, (cls,))
 
 
 def fit_cell(data: str | os.PathLike[str], name: str, *, mode: int = 3,
@@ -710,7 +696,8 @@ def fit_cell(data: str | os.PathLike[str], name: str, *, mode: int = 3,
     which win over the base class's defaults. ``out`` defaults to ``NAME.hess``."""
     from hessdsl.diagnostics import source_lines
     from hessdsl.lang import ast
-    from hessdsl.lang.parser import KEYWORDS, parse
+    from hessdsl.lang.format import format_text
+    from hessdsl.lang.parser import KEYWORDS
     from hessdsl.lang.printer import unparse
     from hessdsl.model.elaborate import Elaborator
     from hessdsl.model.evaluate import evaluate_parameters
@@ -776,10 +763,8 @@ def fit_cell(data: str | os.PathLike[str], name: str, *, mode: int = 3,
     file_span = Span(points.path)
 
     def elaborate(mod_list, desc):
-        f, cls = _generated_file(abspath, name, desc, within, base_entry.qname, mod_list)
-        text = _layout(unparse(f), cls)
-        if parse(text, str(abspath)) != parse(unparse(f), str(abspath)):  # pragma: no cover
-            text = unparse(f)
+        f = _generated_file(abspath, name, desc, within, base_entry.qname, mod_list)
+        text = format_text(unparse(f), str(abspath))  # the layout `hess fmt` keeps
         lib2 = Library(library_roots(abspath, list(lib_paths)))
         try:
             tree = lib2.add_text(text, str(abspath))
