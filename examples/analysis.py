@@ -23,9 +23,9 @@ import hessdsl  # noqa: E402
 HERE = Path(__file__).resolve().parent
 
 
-def main(out_dir: Path) -> None:
+def main(out_dir: Path, study: Path = HERE / "energy_and_cells.hess") -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = hessdsl.load(HERE / "energy_and_cells.hess").run()
+    results = hessdsl.load(study).run()
     designs = results.to_pandas()
     designs.to_parquet(out_dir / "designs.parquet")
 

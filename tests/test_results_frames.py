@@ -3,6 +3,7 @@ one row per design; time traces as wide or long frames and Parquet files."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import sys
@@ -106,3 +107,14 @@ def test_arrow_needs_no_pandas_and_pandas_missing_is_a_user_error(two_sweeps, mo
     assert two_sweeps.to_arrow().num_rows == 4
     with pytest.raises(HessError, match="data frames need pandas"):
         two_sweeps.to_pandas()
+
+
+def test_the_analysis_example_writes_its_table_and_plot(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("analysis", REPO / "examples" / "analysis.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    example.main(tmp_path, TWO_SWEEPS)
+    out = capsys.readouterr().out
+    assert "electrochemical energy J_E [kWh]" in out and "the best design" in out
+    assert pq.read_table(tmp_path / "designs.parquet").num_rows == 4
+    assert (tmp_path / "energy_vs_gamma.png").stat().st_size > 10_000
