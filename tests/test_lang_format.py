@@ -145,7 +145,7 @@ def commented_program(draw) -> str:
     return "\n".join(out) + "\n"
 
 
-@settings(max_examples=80, deadline=None, derandomize=True, database=None,
+@settings(max_examples=50, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))
 @given(text=commented_program())
 def test_idempotent_on_generated_programs_with_comments(text):

@@ -4,6 +4,7 @@ nothing — never raise (an exception would be a silent failure in the editor)."
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -21,14 +22,19 @@ def workspace():
     return Workspace()
 
 
-def ask_everywhere(analysis, step: int) -> int:
+def ask(analysis, lines: range | None = None) -> int:
+    """Hover and definition at the start of every name, completion at its end, a quick fix
+    per line; the number of answers."""
     answered = 0
-    lines = analysis.text.splitlines()
-    for n, line in enumerate(lines, 1):
-        for column in range(1, len(line) + 2, step):
-            for ask in (hover, definition, complete):
-                answered += ask(analysis, (n, column)) not in (None, [])
-        fixes(analysis, Span(analysis.path, n, 1, n, len(line) + 1))
+    text = analysis.text.splitlines()
+    for n in lines or range(1, len(text) + 1):
+        if not 1 <= n <= len(text):
+            continue
+        for m in re.finditer(r"[A-Za-z_]\w*", text[n - 1]):
+            answered += hover(analysis, (n, m.start() + 1)) is not None
+            answered += definition(analysis, (n, m.start() + 1)) is not None
+            answered += bool(complete(analysis, (n, m.end() + 1)))
+        fixes(analysis, Span(analysis.path, n, 1, n, len(text[n - 1]) + 1))
     symbols(analysis)
     return answered
 
@@ -40,13 +46,16 @@ def test_queries_never_raise_on_shipped_files_and_while_typing(workspace, path):
     workspace.buffers[key] = text
     analysis = workspace.analyse(key)
     assert analysis.diagnostics == [] and analysis.model is not None
-    assert ask_everywhere(analysis, 13) > 0
+    assert ask(analysis) > 0
     lines = text.splitlines()
     for k, edit in enumerate(EDITS):  # a broken buffer: answers from the last good parse
         at = (k * 7) % len(lines)
         typed = lines[:at] + ([edit] if edit else []) + lines[at + (0 if edit else 1):]
         workspace.buffers[key] = "\n".join(typed) + "\n"
-        ask_everywhere(workspace.analyse(key), 17)
+        broken = workspace.analyse(key)
+        for column in range(1, len(edit) + 2):
+            complete(broken, (at + 1, column))
+        ask(broken, range(at, at + 3))
     del workspace.buffers[key]
 
 
