@@ -22,11 +22,22 @@ FORMATTED = [p for p in SHIPPED if p.suffix == ".hess"] + sorted(
     (REPO / "examples").rglob("*.hess"))
 
 
+def _parses(path: Path) -> bool:
+    try:
+        parse(path.read_text(encoding="utf-8"))
+    except (HessError, UnicodeDecodeError):
+        return False
+    return True
+
+
+CORPUS = [p for p in sorted((REPO / "tests" / "data").rglob("*.hess")) if _parses(p)]
+
+
 def fmt(text: str) -> str:
     return format_text(text, "t.hess")
 
 
-@pytest.mark.parametrize("path", sorted(set(FORMATTED)), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted(set(FORMATTED)) + CORPUS, ids=lambda p: p.name)
 def test_idempotent_and_meaning_kept_on_every_shipped_file(path):
     text = path.read_text(encoding="utf-8")
     once = fmt(text)
