@@ -175,8 +175,13 @@ async def test_completion_of_members_classes_and_units(client):
     await published(client, target.as_uri())
     probe = probe.replace("  sweep hess.hp.\n", "  parameter Real q = 1 [kW\n")
     assert {"kW*h", "V", "Ohm"} <= set(await labels("  parameter Real q = 1 [kW"))
-    client.text_document_did_close(types.DidCloseTextDocumentParams(
-        types.TextDocumentIdentifier(uri=target.as_uri())))
+    change_doc(client, target, probe.replace("[kW\n", "[kW\n  Real ;\n"), 4)
+    diagnostics, _ = await published(client, target.as_uri())
+    assert diagnostics  # a syntax error now …
+    diagnostics, _ = await published(client, target.as_uri(), lambda: (
+        client.text_document_did_close(types.DidCloseTextDocumentParams(
+            types.TextDocumentIdentifier(uri=target.as_uri())))))
+    assert diagnostics == []  # … and none once the buffer is closed
 
 
 async def test_document_symbols_outline_a_model(client):

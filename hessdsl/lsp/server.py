@@ -76,8 +76,14 @@ class HessLanguageServer(LanguageServer):
                     continue
                 self._publish(result)
 
-    def _publish(self, result: an.Analysis) -> None:
-        by_file: dict[str, list[Diagnostic]] = {result.path: []}
+    def forget(self, path: str) -> None:
+        """A closed document: its diagnostics (in it and in the files it read) go."""
+        self.hess.buffers.pop(path, None)
+        self.hess.analyses.pop(path, None)
+        self._publish(an.Analysis(path, "", [], set(), None), keep=False)
+
+    def _publish(self, result: an.Analysis, keep: bool = True) -> None:
+        by_file: dict[str, list[Diagnostic]] = {result.path: []} if keep else {}
         for d in result.diagnostics:
             target = d.span.path if _is_file(d.span.path) else result.path
             if target != d.span.path:  # not in a file (a class name): shown at the top
@@ -88,7 +94,7 @@ class HessLanguageServer(LanguageServer):
             self._published[f].pop(result.path, None)
         for f, diags in by_file.items():
             self._published.setdefault(f, {})[result.path] = diags
-        for f in set(stale) | set(by_file):
+        for f in set(stale) | set(by_file) | ({result.path} if not keep else set()):
             merged = list(dict.fromkeys(
                 d for diags in self._published.get(f, {}).values() for d in diags))
             self.text_document_publish_diagnostics(types.PublishDiagnosticsParams(
@@ -159,9 +165,9 @@ def build(lib_paths=()) -> HessLanguageServer:
     @server.feature(types.TEXT_DOCUMENT_DID_CLOSE)
     async def did_close(ls: HessLanguageServer, params: types.DidCloseTextDocumentParams):
         path = _path(params.text_document.uri)
-        ls.hess.buffers.pop(path, None)
-        ls.hess.analyses.pop(path, None)
-        for dependent in ls.hess.dependents(path):  # they read the file from disk again
+        dependents = ls.hess.dependents(path)
+        ls.forget(path)
+        for dependent in dependents:  # they read the file from disk again
             ls.schedule(dependent, 0)
 
     def analysed(ls: HessLanguageServer, uri: str) -> an.Analysis | None:
