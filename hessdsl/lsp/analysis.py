@@ -23,6 +23,7 @@ from hessdsl.compile.check import Checked, check_file
 from hessdsl.diagnostics import Diagnostic, HessError, Span, source_lines
 from hessdsl.lang import ast
 from hessdsl.lang.parser import KEYWORDS
+from hessdsl.lang.printer import modifiers
 from hessdsl.model import units
 from hessdsl.model.elaborate import ATTRIBUTES, FUNCTIONS
 from hessdsl.model.evaluate import evaluate_parameters
@@ -406,19 +407,12 @@ def _class_hover(entry: ClassEntry) -> str:
     if entry.node is not None and entry.node.description:
         out.append(entry.node.description)
     if entry.node is not None and entry.node.kind == "type" and entry.node.type_base:
-        out.append(f"= `{'.'.join(entry.node.type_base)}"
-                   f"{''.join(_mods_text(entry.node.type_mods))}`")
+        out.append(f"= `{'.'.join(entry.node.type_base)}{modifiers(entry.node.type_mods)}`")
     if entry.file is not None and entry.node is not None:
         out.append(f"declared in `{_short(entry.file.path)}:{entry.node.span.line}`")
     elif entry.directory is not None:
         out.append(f"the folder `{_short(str(entry.directory))}`")
     return "\n\n".join(out)
-
-
-def _mods_text(mods) -> list[str]:
-    from hessdsl.lang.printer import modifiers
-
-    return [modifiers(mods)] if mods else []
 
 
 def _short(path: str) -> str:
