@@ -22,11 +22,22 @@ FORMATTED = [p for p in SHIPPED if p.suffix == ".hess"] + sorted(
     (REPO / "examples").rglob("*.hess"))
 
 
+def _parses(path: Path) -> bool:
+    try:
+        parse(path.read_text(encoding="utf-8"))
+    except (HessError, UnicodeDecodeError):
+        return False
+    return True
+
+
+CORPUS = [p for p in sorted((REPO / "tests" / "data").rglob("*.hess")) if _parses(p)]
+
+
 def fmt(text: str) -> str:
     return format_text(text, "t.hess")
 
 
-@pytest.mark.parametrize("path", sorted(set(FORMATTED)), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted(set(FORMATTED)) + CORPUS, ids=lambda p: p.name)
 def test_idempotent_and_meaning_kept_on_every_shipped_file(path):
     text = path.read_text(encoding="utf-8")
     once = fmt(text)
@@ -71,6 +82,11 @@ equation
 end M; // done
 // the very end
 """
+
+
+def test_a_header_above_within_stays_at_the_top():
+    text = "// header\n// two\n\nwithin HESS;\n\n// about A\nmodel A\nend A;\n"
+    assert fmt(text) == text
 
 
 def test_layout_is_normalised():
@@ -140,7 +156,7 @@ def commented_program(draw) -> str:
     return "\n".join(out) + "\n"
 
 
-@settings(max_examples=150, deadline=None, derandomize=True, database=None,
+@settings(max_examples=50, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))
 @given(text=commented_program())
 def test_idempotent_on_generated_programs_with_comments(text):

@@ -100,10 +100,10 @@ except ImportError:  # pragma: no cover
     TokenizeErrorType = SyntaxError
 
 
-_COMMON_UNITS = ("V", "mV", "kV", "MV", "A", "mA", "kA", "A*h", "mA*h", "Ohm", "mOhm", "kOhm",
-                 "MOhm", "W", "mW", "kW", "MW", "GW", "J", "kJ", "MJ", "kW*h", "W*h", "MW*h",
-                 "kg", "g", "m", "mm", "km", "s", "ms", "h", "min", "K", "degC", "N", "kN",
-                 "N*m", "rad/s", "m/s", "km/h", "m/s^2", "F", "USD")
+COMMON_UNITS = ("V", "mV", "kV", "MV", "A", "mA", "kA", "A*h", "mA*h", "Ohm", "mOhm", "kOhm",
+                "MOhm", "W", "mW", "kW", "MW", "GW", "kW*h", "W*h", "MW*h", "J", "kJ", "MJ",
+                "kg", "g", "m", "mm", "km", "s", "ms", "h", "min", "K", "degC", "N", "kN",
+                "N*m", "rad/s", "m/s", "km/h", "m/s^2", "F", "USD")
 
 
 def _spelling_key(text: str) -> str:
@@ -127,11 +127,11 @@ def suggest_unit(bad: str) -> str:
     size. Otherwise near spellings are offered, each with its size: a one-letter slip can be a
     factor of 1000 (``W*h`` for ``kW*h``)."""
     key = _spelling_key(bad)
-    same = [u for u in _COMMON_UNITS if _spelling_key(u) == key]
+    same = [u for u in COMMON_UNITS if _spelling_key(u) == key]
     if len(same) == 1:
         return f"did you mean '{same[0]}'?"
     if not same:
-        same = difflib.get_close_matches(bad, _COMMON_UNITS, n=3, cutoff=0.6)
+        same = difflib.get_close_matches(bad, COMMON_UNITS, n=3, cutoff=0.6)
     if not same:
         return ""
     return "did you mean " + " or ".join(f"'{u}' ({_size(u)})" for u in same) + "?"
