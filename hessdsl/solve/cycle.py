@@ -13,15 +13,14 @@ a = (v[k+1]-v[k])/dt.
 
 from __future__ import annotations
 
-import csv
 import os
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hessdsl.diagnostics import Collector, Diagnostic, HessError, Span, did_you_mean, error
+from hessdsl.csvtable import missing_column, not_increasing, read_table
+from hessdsl.diagnostics import Collector, Diagnostic, HessError, Span, error
 
 DEFAULT_MAX_SAMPLES = 2_000_000
 """Files with more samples than this are refused (about 23 days at 1 Hz)."""
@@ -193,41 +192,6 @@ def with_grade(c: CycleSamples, grade: float, *, span: Span | None = None) -> Cy
 # --------------------------------------------------------------------------- CSV reader
 
 
-class _BadBytes(Exception):
-    """Raised inside the line generator for a line that is not UTF-8."""
-
-    def __init__(self, line: int, column: int, message: str):
-        super().__init__(message)
-        self.line = line
-        self.column = column
-        self.message = message
-
-
-def _decoded_lines(fh) -> Iterator[str]:
-    """The lines of a binary file as text, strict UTF-8; a BOM on line 1 is dropped."""
-    for lineno, raw in enumerate(fh, start=1):
-        if lineno == 1 and raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
-            raise _BadBytes(1, 1, "the file is UTF-16 encoded; drive cycle files must be UTF-8")
-        try:
-            yield raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
-        except UnicodeDecodeError as exc:
-            bad = raw[exc.start]
-            cell = raw[: exc.start].count(b",") + 1
-            raise _BadBytes(
-                lineno,
-                cell,
-                f"not valid UTF-8: byte 0x{bad:02x} in cell {cell}",
-            ) from None
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def read_cycle_csv(
     path: str | os.PathLike[str],
     time_column: str = "cycSecs",
@@ -238,7 +202,7 @@ def read_cycle_csv(
     grade_required: bool = False,
     max_samples: int = DEFAULT_MAX_SAMPLES,
 ) -> CycleSamples:
-    """Read a drive cycle from a CSV file with a header row.
+    """Read a drive cycle from a CSV file with a header row (hessdsl/csvtable.py).
 
     Accepts UTF-8 with or without a byte-order mark, CRLF or LF line ends, extra columns
     (ignored), quoted cells and blank lines (skipped). Time is in s, speed in m/s, grade in
@@ -254,196 +218,58 @@ def read_cycle_csv(
     if max_samples < 2:
         raise ValueError(f"max_samples must be at least 2, got {max_samples}")
     spath = os.fspath(path)
-    file_span = Span(spath)
-    try:
-        fh = open(spath, "rb")  # noqa: SIM115 - opened apart from `with` to word its errors
-    except FileNotFoundError:
-        raise error(file_span, "drive cycle file not found") from None
-    except IsADirectoryError:
-        raise error(file_span, "drive cycle path is a directory, not a CSV file") from None
-    except OSError as exc:
-        raise error(file_span, f"cannot read drive cycle file: {exc.strerror or exc}") from None
+    example = f"'{time_column},{speed_column}" + (f",{grade_column}'" if grade_column else "'")
 
-    try:
-        return _read_open_csv(
-            fh,
-            spath,
-            time_column,
-            speed_column,
-            grade_column,
-            name if name is not None else Path(spath).stem,
-            grade_required,
-            max_samples,
-        )
-    except _BadBytes as exc:
-        raise error(
-            Span(spath, exc.line, exc.column),
-            exc.message,
-            'save the file as UTF-8 ("CSV UTF-8" in spreadsheet programs)',
-        ) from None
-    except OSError as exc:
-        raise error(file_span, f"cannot read drive cycle file: {exc.strerror or exc}") from None
-    finally:
-        fh.close()
+    def choose(header: list[str], header_line: int) -> list[tuple[int, str]]:
+        missing: list[Diagnostic] = []
 
-
-def _read_open_csv(
-    fh,
-    path: str,
-    time_column: str,
-    speed_column: str,
-    grade_column: str | None,
-    name: str,
-    grade_required: bool,
-    max_samples: int,
-) -> CycleSamples:
-    reader = csv.reader(_decoded_lines(fh), strict=True)
-
-    def rows() -> Iterator[tuple[int, list[str]]]:
-        while True:
-            try:
-                row = next(reader)
-            except StopIteration:
-                return
-            except csv.Error as exc:
+        def find(column: str, role: str, required: bool) -> int | None:
+            matches = [i for i, h in enumerate(header) if h == column]
+            if len(matches) > 1:
                 raise error(
-                    Span(path, max(reader.line_num, 1), 1),
-                    f"malformed CSV: {exc}",
-                ) from None
-            if all(not cell.strip() for cell in row):
-                continue  # blank line, or a row of empty cells left by a spreadsheet
-            yield reader.line_num, row
-
-    row_iter = rows()
-
-    # ---- header
-    first = next(row_iter, None)
-    if first is None:
-        raise error(
-            Span(path),
-            "drive cycle file is empty",
-            "expected a header row such as "
-            f"'{time_column},{speed_column}' followed by one row per sample",
-        )
-    header_line, header_cells = first
-    header = [cell.strip() for cell in header_cells]
-    if all(_is_number(cell) for cell in header):
-        raise error(
-            Span(path, header_line, 1),
-            "no header row: the first line holds numbers, not column names",
-            f"add a first line naming the columns, e.g. '{time_column},{speed_column}"
-            + (f",{grade_column}'" if grade_column else "'"),
-        )
-
-    def find(column: str, role: str, required: bool) -> int | None:
-        matches = [i for i, h in enumerate(header) if h == column]
-        if len(matches) > 1:
-            raise error(
-                Span(path, header_line, matches[1] + 1),
-                f"column '{column}' ({role}) appears {len(matches)} times in the header",
-            )
-        if matches:
-            return matches[0]
-        if not required:
+                    Span(spath, header_line, matches[1] + 1),
+                    f"column '{column}' ({role}) appears {len(matches)} times in the header",
+                )
+            if matches:
+                return matches[0]
+            if required:
+                missing.append(missing_column(spath, header_line, header, column,
+                                              f"column '{column}' ({role}) not found in the "
+                                              "header"))
             return None
-        hints = ["columns found: " + ", ".join(f"'{h}'" for h in header)]
-        separators = [name for sep, name in ((";", "';'"), ("\t", "tabs")) if sep in header[0]]
-        if len(header) == 1 and separators:
-            hints.append(
-                f"the file seems to separate cells with {separators[0]}; only ',' is supported"
-            )
-        else:
-            hints.append(did_you_mean(column, header))
-        missing.append(
-            Diagnostic(
-                Span(path, header_line, 1),
-                f"column '{column}' ({role}) not found in the header",
-                tuple(h for h in hints if h),
-            )
-        )
-        return None
 
-    missing: list[Diagnostic] = []
-    i_t = find(time_column, "time", True)
-    i_v = find(speed_column, "speed", True)
-    i_g = find(grade_column, "grade", grade_required) if grade_column is not None else None
-    if missing:
-        raise HessError(missing)
-    assert i_t is not None and i_v is not None
+        i_t = find(time_column, "time", True)
+        i_v = find(speed_column, "speed", True)
+        i_g = find(grade_column, "grade", grade_required) if grade_column is not None else None
+        if missing:
+            raise HessError(missing)
+        return [(i_t, time_column), (i_v, speed_column)] + (
+            [(i_g, grade_column)] if i_g is not None else [])
 
-    # ---- data rows: parse the cells we use; checks on values are vectorised below
-    columns = [(i_t, time_column), (i_v, speed_column)]
-    if i_g is not None:
-        columns.append((i_g, grade_column))
-    width = len(header)
-    values: list[list[float]] = [[] for _ in columns]
-    lines: list[int] = []
-    ragged = Collector("ragged rows")
-    bad_cells = Collector("bad cells")
-    for line, row in row_iter:
-        if len(lines) >= max_samples:
-            raise error(
-                Span(path, line, 1),
-                f"too many samples: more than {max_samples} rows; refusing to read the file",
-                "resample the cycle, or pass a larger max_samples to read_cycle_csv",
-            )
-        lines.append(line)
-        if len(row) != width:
-            ragged.add(
-                Span(path, line, min(len(row), width) + 1),
-                f"ragged row: {len(row)} cells, but the header has {width} columns",
-            )
-            continue
-        for (col, col_name), out in zip(columns, values, strict=True):
-            cell = row[col].strip()
-            try:
-                out.append(float(cell))
-            except ValueError:
-                out.append(np.nan)
-                what = "empty cell" if not cell else f"not a number: '{cell}'"
-                bad_cells.add(Span(path, line, col + 1), f"{what} in column '{col_name}'")
-    if ragged.count or bad_cells.count:
-        raise HessError(ragged.diagnostics() + bad_cells.diagnostics())
-
-    n = len(lines)
+    table = read_table(
+        spath, "drive cycle", choose, max_rows=max_samples,
+        empty_hint=f"expected a header row such as '{time_column},{speed_column}' followed by "
+                   "one row per sample",
+        header_hint=f"add a first line naming the columns, e.g. {example}",
+        too_many_hint="resample the cycle, or pass a larger max_samples to read_cycle_csv",
+    )
+    n = len(table)
     if n < 2:
-        where = Span(path, lines[-1] if lines else header_line, 1)
+        where = Span(spath, int(table.lines[-1]) if n else table.header_line, 1)
         got = "no data rows" if n == 0 else "only 1 sample"
         raise error(where, f"{got}: a drive cycle needs at least 2 samples")
-
-    line_no = np.asarray(lines, dtype=np.int64)
-    arrays = [np.asarray(col, dtype=np.float64) for col in values]
-    t, v = arrays[0], arrays[1]
-    grade = arrays[2] if i_g is not None else np.zeros(n)
-
-    # ---- value checks, vectorised; only the first few offenders become diagnostics
-    non_finite = Collector("non-finite values")
-    for (col, col_name), arr in zip(columns, arrays, strict=True):
-        for k in np.flatnonzero(~np.isfinite(arr)):
-            non_finite.add(
-                Span(path, int(line_no[k]), col + 1),
-                f"non-finite value {arr[k]} in column '{col_name}'",
-            )
-    if non_finite.count:
-        raise HessError(non_finite.diagnostics())
+    i_t, i_v, *rest = table.values
+    t, v = table.values[i_t], table.values[i_v]
+    grade = table.values[rest[0]] if rest else np.zeros(n)
 
     negative = Collector("negative speeds")
     for k in np.flatnonzero(v < 0):
         negative.add(
-            Span(path, int(line_no[k]), i_v + 1),
+            table.span(k, i_v),
             f"negative speed {v[k]:g} m/s in column '{speed_column}'",
             "speeds must be >= 0; a drive cycle has no reverse gear",
         )
-    steps = np.diff(t)
-    not_increasing = Collector("time steps <= 0")
-    for k in np.flatnonzero(steps <= 0):
-        kind = "duplicated" if steps[k] == 0 else "decreasing"
-        not_increasing.add(
-            Span(path, int(line_no[k + 1]), i_t + 1),
-            f"time not strictly increasing ({kind} time): {t[k + 1]:g} s follows "
-            f"{t[k]:g} s on line {int(line_no[k])}",
-        )
-    if negative.count or not_increasing.count:
-        raise HessError(negative.diagnostics() + not_increasing.diagnostics())
-
-    return CycleSamples(name, t, v, grade, path)
+    problems = negative.diagnostics() + not_increasing(table, i_t)
+    if problems:
+        raise HessError(problems)
+    return CycleSamples(name if name is not None else Path(spath).stem, t, v, grade, spath)
