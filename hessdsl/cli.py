@@ -136,10 +136,44 @@ def _parser() -> argparse.ArgumentParser:
     which_study(f)
     common(f)
 
-    from hessdsl.solve import fit  # `hess fit`: its options live with the fit (docs/fit.md)
-
-    fit.add_parser(sub, common)
+    fp = sub.add_parser("fit", help="identify a cell's parameters from data and write a .hess "
+                                    "cell model",
+                        description="Fit the chosen parameters of a cell class to data files "
+                                    "whose columns are named after the cell's variables "
+                                    "(time [s], inputs such as I [A], states such as It [A*h], "
+                                    "the measured V [V]), by least squares over the cell's own "
+                                    "equations, and write a .hess cell extending it; refuse "
+                                    "when the data do not determine the parameters "
+                                    "(docs/fit.md).")
+    fp.add_argument("data", nargs="+", metavar="DATA.csv", help="one or more data files")
+    fp.add_argument("--base", required=True, metavar="CLASS",
+                    help="cell class whose equations are fitted and extended, e.g. "
+                         "MyCells.Thevenin")
+    fp.add_argument("--fit", required=True, metavar="P1,P2,…", type=_names,
+                    help="the parameters to fit (the others keep their values)")
+    fp.add_argument("--name", required=True, help="name of the cell model to write")
+    fp.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a parameter's value, e.g. --set 'Q=5 [A*h]' (a fitted one: its start "
+                         "value); repeatable")
+    fp.add_argument("--like", metavar="CLASS", help="copy the modifiers of this cell of the "
+                                                    "base class (printed)")
+    fp.add_argument("--out", metavar="FILE.hess", help="where to write the cell (default "
+                                                       "NAME.hess)")
+    fp.add_argument("--description", metavar="TEXT", help="start of the model's description")
+    fp.add_argument("--check", action="append", default=[], metavar="DATA.csv",
+                    help="a data file the fitted model is compared with, not fitted to "
+                         "(repeatable)")
+    fp.add_argument("--plot", metavar="DIR", help="write data vs model per data set as PNG")
+    common(fp)
     return p
+
+
+def _names(text: str) -> list[str]:
+    """--fit R0,R1,C1."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("give the parameters to fit, e.g. --fit R0,R1,C1")
+    return names
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,9 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "figures":
             return _figures(args)
         if args.command == "fit":
-            from hessdsl.solve.fit import run as fit_run
-
-            return fit_run(args)
+            return _fit(args)
     except HessError as err:
         print(_rendered(err.diagnostics, sources), file=sys.stderr)
         return EXIT_USER
@@ -354,6 +386,23 @@ def _figures(args) -> int:
     written, _, _ = study_figures(study, args.out, lib_paths=args.lib)
     for files in written.files.values():
         print("\n".join(str(f) for f in files))
+    return 0
+
+
+def _fit(args) -> int:
+    from hessdsl.fit import fit_cell, report  # SymPy and SciPy: only for this command
+
+    settings = []
+    for item in args.set:
+        pname, eq, text = item.partition("=")
+        if not eq or not pname.strip():
+            raise HessError(Diagnostic(Span("--set"), f"cannot read '--set {item}'",
+                                       ("write --set NAME=VALUE, e.g. --set 'Q=5 [A*h]'",)))
+        settings.append((pname.strip(), text, f"--set {pname.strip()}"))
+    fit = fit_cell(args.data, args.name, base=args.base, fit=args.fit, like=args.like,
+                   settings=settings, out=args.out, lib_paths=args.lib,
+                   description=args.description, plot=args.plot, check=args.check)
+    print(report(fit))
     return 0
 
 

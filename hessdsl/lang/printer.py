@@ -16,6 +16,8 @@ from __future__ import annotations
 from hessdsl.lang import ast
 
 INDENT = "  "
+LINE_WIDTH = 100
+"""Longer extends clauses are printed one modifier per line (as a person writes them)."""
 
 # Precedence levels: a sub-expression is wrapped in parentheses when its level is lower
 # than the level its position requires.
@@ -151,6 +153,15 @@ def equation(e: ast.Equation | ast.Connect) -> str:
     return f"{expr(e.lhs)} = {expr(e.rhs)}{_description(e.description)};"
 
 
+def extends_clause(x: ast.Extends, indent: str) -> str:
+    """On one line when it fits in LINE_WIDTH, else one modifier per line."""
+    line = f"{indent}extends {name(x.base)}{modifiers(x.mods)};"
+    if len(line) <= LINE_WIDTH or not x.mods:
+        return line
+    body = ",\n".join(indent + INDENT + modifier(m) for m in x.mods)
+    return f"{indent}extends {name(x.base)}(\n{body});"
+
+
 def class_def(c: ast.ClassDef, indent: str = "") -> str:
     if c.kind == "type":
         return (f"{indent}type {c.name} = {name(c.type_base or ('Real',))}"
@@ -159,7 +170,7 @@ def class_def(c: ast.ClassDef, indent: str = "") -> str:
     lines = [f"{indent}{'partial ' if c.partial else ''}{c.kind} {c.name}"
              f"{_description(c.description)}"]
     lines += [inner + import_clause(i) for i in c.imports]
-    lines += [f"{inner}extends {name(x.base)}{modifiers(x.mods)};" for x in c.extends]
+    lines += [extends_clause(x, inner) for x in c.extends]
     lines += [inner + declaration(d) for d in c.declarations]
     lines += [class_def(k, inner) for k in c.classes]
     lines += [f"{inner}sweep {name(s.path)} in {expr(s.values)};" for s in c.sweeps]

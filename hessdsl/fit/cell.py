@@ -1,0 +1,415 @@
+"""`hess fit`: the chosen parameters of a cell class identified from data (docs/fit.md).
+
+The steps: the cell class (``--base``) with the user's settings and the ``--like`` cell's
+modifiers is elaborated; the data sets are read against its variables (data.py); its
+equations are compiled and simulated on each data set (law.py); the chosen parameters are
+fitted by bounded least squares (lsq.py), each data set weighing the same; the result is
+judged (conditioning, standard errors, bounds, fixed parameters that limit the fit) and
+refused when the data do not determine it; else a `.hess` class extending the base with the
+fitted values is written (writer.py).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from hessdsl.compile.symbolic import symbol
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
+from hessdsl.fit import lsq
+from hessdsl.fit.data import FitData, read_fit_data
+from hessdsl.fit.law import CellLaw, compile_law
+from hessdsl.fit.writer import (
+    DIGITS,
+    class_entry,
+    elaborate_generated,
+    inherited_modifiers,
+    number_literal,
+    package_and_root,
+    setting_value,
+    to_display,
+    to_si,
+)
+from hessdsl.lang import ast
+from hessdsl.lang.parser import KEYWORDS
+from hessdsl.lang.printer import expr as print_expr
+from hessdsl.model import units
+from hessdsl.model.elaborate import Elaborator
+from hessdsl.model.evaluate import constant_bounds, evaluate_parameters, references
+from hessdsl.model.library import Library, library_roots
+from hessdsl.results.export import write_atomic
+
+CONDITION_LIMIT = 1e7
+"""Above this condition number of the column-scaled Jacobian the parameters are not
+determined by the data (a relative error of 1e-7 in the data moves them by 100 %)."""
+RELATIVE_ERROR_LIMIT = 0.5
+"""A standard error above half the value: the data do not say what the parameter is."""
+LIMITING = 0.8
+"""A fixed parameter whose freeing would bring the RMS below this fraction is named."""
+
+
+@dataclass
+class DataFit:
+    """The fitted model on one data set: per target the model, residual RMS, max and where,
+    and the energy error when the data has a time, a voltage and a current."""
+
+    data: FitData
+    targets: tuple[str, ...]
+    model: np.ndarray  # (targets, n), SI
+    rms: list[float]
+    max_error: list[float]
+    max_line: list[int]
+    energy_error: float | None  # relative, model vs data
+
+
+@dataclass
+class CellFit:
+    """What `hess fit` found and did."""
+
+    name: str
+    base: str
+    like: str | None
+    copied: list[str]  # 'name = value' copied from the like cell
+    fitted: tuple[str, ...]
+    values: dict[str, float]  # SI, as written (rounded)
+    stderr: dict[str, float]
+    units: dict[str, str]
+    condition: float
+    evaluations: int
+    sets: list[DataFit]
+    law: CellLaw
+    text: str
+    path: Path
+    notes: list[str] = field(default_factory=list)
+    unset: list[str] = field(default_factory=list)
+    plots: list[Path] = field(default_factory=list)
+    checks: list[DataFit] = field(default_factory=list)  # data compared with, not fitted
+    written: bool = False
+
+    def display(self, name: str) -> float:
+        return to_display(self.values[name], self.units[name])
+
+
+def _energy(data: FitData, law: CellLaw, model: np.ndarray) -> float | None:
+    """(model - data)/data of the energy ∫ v·i dt, for a measured voltage and a current
+    column (found by their dimensions, not names); None without a time."""
+    if data.time is None:
+        return None
+    volt = units.unit("V", Span("V")).dims
+    amp = units.unit("A", Span("A")).dims
+    v_at = [j for j, t in enumerate(law.targets) if law.flat.variables[t].dims == volt]
+    currents = [c for c in data.columns if law.flat.variables[c].dims == amp]
+    if not v_at or len(currents) != 1:
+        return None
+    dt = np.diff(data.time)
+    i = data.columns[currents[0]][:-1]
+    measured = float(np.sum(data.columns[law.targets[v_at[0]]][:-1] * i * dt))
+    simulated = float(np.sum(model[v_at[0], :-1] * i * dt))
+    return (simulated - measured) / abs(measured) if measured else None
+
+
+def _linear(law: CellLaw, fitted: tuple[str, ...]) -> list[int]:
+    """Indices of fitted parameters the targets are linear in (their derivative free of every
+    fitted parameter) and no integrated state depends on: solved exactly for a start."""
+    names = {symbol(p) for p in fitted}
+    out = []
+    for j, p in enumerate(fitted):
+        s = symbol(p)
+        if any(s in e.free_symbols for e in law.derivatives.values()):
+            continue
+        if all(not (sp.diff(e, s).free_symbols & names) for e in law.expressions.values()):
+            out.append(j)
+    return out
+
+
+def _check_name_and_out(name: str, out, lib_paths):
+    if not name.isidentifier() or name in KEYWORDS:
+        raise error(Span("--name"), f"'{name}' is not a valid class name",
+                    "a name is letters, digits and '_', not starting with a digit, and not a "
+                    "keyword")
+    path = Path(out) if out is not None else Path(f"{name}.hess")
+    if path.suffix != ".hess":
+        raise error(Span("--out"), f"'{path}' does not end in .hess")
+    if path.parent != Path("") and not path.parent.is_dir():
+        raise error(Span("--out"), f"folder '{path.parent}' does not exist")
+    within, root = package_and_root(path, lib_paths)
+    notes = []
+    if within and root not in library_roots(None, list(lib_paths)):
+        lib_paths = [*lib_paths, root]  # the package's root folder: needed to find it
+        notes.append(f"'{'.'.join(within)}' is a package under {root}: check the cell with "
+                     f"hess check --lib {root} {path}")
+    if within and path.stem != name:
+        raise error(Span("--out"), f"'{path}' lies in package '{'.'.join(within)}', where the "
+                                   f"file of class '{name}' must be named {name}.hess")
+    return path, within, list(lib_paths), notes
+
+
+def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
+             fit: list[str], like: str | None = None,
+             settings: list[tuple[str, str, str]] = (), out: str | os.PathLike | None = None,
+             lib_paths=(), description: str | None = None, plot: str | None = None,
+             check: list[str | os.PathLike[str]] = (), write: bool = True) -> CellFit:
+    """Fit the parameters ``fit`` of the cell class ``base`` to the data sets ``data``.
+
+    ``settings`` are (parameter, value text, label for messages) from the command line, e.g.
+    ``("Q", "5 [A*h]", "--set Q")``; they win over the modifiers of the ``like`` cell, which
+    win over the base class's values. A setting of a fitted parameter is its start value.
+    The data sets ``check`` are not fitted: the fitted model is only compared with them.
+    Raises a located :class:`HessError` (and writes nothing) when the data do not determine
+    the parameters."""
+    path, within, lib_paths, notes = _check_name_and_out(name, out, lib_paths)
+    abspath = path.resolve()
+    lib = Library(library_roots(abspath, lib_paths))
+    base_entry = class_entry(lib, base, "--base")
+    base_flat = Elaborator(lib).flatten(base_entry, check_values=False)
+    params = [v.name for v in base_flat.parameters()]
+    fitted = tuple(dict.fromkeys(fit))
+    if not fitted:
+        raise error(Span("--fit"), "no parameter to fit", "name them: --fit R0,R1,C1")
+    for p in fitted:
+        v = base_flat.variables.get(p)
+        if v is None or not v.is_parameter:
+            raise error(Span("--fit"), f"'{base_entry.name}' has no parameter '{p}'",
+                        did_you_mean(p, params))
+        if v.base_type != "Real":
+            raise error(Span("--fit"), f"'{p}' is a {v.base_type} parameter; only Real "
+                                       "parameters are fitted")
+    mods: dict = {}
+    copied: list[str] = []
+    like_entry = None
+    if like is not None:
+        like_entry = class_entry(lib, like, "--like")
+        if not lib.is_subclass(like_entry, base_entry):
+            raise error(Span("--like"), f"'{like_entry.name}' does not extend "
+                                        f"'{base_entry.name}'", "choose a cell of the base class")
+        Elaborator(lib).flatten(like_entry, check_values=False)  # its own errors, located
+        mods = inherited_modifiers(lib, like_entry, base_entry)
+        copied = [f"{k} = {print_expr(m.value)}" for k, m in mods.items()
+                  if isinstance(m, ast.Modification) and m.value is not None]
+    for pname, text, label in settings:
+        v = base_flat.variables.get(pname)
+        if v is None or not v.is_parameter:
+            raise error(Span(label), f"'{base_entry.name}' has no parameter '{pname}'",
+                        did_you_mean(pname, params))
+        mods[pname] = ast.Modification((pname,), setting_value(v, text, label))
+    order = {v: i for i, v in enumerate(base_flat.variables)}
+
+    def ordered(m: dict) -> list:
+        return sorted(m.values(), key=lambda x: order.get(".".join(x.path), len(order)))
+
+    _, flat = elaborate_generated(abspath, name, "preliminary", within, base_entry,
+                                  ordered(mods), lib_paths)
+    sets = [read_fit_data(d, base_entry.name, flat.variables) for d in data]
+    checks = [read_fit_data(d, base_entry.name, flat.variables) for d in check]
+    law = compile_law(flat, sets + checks)
+    unused = [p for p in fitted if p not in law.parameters]
+    if unused:
+        raise error(Span("--fit"), f"the measured {', '.join(law.targets)} of "
+                                   f"'{base_entry.name}' do not depend on "
+                                   f"{', '.join(unused)}, so the data cannot determine "
+                                   f"{'it' if len(unused) == 1 else 'them'}",
+                    f"it depends on {', '.join(p for p in law.parameters)}")
+    with np.errstate(all="ignore"):
+        env1 = evaluate_parameters(flat, {}, 1)
+    missing = [p for p in law.parameters if p not in fitted
+               and not np.all(np.isfinite(env1[p]))]
+    if missing:
+        hint = "copy the values of a cell of the same class with --like CELL" \
+            if like is None else f"'{like}' does not set it either"
+        raise HessError([Diagnostic(Span("hess fit"), f"parameter '{p}' has no value, but the "
+                                    f"measured {', '.join(law.targets)} depend on it",
+                                    (f"give it with --set {p}=VALUE, or fit it too", hint))
+                         for p in missing])
+    variables = flat.variables
+    lower = np.full(len(fitted), -np.inf)
+    upper = np.full(len(fitted), np.inf)
+    for j, p in enumerate(fitted):
+        for which, limit in constant_bounds(variables[p]):
+            (lower if which == "min" else upper)[j] = limit
+    x0 = np.array([float(env1[p][0]) for p in fitted])
+    for j, p in enumerate(fitted):
+        if not math.isfinite(x0[j]):
+            lo, hi = lower[j], upper[j]
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise error(variables[p].span, f"fitted parameter '{p}' has no start value",
+                            f"give one with --set {p}=VALUE, or declare its min and max in "
+                            "the class")
+            x0[j] = math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)
+    weights = [math.sqrt(sum(len(d) for d in sets) / (len(sets) * len(d))) for d in sets]
+    measured = [np.stack([d.columns[t] for t in law.targets]) for d in sets]
+
+    def simulate(overrides: dict, k: int, on=sets) -> list[np.ndarray]:
+        env = evaluate_parameters(flat, overrides, k)
+        return [law.simulate(d, env) for d in on]
+
+    def residuals(X: np.ndarray, extra: dict | None = None) -> np.ndarray:
+        overrides = {p: X[:, j] for j, p in enumerate(fitted)} | (extra or {})
+        out = [(y - m[None]) * w for y, m, w in zip(simulate(overrides, X.shape[0]),
+                                                    measured, weights, strict=True)]
+        return np.concatenate([o.reshape(X.shape[0], -1) for o in out], axis=1)
+
+    start = residuals(x0[None, :])[0]
+    if not np.all(np.isfinite(start)):
+        k = int(np.flatnonzero(~np.isfinite(start))[0])
+        d, at = _sample_of(sets, law, k)
+        raise error(Span(d.path, int(d.lines[at]), 1),
+                    f"the model of '{base_entry.name}' is not finite at this sample with the "
+                    "start values " + ", ".join(f"{p} = {_show(x0[j], variables[p].unit)}"
+                                                 for j, p in enumerate(fitted)),
+                    "give better start values with --set NAME=VALUE")
+    sol = lsq.solve(residuals, x0, lower, upper, _linear(law, fitted))
+
+    # the values as written (rounded), and everything reported from them
+    written: dict[str, float] = {}
+    for j, p in enumerate(fitted):
+        unit = variables[p].unit
+        literal = number_literal(to_display(sol.values[j], unit), unit, DIGITS)
+        mods[p] = ast.Modification((p,), literal)
+        num = literal.operand if isinstance(literal, ast.Unary) else literal
+        written[p] = to_si(-num.value if isinstance(literal, ast.Unary) else num.value, unit)
+    models = simulate({p: np.array([v]) for p, v in written.items()}, 1, sets + checks)
+    results = [_data_fit(d, law, y[0]) for d, y in zip(sets + checks, models, strict=True)]
+    stderr = dict(zip(fitted, map(float, sol.stderr), strict=True))
+    units_of = {p: variables[p].unit for p in fitted}
+    notes += _limiting(flat, law, fitted, sol, residuals, env1)
+    plots = _plots(plot, name, results, law) if plot is not None else []
+    problems = _refusals(fitted, sol, variables, lower, upper)
+    if problems:
+        last = problems[-1]
+        problems[-1] = Diagnostic(last.span, last.message,
+                                  (*last.hints, *(f"note: {n}" for n in notes),
+                                   "no model was written"))
+        raise HessError(problems)
+
+    lead = description or (f"{like_entry.node.description or like_entry.name}, refitted"
+                           if like_entry is not None else f"cell {name}")
+    summary = "; ".join(f"{r.data.name}{' (check)' if r.data in checks else ''}: "
+                        f"{_residual_text(r, law)}" for r in results)
+    desc = f"{lead}; hess fit of {', '.join(fitted)}: {summary}"
+    text, final = elaborate_generated(abspath, name, desc, within, base_entry, ordered(mods),
+                                      lib_paths)
+    unset = [v.name for v in final.parameters() if v.value is None]
+    fitres = CellFit(name, base_entry.name, like_entry.name if like_entry else None, copied,
+                     fitted, written, stderr, units_of, sol.condition, sol.evaluations,
+                     results[:len(sets)], law, text, path, notes, unset, plots,
+                     results[len(sets):])
+    if write:
+        write_atomic(path, text)
+        fitres.written = True
+    return fitres
+
+
+def _sample_of(sets: list[FitData], law: CellLaw, k: int) -> tuple[FitData, int]:
+    """The data set and sample of entry ``k`` of the stacked residual vector."""
+    for d in sets:
+        size = len(law.targets) * len(d)
+        if k < size:
+            return d, k % len(d)
+        k -= size
+    return sets[-1], len(sets[-1]) - 1
+
+
+def _show(value: float, unit: str) -> str:
+    return f"{to_display(value, unit):.{DIGITS}g}" + (f" {unit}" if unit else "")
+
+
+def _data_fit(d: FitData, law: CellLaw, model: np.ndarray) -> DataFit:
+    r = model - np.stack([d.columns[t] for t in law.targets])
+    rms = [float(np.sqrt(np.mean(x**2))) for x in r]
+    worst = [int(np.argmax(np.abs(x))) for x in r]
+    return DataFit(d, law.targets, model, rms, [float(abs(x[i])) for x, i in zip(r, worst,
+                                                                                 strict=True)],
+                   [int(d.lines[i]) for i in worst], _energy(d, law, model))
+
+
+def residual_unit(unit: str) -> tuple[float, str]:
+    """(factor, text) residuals are shown in: a thousandth of a plain unit (mV for V)."""
+    if unit and unit.isalpha():
+        return 1e-3 * units.unit(unit, Span(unit)).factor, f"m{unit}"
+    return (units.unit(unit, Span(unit)).factor if unit else 1.0), unit
+
+
+def _residual_text(r: DataFit, law: CellLaw) -> str:
+    parts = []
+    for j, t in enumerate(r.targets):
+        factor, unit = residual_unit(law.flat.variables[t].unit)
+        parts.append(f"{t} RMS {r.rms[j] / factor:.3g} {unit}, max {r.max_error[j] / factor:.3g}"
+                     f" {unit}")
+    if r.energy_error is not None:
+        parts.append(f"energy {100 * r.energy_error:+.2f} %")
+    return ", ".join(parts)
+
+
+def _refusals(fitted, sol: lsq.Solution, variables, lower, upper) -> list[Diagnostic]:
+    """Why the result is not a model: the data do not determine it, or a value ran off."""
+    out = []
+    if not np.isfinite(sol.condition) or sol.condition > CONDITION_LIMIT:
+        weak = [p for p, w in zip(fitted, sol.weak, strict=True) if w > 0.3] or list(fitted)
+        out.append(Diagnostic(
+            variables[weak[0]].span,
+            f"the data do not determine {', '.join(weak)} together: the scaled Jacobian has "
+            f"condition number {sol.condition:.3g} (above {CONDITION_LIMIT:.0e})",
+            ("their effects on the data are (nearly) the same; fix one with --set, or add data "
+             "that tells them apart (other rates, pulses and rests)",)))
+    else:
+        for j, p in enumerate(fitted):
+            se, v = sol.stderr[j], sol.values[j]
+            if not math.isfinite(se) or se > RELATIVE_ERROR_LIMIT * abs(v):
+                unit = variables[p].unit
+                out.append(Diagnostic(
+                    variables[p].span,
+                    f"the data do not determine {p}: {_show(v, unit)} ± "
+                    f"{_show(se, unit) if math.isfinite(se) else '?'}",
+                    ("fix it with --set, or add data it changes",)))
+    for j in sol.at_bound:
+        p = fitted[j]
+        which, limit = ("min", lower[j]) if sol.values[j] - lower[j] <= upper[j] - \
+            sol.values[j] else ("max", upper[j])
+        out.append(Diagnostic(
+            variables[p].span,
+            f"{p} ran to its {which} {_show(limit, variables[p].unit)}: the law cannot follow "
+            "the data with a plausible value of it",
+            ("check the data and the fixed parameters (see the notes)",)))
+    return out
+
+
+def _limiting(flat, law: CellLaw, fitted, sol: lsq.Solution, residuals, env1) -> list[str]:
+    """Fixed parameters with a literal value whose freeing would lower the RMS markedly
+    (first order, the fitted ones re-optimised): the fit is limited by them."""
+    fixed = [p for p in law.parameters if p not in fitted
+             and flat.variables[p].value is not None
+             and not references(flat.variables[p].value)
+             and float(env1[p][0]) != 0.0]
+    if not fixed:
+        return []
+    base = sol.values[None, :].repeat(len(fixed), axis=0)
+    h = np.array([lsq.STEP * abs(float(env1[p][0])) for p in fixed])
+    extra = {p: np.where(np.arange(len(fixed)) == i, float(env1[p][0]) + h[i],
+                         float(env1[p][0])) for i, p in enumerate(fixed)}
+    columns = ((residuals(base, extra) - sol.residuals[None, :]) / h[:, None]).T
+    gain = lsq.freeing_gain(sol.jacobian, sol.residuals, columns)
+    sse = float(sol.residuals @ sol.residuals)
+    n = sol.residuals.size
+    factor, unit = residual_unit(flat.variables[law.targets[0]].unit)
+    out = []
+    for p, g in sorted(zip(fixed, gain, strict=True), key=lambda x: -x[1]):
+        rms, freed = math.sqrt(sse / n), math.sqrt(max(sse - g, 0.0) / n)
+        if freed < LIMITING * rms:
+            out.append(f"the fixed {p} = {_show(float(env1[p][0]), flat.variables[p].unit)} "
+                       f"limits the fit: fitting it too would lower the RMS residual (all data "
+                       f"sets) from {rms / factor:.3g} to about {freed / factor:.3g} {unit} "
+                       "(first order); add it to --fit or give a better value")
+    return out
+
+
+def _plots(folder: str, name: str, results: list[DataFit], law: CellLaw) -> list[Path]:
+    from hessdsl.fit.plot import plot_data_fit  # matplotlib: only with --plot
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    return [plot_data_fit(r, law, out / f"{name}_{r.data.name}.png") for r in results]
