@@ -51,6 +51,10 @@ RELATIVE_ERROR_LIMIT = 0.5
 """A standard error above half the value: the data do not say what the parameter is."""
 LIMITING = 0.8
 """A fixed parameter whose freeing would bring the RMS below this fraction is named."""
+MAX_NOTES = 3
+ABSURD = 100.0
+"""A residual above this multiple of the largest measured value is no answer: the trial
+parameters are rejected like a non-finite result (e.g. a law evaluated past its pole)."""
 
 
 @dataclass
@@ -251,17 +255,26 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
         overrides = {p: X[:, j] for j, p in enumerate(fitted)} | (extra or {})
         out = [(y - m[None]) * w for y, m, w in zip(simulate(overrides, X.shape[0]),
                                                     measured, weights, strict=True)]
-        return np.concatenate([o.reshape(X.shape[0], -1) for o in out], axis=1)
+        r = np.concatenate([o.reshape(X.shape[0], -1) for o in out], axis=1)
+        return np.where(np.abs(r) <= limit, r, np.nan)
+
+    limit = ABSURD * max(float(np.max(np.abs(m))) * w for m, w in zip(measured, weights,
+                                                                       strict=True))
 
     start = residuals(x0[None, :])[0]
     if not np.all(np.isfinite(start)):
         k = int(np.flatnonzero(~np.isfinite(start))[0])
         d, at = _sample_of(sets, law, k)
         raise error(Span(d.path, int(d.lines[at]), 1),
-                    f"the model of '{base_entry.name}' is not finite at this sample with the "
-                    "start values " + ", ".join(f"{p} = {_show(x0[j], variables[p].unit)}"
+                    f"the model of '{base_entry.name}' is not finite (or absurd) at this sample "
+                    "with the start values " + ", ".join(f"{p} = {_show(x0[j], variables[p].unit)}"
                                                  for j, p in enumerate(fitted)),
-                    "give better start values with --set NAME=VALUE")
+                    "give better start values with --set NAME=VALUE",
+                    *([f"{', '.join(law.integrated)} {'is' if len(law.integrated) == 1 else 'are'}"
+                       " integrated by explicit Euler on the data's time steps (here up to "
+                       f"{max(float(np.max(np.diff(x.time))) for x in sets):g} s), which is "
+                       "unstable for a time constant shorter than half a step: start with a "
+                       "slower one, or give finer data"] if law.integrated else []))
     sol = lsq.solve(residuals, x0, lower, upper, _linear(law, fitted))
 
     # the values as written (rounded), and everything reported from them
@@ -350,12 +363,19 @@ def _refusals(fitted, sol: lsq.Solution, variables, lower, upper) -> list[Diagno
     out = []
     if not np.isfinite(sol.condition) or sol.condition > CONDITION_LIMIT:
         weak = [p for p, w in zip(fitted, sol.weak, strict=True) if w > 0.3] or list(fitted)
-        out.append(Diagnostic(
-            variables[weak[0]].span,
-            f"the data do not determine {', '.join(weak)} together: the scaled Jacobian has "
-            f"condition number {sol.condition:.3g} (above {CONDITION_LIMIT:.0e})",
-            ("their effects on the data are (nearly) the same; fix one with --set, or add data "
-             "that tells them apart (other rates, pulses and rests)",)))
+        why = (f"the scaled Jacobian has condition number {sol.condition:.3g} (above "
+               f"{CONDITION_LIMIT:.0e})")
+        if len(weak) == 1:
+            out.append(Diagnostic(variables[weak[0]].span,
+                                  f"the data do not determine {weak[0]}: {why}",
+                                  ("the data barely change with it; fix it with --set, or add "
+                                   "data it changes",)))
+        else:
+            out.append(Diagnostic(
+                variables[weak[0]].span,
+                f"the data do not determine {', '.join(weak)} together: {why}",
+                ("their effects on the data are (nearly) the same; fix one with --set, or add "
+                 "data that tells them apart (other rates, pulses and rests)",)))
     else:
         for j, p in enumerate(fitted):
             se, v = sol.stderr[j], sol.values[j]
@@ -364,7 +384,8 @@ def _refusals(fitted, sol: lsq.Solution, variables, lower, upper) -> list[Diagno
                 out.append(Diagnostic(
                     variables[p].span,
                     f"the data do not determine {p}: {_show(v, unit)} ± "
-                    f"{_show(se, unit) if math.isfinite(se) else '?'}",
+                    + (f"{to_display(se, unit) if unit else se:.2g} {unit}".strip()
+                       if math.isfinite(se) else "?"),
                     ("fix it with --set, or add data it changes",)))
     for j in sol.at_bound:
         p = fitted[j]
@@ -396,14 +417,25 @@ def _limiting(flat, law: CellLaw, fitted, sol: lsq.Solution, residuals, env1) ->
     sse = float(sol.residuals @ sol.residuals)
     n = sol.residuals.size
     factor, unit = residual_unit(flat.variables[law.targets[0]].unit)
-    out = []
+    rms = math.sqrt(sse / n)
+    groups: list[tuple[float, list[str]]] = []  # parameters that act alike: one note
     for p, g in sorted(zip(fixed, gain, strict=True), key=lambda x: -x[1]):
-        rms, freed = math.sqrt(sse / n), math.sqrt(max(sse - g, 0.0) / n)
-        if freed < LIMITING * rms:
-            out.append(f"the fixed {p} = {_show(float(env1[p][0]), flat.variables[p].unit)} "
-                       f"limits the fit: fitting it too would lower the RMS residual (all data "
-                       f"sets) from {rms / factor:.3g} to about {freed / factor:.3g} {unit} "
-                       "(first order); add it to --fit or give a better value")
+        freed = math.sqrt(max(sse - g, 0.0) / n)
+        if freed >= LIMITING * rms:
+            break
+        if groups and math.isclose(freed, groups[-1][0], rel_tol=0.01):
+            groups[-1][1].append(p)
+        else:
+            groups.append((freed, [p]))
+    out = []
+    for freed, names in groups[:MAX_NOTES]:
+        shown = ", ".join(f"{p} = {_show(float(env1[p][0]), flat.variables[p].unit)}"
+                          for p in names)
+        which = "it" if len(names) == 1 else "one of them"
+        out.append(f"the fixed {shown} limit{'s' if len(names) == 1 else ''} the fit: fitting "
+                   f"{which} too would lower the RMS residual (all data sets) from "
+                   f"{rms / factor:.3g} to about {freed / factor:.3g} {unit} (first order); "
+                   "add it to --fit or give a better value")
     return out
 
 

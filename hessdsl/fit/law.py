@@ -53,25 +53,25 @@ class CellLaw:
         """The targets (k, len(targets), n) over the samples of ``data`` for the k parameter
         vectors of ``env`` (each parameter an array of length k)."""
         k = len(np.atleast_1d(env[next(iter(env))]))
-        params = [np.asarray(env[p], dtype=float).reshape(k, 1) for p in self.parameters]
-        held = [np.broadcast_to(v, (k,)).reshape(k, 1) for v in self.starts(env, self.held)]
+        shape = (k, 1) if not self.integrated else (k,)  # over samples too, or one step
+        params = [np.asarray(env[p], dtype=float).reshape(shape) for p in self.parameters]
+        held = [np.broadcast_to(v, (k,)).reshape(shape) for v in self.starts(env, self.held)]
         n = len(data)
+        m = len(self.targets)
         with np.errstate(all="ignore"):
             if not self.integrated:
                 cols = [data.columns[c][None, :] for c in self.columns]
                 out = self._fn(*cols, *held, *params)
-                return np.stack([np.broadcast_to(o, (k, n)) for o in out[:len(self.targets)]],
-                                axis=1)
+                return np.stack([np.broadcast_to(o, (k, n)) for o in out[:m]], axis=1)
             dt = np.diff(data.time)
-            x = [np.broadcast_to(v, (k,)).reshape(k, 1).astype(float)
-                 for v in self.starts(env, self.integrated)]
-            cols = [data.columns[c] for c in self.columns]
-            y = np.empty((k, len(self.targets), n))
-            m = len(self.targets)
+            x = [np.broadcast_to(v, (k,)).astype(float) for v in
+                 self.starts(env, self.integrated)]
+            rows = np.stack([data.columns[c] for c in self.columns], axis=1).tolist()
+            y = np.empty((k, m, n))
             for i in range(n):
-                out = self._fn(*x, *(c[i] for c in cols), *held, *params)
+                out = self._fn(*x, *rows[i], *held, *params)
                 for j in range(m):
-                    y[:, j, i] = np.broadcast_to(out[j], (k, 1))[:, 0]
+                    y[:, j, i] = out[j]
                 if i < n - 1:
                     x = [xs + dt[i] * d for xs, d in zip(x, out[m:], strict=True)]
         return y
