@@ -1,52 +1,35 @@
-"""`hess fit`: OCV parameters from datasheet points.
+"""`hess fit` (hessdsl/fit/, docs/fit.md): cells identified from data, judged honestly.
 
-Synthetic points come from the independent numpy reference of paper-study §4
-(tests/reference/paper_reference.py), never from the compiler; the fit compiles the voltage
-law from the .hess cell class. Noise-free points are recovered to 1e-8 relative in both
-modes; noisy points within a few standard errors; the written .hess model checks clean and,
-compiled again, reproduces the points; bad files give located errors."""
-
-# ruff: noqa: E741  (I is a current)
+Independent checks: the Tremblay/Song law of tests/reference/paper_reference.py (written from
+the paper, not from the .hess), the closed-form step response of an RC pair, and PyBaMM's
+DFN simulations of a real cell (tests/data/fit/*.csv, made by benchmarks/make_fit_data.py).
+"""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
-import sympy as sp
 from reference import paper_reference as pr
 
 from hessdsl import cli
-from hessdsl.compile.solve import causalize, inline, prune
-from hessdsl.compile.symbolic import symbol, to_sympy
-from hessdsl.compile.system import build_system
 from hessdsl.diagnostics import HessError
+from hessdsl.fit import fit_cell, package_of, read_fit_data
 from hessdsl.lang import ast
 from hessdsl.lang.parser import parse
 from hessdsl.model.elaborate import Elaborator
-from hessdsl.model.evaluate import evaluate_parameters
 from hessdsl.model.library import Library, library_roots
 from hessdsl.resources import stdlib_root
-from hessdsl.solve.fit import compile_voltage, fit_cell, package_of, read_points
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "fit"
-AH = 3600.0
-FIVE = ("V0", "K", "A", "m", "B")
-CELLS = ["NCA_M35A", "NMC_VTC4", "LFP_ANR26650M1B", "LTO32140"]
-
-
-def truth_of(cell: str) -> dict:
-    """Known parameters, away from the shipped cell's (so the start is not the answer)."""
-    c = pr.CELLS[cell]
-    return {"V0": c["V0"] * 0.99, "K": c["K"] * 1.3, "A": c["A"] * 0.8, "m": 1.07,
-            "B": c["B"] * 1.25}
-
-
-def reference_cell(cell: str, truth: dict) -> dict:
-    return {**pr.CELLS[cell], **truth}
+DATA = REPO / "tests" / "data" / "fit"  # PyBaMM lab data and MyCells.Thevenin, a user's cell
+GENERIC = "HESS.Cells.GenericCell"
+THEVENIN = ["--lib", str(DATA), "--base", "MyCells.Thevenin"]
+THEVENIN_START = [("Q", "5 [A*h]", "--set Q"), ("V0", "3.7", "--set V0"), ("K", "0", "--set K"),
+                  ("A", "0.3", "--set A"), ("B", "1", "--set B"), ("R0", "0.03", "--set R0"),
+                  ("R1", "0.02", "--set R1"), ("C1", "5000", "--set C1")]
 
 
 def write_csv(path: Path, header: str, *columns) -> Path:
@@ -55,169 +38,291 @@ def write_csv(path: Path, header: str, *columns) -> Path:
     return path
 
 
-def settings_for(mode: int, truth: dict) -> list:
-    if mode == 5:
-        return []
-    return [("m", repr(truth["m"]), "--m"), ("B", repr(truth["B"]), "--B")]
-
-
-def recovered(fit) -> dict:
-    """Fitted values in the reference's units (B in 1/(A*h))."""
-    return {p: fit.display(p) for p in fit.result.values}
-
-
-def assert_recovered(fit, truth, rtol):
-    got = recovered(fit)
-    for p, value in got.items():
-        assert abs(value - truth[p]) <= rtol * abs(truth[p]), (p, value, truth[p])
-
-
-# ---- the voltage law comes from the .hess class ------------------------------------------
-
-
-@pytest.mark.parametrize("cell", CELLS)
-def test_compiled_voltage_law_is_the_reference(cell):
-    lib = Library(library_roots())
-    flat = Elaborator(lib).flatten(lib.find(("HESS", "Cells", cell)))
-    params = {k: float(v[0]) for k, v in evaluate_parameters(flat, {}, 1).items()
-              if not isinstance(v, str)}
-    It = np.linspace(0, 0.95 * pr.CELLS[cell]["Q"], 13)
-    T = np.linspace(278.15, 318.15, 13)
-    for target, I in (("Voc", np.zeros(13)), ("V", np.linspace(-2, 5, 13))):
-        model = compile_voltage(flat, target)
-        assert {"It", "T", "I"} <= set(model.args)
-        assert model.linear_in(("V0", "K", "A")) and not model.linear_in(FIVE)
-        value, _, jac = model({**params, "It": It * AH, "T": T, "I": I})
-        expected = pr.terminal_voltage(cell, It, T, I)
-        np.testing.assert_allclose(value, expected, rtol=1e-12)
-        assert jac.shape == (13, 5)
-        np.testing.assert_allclose(jac[:, 0], 1.0)  # d/dV0
-
-
-# ---- recovery -----------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("mode", [3, 5])
-@pytest.mark.parametrize("cell", CELLS)
-def test_noise_free_points_are_recovered(tmp_path, cell, mode):
-    truth = truth_of(cell)
-    Q = pr.CELLS[cell]["Q"]
-    It = np.linspace(0.0, Q, 40)
-    V = pr.ocv(reference_cell(cell, truth), It, pr.T_REF)
-    data = write_csv(tmp_path / "points.csv", "capacity,voltage", It, V)
-    fit = fit_cell(data, "Fitted", mode=mode, like=f"HESS.Cells.{cell}",
-                   settings=settings_for(mode, truth), out=tmp_path / "Fitted.hess")
-    assert fit.result.mode == mode
-    assert_recovered(fit, truth, 1e-8)
-    assert fit.result.rms < 1e-9 and fit.result.max_error < 1e-9
-
-
-def test_current_and_temperature_columns(tmp_path):
-    """V = Voc - R*I with the cell's R(SoC, T), at two temperatures, SI or other units."""
-    cell, truth = "NCA_M35A", truth_of("NCA_M35A")
-    It = np.r_[np.linspace(0, 3.5, 25), np.linspace(0.07, 3.43, 25)]
-    T = np.r_[np.full(25, 288.15), np.full(25, 308.15)]
-    I = np.r_[np.full(25, 0.7), np.full(25, 1.75)]
-    V = pr.terminal_voltage(reference_cell(cell, truth), It, T, I)
-    plain = write_csv(tmp_path / "a.csv", "capacity,voltage,current,temperature", It, V, I, T)
-    scaled = write_csv(tmp_path / "b.csv", "SoC [%],V [mV],I [mA],T [degC]",
-                       (1 - It / 3.5) * 100, V * 1e3, I * 1e3, T - 273.15)
-    for mode in (3, 5):
-        for data in (plain, scaled):
-            fit = fit_cell(data, "Hot", mode=mode, like="HESS.Cells.NCA_M35A",
-                           settings=settings_for(mode, truth), out=tmp_path / "Hot.hess")
-            assert fit.model.target == "V"
-            assert_recovered(fit, truth, 1e-8)
-
-
-def test_noisy_points_within_a_few_standard_errors(tmp_path):
-    cell, truth = "NMC_VTC4", truth_of("NMC_VTC4")
-    rng = np.random.default_rng(20240)
-    sigma = 1e-3
-    It = np.linspace(0, pr.CELLS[cell]["Q"], 60)
-    V = pr.ocv(reference_cell(cell, truth), It, pr.T_REF) + rng.normal(0, sigma, It.size)
-    data = write_csv(tmp_path / "noisy.csv", "capacity,voltage", It, V)
-    for mode, rtol in ((3, 1e-2), (5, 3e-2)):
-        fit = fit_cell(data, "Noisy", mode=mode, like=f"HESS.Cells.{cell}",
-                       settings=settings_for(mode, truth), out=tmp_path / "Noisy.hess")
-        assert 0.7 * sigma < fit.result.rms < 1.3 * sigma
-        assert fit.rms == pytest.approx(fit.result.rms, rel=1e-3)  # rounding to 8 digits
-        got = recovered(fit)
-        for p, value in got.items():
-            se = fit.result.stderr[p] / (1 / AH if p == "B" else 1)
-            assert abs(value - truth[p]) < 4 * se, (mode, p, value, truth[p], se)
-            assert abs(value - truth[p]) < rtol * abs(truth[p]), (mode, p)
-
-
-def test_fit5_needs_no_start_for_B(tmp_path):
-    """Without --like or --B, B starts from a scan around 10/Q."""
-    truth = truth_of("LTO32140")
-    It = np.linspace(0, 15.0, 30)
-    V = pr.ocv(reference_cell("LTO32140", truth), It, pr.T_REF)
-    data = write_csv(tmp_path / "lto.csv", "It,voltage", It, V)
-    fit = fit_cell(data, "LTO", mode=5, settings=[("Q", "15", "--Q")], out=tmp_path / "LTO.hess")
-    assert_recovered(fit, truth, 1e-8)
-    assert "mass" in fit.unset and "V0" not in fit.unset
-
-
-# ---- the written model --------------------------------------------------------------------
-
-
-def recompiled_voc(path: Path, It_ah, T):
-    """Voc of the written cell, through the project compiler (not hessdsl.solve.fit)."""
-    lib = Library(library_roots(path))
-    entry = lib.entries_of_file(lib.load_file(path))[0]
-    flat = Elaborator(lib).flatten(entry, check_values=False)
-    system = build_system(flat)
-    env = {k: v for k, v in evaluate_parameters(flat, {}, 1).items() if not isinstance(v, str)}
-    residuals = [to_sympy(e.lhs) - to_sympy(e.rhs) for e in system.equations]
-    assigns = causalize(residuals, [e.span for e in system.equations], list(system.unknowns),
-                        dict(env), {}, system.name)
-    voc = inline(symbol("Voc"), prune(assigns, ["Voc"]), set())
-    values = {**{k: float(v[0]) for k, v in env.items()}, "It": np.asarray(It_ah) * AH,
-              "T": np.asarray(T, dtype=float)}
-    free = sorted(voc.free_symbols, key=str)
-    return sp.lambdify(free, voc, modules="numpy")(*[values[str(s)] for s in free])
-
-
-def extends_modifiers(path: Path) -> dict:
-    tree = parse(path.read_text(encoding="utf-8"), str(path))
-    (cls,) = tree.classes
-    return {".".join(m.path): m.value for m in cls.extends[0].mods}, tree, cls
+def modifiers_of(path: Path) -> dict:
+    (cls,) = parse(path.read_text(encoding="utf-8"), str(path)).classes
+    return {".".join(m.path): m.value for m in cls.extends[0].mods}, cls
 
 
 def value_of(e):
-    if isinstance(e, ast.Unary):
-        return -value_of(e.operand)
-    return e.value
+    return -value_of(e.operand) if isinstance(e, ast.Unary) else e.value
 
 
-@pytest.mark.parametrize("mode", [3, 5])
-def test_written_cell_checks_clean_and_reproduces_the_points(tmp_path, capsys, mode):
-    truth = truth_of("NCA_M35A")
-    It = np.linspace(0, 3.5, 15)
-    V = pr.ocv(reference_cell("NCA_M35A", truth), It, pr.T_REF)
-    data = write_csv(tmp_path / "nca.csv", "capacity,voltage", It, V)
-    out = tmp_path / "cells" / "MyNCA.hess"
-    out.parent.mkdir()
-    fit = fit_cell(data, "MyNCA", mode=mode, like="HESS.Cells.NCA_M35A",
-                   settings=settings_for(mode, truth), out=out)
-    assert out.read_text(encoding="utf-8") == fit.text
-    assert cli.main(["check", str(out)]) == 0
-    captured = capsys.readouterr()
-    assert captured.err == "" and "model MyNCA: 9 equations, 9 unknowns" in captured.out
-    mods, tree, cls = extends_modifiers(out)
-    assert tree.within is None and [".".join(i.path) for i in tree.imports] == ["HESS.Cells"]
-    assert cls.extends[0].base == ("Cells", "GenericCell")
-    assert "RMS residual" in cls.description and f"{mode}-parameter fit" in cls.description
-    # the fitted values, with units; the rest copied from the like cell
-    assert mods["V0"].unit == "V" and mods["K"].operand.unit == "V"
-    assert mods["B"].unit == "1/(A*h)"
-    assert mods["chemistry"].value == "NCA" and mods["R25"].text == "0.040"
-    for p in FIVE if mode == 5 else ("V0", "K", "A"):
-        assert value_of(mods[p]) == pytest.approx(truth[p], rel=1e-7)
-    np.testing.assert_allclose(recompiled_voc(out, It, np.full(It.size, pr.T_REF)), V,
-                               rtol=0, atol=2e-6)
+def thevenin_fit(tmp_path, data, fit, check=(), settings=THEVENIN_START, name="LGM50"):
+    return fit_cell([DATA / d for d in data], name, base="MyCells.Thevenin", fit=fit,
+                    settings=settings, lib_paths=[DATA], out=tmp_path / f"{name}.hess",
+                    check=[DATA / d for d in check])
+
+
+# ---- the law is the class's: recovery of known parameters ---------------------------------
+
+
+@pytest.mark.parametrize("cell", ["NCA_M35A", "LFP_ANR26650M1B"])
+def test_noise_free_datasheet_points_are_recovered(tmp_path, cell):
+    """Points of the paper's law (the reference, not the .hess) at 0.5C: V0, K, A, m, B and
+    R25 come back from a start at the shipped cell's values."""
+    c = pr.CELLS[cell]
+    truth = {"V0": c["V0"] * 0.99, "K": c["K"] * 1.3, "A": c["A"] * 0.8, "m": 1.07,
+             "B": c["B"] * 1.25, "R25": c["R25"] * 1.5}
+    ref = {**c, **truth}
+    It = np.linspace(0.0, c["Q"], 40)
+    rows = []
+    for rate in (0.2, 2.0):  # two rates: the resistance is told apart from the OCV
+        current = np.full(It.size, rate * c["Q"])
+        rows.append((It, pr.terminal_voltage(ref, It, np.full(It.size, pr.T_REF), current),
+                     current))
+    It, V, current = (np.concatenate(x) for x in zip(*rows, strict=True))
+    data = write_csv(tmp_path / "points.csv", "It [A*h],V [V],I [A]", It, V, current)
+    fit = fit_cell([data], "Fitted", base=GENERIC, fit=list(truth), like=f"HESS.Cells.{cell}",
+                   out=tmp_path / "Fitted.hess")
+    for p, v in truth.items():
+        assert fit.display(p) == pytest.approx(v, rel=1e-6), p
+    assert fit.sets[0].rms[0] < 1e-6 and fit.condition < 1e4
+    assert "mass" not in fit.unset  # copied from the like cell
+
+
+def test_rc_pair_from_its_closed_form_step_response(tmp_path):
+    """Current steps on a Thevenin cell: V1 relaxes as R1*I*(1 - exp(-t/τ)) between steps
+    (exact); the fit integrates by Euler on 1 s steps, so R0, R1, C1 come back to ~1 %."""
+    R0, R1, C1, Q = 0.02, 0.03, 4000.0, 5.0
+    t = np.arange(0.0, 3000.0, 1.0)
+    current = np.where((t // 500) % 2 == 0, 10.0, 0.0)
+    V1 = np.zeros_like(t)
+    tau = R1 * C1
+    for k in range(1, t.size):  # exact over each step with the current held
+        a = np.exp(-(t[k] - t[k - 1]) / tau)
+        V1[k] = V1[k - 1] * a + R1 * current[k - 1] * (1 - a)
+    It = np.concatenate([[0.0], np.cumsum(current[:-1] * np.diff(t))]) / 3600
+    V0, K, A, B, m = 3.6, -0.03, 0.4, 1.5, 1.1
+    voc = V0 + K * m * Q / (m * Q - It) + A * np.exp(-B * It)
+    V = voc - R0 * current - V1
+    data = write_csv(tmp_path / "steps.csv", "time [s],I [A],It [A*h],V [V]", t, current, It, V)
+    settings = [("Q", "5", "--set"), ("V0", "3.6", "--set"), ("K", "-0.03", "--set"),
+                ("A", "0.4", "--set"), ("B", "1.5", "--set"), ("m", "1.1", "--set"),
+                ("R0", "0.01", "--set"), ("R1", "0.01", "--set"), ("C1", "10000", "--set")]
+    fit = fit_cell([data], "Steps", base="MyCells.Thevenin", fit=["R0", "R1", "C1"],
+                   settings=settings, lib_paths=[DATA], out=tmp_path / "Steps.hess")
+    assert fit.law.integrated == ("V1",)
+    assert fit.display("R0") == pytest.approx(R0, rel=0.01)
+    assert fit.display("R1") == pytest.approx(R1, rel=0.01)
+    assert fit.display("C1") == pytest.approx(C1, rel=0.02)
+    assert fit.sets[0].rms[0] < 2e-4
+
+
+# ---- PyBaMM lab data: the numbers of docs/fit.md ------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def lgm50(tmp_path_factory):
+    """MyCells.Thevenin (Tremblay OCV, R0, one RC pair) fitted to the 0.1C and 2C discharges
+    and the pulses of the LG M50, compared with the drive profile and 0.5C, 1C."""
+    return thevenin_fit(tmp_path_factory.mktemp("lgm50"),
+                        ["lgm50_0.1C.csv", "lgm50_2C.csv", "lgm50_pulses.csv"],
+                        ["V0", "K", "A", "B", "m", "R0", "R1", "C1"],
+                        ["lgm50_drive.csv", "lgm50_0.5C.csv", "lgm50_1C.csv"])
+
+
+def test_thevenin_cell_on_the_drive_profile_and_all_rates(lgm50, capsys):
+    every = {r.data.name: r for r in lgm50.sets + lgm50.checks}
+    drive = every["lgm50_drive"]
+    assert drive.rms[0] <= 0.035  # V
+    for name in ("lgm50_0.1C", "lgm50_0.5C", "lgm50_1C", "lgm50_2C", "lgm50_drive"):
+        assert abs(every[name].energy_error) <= 0.01, name
+    assert lgm50.condition < 1e5
+    for p in ("R0", "R1", "C1"):
+        assert lgm50.stderr[p] < 0.1 * lgm50.values[p]
+    # the energy error is the data's own ∫V·I dt against the model's
+    d = drive.data
+    dt = np.diff(d.time)
+    measured = np.sum(d.columns["V"][:-1] * d.columns["I"][:-1] * dt)
+    modelled = np.sum(drive.model[0, :-1] * d.columns["I"][:-1] * dt)
+    assert drive.energy_error == pytest.approx((modelled - measured) / measured)
+    # written, checked, and the residual summary in its description
+    assert cli.main(["check", "--lib", str(DATA), str(lgm50.path)]) == 0
+    mods, cls = modifiers_of(lgm50.path)
+    assert "lgm50_drive (check): V RMS" in cls.description and "energy" in cls.description
+    assert value_of(mods["R1"]) == pytest.approx(lgm50.display("R1"), rel=1e-7)
+    assert mods["C1"].unit == "F"
+    capsys.readouterr()
+
+
+def test_the_rint_cell_has_no_relaxation_and_says_which_parameter_limits_it(tmp_path):
+    """GenericCell with m and B given (here from the --like cell): the note names the fixed
+    parameters whose freeing would lower the residual; R25 is fittable."""
+    fit = fit_cell([DATA / "lgm50_0.1C.csv"], "G3", base=GENERIC, fit=["V0", "K", "A"],
+                   like="HESS.Cells.NMC_VTC4", settings=[("Q", "5", "--set Q")],
+                   out=tmp_path / "G3.hess")
+    assert fit.sets[0].rms[0] > 0.1
+    assert any("R25" in n and "limits" in n or "R25" in n and "limit" in n for n in fit.notes)
+    assert "B = 4.7619 [1/(A*h)]" in fit.copied and "kappa = 0.05 [W/K]" in fit.copied
+    rint = fit_cell([DATA / "lgm50_0.1C.csv", DATA / "lgm50_2C.csv"], "G6", base=GENERIC,
+                    fit=["V0", "K", "A", "m", "B", "R25"], like="HESS.Cells.NMC_VTC4",
+                    settings=[("Q", "5", "--set Q")], out=tmp_path / "G6.hess",
+                    check=[DATA / "lgm50_drive.csv"])
+    assert 0.03 < rint.values["R25"] < 0.05 and rint.stderr["R25"] < 1e-3
+    assert rint.checks[0].rms[0] > 0.07  # no RC pair: the drive profile is missed
+
+
+# ---- refusals --------------------------------------------------------------------------------
+
+
+def test_one_constant_current_cannot_tell_the_ocv_from_the_resistance(tmp_path):
+    with pytest.raises(HessError) as err:
+        thevenin_fit(tmp_path, ["lgm50_1C.csv"], ["V0", "K", "A", "B", "m", "R0"])
+    (first, *_) = err.value.diagnostics
+    assert "the data do not determine V0, R0 together" in first.message
+    assert "condition number" in first.message
+    assert first.span.path.endswith("Thevenin.hess") and first.span.line == 7
+    assert "no model was written" in err.value.diagnostics[-1].hints
+    assert not (tmp_path / "LGM50.hess").exists()
+
+
+def test_lfp_runs_a_parameter_to_its_bound_and_is_refused(tmp_path, capsys):
+    out = tmp_path / "LFP.hess"
+    rc = cli.main(["fit", str(DATA / "lfp_0.1C.csv"), str(DATA / "lfp_2C.csv"), *THEVENIN,
+                   "--fit", "V0,K,A,B,m,R0,R1", "--name", "LFP", "--out", str(out),
+                   "--set", "Q=2.3", "--set", "V0=3.3", "--set", "K=0", "--set", "A=0.2",
+                   "--set", "B=10", "--set", "R0=0.02", "--set", "R1=0.01",
+                   "--set", "C1=20000", "--plot", str(tmp_path / "plots")])
+    err = capsys.readouterr().err
+    assert rc == 1 and not out.exists()
+    assert "Thevenin.hess:10:27: error: B ran to its max 100 1/(A*h)" in err
+    assert "the data do not determine B" in err
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "LFP_lfp_0.1C.png", "LFP_lfp_2C.png"]  # the plots show why, though nothing is written
+
+
+def test_a_parameter_the_data_do_not_see(tmp_path):
+    data = write_csv(tmp_path / "ocv.csv", "It [A*h],Voc [V]", [0, 1, 2, 3], [4.1, 3.9, 3.7, 3.5])
+    with pytest.raises(HessError, match="do not depend on R25"):
+        fit_cell([data], "X", base=GENERIC, fit=["V0", "R25"], like="HESS.Cells.NCA_M35A",
+                 out=tmp_path / "X.hess")
+
+
+def test_unstable_euler_steps_are_explained(tmp_path):
+    settings = [*THEVENIN_START[:-1], ("C1", "100", "--set C1")]  # τ = 2 s on 5 s steps
+    with pytest.raises(HessError) as err:
+        thevenin_fit(tmp_path, ["lgm50_pulses.csv"], ["R0", "R1"], settings=settings)
+    (d,) = err.value.diagnostics
+    assert d.span.path.endswith("lgm50_pulses.csv") and "not finite" in d.message
+    assert any("unstable for a time constant shorter than half a step" in h for h in d.hints)
+
+
+# ---- the data file --------------------------------------------------------------------------
+
+
+def _variables(cell=GENERIC):
+    lib = Library(library_roots())
+    return Elaborator(lib).flatten(lib.find(tuple(cell.split("."))),
+                                   check_values=False).variables
+
+
+def test_columns_are_the_cells_variables_with_units(tmp_path):
+    data = tmp_path / "p.csv"
+    data.write_text("# digitised\n\ntime [min],It [mA*h],V [mV],T [degC],note\n"
+                    '0,0,4100,25,"full"\n1,1750,3650,26,""\n', encoding="utf-8")
+    d = read_fit_data(data, GENERIC, _variables())
+    assert list(d.lines) == [4, 5] and d.ignored == ("note",)
+    np.testing.assert_allclose(d.time, [0, 60])
+    np.testing.assert_allclose(d.columns["It"], [0, 1.75 * 3600])
+    np.testing.assert_allclose(d.columns["V"], [4.1, 3.65])
+    np.testing.assert_allclose(d.columns["T"], [298.15, 299.15])
+
+
+BAD_FILES = [
+    ("", "d.csv: error: fit data file is empty"),
+    ("0,4.1\n1,3.8\n", "d.csv:1:1: error: no header row"),
+    ("It,V\n0,4.1\n1,3.9\n", "d.csv:1:1: error: no column for the input 'I'"),
+    ("It,Vx\n0,4.1\n1,3.9\n", "'Vx' names nothing of 'HESS.Cells.GenericCell': did you mean 'V'?"),
+    ("Itt,Vv\n0,4.1\n", "d.csv:1:1: error: no column of the header names a variable"),
+    ("It,V,I\n0,4.1,1\n1,abc,1\n", "d.csv:3:2: error: not a number: 'abc' in column 'V'"),
+    ("It,V,I\n0,4.1,1\n1,nan,1\n", "d.csv:3:2: error: non-finite value nan in column 'V'"),
+    ("It,V,I\n0,4.1,1\n1,3.9,7,1\n", "d.csv:3:4: error: ragged row: 4 cells"),
+    ("It [V],V,I\n0,4.1,1\n", "d.csv:1:1: error: column 'It' is in V, but 'It' needs a unit of"),
+    ("It [Ahh],V,I\n0,4.1,1\n", "d.csv:1:1: error: unknown unit"),
+    ("It,V,V0\n0,4.1,1\n", "d.csv:1:3: error: 'V0' is a parameter of 'HESS.Cells.GenericCell'"),
+    ("time,It,V,I\n0,0,4.1,1\n0,1,3.9,1\n", "d.csv:3:1: error: time not strictly increasing"),
+    ("It,V,I\n0,4.1,1\n", "d.csv:1:1: error: fewer than 2 samples"),
+    ("It;V;I\n0;4.1;1\n", "only ',' is supported"),
+]
+
+
+@pytest.mark.parametrize("content,expected", BAD_FILES)
+def test_bad_data_files_give_located_errors(tmp_path, capsys, monkeypatch, content, expected):
+    monkeypatch.chdir(tmp_path)
+    Path("d.csv").write_text(content, encoding="utf-8")
+    rc = cli.main(["fit", "d.csv", "--base", GENERIC, "--fit", "V0,K,A", "--name", "X",
+                   "--like", "HESS.Cells.NCA_M35A"])
+    out, err = capsys.readouterr()
+    assert rc == 1, (out, err)
+    assert expected in err, err
+    assert "Traceback" not in err and not Path("X.hess").exists()
+
+
+BAD_OPTIONS = [
+    ([], "hess fit: error: parameter 'R25' has no value"),
+    (["--like", "HESS.Cells.NCA_M53A"], "--like: error: 'HESS.Cells' has no class 'NCA_M53A'"),
+    (["--like", "HESS.Converters.DCDC"], "--like: error: 'HESS.Converters.DCDC' does not extend"),
+    (["--set", "mas=3 [kg]"], "--set mas: error: 'HESS.Cells.GenericCell' has no parameter "
+                              "'mas'\n  hint: did you mean 'mass'?"),
+    (["--set", "B=2.8 [1/A]"], "--set B: error: '2.8 [1/A]' has unit 1/A, but 'B' is in"),
+    (["--set", "mass"], "cannot read '--set mass'"),
+    (["--name", "model"], "'model' is not a valid class name"),
+    (["--out", "x.txt"], "--out: error: 'x.txt' does not end"),
+    (["--out", "no/such/X.hess"], "folder 'no/such' does not"),
+]
+
+
+@pytest.mark.parametrize("options,expected", BAD_OPTIONS)
+def test_bad_options(tmp_path, capsys, monkeypatch, options, expected):
+    monkeypatch.chdir(tmp_path)
+    Path("d.csv").write_text("It,V,I\n0,4.1,1\n1,3.8,1\n2,3.6,1\n3,3.3,1\n", encoding="utf-8")
+    base = [] if options and options[0] == "--like" else ["--like", "HESS.Cells.NCA_M35A"]
+    if not options:
+        base = ["--set", "Q=3.5", "--set", "B=2.8571"]  # no --like: R25 is missing
+    rc = cli.main(["fit", "d.csv", "--base", GENERIC, "--fit", "V0,K,A", "--name", "X", *base,
+                   *options])
+    out, err = capsys.readouterr()
+    assert rc == 1, out
+    assert expected in err, err
+    assert "Traceback" not in err
+    if not options:  # the hint names no cell and no number
+        assert "--set R25=VALUE" in err and "--like CELL" in err
+
+
+def test_bad_bytes_and_missing_file(tmp_path, capsys):
+    bad = tmp_path / "latin1.csv"
+    bad.write_bytes(b"It,V,I\n0,4.1,1\n1,3.9 \xb0,1\n")
+    args = ["--base", GENERIC, "--fit", "V0", "--name", "X", "--out", str(tmp_path / "X.hess")]
+    assert cli.main(["fit", str(bad), *args]) == 1
+    assert f"{bad}:3:2: error: not valid UTF-8: byte 0xb0" in capsys.readouterr().err
+    assert cli.main(["fit", str(tmp_path / "none.csv"), *args]) == 1
+    assert f"{tmp_path / 'none.csv'}: error: fit data file not found" in capsys.readouterr().err
+
+
+# ---- the written model and the command line -------------------------------------------------
+
+
+def test_example_end_to_end(tmp_path, capsys):
+    """The sample datasheet of examples/fit gives the committed ExampleNCA.hess."""
+    out = tmp_path / "ExampleNCA.hess"
+    rc = cli.main(["fit", str(EXAMPLE / "nca_0.2C.csv"), "--base", GENERIC,
+                   "--fit", "V0,K,A,m,B", "--name", "ExampleNCA", "--like",
+                   "HESS.Cells.NCA_M35A", "--description",
+                   "Fictitious 18650 NCA cell (synthetic datasheet example)", "--out", str(out),
+                   "--plot", str(tmp_path)])
+    stdout, stderr = capsys.readouterr()
+    assert rc == 0 and stderr == ""
+    for text in ("28 samples", "copied from HESS.Cells.NCA_M35A: chemistry = \"NCA\"",
+                 "V0 = 3.69", "condition number", "nca_0.2C: V RMS 0.246", f"wrote {out}"):
+        assert text in stdout, text
+    assert (tmp_path / "ExampleNCA_nca_0.2C.png").stat().st_size > 10_000
+    assert out.read_text(encoding="utf-8") == (EXAMPLE / "ExampleNCA.hess").read_text(
+        encoding="utf-8")
+    new, cls = modifiers_of(out)
+    # the sample was made from V0 = 3.70, K = -0.04, A = 0.52, m = 1.06, B = 3.0, to 1 mV
+    for k, v in {"V0": 3.70, "K": -0.04, "A": 0.52, "m": 1.06, "B": 3.0}.items():
+        assert value_of(new[k]) == pytest.approx(v, rel=2e-3), k
+    assert cli.main(["check", str(EXAMPLE / "ExampleNCA.hess")]) == 0
 
 
 def test_within_follows_the_folder(tmp_path, capsys):
@@ -227,176 +332,15 @@ def test_within_follows_the_folder(tmp_path, capsys):
     (lib / "MyCells").mkdir(parents=True)
     (lib / "MyCells" / "package.hess").write_text('package MyCells "mine"\nend MyCells;\n')
     It = np.linspace(0, 3.5, 12)
-    data = write_csv(tmp_path / "d.csv", "capacity,voltage", It,
+    data = write_csv(tmp_path / "d.csv", "It [A*h],Voc [V]", It,
                      pr.ocv("NCA_M35A", It, pr.T_REF))
     out = lib / "MyCells" / "Refit.hess"
-    for lib_paths in ([lib], []):  # a --lib root, or the chain of package.hess folders
-        fit = fit_cell(data, "Refit", like="HESS.Cells.NCA_M35A", out=out, lib_paths=lib_paths)
-        assert fit.within == ("MyCells",)
-        assert fit.text.startswith("within MyCells;\n\nimport HESS.Cells;\n")
-        assert cli.main(["check", "--lib", str(lib), str(out)]) == 0
+    fit = fit_cell([data], "Refit", base=GENERIC, fit=["V0", "K", "A"],
+                   like="HESS.Cells.NCA_M35A", out=out, lib_paths=[lib])
+    assert fit.text.startswith("within MyCells;\n\nimport HESS.Cells;\n")
+    assert cli.main(["check", "--lib", str(lib), str(out)]) == 0
     capsys.readouterr()
+    assert fit.display("V0") == pytest.approx(pr.CELLS["NCA_M35A"]["V0"], rel=1e-8)
     with pytest.raises(HessError, match="must be named Other.hess"):
-        fit_cell(data, "Other", like="HESS.Cells.NCA_M35A", out=out)
-    assert_recovered(fit, pr.CELLS["NCA_M35A"], 1e-8)
-
-
-# ---- the command line and the example -----------------------------------------------------
-
-
-def test_example_end_to_end(tmp_path, capsys):
-    """The sample datasheet of examples/fit gives the committed ExampleNCA.hess."""
-    out = tmp_path / "ExampleNCA.hess"
-    rc = cli.main(["fit", str(EXAMPLE / "nca_0.2C.csv"), "--name", "ExampleNCA", "--fit5",
-                   "--like", "HESS.Cells.NCA_M35A", "--description",
-                   "Fictitious 18650 NCA cell (synthetic datasheet example)", "--out", str(out)])
-    stdout, stderr = capsys.readouterr()
-    assert rc == 0 and stderr == ""
-    for text in ("28 points", "5-parameter fit", "V0 = 3.69", "B  = 2.99", "RMS residual",
-                 "max error", f"wrote {out}"):
-        assert text in stdout, text
-    new, _, new_cls = extends_modifiers(out)
-    old, _, old_cls = extends_modifiers(EXAMPLE / "ExampleNCA.hess")
-    assert new.keys() == old.keys()
-    for k in new:
-        if isinstance(old[k], ast.Str):
-            assert new[k] == old[k]
-        else:
-            assert value_of(new[k]) == pytest.approx(value_of(old[k]), rel=1e-6), k
-    # the sample was made from V0 = 3.70, K = -0.04, A = 0.52, m = 1.06, B = 3.0, to 1 mV
-    got = {k: value_of(new[k]) for k in FIVE}
-    for k, v in {"V0": 3.70, "K": -0.04, "A": 0.52, "m": 1.06, "B": 3.0}.items():
-        assert got[k] == pytest.approx(v, rel=2e-3), k
-    assert cli.main(["check", str(EXAMPLE / "ExampleNCA.hess")]) == 0
-
-
-def test_cli_defaults_to_three_parameters_and_name_dot_hess(tmp_path, capsys, monkeypatch):
-    It = np.linspace(0, 3.5, 10)
-    V = pr.ocv("NCA_M35A", It, pr.T_REF)
-    write_csv(tmp_path / "d.csv", "capacity,voltage", It, V)
-    monkeypatch.chdir(tmp_path)
-    rc = cli.main(["fit", "d.csv", "--name", "C3", "--Q", "3.5", "[A*h]", "--B", "2.8571",
-                   "--set", "chemistry=NCA", "--set", "mass=48.5 [g]"])
-    stdout, stderr = capsys.readouterr()
-    assert rc == 0, stderr
-    assert "3-parameter fit of V0, K, A (m, B given)" in stdout and "wrote C3.hess" in stdout
-    mods, _, _ = extends_modifiers(tmp_path / "C3.hess")
-    assert mods["mass"].unit == "g" and mods["Q"].unit == "A*h" and mods["B"].unit == "1/(A*h)"
-    assert "m" not in mods  # the default 1.05 of GenericCell was used
-    assert value_of(mods["V0"]) == pytest.approx(3.7111, rel=1e-7)
-
-
-# ---- bad input ----------------------------------------------------------------------------
-
-GOOD = "capacity,voltage\n0,4.1\n1,3.8\n2,3.6\n3,3.3\n"
-BAD_FILES = [
-    ("", "d.csv: error: datasheet file is empty"),
-    ("# only a comment\n\n", "d.csv: error: datasheet file is empty"),
-    ("capacity,voltage\n", "d.csv:1:1: error: no data rows after the header"),
-    ("0,4.1\n1,3.8\n", "d.csv:1:1: error: no header row"),
-    ("capacity,voltge\n0,4.1\n", "d.csv:1:1: error: no 'voltage' column in the header"),
-    ("capacty,voltage\n0,4.1\n", "hint: 'capacty' is not a column name hess fit knows: "
-                                  "did you mean 'capacity'?"),
-    ("capacity;voltage\n0;4.1\n", "only ',' is supported"),
-    ("capacity,voltage\n0,4.1\n1,abc\n", "d.csv:3:3: error: not a finite number: 'abc' in "
-                                          "column 'voltage'"),
-    ("capacity,voltage\n0,4.1\n1,\n", "d.csv:3:3: error: empty cell in column 'voltage'"),
-    ("capacity,voltage\n0,4.1\n1,nan\n", "d.csv:3:3: error: not a finite number: 'nan'"),
-    ("capacity,voltage\n0,4.1\n1,3.9,7\n", "d.csv:3:1: error: ragged row: 3 cells"),
-    ("capacity,voltage\n0,4.1\n-1,3.9\n", "d.csv:3:1: error: negative discharged capacity"),
-    ("soc,voltage\n1.2,4.1\n", "d.csv:2:1: error: state of charge above 1"),
-    ("capacity,soc,voltage\n0,1,4.1\n", "d.csv:1:10: error: give either a capacity or a soc"),
-    ("capacity,voltage,capacity\n", "d.csv:1:18: error: column 'capacity' (discharged "
-                                    "capacity since full) appears twice"),
-    ("capacity [V],voltage\n0,4.1\n", "d.csv:1:1: error: column 'capacity' (discharged "
-                                      "capacity since full) is in V, but it needs a unit of "
-                                      "C = A*s"),
-    ("capacity [Ahh],voltage\n0,4.1\n", "d.csv:1:1: error: unknown unit"),
-    ("capacity,voltage\n0,4.1\n1,3.9\n", "error: a 3-parameter fit needs at least 3 points, "
-                                         "found 2"),
-    ("capacity,voltage\n0,4.1\n3.7,3.9\n3.8,3.0\n", "d.csv:3:1: error: discharged capacity "
-                                                    "3.7 A*h reaches m*Q(T) = 3.675 A*h"),
-    ("capacity,voltage\n0,4.1\n1,3.9\n1,3.9\n1,3.9\n", "do not determine V0, K and A"),
-    ("capacity,voltage\n0,4.1\n1,0\n2,3\n", "d.csv:3:1: error: voltage <= 0"),
-]
-
-
-@pytest.mark.parametrize("content,expected", BAD_FILES)
-def test_bad_datasheet_files_give_located_errors(tmp_path, capsys, monkeypatch, content,
-                                                 expected):
-    monkeypatch.chdir(tmp_path)
-    Path("d.csv").write_text(content, encoding="utf-8")
-    rc = cli.main(["fit", "d.csv", "--name", "X", "--like", "HESS.Cells.NCA_M35A"])
-    out, err = capsys.readouterr()
-    assert rc == 1, (out, err)
-    assert expected in err, err
-    assert "Traceback" not in err and not Path("X.hess").exists()
-
-
-def test_bad_bytes_and_missing_file(tmp_path, capsys):
-    bad = tmp_path / "latin1.csv"
-    bad.write_bytes(b"capacity,voltage\n0,4.1\n1,3.9 \xb0\n")
-    assert cli.main(["fit", str(bad), "--name", "X", "--like", "HESS.Cells.NCA_M35A",
-                     "--out", str(tmp_path / "X.hess")]) == 1
-    err = capsys.readouterr().err
-    assert f"{bad}:3:7: error: not valid UTF-8: byte 0xb0" in err
-    assert cli.main(["fit", str(tmp_path / "none.csv"), "--name", "X"]) == 1
-    assert f"{tmp_path / 'none.csv'}: error: datasheet file not found" in capsys.readouterr().err
-
-
-BAD_OPTIONS = [
-    (["--fit3"], "hess fit: error: parameter 'B' has no value"),
-    (["--fit3"], "hess fit: error: parameter 'Q' has no value"),
-    (["--B", "2.8 [1/A]", "--Q", "3.5"], "--B: error: '2.8 [1/A]' has unit 1/A, but 'B' is in "
-                                         "1/(A*h)"),
-    (["--B", "abc", "--Q", "3.5"], "--B: error: cannot read 'abc' as a value of 'B'"),
-    (["--like", "HESS.Cells.NCA_M53A"], "--like: error: 'HESS.Cells' has no class 'NCA_M53A'"),
-    (["--like", "HESS.Converters.DCDC"], "--like: error: 'HESS.Converters.DCDC' does not extend"),
-    (["--base", "HESS.Converters.DCDC"], "--base: error: 'HESS.Converters.DCDC' has no "
-                                         "parameter 'V0'"),
-    (["--like", "HESS.Cells.NCA_M35A", "--set", "mas=3 [kg]"], "--set mas: error: "
-     "'HESS.Cells.GenericCell' has no parameter 'mas'\n  hint: did you mean 'mass'?"),
-    (["--like", "HESS.Cells.NCA_M35A", "--set", "V0=3 [V]"], "'V0' is fitted"),
-    (["--like", "HESS.Cells.NCA_M35A", "--set", "mass"], "cannot read '--set mass'"),
-    (["--like", "HESS.Cells.NCA_M35A", "--R25", "0.1"], None),  # fine: no current column
-    (["--like", "HESS.Cells.NCA_M35A", "--name", "model"], "'model' is not a valid class name"),
-    (["--like", "HESS.Cells.NCA_M35A", "--out", "x.txt"], "--out: error: 'x.txt' does not end"),
-    (["--like", "HESS.Cells.NCA_M35A", "--out", "no/such/X.hess"], "folder 'no/such' does not"),
-]
-
-
-@pytest.mark.parametrize("options,expected", BAD_OPTIONS)
-def test_bad_options(tmp_path, capsys, monkeypatch, options, expected):
-    monkeypatch.chdir(tmp_path)
-    Path("d.csv").write_text(GOOD, encoding="utf-8")
-    rc = cli.main(["fit", "d.csv", "--name", "X", *options])
-    out, err = capsys.readouterr()
-    if expected is None:
-        assert rc == 0, err
-        return
-    assert rc == 1, out
-    assert expected in err, err
-    assert "Traceback" not in err
-
-
-def test_current_column_needs_the_resistance(tmp_path):
-    data = tmp_path / "d.csv"
-    data.write_text("capacity,voltage,current\n0,4.1,1\n1,3.8,1\n2,3.6,1\n3,3.3,1\n")
-    with pytest.raises(HessError) as err:
-        fit_cell(data, "X", settings=[("Q", "3.5", "--Q"), ("B", "2.8571", "--B")],
-                 out=tmp_path / "X.hess")
-    messages = [d.message for d in err.value.diagnostics]
-    assert any("'R25' has no value, but the terminal voltage V = Voc - R*I" in m
-               for m in messages), messages
-
-
-def test_read_points_units_and_comments(tmp_path):
-    data = tmp_path / "p.csv"
-    data.write_text("# digitised from a datasheet\n\nCapacity [mA*h],Voltage [mV],note\n"
-                    '0,4100,"full"\n1750,3650,""\n', encoding="utf-8")
-    p = read_points(data)
-    assert list(p.lines) == [4, 5]
-    np.testing.assert_allclose(p.capacity, [0, 1.75 * AH])
-    np.testing.assert_allclose(p.voltage, [4.1, 3.65])
-    assert p.current is None and p.temperature is None and p.soc is None
-    assert math.isclose(p.capacity[1] / AH, 1.75)
+        fit_cell([data], "Other", base=GENERIC, fit=["V0"], like="HESS.Cells.NCA_M35A",
+                 out=out)

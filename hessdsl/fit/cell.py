@@ -210,7 +210,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
                                   ordered(mods), lib_paths)
     sets = [read_fit_data(d, base_entry.name, flat.variables) for d in data]
     checks = [read_fit_data(d, base_entry.name, flat.variables) for d in check]
-    law = compile_law(flat, sets + checks)
+    law = compile_law(flat, sets + checks, base_entry.name)
     unused = [p for p in fitted if p not in law.parameters]
     if unused:
         raise error(Span("--fit"), f"the measured {', '.join(law.targets)} of "

@@ -22,7 +22,7 @@ from hessdsl.compile.codegen import generate_function, load_functions
 from hessdsl.compile.solve import causalize, inline, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import build_system, der_name
-from hessdsl.diagnostics import Diagnostic, HessError, Span, error
+from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
 from hessdsl.fit.data import FitData
 from hessdsl.model.evaluate import evaluate, evaluate_parameters
 from hessdsl.model.flat import FlatModel
@@ -77,9 +77,10 @@ class CellLaw:
         return y
 
 
-def compile_law(flat: FlatModel, data: list[FitData]) -> CellLaw:
-    """Causalize ``flat`` with the data's columns known and its measured variables as
-    targets; refuse (located) what cannot be simulated from the data."""
+def compile_law(flat: FlatModel, data: list[FitData], cell: str) -> CellLaw:
+    """Causalize ``flat`` (of the class ``cell``, as messages name it) with the data's columns
+    known and its measured variables as targets; refuse (located) what cannot be simulated
+    from the data."""
     where = flat.span or Span(flat.name)
     system = build_system(flat)
     variables = flat.variables
@@ -89,10 +90,13 @@ def compile_law(flat: FlatModel, data: list[FitData]) -> CellLaw:
     given = {c for c in named if c in states or c in system.inputs}
     targets = tuple(sorted(c for c in named if c not in given))
     if not targets:
+        names = [v for v in variables if not variables[v].is_parameter]
         raise error(Span(data[0].path, data[0].header_line, 1),
-                    f"no column measures a variable of '{flat.name}'",
+                    f"no column measures a variable of '{cell}'",
                     "the data gives only inputs and states; add the measured variable, e.g. "
-                    "the terminal voltage, as a column named after it")
+                    "the terminal voltage, as a column named after it",
+                    *(f"'{h}' names nothing of '{cell}': {did_you_mean(h, names)}"
+                      for h in data[0].ignored if did_you_mean(h, names)))
     if len({frozenset(d.columns) for d in data}) > 1:
         first = data[0]
         for d in data[1:]:
@@ -131,14 +135,14 @@ def compile_law(flat: FlatModel, data: list[FitData]) -> CellLaw:
     missing_inputs = sorted(used & set(system.inputs) - given)
     if missing_inputs:
         raise HessError([Diagnostic(Span(d.path, d.header_line, 1),
-                                    f"no column for the input '{u}' of '{flat.name}'",
+                                    f"no column for the input '{u}' of '{cell}'",
                                     (f"the measured {', '.join(targets)} depend on it: add a "
                                      f"column '{u}' with its unit in brackets",))
                          for u in missing_inputs for d in data[:1]])
     parameters = tuple(sorted(p for p in used if p in variables and variables[p].is_parameter))
     untyped = [p for p in parameters if variables[p].base_type not in ("Real", "Integer")]
     if untyped:
-        raise error(where, f"the measured variables depend on non-numeric parameters "
+        raise error(where, f"the measured variables of '{cell}' depend on non-numeric parameters "
                            f"{', '.join(untyped)}")
     columns = tuple(sorted(used & given))
     args = [*integrated, *columns, *held, *parameters]

@@ -38,7 +38,9 @@ def report(fit: CellFit) -> str:
     for p in fit.fitted:
         unit = fit.units[p]
         se = fit.stderr[p]
-        se_text = f"  ± {to_display(se, unit) if unit else se:.2g}" if math.isfinite(se) else ""
+        se_text = (f"  ± {to_display(se, unit) if unit else se:.2g}" + (f" {unit}" if unit
+                                                                         else "")
+                   if math.isfinite(se) else "")
         lines.append(f"  {p:<{width}} = {_value(fit.display(p), unit)}{se_text}")
     lines.append(f"condition number of the scaled Jacobian: {fit.condition:.3g}")
     for r in fit.sets + fit.checks:
