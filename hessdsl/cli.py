@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shlex
 import sys
 import time
 import traceback
@@ -136,15 +137,18 @@ def _parser() -> argparse.ArgumentParser:
     which_study(f)
     common(f)
 
-    fp = sub.add_parser("fit", help="identify a cell's parameters from data and write a .hess "
-                                    "cell model",
+    fp = sub.add_parser("fit", fromfile_prefix_chars="@",
+                        help="identify a cell's parameters from data and write a .hess "
+                             "cell model",
                         description="Fit the chosen parameters of a cell class to data files "
                                     "whose columns are named after the cell's variables "
                                     "(time [s], inputs such as I [A], states such as It [A*h], "
                                     "the measured V [V]), by least squares over the cell's own "
                                     "equations, and write a .hess cell extending it; refuse "
                                     "when the data do not determine the parameters "
-                                    "(docs/fit.md).")
+                                    "(docs/fit.md). Options can be kept in a fit file: "
+                                    "hess fit @cell.fit (shell words, # comments).")
+    fp.convert_arg_line_to_args = _fit_file_line
     fp.add_argument("data", nargs="+", metavar="DATA.csv", help="one or more data files")
     fp.add_argument("--base", required=True, metavar="CLASS",
                     help="cell class whose equations are fitted and extended, e.g. "
@@ -166,6 +170,11 @@ def _parser() -> argparse.ArgumentParser:
     fp.add_argument("--plot", metavar="DIR", help="write data vs model per data set as PNG")
     common(fp)
     return p
+
+
+def _fit_file_line(line: str) -> list[str]:
+    """A line of a fit file (`hess fit @cell.fit`): shell words, '#' starts a comment."""
+    return shlex.split(line, comments=True)
 
 
 def _names(text: str) -> list[str]:

@@ -344,3 +344,17 @@ def test_within_follows_the_folder(tmp_path, capsys):
     with pytest.raises(HessError, match="must be named Other.hess"):
         fit_cell([data], "Other", base=GENERIC, fit=["V0"], like="HESS.Cells.NCA_M35A",
                  out=out)
+
+
+def test_a_fit_file_holds_the_options(monkeypatch):
+    """`hess fit @FILE`: the options of tests/data/fit/lgm50_thevenin.fit (shell words,
+    comments) are those the PyBaMM fixture above passes."""
+    monkeypatch.chdir(REPO)
+    args = cli._parser().parse_args(["fit", "@tests/data/fit/lgm50_thevenin.fit"])
+    assert args.data == [f"tests/data/fit/lgm50_{d}.csv" for d in ("0.1C", "2C", "pulses")]
+    assert args.check == [f"tests/data/fit/lgm50_{d}.csv" for d in ("drive", "0.5C", "1C")]
+    assert args.fit == ["V0", "K", "A", "B", "m", "R0", "R1", "C1"]
+    assert args.base == "MyCells.Thevenin" and args.lib == ["tests/data/fit"]
+    assert args.set[0] == "Q = 5 [A*h]"
+    settings = [(s.partition("=")[0].strip(), s.partition("=")[2].strip()) for s in args.set]
+    assert settings == [(p, t) for p, t, _ in THEVENIN_START]

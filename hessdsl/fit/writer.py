@@ -46,7 +46,7 @@ def to_si(value: float, unit: str) -> float:
 
 
 def setting_value(var, text: str, label: str):
-    """A command-line value (``2.8571``, ``2.8571 [1/(A*h)]``, ``NCA``) as an AST literal for
+    """A command-line value (``5``, ``5 [A*h]``, ``NMC``) as an AST literal for
     parameter ``var``; a plain number gets the parameter's declared unit."""
     span = Span(label)
     if var.base_type == "String":
