@@ -235,15 +235,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     for j, p in enumerate(fitted):
         for which, limit in constant_bounds(variables[p]):
             (lower if which == "min" else upper)[j] = limit
-    x0 = np.array([float(env1[p][0]) for p in fitted])
-    for j, p in enumerate(fitted):
-        if not math.isfinite(x0[j]):
-            lo, hi = lower[j], upper[j]
-            if not (math.isfinite(lo) and math.isfinite(hi)):
-                raise error(variables[p].span, f"fitted parameter '{p}' has no start value",
-                            f"give one with --set {p}=VALUE, or declare its min and max in "
-                            "the class")
-            x0[j] = math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)
+    x0 = _start_values(fitted, variables, env1, lower, upper)
     weights = [math.sqrt(sum(len(d) for d in sets) / (len(sets) * len(d))) for d in sets]
     measured = [np.stack([d.columns[t] for t in law.targets]) for d in sets]
 
@@ -261,20 +253,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     limit = ABSURD * max(float(np.max(np.abs(m))) * w for m, w in zip(measured, weights,
                                                                        strict=True))
 
-    start = residuals(x0[None, :])[0]
-    if not np.all(np.isfinite(start)):
-        k = int(np.flatnonzero(~np.isfinite(start))[0])
-        d, at = _sample_of(sets, law, k)
-        raise error(Span(d.path, int(d.lines[at]), 1),
-                    f"the model of '{base_entry.name}' is not finite (or absurd) at this sample "
-                    "with the start values " + ", ".join(f"{p} = {_show(x0[j], variables[p].unit)}"
-                                                 for j, p in enumerate(fitted)),
-                    "give better start values with --set NAME=VALUE",
-                    *([f"{', '.join(law.integrated)} {'is' if len(law.integrated) == 1 else 'are'}"
-                       " integrated by explicit Euler on the data's time steps (here up to "
-                       f"{max(float(np.max(np.diff(x.time))) for x in sets):g} s), which is "
-                       "unstable for a time constant shorter than half a step: start with a "
-                       "slower one, or give finer data"] if law.integrated else []))
+    _refuse_a_broken_start(residuals(x0[None, :])[0], sets, law, fitted, x0, base_entry.name)
     sol = lsq.solve(residuals, x0, lower, upper, _linear(law, fitted))
 
     # the values as written (rounded), and everything reported from them
@@ -315,6 +294,41 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
         write_atomic(path, text)
         fitres.written = True
     return fitres
+
+
+def _start_values(fitted, variables, env1, lower, upper) -> np.ndarray:
+    """The fitted parameters' values, or mid-range between their min and max."""
+    x0 = np.array([float(env1[p][0]) for p in fitted])
+    for j, p in enumerate(fitted):
+        if not math.isfinite(x0[j]):
+            lo, hi = lower[j], upper[j]
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise error(variables[p].span, f"fitted parameter '{p}' has no start value",
+                            f"give one with --set {p}=VALUE, or declare its min and max in "
+                            "the class")
+            x0[j] = math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)
+    return x0
+
+
+def _refuse_a_broken_start(start: np.ndarray, sets, law: CellLaw, fitted, x0, cell: str):
+    """A model that is not finite at the start values: at the first such sample, with the
+    likely cause when states are integrated (an unstable Euler step)."""
+    if np.all(np.isfinite(start)):
+        return
+    d, at = _sample_of(sets, law, int(np.flatnonzero(~np.isfinite(start))[0]))
+    variables = law.flat.variables
+    hints = ["give better start values with --set NAME=VALUE"]
+    if law.integrated:
+        step = max(float(np.max(np.diff(x.time))) for x in sets)
+        verb = "is" if len(law.integrated) == 1 else "are"
+        hints.append(f"{', '.join(law.integrated)} {verb} integrated by explicit Euler on the "
+                     f"data's time steps (here up to {step:g} s), which is unstable for a time "
+                     "constant shorter than half a step: start with a slower one, or give "
+                     "finer data")
+    raise error(Span(d.path, int(d.lines[at]), 1),
+                f"the model of '{cell}' is not finite (or absurd) at this sample with the "
+                "start values " + ", ".join(f"{p} = {_show(x0[j], variables[p].unit)}"
+                                            for j, p in enumerate(fitted)), *hints)
 
 
 def _sample_of(sets: list[FitData], law: CellLaw, k: int) -> tuple[FitData, int]:
@@ -433,7 +447,7 @@ def _limiting(flat, law: CellLaw, fitted, sol: lsq.Solution, residuals, env1) ->
                           for p in names)
         which = "it" if len(names) == 1 else "one of them"
         out.append(f"the fixed {shown} limit{'s' if len(names) == 1 else ''} the fit: fitting "
-                   f"{which} too would lower the RMS residual (all data sets) from "
+                   f"{which} too would lower the RMS residual (data sets weighed alike) from "
                    f"{rms / factor:.3g} to about {freed / factor:.3g} {unit} (first order); "
                    "add it to --fit or give a better value")
     return out
