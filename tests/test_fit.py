@@ -152,7 +152,8 @@ def test_the_rint_cell_has_no_relaxation_and_says_which_parameter_limits_it(tmp_
                    like="HESS.Cells.NMC_VTC4", settings=[("Q", "5", "--set Q")],
                    out=tmp_path / "G3.hess")
     assert fit.sets[0].rms[0] > 0.1
-    assert any("R25" in n and "limits" in n or "R25" in n and "limit" in n for n in fit.notes)
+    (first, *_) = fit.notes
+    assert "R25 = 0.02 Ohm" in first and "limit the fit" in first and "to about 44" in first
     assert "B = 4.7619 [1/(A*h)]" in fit.copied and "kappa = 0.05 [W/K]" in fit.copied
     rint = fit_cell([DATA / "lgm50_0.1C.csv", DATA / "lgm50_2C.csv"], "G6", base=GENERIC,
                     fit=["V0", "K", "A", "m", "B", "R25"], like="HESS.Cells.NMC_VTC4",
