@@ -192,6 +192,20 @@ def test_lfp_runs_a_parameter_to_its_bound_and_is_refused(tmp_path, capsys):
         "LFP_lfp_0.1C.png", "LFP_lfp_2C.png"]  # the plots show why, though nothing is written
 
 
+def test_a_trade_off_between_parameters_is_refused(tmp_path):
+    """PyBaMM's OCV points (a Voc column: no current needed) and the Tremblay law of
+    GenericCell: V0 and A trade off (B small, the exponential nearly a line), V0 ± 38 %."""
+    with pytest.raises(HessError) as err:
+        fit_cell([DATA / "lgm50_ocv.csv"], "G", base=GENERIC, fit=["V0", "K", "A", "m", "B"],
+                 like="HESS.Cells.NMC_VTC4", settings=[("Q", "5", "--set Q")],
+                 out=tmp_path / "G.hess")
+    messages = [d.message for d in err.value.diagnostics]
+    assert messages[0].startswith("the data do not determine V0: ")
+    assert any(m.startswith("the data do not determine A: ") for m in messages)
+    assert err.value.diagnostics[0].span.path.endswith("GenericCell.hess")
+    assert not (tmp_path / "G.hess").exists()
+
+
 def test_a_parameter_the_data_do_not_see(tmp_path):
     data = write_csv(tmp_path / "ocv.csv", "It [A*h],Voc [V]", [0, 1, 2, 3], [4.1, 3.9, 3.7, 3.5])
     with pytest.raises(HessError, match="do not depend on R25"):

@@ -47,8 +47,9 @@ from hessdsl.results.export import write_atomic
 CONDITION_LIMIT = 1e7
 """Above this condition number of the column-scaled Jacobian the parameters are not
 determined by the data (a relative error of 1e-7 in the data moves them by 100 %)."""
-RELATIVE_ERROR_LIMIT = 0.5
-"""A standard error above half the value: the data do not say what the parameter is."""
+RELATIVE_ERROR_LIMIT = 0.2
+"""A standard error above a fifth of the value: the data do not say what the parameter is
+(V0 = 2.5 V ± 0.57 V is a trade-off with another parameter, not a measurement)."""
 LIMITING = 0.8
 """A fixed parameter whose freeing would bring the RMS below this fraction is named."""
 MAX_NOTES = 3
