@@ -213,6 +213,15 @@ def test_a_parameter_the_data_do_not_see(tmp_path):
                  out=tmp_path / "X.hess")
 
 
+def test_time_series_and_points_are_not_mixed(tmp_path):
+    points = write_csv(tmp_path / "p.csv", "It [A*h],I [A],V [V]", [0, 1], [5, 5], [4.1, 3.9])
+    with pytest.raises(HessError) as err:
+        thevenin_fit(tmp_path, ["lgm50_1C.csv", points], ["R0"])
+    (d,) = err.value.diagnostics
+    assert d.span.path == str(points) and d.span.line == 1
+    assert d.message.startswith("this file has no time column, but ")
+
+
 def test_unstable_euler_steps_are_explained(tmp_path):
     settings = [*THEVENIN_START[:-1], ("C1", "100", "--set C1")]  # τ = 2 s on 5 s steps
     with pytest.raises(HessError) as err:

@@ -85,7 +85,13 @@ def compile_law(flat: FlatModel, data: list[FitData], cell: str) -> CellLaw:
     system = build_system(flat)
     variables = flat.variables
     named = set().union(*(d.columns for d in data))
-    timed = all(d.time is not None for d in data)
+    timed = data[0].time is not None
+    for d in data[1:]:
+        if (d.time is not None) != timed:
+            raise error(Span(d.path, d.header_line, 1),
+                        f"this file has {'a' if d.time is not None else 'no'} time column, "
+                        f"but {data[0].path} has {'one' if timed else 'none'}",
+                        "fit time series and points without time in separate runs")
     states = set(system.states)
     given = {c for c in named if c in states or c in system.inputs}
     targets = tuple(sorted(c for c in named if c not in given))
