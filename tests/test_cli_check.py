@@ -50,7 +50,8 @@ def test_every_shipped_file_checks_clean_with_one_line_per_class():
     assert summary["partial model HESS.Cells.GenericCell"].startswith("9 equations, 9 unknowns")
     assert summary["model HESS.Converters.DCDC"] == (
         "2 equations, 2 unknowns, 0 states, 1 inputs, 1 parameters")
-    assert summary["package HESS.Cells"] == "5 classes"
+    cells = [p for p in (MODELS / "HESS" / "Cells").glob("*.hess") if p.name != "package.hess"]
+    assert summary["package HESS.Cells"] == f"{len(cells)} classes"
     studies = [ln for ln in lines if ": study PaperStudy [" in ln]
     assert [s.split("[")[1].split("]")[0] for s in studies] == [
         "hess.hp.cell = NMC_VTC4", "hess.hp.cell = LFP_ANR26650M1B", "hess.hp.cell = LTO32140"]

@@ -414,9 +414,11 @@ def test_round_trip_keeps_the_generic_cell_equations():
     path = MODELS / "HESS" / "Cells" / "GenericCell.hess"
     tree, out = roundtrip(path.read_text(encoding="utf-8"), str(path))
     cell = tree.classes[0]
-    assert cell.partial and len(cell.equations) == 9
+    assert cell.partial and len(cell.equations) == 5  # and 4 in LumpedCell
     assert "  V = Voc - R*I;\n" in out
-    assert "  mass*cp*der(T) = R*I^2 - kappa*(T - T_amb) \"lumped heat balance\";\n" in out
+    path = MODELS / "HESS" / "Cells" / "LumpedCell.hess"
+    tree, out = roundtrip(path.read_text(encoding="utf-8"), str(path))
+    assert "  mass*cp*der(T) = P_loss - kappa*(T - T_amb) \"lumped heat balance\";\n" in out
 
 
 # ---- random expressions ------------------------------------------------------------------

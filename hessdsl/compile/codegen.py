@@ -49,6 +49,9 @@ def _printer(scalar: bool):
                     out = f"numpy.where({c}, {v}, {out})"
             return out
 
+        def _print_TableLookupBase(self, expr):
+            return f"{type(expr).__name__}({', '.join(self._print(a) for a in expr.args)})"
+
         def _nested(self, fn, args):
             out = self._print(args[0])
             for a in args[1:]:
@@ -56,6 +59,77 @@ def _printer(scalar: bool):
             return out
 
     return Printer({"fully_qualified_modules": True, "allow_unknown_functions": False})
+
+
+def _table_source(fn, scalar: bool) -> list[str]:
+    """Constants and a function for one table lookup (compile/symbolic.TableLookupBase): the
+    arithmetic of model/tables.lookup, O(1) per lookup on evenly spaced points."""
+    from hessdsl.model.tables import uniform_step
+
+    table, name = fn.table, type(fn).__name__
+    base = name.rsplit("_", 1)[0]
+    n_dims = len(table.grid)
+    lines = []
+    for d, g in enumerate(table.grid):
+        lines.append(f"{base}_g{d} = numpy.array({list(g)!r})")
+    shape = tuple(len(g) for g in table.grid)
+    lines.append(f"{base}_v = numpy.array({list(table.values)!r}).reshape({shape!r})")
+    params = [f"u{d}" for d in range(n_dims)]
+    body = [f"def {name}({', '.join(params)}):"]
+    clip = "min(max({u}, {lo!r}), {hi!r})" if scalar else "numpy.clip({u}, {lo!r}, {hi!r})"
+    for d, g in enumerate(table.grid):
+        u, n, h = f"u{d}", len(g), uniform_step(g)
+        if not scalar:
+            body.append(f"    {u} = numpy.asarray({u}, dtype=numpy.float64)")
+        body.append(f"    c{d} = {clip.format(u=u, lo=g[0], hi=g[-1])}")
+        if h is not None:
+            body.append(f"    s{d} = (c{d} - {g[0]!r})*{1 / h!r}")
+            index = f"min(int(s{d}), {n - 2})" if scalar else \
+                f"numpy.minimum(s{d}.astype(numpy.int64), {n - 2})"
+            body.append(f"    k{d} = {index}")
+        else:
+            found = f"numpy.searchsorted({base}_g{d}, c{d}, side='right') - 1"
+            body.append(f"    k{d} = " + (f"min(max({found}, 0), {n - 2})" if scalar else
+                                        f"numpy.clip({found}, 0, {n - 2})"))
+        body.append(f"    w{d} = {base}_g{d}[k{d} + 1] - {base}_g{d}[k{d}]")
+        body.append(f"    t{d} = (c{d} - {base}_g{d}[k{d}])/w{d}")
+        body.append(f"    o{d} = " + (f"({u} < {g[0]!r}) or ({u} > {g[-1]!r})" if scalar else
+                                     f"({u} < {g[0]!r}) | ({u} > {g[-1]!r})"))
+    v = f"{base}_v"
+    by = set(fn.kind[1:]) if fn.kind != "value" else set()
+    if n_dims == 1:
+        z0, z1 = f"{v}[k0]", f"{v}[k0 + 1]"
+        value = f"({z1} - {z0})/w0" if by else f"{z0} + t0*({z1} - {z0})"
+    else:
+        z = {(a, b): f"{v}[k0 + {a}, k1 + {b}]" for a in (0, 1) for b in (0, 1)}
+        if by == {"0", "1"}:
+            value = f"({z[1, 1]} - {z[1, 0]} - {z[0, 1]} + {z[0, 0]})/(w0*w1)"
+        elif by == {"0"}:
+            value = f"((1 - t1)*({z[1, 0]} - {z[0, 0]}) + t1*({z[1, 1]} - {z[0, 1]}))/w0"
+        elif by == {"1"}:
+            value = f"((1 - t0)*({z[0, 1]} - {z[0, 0]}) + t0*({z[1, 1]} - {z[1, 0]}))/w1"
+        else:
+            value = (f"(1 - t0)*(1 - t1)*{z[0, 0]} + t0*(1 - t1)*{z[1, 0]} + "
+                     f"(1 - t0)*t1*{z[0, 1]} + t0*t1*{z[1, 1]}")
+    # outside the points: a held table is flat there (its slopes 0), a refusing one has none
+    outside = " or ".join(f"o{d}" for d in range(n_dims)) if scalar else \
+        " | ".join(f"o{d}" for d in range(n_dims))
+    flat_outside = " or ".join(f"o{d}" for d in sorted(by)) if scalar else \
+        " | ".join(f"o{d}" for d in sorted(by))
+    if table.extrapolation == "refuse":
+        body.append(f"    value = {value}")
+        body.append(f"    return numpy.nan if ({outside}) else value" if scalar else
+                    f"    return numpy.where({outside}, numpy.nan, value)")
+    elif by:
+        body.append(f"    value = {value}")
+        body.append(f"    return 0.0 if ({flat_outside}) else value" if scalar else
+                    f"    return numpy.where({flat_outside}, 0.0, value)")
+    else:
+        body.append(f"    return {value}")
+    lines += body
+    if scalar:
+        lines.append(f"{name} = numba.njit(cache=True, error_model='numpy')({name})")
+    return lines
 
 
 def generate_function(fname: str, args: list[str], assignments, outputs: list[str],
@@ -72,7 +146,14 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     exprs = [sp.sympify(e).xreplace(rename) for _, e in assignments]
     local = {sp.Symbol(n, real=True): sp.Symbol(identifier[n], real=True) for n in names}
     exprs = [e.xreplace(local) for e in exprs]
-    lines = [f"def {fname}({', '.join(identifier[a] for a in args)}):"]
+    from hessdsl.compile.symbolic import TableLookupBase
+
+    lookups = sorted({f for e in exprs for f in e.atoms(TableLookupBase)}, key=lambda f: type(
+        f).__name__)
+    lines = []
+    for fn in {type(f).__name__: f for f in lookups}.values():
+        lines += _table_source(fn, scalar)
+    lines.append(f"def {fname}({', '.join(identifier[a] for a in args)}):")
     temporaries = sp.numbered_symbols("c_")
     for name, expr in zip(names, exprs, strict=True):
         # CSE per assignment: later assignments share work through the named variables

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sympy as sp
 
 from hessdsl.lang import ast
+from hessdsl.model import tables
 
 _FUNCS = {
     "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt, "sin": sp.sin, "cos": sp.cos,
@@ -23,6 +24,47 @@ def symbol(name: str) -> sp.Symbol:
 
 def der_symbol(name: str) -> sp.Symbol:
     return sp.Symbol(f"der({name})", real=True)
+
+
+class TableLookupBase(sp.Function):
+    """A table lookup (ast.Table) or one of its derivatives, kept whole in SymPy: ``table``
+    is the ast.Table, ``kind`` "value" or the derivative, e.g. "d0" (by the first argument),
+    "d01". Linear pieces: a derivative by the same argument twice is 0."""
+
+    table: ast.Table
+    kind: str
+
+    def fdiff(self, argindex=1):
+        done = self.kind[1:] if self.kind != "value" else ""
+        axis = str(argindex - 1)
+        if axis in done:
+            return sp.Integer(0)
+        return table_function(self.table, "d" + "".join(sorted(done + axis)))(*self.args)
+
+
+_TABLE_CLASSES: dict[tuple, type] = {}
+
+
+def table_key(table: ast.Table) -> str:
+    """A name for the table's points, the same in every process (code is cached by text)."""
+    import hashlib
+
+    text = repr((table.grid, table.values, table.extrapolation))
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def table_function(table: ast.Table, kind: str = "value") -> type:
+    key = (table_key(table), kind)
+    if key not in _TABLE_CLASSES:
+        by = kind[1:] if kind != "value" else ""
+
+        def numeric(*points, table=table, by=by):  # what lambdify calls (compile/solve.py)
+            return tables.lookup(table, *points, by=by)
+
+        _TABLE_CLASSES[key] = type(f"tbl_{key[0]}_{kind}", (TableLookupBase,),
+                                   {"table": table, "kind": kind, "nargs": len(table.grid),
+                                    "_imp_": staticmethod(numeric)})
+    return _TABLE_CLASSES[key]
 
 
 def to_sympy(e: ast.Expr):
@@ -47,6 +89,8 @@ def to_sympy(e: ast.Expr):
         pieces = [(to_sympy(v), to_sympy(c)) for c, v in e.branches]
         pieces.append((to_sympy(e.otherwise), True))
         return sp.Piecewise(*pieces)
+    if isinstance(e, ast.Table):
+        return table_function(e)(*[to_sympy(a) for a in e.args])
     if isinstance(e, ast.Call):
         name = e.func[0]
         if name == "der":

@@ -67,6 +67,18 @@ class Call(Expr):
 
 
 @dataclass(frozen=True)
+class Table(Call):
+    """`interpolate(x, y, u, extrapolation = "hold")` once elaborated: the points, known
+    when the model is built, and the lookup arguments (``args``, one per dimension). Linear
+    between the points; outside them the end values hold, or the value is NaN ("refuse").
+    Made by the elaborator, never parsed; a Call, so every walk over arguments sees it."""
+
+    grid: tuple[tuple[float, ...], ...] = ()  # increasing breakpoints, one tuple per dimension
+    values: tuple[float, ...] = ()  # row-major over the grid
+    extrapolation: str = "hold"
+
+
+@dataclass(frozen=True)
 class Unary(Expr):
     op: str  # "-", "+", "not"
     operand: Expr

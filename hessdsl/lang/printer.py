@@ -69,6 +69,10 @@ def expr(e: ast.Expr, required: int = IF) -> str:
     return f"({text})" if level(e) < required else text
 
 
+def _numbers(values) -> str:
+    return "{" + ", ".join(repr(float(v)) for v in values) + "}"
+
+
 def _expr(e: ast.Expr) -> str:
     if isinstance(e, ast.Num):
         return e.text + _unit(e.unit)
@@ -80,6 +84,16 @@ def _expr(e: ast.Expr) -> str:
         return cref(e)
     if isinstance(e, ast.Colon):
         return ":"
+    if isinstance(e, ast.Table):  # an elaborated lookup: its points written out
+        points = [_numbers(g) for g in e.grid]
+        if len(e.grid) == 2:
+            n = len(e.grid[1])
+            rows = [_numbers(e.values[i:i + n]) for i in range(0, len(e.values), n)]
+            points.append("{" + ", ".join(rows) + "}")
+        else:
+            points.append(_numbers(e.values))
+        args = points + [expr(a) for a in e.args] + [f"extrapolation = {quote(e.extrapolation)}"]
+        return f"interpolate({', '.join(args)})"
     if isinstance(e, ast.Call):
         args = [expr(a) for a in e.args] + [f"{k} = {expr(v)}" for k, v in e.kwargs]
         return f"{name(e.func)}({', '.join(args)})"

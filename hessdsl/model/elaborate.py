@@ -10,12 +10,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast, printer
-from hessdsl.model import arrays, connections, units
+from hessdsl.model import arrays, connections, tables, units
 from hessdsl.model.arrays import Arr, ElementOf
-from hessdsl.model.evaluate import references
+from hessdsl.model.evaluate import evaluate, references
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
 
@@ -367,6 +370,16 @@ class Elaborator:
             return (len(e.items), *inner)
         if isinstance(e, ast.Range):
             return (len(self.range_of(e, inst, scope, {})),)
+        if isinstance(e, ast.Call) and e.func == ("readColumn",):
+            return (len(self.read_column(e)),)
+        if isinstance(e, (ast.Binary, ast.Unary)):  # an array scaled: readColumn(…)*(1 [V])
+            for part in (getattr(e, "left", None), getattr(e, "right", None),
+                         getattr(e, "operand", None)):
+                if part is not None:
+                    try:
+                        return self.value_shape(part, inst, scope)
+                    except HessError:
+                        continue
         if isinstance(e, ast.Call) and e.func in (("fill",), ("zeros",), ("ones",)):
             sizes = e.args[1:] if e.func == ("fill",) else e.args
             return tuple(int(self.structural_value(a, inst, scope, {}, "a size")) for a in sizes)
@@ -486,6 +499,8 @@ class Elaborator:
                                                    f"'{printer.expr(e)}' is not a scalar"))
             return self._slot_value(el, e, what, guard)
         if isinstance(e, ElementOf):
+            if isinstance(e.array, ast.Call) and e.array.func == ("readColumn",):
+                return self.read_column(e.array)[e.position]
             if isinstance(e.array, (ast.SetLit, ast.Range)):
                 values = self.structural_array(e.array, inst, scope, loop, what)
                 return values[e.position]
@@ -731,6 +746,7 @@ class Elaborator:
         flat.equations.extend(links)
         self._apply_initial_equations(flat)
         flat.structural = {s.flat.name for s in slots if id(s) in self.structural}
+        flat.structural |= resolver.fixed
         if check_values and not flat.partial:
             for v in flat.variables.values():
                 if v.is_parameter and v.value is None and v.name not in resolver.failed:
@@ -742,6 +758,19 @@ class Elaborator:
                         v.span, f"parameter '{v.name}' has no value", (hint,))))
         self.fail_if_errors()
         return flat
+
+    def read_column(self, e: ast.Call) -> list[float]:
+        """`readColumn("ocv.csv", "soc")`: a column of a CSV file next to the .hess file."""
+        if len(e.args) != 2 or not all(isinstance(a, ast.Str) for a in e.args) or e.kwargs:
+            raise HessError(Diagnostic(e.span, "readColumn() takes a file name and a column "
+                                               "name, both strings",
+                                       ('e.g. readColumn("data/ocv.csv", "soc")',)))
+        path = (Path(e.span.path).parent / e.args[0].value).resolve()
+        cache = self.__dict__.setdefault("_columns", {})
+        key = (path, e.args[1].value)
+        if key not in cache:
+            cache[key] = tables.read_column(path, e.args[1].value, e.args[0].span)
+        return cache[key]
 
     def function(self, entry: ClassEntry) -> Instance:
         """A function class as an instance: its variables with their types (cached)."""
@@ -874,6 +903,9 @@ class Resolver:
         self.connections: list[connections.Connection] = []
         self.initial = False  # resolving an initial equation section
         self.frames: list[dict[str, tuple]] = []  # the variables of the functions being inlined
+        self.fixed: set[str] = set()  # parameters whose values are table points
+        self._known_values: dict[str, float | None] = {}
+        self._arrays_shape: tuple = ()
         self._calling: list[tuple[str, ...]] = []
         self._arrays: dict[tuple, tuple] = {}  # array values resolved once for their elements
 
@@ -1455,6 +1487,12 @@ class Resolver:
 
     def _call(self, e: ast.Call, inst, scope):
         name = ".".join(e.func)
+        if name == "interpolate":
+            return self._interpolate(e, inst, scope)
+        if name == "readColumn":
+            values = self.elab.read_column(e)
+            return Arr([ast.Num(v, repr(v), span=e.span) for v in values], (len(values),)), \
+                units.DIMENSIONLESS
         if name not in FUNCTIONS:
             try:
                 entry = self.elab.lib.resolve(scope, e.func, e.span)
@@ -1483,6 +1521,85 @@ class Resolver:
         if name in ("min", "max") and len(args) == 1:
             raise HessError(Diagnostic(e.span, f"{name}() of one argument takes an array"))
         return self._scalar_call(e, name, args, dims)
+
+    def _interpolate(self, e: ast.Call, inst, scope):
+        """`interpolate(x, y, u, extrapolation = "hold")`, or on a grid `interpolate(x, y, z,
+        u, v, …)`: a Table of the points (known when the model is built) at the arguments."""
+        kwargs = dict(e.kwargs)
+        rule = kwargs.pop("extrapolation", None)
+        if kwargs:
+            raise HessError(Diagnostic(e.span, f"interpolate() has no argument "
+                                               f"'{next(iter(kwargs))}'",
+                                       ("its named argument is extrapolation",)))
+        if not isinstance(rule, ast.Str) or rule.value not in tables.EXTRAPOLATION:
+            raise HessError(Diagnostic(rule.span if rule is not None else e.span,
+                                       "interpolate() needs its extrapolation rule: "
+                                       "extrapolation = \"hold\" (the end values) or "
+                                       "\"refuse\" (no value outside the points)"))
+        if len(e.args) not in (3, 5):
+            raise HessError(Diagnostic(e.span, "interpolate() takes x, y, u (1-D) or x, y, z, "
+                                               f"u, v (2-D), found {len(e.args)} arguments"))
+        dims = len(e.args) // 2
+        grid, grid_dims = [], []
+        for arg, what in zip(e.args[:dims], ("x", "y"), strict=False):
+            values, d = self._table_points(arg, inst, scope, 1)
+            if not values and self.elab._root_partial:
+                # a partial class's table is given by its subclasses (Cells.TableCell)
+                _, d_out = self._table_points(e.args[dims], inst, scope, dims)
+                return ast.Num(math.nan, "nan", span=e.span), d_out
+            tables.check_breakpoints(values, arg.span, what)
+            grid.append(tuple(values))
+            grid_dims.append(d)
+        data = e.args[dims]
+        values, d_out = self._table_points(data, inst, scope, dims)
+        want = tuple(len(g) for g in grid)
+        got = self._arrays_shape
+        if got != want:
+            raise HessError(Diagnostic(data.span, f"size mismatch: the table's points are "
+                                                  f"{arrays.shape_text(want)}, its values "
+                                                  f"{arrays.shape_text(got)}"))
+        args = []
+        for arg, d in zip(e.args[dims + 1:], grid_dims, strict=True):
+            value, da = self.expr(arg, inst, scope)
+            if isinstance(value, Arr):
+                raise HessError(Diagnostic(arg.span, "interpolate() looks up one value: the "
+                                                     "argument must be a scalar"))
+            self._same(d, da, arg, "a table's points and its argument")
+            args.append(value)
+        return ast.Table(("interpolate",), tuple(args), grid=tuple(grid), values=tuple(values),
+                         extrapolation=rule.value, span=e.span), d_out
+
+    def _table_points(self, arg, inst, scope, rank: int) -> tuple[list[float], object]:
+        value, dims = self.expr(arg, inst, scope)
+        if not isinstance(value, Arr) or len(value.shape) != rank:
+            raise HessError(Diagnostic(arg.span, f"a table's points are an array of "
+                                                 f"{rank} dimension{'s' if rank > 1 else ''}"))
+        self._numeric(dims, arg)
+        self._arrays_shape = value.shape
+        return [self._known(x, arg.span) for x in value.items], dims
+
+    def _known(self, e: ast.Expr, span: Span) -> float:
+        """The number a resolved expression has when the model is built (its parameters
+        become fixed: they cannot be swept)."""
+        env = {}
+        for name in references(e):
+            var = self.flat.variables[name]
+            if not var.is_parameter or var.value is None or isinstance(var.value, ast.Str):
+                state = ("has no value" if var.is_parameter else f"is a {var.variability}")
+                raise HessError(Diagnostic(span, "the points of a table must be known when the "
+                                                 f"model is built, but '{name}' {state}"))
+            if name not in self._known_values:
+                self._known_values[name] = None  # a cycle was reported by parameter_order
+                self._known_values[name] = self._known(var.value, span)
+            if self._known_values[name] is None:
+                raise HessError(Diagnostic(span, f"'{name}' is defined in terms of itself"))
+            env[name] = self._known_values[name]
+            self.fixed.add(name)
+        with np.errstate(all="ignore"):
+            value = float(evaluate(e, env))
+        if not math.isfinite(value):
+            raise HessError(Diagnostic(span, f"a table point is not a finite number ({value})"))
+        return value
 
     def _filled(self, e: ast.Call, name: str, inst, scope):
         """zeros(n, …), ones(n, …), fill(value, n, …): sizes known when the model is built."""

@@ -10,6 +10,7 @@ import numpy as np
 
 from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.lang import ast
+from hessdsl.model import tables
 from hessdsl.model.flat import FlatModel
 
 # ceil/floor treat values within this relative distance of an integer as that integer, so that
@@ -56,6 +57,8 @@ def evaluate(e: ast.Expr, env: dict):
         for cond, value in reversed(e.branches):
             out = np.where(evaluate(cond, env), evaluate(value, env), out)
         return out
+    if isinstance(e, ast.Table):
+        return tables.lookup(e, *[evaluate(a, env) for a in e.args])
     if isinstance(e, ast.Call):
         return _FUNCS[e.func[0]](*[evaluate(a, env) for a in e.args])
     raise TypeError(f"cannot evaluate {type(e).__name__}")
