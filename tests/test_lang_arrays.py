@@ -97,8 +97,8 @@ def test_component_arrays_get_their_own_modifiers():
 def test_a_parameter_that_sizes_an_array_cannot_be_swept(run_cli):
     code, _, err = run_cli("check", DATA / "sweep_size.hess")
     assert code == 1
-    assert ("sweep_size.hess:14:3: error: sweep: 's.n' sets an array size or an index, which "
-            "is fixed when the model is built") in err
+    assert ("sweep_size.hess:14:3: error: sweep: 's.n' is fixed when the model is built: it "
+            "sets an array size, an index or a table point") in err
 
 
 def line_of(text: str) -> int:

@@ -163,9 +163,12 @@ class _ToAst(Transformer):
     @v_args(meta=True)
     def range_expr(self, meta, children):
         start, second, third = children
-        if third is None:
-            return ast.Range(start, None, second, span=self.sp(meta))
-        return ast.Range(start, second, third, span=self.sp(meta))
+        step, stop = (None, second) if third is None else (second, third)
+        unit = None
+        if isinstance(stop, ast.Num) and stop.unit is not None:
+            # `0:50:1200 [rad/s]`: the unit after a range is the whole range's, as in sweeps
+            unit, stop = stop.unit, ast.Num(stop.value, stop.text, span=stop.span)
+        return ast.Range(start, step, stop, unit, span=self.sp(meta))
 
     def description(self, children):
         return _unquote(children[0], self.path)

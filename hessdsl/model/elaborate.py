@@ -1102,8 +1102,11 @@ class Resolver:
 
     def _range(self, e: ast.Range, inst, scope):
         values = self.elab.range_of(e, inst, scope, self.loop)
+        info = units.unit(e.unit, e.span) if e.unit else None
+        if info is not None:
+            values = [v * info.factor + info.offset for v in values]
         return Arr([ast.Num(v, f"{v:g}", span=e.span) for v in values], (len(values),)), \
-            units.DIMENSIONLESS
+            (info.dims if info else units.DIMENSIONLESS)
 
     def _colon(self, e, inst, scope):
         raise HessError(Diagnostic(e.span, "':' is an array size or a subscript, not a value"))
@@ -1564,7 +1567,10 @@ class Resolver:
             if isinstance(value, Arr):
                 raise HessError(Diagnostic(arg.span, "interpolate() looks up one value: the "
                                                      "argument must be a scalar"))
-            self._same(d, da, arg, "a table's points and its argument")
+            if d != da and ANY not in (d, da):
+                raise HessError(Diagnostic(arg.span, "a table's argument has the unit of its "
+                                                     f"points, {units.describe(d)}; found "
+                                                     f"{units.describe(da)}"))
             args.append(value)
         return ast.Table(("interpolate",), tuple(args), grid=tuple(grid), values=tuple(values),
                          extrapolation=rule.value, span=e.span), d_out
@@ -1823,9 +1829,11 @@ def check_value_sweeps(study: StudyDef, flat: FlatModel) -> list[Diagnostic]:
             problems.append(Diagnostic(s.span, f"sweep: '{s.path}' is a {var.variability}, "
                                                "only parameters can be swept"))
         elif s.path in flat.structural:
-            problems.append(Diagnostic(s.span, f"sweep: '{s.path}' sets an array size or an "
-                                               "index, which is fixed when the model is built",
-                                       ("sweep a parameter that does not size an array",)))
+            problems.append(Diagnostic(s.span, f"sweep: '{s.path}' is fixed when the model is "
+                                               "built: it sets an array size, an index or a "
+                                               "table point",
+                                       ("sweep a parameter the model's structure does not "
+                                        "depend on",)))
         elif var.dims is not None and s.dims != var.dims:
             problems.append(Diagnostic(
                 s.span, f"sweep values have unit {units.describe(s.dims)} but '{s.path}' is "
