@@ -31,6 +31,14 @@ from hessdsl.model.tables import lookup
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = ROOT / "models" / "HESS" / "Cells" / "NCA_M35A_Table.hess"
 MOTOR = ROOT / "models" / "HESS" / "Vehicles" / "Model3MotorMap.hess"
+CELL_DESCRIPTION = (
+    "NCA cell Molicel INR-18650-M35A as tables: Voc and R of NCA_M35A's Tremblay/Rint law "
+    "sampled at 1 % SoC steps and 5 K from {lo:.2f} K to {hi:.2f} K (benchmarks/tables.py "
+    "writes this file; ratings, thermal and ageing data as NCA_M35A)")
+MOTOR_DESCRIPTION = (
+    "The paper's motor-inverter (Vehicles.Motor, paper-study section 3) as a loss map: its "
+    "analytic loss law sampled every 50 rad/s up to 1200 rad/s and every 25 N*m from -400 to "
+    "400 N*m (benchmarks/tables.py writes this file); 239 kW motoring and regenerating")
 SPEED = np.arange(0.0, 1200.0 + 1e-9, 50.0)  # rad/s: 130 km/h is 970 rad/s at the motor
 TORQUE = np.arange(-400.0, 400.0 + 1e-9, 25.0)  # N*m
 SOC = np.round(np.linspace(0.0, 1.0, 101), 12)
@@ -71,7 +79,7 @@ def table_text(law, params) -> str:
 
 import HESS.Units.*;
 
-model NCA_M35A_Table "NCA cell Molicel INR-18650-M35A as tables: Voc and R of NCA_M35A's Tremblay/Rint law sampled at 1 % SoC steps and 5 K from {TEMP[0]:.2f} K to {TEMP[-1]:.2f} K (benchmarks/tables.py writes this file; ratings, thermal and ageing data as NCA_M35A)"
+model NCA_M35A_Table "{CELL_DESCRIPTION.format(lo=TEMP[0], hi=TEMP[-1])}"
   extends TableCell(
     chemistry = "NCA",
     Q = 3.5 [A*h],
@@ -102,7 +110,7 @@ def motor_text() -> str:
 
 import HESS.Units.*;
 
-model Model3MotorMap "The paper's motor-inverter (Vehicles.Motor, paper-study section 3) as a loss map: its analytic loss law sampled every 50 rad/s up to 1200 rad/s and every 25 N*m from -400 to 400 N*m (benchmarks/tables.py writes this file); 239 kW motoring and regenerating"
+model Model3MotorMap "{MOTOR_DESCRIPTION}"
   extends MapMotor(
     P_max = 239 [kW], P_regen_max = 239 [kW],
     w = 0:50:1200 [rad/s],
