@@ -237,7 +237,13 @@ def _expr(depth: int = 0) -> st.SearchStrategy[str]:
                          "Cycles.WLTC3b(repeat = 2)", "x", "y", "k", "der(x)", "time",
                          "x[1]", "x[k]", "x[:]", "z[1, 2]", "z[:, 1]", "p[2].E", "{{1, 2}, {3}}",
                          "{{1, 2}, {3, 4}}", "sum(x)", "size(x, 1)", "fill(1, 3)", "zeros(2)",
-                         "x[0]", "x[1.5]", "p.E"]),
+                         "x[0]", "x[1.5]", "p.E",
+                         'interpolate({0, 1}, {2, 3}, x, extrapolation = "hold")',
+                         'interpolate({0, 1}, {0, 1}, {{1, 2}, {3, 4}}, x, y, '
+                         'extrapolation = "refuse")',
+                         'interpolate({1, 0}, {2, 3}, x, extrapolation = "hold")',
+                         "interpolate({0, 1}, {2, 3}, x)", 'readColumn("drive.csv", "cycMps")',
+                         'readColumn("nowhere.csv", "x")', "0:0.5:2 [V]"]),
     )
     if depth >= 3:
         return leaf

@@ -178,3 +178,13 @@ def test_the_table_cell_points_come_from_parameters_fixed_at_build_time():
     assert p["soc[101]"] == 1.0 and p["temp[1]"] == 263.15
     assert isinstance(next(e.rhs for e in flat.equations if e.lhs == ast.Ref(("Voc",))),
                       ast.Table)
+
+
+def test_solving_for_a_tables_argument_is_refused_at_the_equation():
+    from hessdsl.diagnostics import HessError
+
+    with pytest.raises(HessError) as err:
+        compiled(flatten(TABLES, "Inverse"), ["u"])
+    (d,) = err.value.diagnostics
+    assert (d.span.line, d.span.column) == (line_of(TABLES, "y = interpolate"), 3)
+    assert d.message.startswith("cannot solve for u in closed form")
