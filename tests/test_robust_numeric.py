@@ -59,8 +59,11 @@ def test_a_cycle_that_overdrives_the_packs():
     assert not any(p.feasible for p in results.points)
     for p in results.points:
         # a design constraint names the parameter and its limit; a step names time and limits
+        # (the packs' limits, or the motor's: the cycle asks for more than its 239 kW)
         assert p.reason.startswith("design constraint: ") or (
-            STEP_REASON.search(p.reason) and "limits of" in p.reason), p.reason
+            STEP_REASON.search(p.reason) and ("limits of" in p.reason or
+                                              p.reason.startswith("motor power limit: "))), \
+            p.reason
 
 
 def test_huge_speeds_give_reasons_not_nan():
