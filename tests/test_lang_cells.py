@@ -68,3 +68,17 @@ def test_supercaps_as_the_hp_store_balance_their_energy(run_cli, tmp_path):
                 <= 1e-6 * scale
         assert abs(p["E_t_hp_kWh"] + p["E_t_he_kWh"] - p["E_em_kWh"] - p["E_loss_dc_kWh"]) \
             <= 1e-6 * abs(p["E_em_kWh"])
+
+
+def test_the_thevenin_cell_drives_the_paper_topology(run_cli, tmp_path):
+    """PMP runs it (the RC voltage is one more state); the DP refuses it at the topology: it
+    grids one charge state of the hp cell (solve/dp.py)."""
+    code, _, err = run_cli("run", CELLS, "--name", "TheveninShort", "--quiet", "--json",
+                           tmp_path / "r.json")
+    assert code == 0, err
+    (pair,) = json.loads((tmp_path / "r.json").read_text())["pairs"]
+    assert [p["feasible"] for p in pair["points"]] == [True, True]
+    code, _, err = run_cli("run", CELLS, "--name", "TheveninShort", "--method", "dp", "--quiet")
+    assert code == 1
+    assert ("dynamic programming needs one charge state of the hp cell, found "
+            "['hess.hp.cell.It', 'hess.hp.cell.V1']") in err
