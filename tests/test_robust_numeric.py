@@ -59,7 +59,7 @@ def test_a_cycle_that_overdrives_the_packs():
     assert not any(p.feasible for p in results.points)
     for p in results.points:
         # a design constraint names the parameter and its limit; a step names time and limits
-        # (the storage's, or the motor's: this cycle asks for more than P_max)
+        # (the packs' limits, or the motor's: the cycle asks for more than its 239 kW)
         assert p.reason.startswith("design constraint: ") or (
             STEP_REASON.search(p.reason) and ("limits of" in p.reason or
                                               p.reason.startswith("motor power limit: "))), \
