@@ -9,6 +9,7 @@ the mistake. Cases are data, not code: one line each, so adding a mistake is one
 
 from __future__ import annotations
 
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,7 @@ class Mistake:
 
 
 CELL = "HESS/Cells/GenericCell.hess"
+LUMPED = "HESS/Cells/LumpedCell.hess"
 NCA = "HESS/Cells/NCA_M35A.hess"
 PACK = "HESS/Packs/Pack.hess"
 SEMI = "HESS/Topologies/SemiActiveHESS.hess"
@@ -53,7 +55,7 @@ MISTAKES = [
     Mistake("topology-typo", STUDY, "Topologies.SemiActiveHESS hess",
             "Topologies.SemiActiveHES hess", "has no class 'SemiActiveHES'"),
     Mistake("cell-typo", STUDY, "he.cell = Cells.NCA_M35A", "he.cell = Cells.NCA_M53A",
-            "has no class 'NCA_M53A'", hint="did you mean 'NCA_M35A'?"),
+            "has no class 'NCA_M53A'", hint="did you mean 'NCA_M35A'"),
     Mistake("component-path-typo", STUDY, "he.cell = Cells.NCA_M35A",
             "he.cel = Cells.NCA_M35A", "has no element 'cel' to modify"),
     Mistake("cell-not-a-cell", STUDY, "he.cell = Cells.NCA_M35A", "he.cell = Packs.Pack",
@@ -71,6 +73,9 @@ MISTAKES = [
             "Cells.NMC_VTC4, Cells.LTO32140", "'NMC_VTC4' is in the sweep twice"),
     Mistake("objective-typo", STUDY, "objective energy;", "objective energi;",
             "unknown objective 'energi'", hint="did you mean 'energy'"),
+    Mistake("no-objective", STUDY, "  objective energy;\n", "",
+            "study 'PaperStudy' names no objective", line_of="study PaperStudy",
+            hint="add e.g. 'objective energy;'"),
     Mistake("end-name", STUDY, "end PaperStudy;", "end Paper;", "'end Paper;' closes study"),
     Mistake("duplicate-component", STUDY, 'Vehicles.Model3Glider car "the vehicle";',
             'Vehicles.Model3Glider car "the vehicle"; Vehicles.Model3Glider car;',
@@ -126,11 +131,11 @@ MISTAKES = [
     Mistake("double-semicolon", STUDY, "objective energy;", "objective energy;;",
             "an empty statement"),
     # ---- the library: equations --------------------------------------------------------------
-    Mistake("equation-double-equals", CELL, "SoC = 1 - It/Q;", "SoC == 1 - It/Q;",
+    Mistake("equation-double-equals", LUMPED, "SoC = 1 - It/Q;", "SoC == 1 - It/Q;",
             "an equation is written with '='"),
-    Mistake("equation-assignment", CELL, "der(It) = I ", "der(It) := I ",
+    Mistake("equation-assignment", LUMPED, "der(It) = I ", "der(It) := I ",
             "':=' assigns in algorithm sections"),
-    Mistake("python-power", CELL, "P_loss = R*I^2;", "P_loss = R*I**2;",
+    Mistake("python-power", CELL, "P_loss = R*I^2 ", "P_loss = R*I**2 ",
             "powers are written with '^'"),
     Mistake("unit-inconsistent", CELL, "V = Voc - R*I;", "V = Voc - R*I*I;",
             "'-' needs operands with the same unit, found V"),
@@ -140,9 +145,9 @@ MISTAKES = [
             "unknown name 'Trf'", hint="did you mean 'Tref'?"),
     Mistake("unknown-function", CELL, "A*exp(-B*It)", "A*eps(-B*It)",
             "unknown function 'eps'", hint="did you mean 'exp'?"),
-    Mistake("attribute-typo", CELL, "It(start = 0.1*Q)", "It(strat = 0.1*Q)",
+    Mistake("attribute-typo", LUMPED, "It(start = 0.1*Q)", "It(strat = 0.1*Q)",
             "'strat' is not an attribute", hint="did you mean 'start'?"),
-    Mistake("start-wrong-unit", CELL, "It(start = 0.1*Q)", "It(start = 0.1)",
+    Mistake("start-wrong-unit", LUMPED, "It(start = 0.1*Q)", "It(start = 0.1)",
             "start of 'hess.hp.cell.It' has unit 1 (dimensionless)", hint="write 0.1 [A*h]"),
     Mistake("dimensionless-with-unit", CELL, "m = 1.05 ", "m = 1.05 [V] ", "has unit V"),
     Mistake("if-without-else", DCDC, "then P_bus/eta else P_bus*eta;", "then P_bus/eta;",
@@ -164,7 +169,7 @@ MISTAKES = [
     Mistake("cell-unit-typo", NCA, "Q = 3.5 [A*h]", "Q = 3.5 [Ahh]", "unknown unit 'Ahh'"),
     Mistake("cell-unit-dimension", NCA, "R25 = 0.040 [Ohm]", "R25 = 0.040 [V]", "has unit V"),
     Mistake("cell-extends-typo", NCA, "extends GenericCell(", "extends GenricCell(",
-            "'GenricCell'", hint="did you mean 'GenericCell'?"),
+            "unknown class 'GenricCell'", hint="did you mean 'GenericCell'"),
     Mistake("cell-within-typo", NCA, "within HESS.Cells;", "within HESS.Cell;", "within"),
     Mistake("cell-string-unquoted", NCA, 'chemistry = "NCA"', "chemistry = NCA",
             "is a String"),
@@ -232,3 +237,44 @@ def test_a_mistake_is_an_error_at_the_users_line(tmp_path, library_copy, run_cli
     if m.hint:
         assert any(m.hint in h for h in matching[0][1:] if h.startswith("  hint: ")), \
             "\n".join(matching[0])
+
+
+# ---- the catalogue in docs/errors.md is this corpus -----------------------------------------
+
+CATALOGUE = REPO / "docs" / "errors.md"
+
+
+def catalogue() -> str:
+    """docs/errors.md: every mistake of the corpus with the message it gets, grouped by the file
+    the user edits. Written from the corpus, so the examples are exactly the tested ones."""
+    out = [
+        "# Error catalogue: a one-line mistake and what `hess check` says",
+        "",
+        "Each row is a realistic slip made on a copy of `models/paper_study.hess` or of the",
+        "standard library beside it; the message is what `hess check` prints, at the user's own",
+        "line (the file and line the test asserts). The table is generated from",
+        "`tests/test_mistakes.py`, which runs every row in CI: regenerate it with",
+        "`HESS_UPDATE_CATALOGUE=1 pytest tests/test_mistakes.py -k catalogue`.",
+        "More messages, by construct, are listed in",
+        "[the language reference](language.md#error-messages).",
+    ]
+    for file in dict.fromkeys(m.file for m in MISTAKES):
+        out += ["", f"## `{file}`", "", "| mistake | written | the message says (and a hint) |",
+                "|---|---|---|"]
+        for m in (m for m in MISTAKES if m.file == file):
+            written = f"`{_cell(m.old)}` → `{_cell(m.new)}`" if m.new else \
+                f"`{_cell(m.old)}` deleted"
+            said = f"{_cell(m.words)}" + (f" (hint: {_cell(m.hint)})" if m.hint else "")
+            out.append(f"| {m.id} | {written} | {said} |")
+    return "\n".join(out) + "\n"
+
+
+def _cell(text: str) -> str:
+    return text.strip().replace("\n", " ⏎ ").replace("|", "\\|").replace("`", "'")
+
+
+def test_the_error_catalogue_is_the_corpus():
+    if os.environ.get("HESS_UPDATE_CATALOGUE"):
+        CATALOGUE.write_text(catalogue(), encoding="utf-8")
+    assert CATALOGUE.read_text(encoding="utf-8") == catalogue(), \
+        "docs/errors.md is out of date: HESS_UPDATE_CATALOGUE=1 pytest tests/test_mistakes.py"

@@ -106,8 +106,7 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
         parameter_order(flat)
         design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
-        check_objective(study, flat, study_contract(study, flat, roles),
-                        study.objective or "energy")
+        check_objective(study, flat, study_contract(study, flat, roles), study.objective)
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))
@@ -120,6 +119,6 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
                 n_points *= len(s.values)
         out.append(Checked(f"{study.entry.name}" + (f" [{choice}]" if choice else ""), "study",
                            "; ".join(parts) + f"; {n_points} design points, objective "
-                                              f"{study.objective or 'energy'}",
+                                              f"{study.objective}",
                            flat, study.sweeps))
     return out

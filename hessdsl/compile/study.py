@@ -214,7 +214,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                   value_overrides: dict[str, list[float]] | None = None) -> CompiledStudy:
     t0 = time.perf_counter()
     lib, study, flats = elaborate_study(path, lib_paths, study_name)
-    objective = objective or study.objective or "energy"
+    objective = objective or study.objective
     t_parse = time.perf_counter() - t0
     groups: list[Group] = []
     hits = 0
@@ -322,8 +322,17 @@ def topology_objectives(flat: FlatModel, contract: Contract) -> list[str]:
     return [o for o in OBJECTIVES if f"{contract.topology}.{o}" in flat.variables]
 
 
-def check_objective(study: StudyDef, flat: FlatModel, contract: Contract, objective: str):
+def check_objective(study: StudyDef, flat: FlatModel, contract: Contract,
+                    objective: str | None):
+    """The objective must be one the topology defines; a study without one (and none given
+    on the command line) is an error: there is no silent default."""
     known = topology_objectives(flat, contract)
+    if objective is None:
+        raise HessError(Diagnostic(
+            study.entry.node.span, f"study '{study.entry.qname[-1]}' names no objective",
+            (f"add e.g. 'objective {known[0]};' before its end" if known else "",
+             "objectives: " + (", ".join(known) or f"none in {contract.cls}"),
+             "or give one on the command line: --objective NAME")))
     if objective not in known:
         raise HessError(Diagnostic(
             study.objective_span or study.entry.node.span, f"unknown objective '{objective}'",
