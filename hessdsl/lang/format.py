@@ -189,7 +189,8 @@ def _indent_comment(text: str, indent: str) -> str:
 def _wrap(line: str) -> list[str]:
     """A line over WIDTH broken between the items of its first bracket that holds several
     (modifiers, set elements, arguments), filling each line as far as it goes: aligned after
-    the bracket when that takes two lines, else on lines of their own, indented one step."""
+    the bracket when that takes two lines, else on lines of their own, indented one step;
+    pieces still too long are broken the same way."""
     if _code_width(line) <= WIDTH:
         return [line]
     for start in _openings(line):
@@ -199,10 +200,12 @@ def _wrap(line: str) -> list[str]:
     else:
         return [line]
     aligned = _fill(line[:start], parts, " " * start, rest)
-    if len(aligned) <= 2:
-        return aligned
-    indent = line[:len(line) - len(line.lstrip())] + printer.INDENT
-    return [line[:start], *_fill(indent, parts, indent, rest)]
+    if len(aligned) > 2:
+        indent = line[:len(line) - len(line.lstrip())] + printer.INDENT
+        aligned = [line[:start], *_fill(indent, parts, indent, rest)]
+    # an item that is itself too long (a table's row, an array in a modifier) is broken in turn
+    return [part for piece in aligned
+            for part in (_wrap(piece) if piece != line else [piece])]
 
 
 _DESCRIPTION = re.compile(r' "(?:\\.|[^"\\])*"(;?)$')
