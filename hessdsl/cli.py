@@ -73,6 +73,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B",
                    help="override the study's γ grid")
     which_study(r)
+    r.add_argument("--minimiser", choices=("auto", "numeric"), default="auto",
+                   help="per-step minimiser: the closed form where SymPy finds one (auto), or "
+                        "the numeric one for every objective (to check it against the other)")
     r.add_argument("--method", choices=("pmp", "dp"), default="pmp",
                    help="power split: PMP (default) or dynamic programming over the SoC of the "
                         "sustained store, a "
@@ -199,6 +202,7 @@ def _run(args) -> int:
 
     executor = _executor(args)
     study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
+    study.minimiser = args.minimiser
     bar = _ProgressBar()
     try:
         if args.method == "dp":
@@ -240,9 +244,11 @@ def _executor(args):
         if args.scheduler:
             raise HessError(Diagnostic(Span("--scheduler"), "--scheduler needs --executor dask"))
         return None
-    if args.method == "dp":
-        raise HessError(Diagnostic(Span("--executor"), "--method dp runs in process only",
-                                   ("leave out --executor dask",)))
+    for given, name in ((args.method == "dp", "--method dp"),
+                        (args.minimiser != "auto", "--minimiser numeric")):
+        if given:
+            raise HessError(Diagnostic(Span("--executor"), f"{name} runs in process only",
+                                       ("leave out --executor dask",)))
     from hessdsl.solve.executors import DaskExecutor, _distributed
 
     _distributed()  # a clear message now if dask is missing, before compiling

@@ -260,3 +260,37 @@ def test_the_solver_reads_only_what_the_interfaces_declare():
     assert set(CONVERTER_VARIABLES) <= _members(contract.CONVERTER)
     topology = _members(contract.TOPOLOGY)
     assert {"energy", "energy_cs", "tco", "tco_fixed", "tco_distance", "P_design"} <= topology
+
+
+def test_the_numeric_minimiser_forced_matches_the_closed_form(run_cli, tmp_path):
+    """`hess run --minimiser numeric` minimises the paper's energy rate without its closed
+    form (Newton from the middle of each side): the same optimum to 1e-7."""
+    short = HERE / "data" / "short_study.hess"
+    out = {}
+    for minimiser in ("auto", "numeric"):
+        path = tmp_path / f"{minimiser}.json"
+        code, _, err = run_cli("run", short, "--minimiser", minimiser, "--json", path)
+        assert code == 0, err
+        out[minimiser] = json.loads(path.read_text())
+    for closed, numeric in zip(out["auto"]["pairs"], out["numeric"]["pairs"], strict=True):
+        for p, q in zip(closed["points"], numeric["points"], strict=True):
+            assert p["feasible"] == q["feasible"]
+            if p["feasible"]:
+                assert q["J_E_kWh"] == pytest.approx(p["J_E_kWh"], rel=1e-7)
+                assert q["dSoC_hp"] == pytest.approx(p["dSoC_hp"], rel=1e-5, abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["Mirror", "Active"])
+def test_dp_charge_sustaining_agrees_with_pmp_on_other_wirings(name):
+    """The DP reference runs on every one-control topology (Active: no closed form, dense
+    candidates only): PMP charge-sustaining is within 0.5 % of it, and both end at the start
+    SoC of the sustained store."""
+    from hessdsl.solve import dp
+    from hessdsl.solve.study import CS_TOLERANCE
+
+    study = hessdsl.load(STUDIES, study_name=name, gamma=[0.5])
+    (p,) = study.run("energy_cs").points
+    (q,) = dp.solve_dp(study, None, "energy_cs").points
+    assert p.feasible and q.feasible, (p.reason, q.reason)
+    assert p.metrics["J_E_kWh"] == pytest.approx(q.metrics["J_E_kWh"], rel=5e-3)
+    assert abs(p.metrics["dSoC_hp"]) <= CS_TOLERANCE and abs(q.metrics["dSoC_hp"]) <= CS_TOLERANCE

@@ -305,6 +305,8 @@ class Model:
         neg_hi = np.minimum(hi, 0.0)
         neg_lo = np.minimum(lo, neg_hi)
         out = []
+        if self.rate not in self.group.split["closed_form"]:
+            return out  # no closed form: the dense candidates (and landings) alone
         for side, a, b in (("pos", pos_lo, pos_hi), ("neg", neg_lo, neg_hi)):
             roots = self.call(f"stationary_{self.rate}_{side}", env, **{LAM: lam})
             for name, x in roots.items():
@@ -449,9 +451,10 @@ def choose(model: Model, env, lo, hi, nxt: _Next, opt: Options, penalty: bool = 
                       np.take_along_axis(V, flat, axis=1)).reshape(seg.shape) / hs)
             lam = np.where(np.isfinite(slope), slope * beta / dt, np.nan)
         parts = ([land] if opt.landing else []) + model.stationary(env, lam, lo, hi, True)
-        U2 = np.concatenate(parts, axis=-1)
-        F2, S2 = cost(U2)
-        U, F, S = (np.concatenate(x, axis=-1) for x in ((U, U2), (F, F2), (S, S2)))
+        if parts:
+            U2 = np.concatenate(parts, axis=-1)
+            F2, S2 = cost(U2)
+            U, F, S = (np.concatenate(x, axis=-1) for x in ((U, U2), (F, F2), (S, S2)))
     F = np.where(np.isnan(F), np.inf, F)
     for _ in range(len(model.constraints) + 2):
         i = np.argmin(F, axis=-1)[..., None]
@@ -748,13 +751,12 @@ def grid_store(group):
 
 
 def sustaining(split: dict, where) -> str:
-    """The objective whose compiled rate (and closed-form minimisers) the DP runs on: the
-    charge-sustaining variant of the energy objective, whose co-state term gives the store's
-    current."""
+    """The objective whose compiled rate (and closed-form minimisers, where it has them) the
+    DP runs on: the charge-sustaining variant of the energy objective, whose co-state term
+    gives the store's current."""
     name = OBJECTIVES[0] + SUSTAINING
-    if name not in split["closed_form"]:
-        raise HessError(Diagnostic(where, f"dynamic programming needs the objective '{name}' "
-                                         "with a closed-form minimiser"))
+    if f"rate_{name}" not in split["args"]:
+        raise HessError(Diagnostic(where, f"dynamic programming needs the objective '{name}'"))
     return name
 
 

@@ -84,9 +84,11 @@ def parameter_names(split: dict, states: list[str]) -> list[str]:
     return sorted(names - computed - set(states) - special)
 
 
-def kernel_source(split: dict, contract, objective: str) -> str:
+def kernel_source(split: dict, contract, objective: str, numeric: bool = False) -> str:
     """Python source of the kernel module (numba-compiled on import) minimising the rate of
-    ``objective``: each objective compiles only the code it runs."""
+    ``objective``: each objective compiles only the code it runs. ``numeric`` uses the
+    numeric minimiser even where a closed form exists, started from the middle of each side
+    (a check of the closed forms)."""
     control, demand = (contract.controls or [None])[0], contract.demand
     states = split["states"]
     params = parameter_names(split, states)
@@ -143,7 +145,7 @@ def kernel_source(split: dict, contract, objective: str) -> str:
     if control is None:
         _limits_step(add, call, constraints)
     else:
-        _split_step(add, call, L, split, contract, objective, interval_args)
+        _split_step(add, call, L, split, contract, objective, interval_args, numeric)
     # 3. forward, bookkeeping, update
     add("            " + call("forward"))
     for o in split["objectives"]:
@@ -211,7 +213,7 @@ def kernel_source(split: dict, contract, objective: str) -> str:
 
 
 def _split_step(add, call, L, split: dict, contract, objective: str,
-                interval_args: list[str]) -> None:
+                interval_args: list[str], numeric: bool) -> None:
     """Steps 1 and 2 of one time step: the admissible interval and the minimiser."""
     control, demand = contract.controls[0], contract.demand
     stores = contract.stores
@@ -253,7 +255,7 @@ def _split_step(add, call, L, split: dict, contract, objective: str,
     add("            neg_lo = min(lo, neg_hi)")
     add("            best = lo")
     add("            best_rate = numpy.inf")
-    closed = split["closed_form"]
+    closed = [] if numeric else split["closed_form"]
     # where the objective has no closed-form minimiser, Newton starts from another one's
     guide = objective if objective in closed else next(iter(closed), None)
     n_pos = n_neg = 0

@@ -96,10 +96,11 @@ def _fmt(arr, d, var) -> str:
 
 
 def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | None = None,
-             keep_traces: bool = False) -> Simulation:
+             keep_traces: bool = False, minimiser: str = "auto") -> Simulation:
     """Run the power split over the whole drive for every design of ``group``."""
     contract = group.contract
-    module = load_kernel(kernel_source(group.split, contract, objective))
+    module = load_kernel(kernel_source(group.split, contract, objective,
+                                       numeric=minimiser == "numeric"))
     n, steps = group.n, len(drive.dt)
     env = group.kernel_params
     with np.errstate(all="ignore"):

@@ -143,6 +143,7 @@ class Study:
 
     def __init__(self, compiled: CompiledStudy):
         self.compiled = compiled
+        self.minimiser = "auto"  # or "numeric": every objective minimised numerically
         span = compiled.study.entry.node.span
         self.name = compiled.name
         self.cycles: list[DriveCycle] = []
@@ -321,7 +322,7 @@ class Study:
 
     # -- inner problem per objective
     def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool):
-        return solve_group(group, drive, objective, keep_traces)
+        return solve_group(group, drive, objective, keep_traces, self.minimiser)
 
     def _point(self, gi, group: Group, part: Group, sim: Simulation, drive: Drive, j: int,
                d: int, lam) -> Point:
@@ -427,13 +428,15 @@ def store_info(group: Group) -> list[dict]:
     return out
 
 
-def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool):
+def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool,
+                minimiser: str = "auto"):
     """(simulation, co-states or None): a charge-sustaining objective (name ending in _cs)
-    shoots the co-state of the sustained store, any other is one simulation."""
+    shoots the co-state of the sustained store, any other is one simulation. ``minimiser``
+    "numeric" minimises every objective numerically (a check of the closed forms)."""
     held = group.contract.sustained(group.params) if objective.endswith(SUSTAINING) else []
     if held and group.contract.controls:
-        return charge_sustaining(group, drive, objective, keep_traces)
-    sim = simulate(group, drive, objective, keep_traces=keep_traces)
+        return charge_sustaining(group, drive, objective, keep_traces, minimiser)
+    sim = simulate(group, drive, objective, keep_traces=keep_traces, minimiser=minimiser)
     for s in held:  # nothing to shoot: the wiring alone decides where the store ends
         swing = sim.totals[f"dSoC_{s.name}"]
         for d in np.flatnonzero(sim.feasible & (np.abs(swing) > CS_TOLERANCE)):
@@ -443,7 +446,8 @@ def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool):
     return sim, None
 
 
-def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: bool):
+def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: bool,
+                      minimiser: str = "auto"):
     """Shoot the constant co-state λ on the sustained store's current so that store ends at
     its start SoC.
 
@@ -457,11 +461,12 @@ def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: b
     both = np.all(store_exists(group), axis=1)
 
     def dsoc(lam, idx):
-        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx])
+        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
+                       minimiser=minimiser)
         return np.nan_to_num(sim.totals[swing], nan=1.0)
 
     lo = np.zeros(n)
-    first = simulate(group, drive, objective, lo)
+    first = simulate(group, drive, objective, lo, minimiser=minimiser)
     f_lo = np.nan_to_num(first.totals[swing], nan=1.0)
     both &= ~first.design_failures  # the sizing fails whatever λ is: nothing to shoot
     scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[held.var("series")], dtype=float)
@@ -500,7 +505,7 @@ def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: b
         kept[active] = np.where(left, 1, -1)
         active = active[np.abs(fc) > CS_TOLERANCE]
     lam = np.where(both, lam, 0.0)
-    sim = simulate(group, drive, objective, lam, keep_traces)
+    sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
     end = sim.totals[swing]
     for d in range(n):
         if not sim.feasible[d]:
