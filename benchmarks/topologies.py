@@ -17,7 +17,7 @@ import hessdsl
 from hessdsl.diagnostics import HessError
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "topologies.hess"
-STUDIES = ("Semi", "Mirror", "Active", "Passive", "Single")
+STUDIES = ("Semi", "Mirror", "Active", "Passive", "Single", "Compare")
 
 
 def main(names: list[str]) -> None:

@@ -294,3 +294,21 @@ def test_dp_charge_sustaining_agrees_with_pmp_on_other_wirings(name):
     assert p.feasible and q.feasible, (p.reason, q.reason)
     assert p.metrics["J_E_kWh"] == pytest.approx(q.metrics["J_E_kWh"], rel=5e-3)
     assert abs(p.metrics["dSoC_hp"]) <= CS_TOLERANCE and abs(q.metrics["dSoC_hp"]) <= CS_TOLERANCE
+
+
+def test_a_class_sweep_of_the_topology_has_an_optimum_per_topology(runs, run_cli, tmp_path):
+    """`sweep hess in {Topologies.SemiActiveHESS, …}`: one study, an optimum per topology,
+    each the one of the study of that topology alone; the JSON names every pair's topology."""
+    path = tmp_path / "compare.json"
+    code, out, err = run_cli("run", STUDIES, "--name", "Compare", "--json", path)
+    assert code == 0, err
+    assert "optimum by hess" in out
+    pairs = {p["topology"].rsplit(".", 1)[-1]: p for p in json.loads(path.read_text())["pairs"]}
+    assert list(pairs) == ["SemiActiveHESS", "SemiActiveHP", "FullyActiveHESS", "PassiveHESS"]
+    for topology, alone in (("SemiActiveHESS", "Paper"), ("SemiActiveHP", "Mirror"),
+                            ("FullyActiveHESS", "Active"), ("PassiveHESS", "Passive")):
+        best = runs[alone].optimum(runs[alone].pairs()[0])
+        assert pairs[topology]["sweep"] == [f"hess={topology}"]
+        assert pairs[topology]["optimum"]["gamma"] == best.gamma
+        assert pairs[topology]["optimum"]["J_E_kWh"] == pytest.approx(best.metrics["J_E_kWh"],
+                                                                      rel=1e-12)

@@ -49,7 +49,7 @@ def _without_cancellation(expr, env: dict):
     400 V pack. The rationalised form has no cancellation (1e-16). The larger root (same
     signs) is left alone: rationalised, its denominator would cancel (0/0 at P = 0)."""
     if not expr.is_Add:
-        return _denominator_without_cancellation(expr, env)
+        return expr
     split = _sqrt_term(expr, env)
     if split is None:
         return expr
@@ -72,23 +72,6 @@ def _sqrt_term(expr, env: dict):
     with np.errstate(all="ignore"):
         same = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env)) > 0
     return None if np.all(same) else (rest, root)
-
-
-def _denominator_without_cancellation(expr, env: dict):
-    """n/(a + c*sqrt(b)) → n*(a - c*sqrt(b))/(a² - c²b) where the denominator cancels and n
-    cancels against a² - c²b: V = P/I with I the smaller root is 0/0 at P = 0 (SymPy writes a
-    block's solution in either form, depending on the order of its unknowns); rationalised it
-    is (Voc + sqrt(Voc² - 4RP))/2, exact at P = 0."""
-    num, den = sp.fraction(expr)
-    sums = [f for f in sp.Mul.make_args(den) if f.is_Add and _sqrt_term(f, env) is not None]
-    if len(sums) != 1:
-        return expr
-    rest, root = _sqrt_term(sums[0], env)
-    other = den / sums[0]
-    ratio = sp.cancel(num / (other * sp.factor(sp.expand(rest**2 - root**2))))
-    if sp.fraction(ratio)[1].free_symbols & num.free_symbols:
-        return expr  # nothing cancelled: the form stays as SymPy wrote it
-    return ratio * (rest - root)
 
 
 def _numeric(expr, env: dict):
