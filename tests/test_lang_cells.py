@@ -71,14 +71,17 @@ def test_supercaps_as_the_hp_store_balance_their_energy(run_cli, tmp_path):
 
 
 def test_the_thevenin_cell_drives_the_paper_topology(run_cli, tmp_path):
-    """PMP runs it (the RC voltage is one more state); the DP refuses it at the topology: it
-    grids one charge state of the hp cell (solve/dp.py)."""
+    """PMP runs it (the RC voltage is one more state); so does the DP, which grids the held
+    store's charge and carries the other states (the RC voltage too) along each path
+    (solve/dp.py): its J_E is PMP's within the DP's grid error."""
     code, _, err = run_cli("run", CELLS, "--name", "TheveninShort", "--quiet", "--json",
                            tmp_path / "r.json")
     assert code == 0, err
     (pair,) = json.loads((tmp_path / "r.json").read_text())["pairs"]
     assert [p["feasible"] for p in pair["points"]] == [True, True]
-    code, _, err = run_cli("run", CELLS, "--name", "TheveninShort", "--method", "dp", "--quiet")
-    assert code == 1
-    assert ("dynamic programming needs one charge state of the hp cell, found "
-            "['hess.hp.cell.It', 'hess.hp.cell.V1']") in err
+    code, _, err = run_cli("run", CELLS, "--name", "TheveninShort", "--method", "dp", "--quiet",
+                           "--json", tmp_path / "dp.json")
+    assert code == 0, err
+    (dp,) = json.loads((tmp_path / "dp.json").read_text())["pairs"]
+    for p, q in zip(pair["points"], dp["points"], strict=True):
+        assert q["J_E_kWh"] == pytest.approx(p["J_E_kWh"], rel=5e-3)

@@ -50,20 +50,28 @@ def _without_cancellation(expr, env: dict):
     signs) is left alone: rationalised, its denominator would cancel (0/0 at P = 0)."""
     if not expr.is_Add:
         return expr
-    roots = [t for t in expr.args
-             if any(f.is_Pow and f.exp == sp.Rational(1, 2) for f in sp.Mul.make_args(t))]
-    if len(roots) != 1:
+    split = _sqrt_term(expr, env)
+    if split is None:
         return expr
-    root = roots[0]
-    rest = expr - root
-    with np.errstate(all="ignore"):
-        same = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env)) > 0
-    if np.all(same):
-        return expr
+    rest, root = split
     numerator = sp.factor(sp.expand(rest**2 - root**2))
     if numerator.count_ops() > rest.count_ops() + root.count_ops():
         return expr  # no simplification happened: keep the form the user can read
     return numerator / (rest - root)
+
+
+def _sqrt_term(expr, env: dict):
+    """(a, c*sqrt(b)) of a sum a + c*sqrt(b) whose two parts have opposite signs at the
+    nominal values (they cancel); None otherwise."""
+    roots = [t for t in expr.args
+             if any(f.is_Pow and f.exp == sp.Rational(1, 2) for f in sp.Mul.make_args(t))]
+    if len(roots) != 1:
+        return None
+    root = roots[0]
+    rest = expr - root
+    with np.errstate(all="ignore"):
+        same = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env)) > 0
+    return None if np.all(same) else (rest, root)
 
 
 def _numeric(expr, env: dict):
