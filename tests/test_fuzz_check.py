@@ -79,8 +79,11 @@ def _run_check(argv: list[str]) -> tuple[int, str, str, float, float]:
 def hess_check(path: Path, libs=()) -> Outcome:
     """`hess check path` in-process, with every property of a good answer asserted."""
     argv = ["check", str(path), *[f"--lib={lib}" for lib in libs]]
+    # the budget grows with the text to read: a shipped data table (NCA_M35A_Table, 43 kB of
+    # points) takes a second or more where a model takes milliseconds
+    limit = TIME_LIMIT_S * max(1.0, Path(path).stat().st_size / 10_000)
     rc, out, err, seconds, cpu = _run_check(argv)
-    if cpu >= TIME_LIMIT_S or seconds >= 3 * TIME_LIMIT_S:
+    if cpu >= limit or seconds >= 3 * limit:
         # over the limit: once more after a garbage collection, so that a collector pause
         # of the test process (hypothesis keeps its examples) or a busy machine is not
         # blamed on the input; a slow input is slow again
@@ -93,8 +96,8 @@ def hess_check(path: Path, libs=()) -> Outcome:
     assert rc in (0, 1), (rc, o.err)
     # CPU time, so that a loaded CI machine does not fail a fast case; a wall-clock bound
     # (3x) still catches a case that waits instead of computing
-    assert cpu < TIME_LIMIT_S, f"{cpu:.2f} s CPU for {path}"
-    assert seconds < 3 * TIME_LIMIT_S, f"{seconds:.2f} s for {path}"
+    assert cpu < limit, f"{cpu:.2f} s CPU for {path}"
+    assert seconds < 3 * limit, f"{seconds:.2f} s for {path}"
     if rc == 0:
         assert o.err == "", o.err
         return o

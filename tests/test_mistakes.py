@@ -166,6 +166,10 @@ MISTAKES = [
     # ---- the library: values ------------------------------------------------------------------
     Mistake("efficiency-above-one", SEMI, "dcdc(eta = 0.98)", "dcdc(eta = 1.98)",
             "'hess.dcdc.eta' = 1.98 is above its maximum 1"),
+    Mistake("cell-window-inverted", NCA, "V_max = 4.2 [V]", "V_max = 2.0 [V]",
+            "the charge cut-off V_max of a cell must lie above its discharge cut-off V_min"),
+    Mistake("cell-zero-capacity", NCA, "Q = 3.5 [A*h]", "Q = 0 [A*h]",
+            "the rated capacity Q of a cell must be positive"),
     Mistake("cell-unit-typo", NCA, "Q = 3.5 [A*h]", "Q = 3.5 [Ahh]", "unknown unit 'Ahh'"),
     Mistake("cell-unit-dimension", NCA, "R25 = 0.040 [Ohm]", "R25 = 0.040 [V]", "has unit V"),
     Mistake("cell-extends-typo", NCA, "extends GenericCell(", "extends GenricCell(",

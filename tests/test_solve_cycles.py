@@ -219,6 +219,7 @@ def test_a_missing_cycle_file_is_reported_where_the_study_names_it(tmp_path):
         "                                 P_design = car.motor.P_max);\n"
         "  sweep cycle in {Cycles.UDDS, Cycles.Cycle(file = \"nope.csv\")};\n"
         "  sweep hess.gamma in {0.3};\n"
+        "  objective energy;\n"
         "end Missing;\n", encoding="utf-8")
     with pytest.raises(HessError) as err:
         hessdsl.load(path)

@@ -32,6 +32,7 @@ from hessdsl.model.elaborate import (
     read_sweeps,
 )
 from hessdsl.model.evaluate import (
+    assertion_violations,
     bound_violations,
     evaluate,
     evaluate_parameters,
@@ -180,7 +181,8 @@ def design_parameters(study: StudyDef, flat: FlatModel, overrides: dict[str, lis
         len(points))
     given = {s.path: s.span for s in study.sweeps if s.kind == "value"}
     given.update({p: Span(study.entry.node.span.path) for p in overrides})
-    problems = bound_violations(flat, params, given)
+    problems = bound_violations(flat, params, given) + \
+        assertion_violations(flat, params, given, len(points))
     if problems:
         raise HessError(problems)
     return points, params

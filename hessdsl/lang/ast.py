@@ -202,6 +202,15 @@ class Equation:
 
 
 @dataclass(frozen=True)
+class Assert:
+    """assert(condition, "message"): a rule on parameters that every design must meet."""
+
+    condition: Expr
+    message: str
+    span: Span = field(default=NO_SPAN, compare=False)
+
+
+@dataclass(frozen=True)
 class Connect:
     a: Ref
     b: Ref

@@ -25,7 +25,7 @@ from hessdsl.resources import grammar_path
 KEYWORDS = (
     "model record connector package study type end within import extends parameter constant "
     "input output replaceable constrainedby redeclare partial flow equation initial connect if "
-    "then elseif else and or not true false sweep in objective for loop function algorithm"
+    "then elseif else and or not true false sweep in objective for loop function algorithm assert"
 ).split()
 
 # What the user typed instead of a terminal name, for "expected …" messages.
@@ -345,6 +345,11 @@ class _ToAst(Transformer):
     def equation(self, meta, children):
         lhs, rhs, desc = children
         return ast.Equation(lhs, rhs, desc, span=self.sp(meta))
+
+    @v_args(meta=True)
+    def assert_equation(self, meta, children):
+        condition, message = children
+        return ast.Assert(condition, _unquote(message, self.path), span=self.sp(meta))
 
     @v_args(meta=True)
     def connect(self, meta, children):

@@ -190,7 +190,9 @@ def import_clause(i: ast.Import) -> str:
     return f"import {name(i.path)}{'.*' if i.wildcard else ''};"
 
 
-def equation(e: ast.Equation | ast.Connect | ast.For, indent: str = "") -> str:
+def equation(e: ast.Equation | ast.Connect | ast.For | ast.Assert, indent: str = "") -> str:
+    if isinstance(e, ast.Assert):
+        return f"assert({expr(e.condition)}, {expr(ast.Str(e.message))});"
     if isinstance(e, ast.Connect):
         return f"connect({cref(e.a)}, {cref(e.b)});"
     if isinstance(e, ast.For):
@@ -256,7 +258,7 @@ def unparse(node) -> str:
         return declaration(node)
     if isinstance(node, (ast.Modification, ast.Redeclaration)):
         return modifier(node)
-    if isinstance(node, (ast.Equation, ast.Connect, ast.For)):
+    if isinstance(node, (ast.Equation, ast.Connect, ast.For, ast.Assert)):
         return equation(node)
     if isinstance(node, ast.Import):
         return import_clause(node)

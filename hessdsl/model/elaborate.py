@@ -19,7 +19,7 @@ from hessdsl.lang import ast, printer
 from hessdsl.model import arrays, connections, tables, units
 from hessdsl.model.arrays import Arr, ElementOf
 from hessdsl.model.evaluate import evaluate, out_of_bounds, references
-from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
+from hessdsl.model.flat import FlatAssert, FlatEquation, FlatModel, FlatVar, Sweep
 from hessdsl.model.library import ClassEntry, Library
 
 ATTRIBUTES = ("start", "min", "max", "unit", "fixed", "nominal")
@@ -1026,6 +1026,9 @@ class Resolver:
 
     # -- equations
     def equation(self, eq, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
+        if isinstance(eq, ast.Assert):
+            self._assertion(eq, inst, scope)
+            return []
         if isinstance(eq, ast.Connect):
             return self.connect(eq, inst, scope)
         if isinstance(eq, ast.For):
@@ -1043,6 +1046,23 @@ class Resolver:
                     for a, b in zip(lhs.items, rhs.items, strict=True)]
         self._unit_consistent(eq, dl, dr)
         return [FlatEquation(lhs, rhs, eq.span, inst.path, eq.description)]
+
+    def _assertion(self, eq: ast.Assert, inst: Instance, scope: ClassEntry) -> None:
+        """assert(condition, message) on parameters: kept for the design points (see
+        evaluate.assertion_failures); one on variables is refused, not ignored."""
+        condition, dims = self.expr(eq.condition, inst, scope)
+        if dims != BOOLEAN:
+            raise HessError(Diagnostic(eq.condition.span, "the first argument of assert() is a "
+                                                          "condition, e.g. V_max > V_min"))
+        others = sorted(r for r in references(condition)
+                        if r in self.flat.variables and not self.flat.variables[r].is_parameter)
+        if others:
+            raise HessError(Diagnostic(
+                eq.condition.span, f"assert() on '{others[0]}', which is a "
+                                   f"{self.flat.variables[others[0]].variability}: only rules "
+                                   "on parameters are checked",
+                ("limit a variable with min/max in its declaration instead",)))
+        self.flat.assertions.append(FlatAssert(condition, eq.message, eq.span, inst.path))
 
     def _for(self, eq: ast.For, inst: Instance, scope: ClassEntry) -> list[FlatEquation]:
         """The equations once per value of the iterator (which hides a name of the model)."""

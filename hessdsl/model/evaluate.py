@@ -6,12 +6,15 @@ values and design constraints. No SymPy: this runs on every `hess run`, cached o
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from hessdsl.diagnostics import Diagnostic, HessError, Note
 from hessdsl.lang import ast
 from hessdsl.model import tables, units
 from hessdsl.model.flat import FlatModel, FlatVar
+from hessdsl.resources import stdlib_root
 
 # ceil/floor treat values within this relative distance of an integer as that integer, so that
 # decimal inputs round as written (paper-study §5: LFP at gamma = 0.77 gives exactly Np = 50).
@@ -211,8 +214,8 @@ def bound_violations(flat: FlatModel, env: dict, given: dict) -> list[Diagnostic
             short = name.rsplit(".", 1)[-1]
             notes = [Note(var.span, f"'{short}' is declared with {which} = "
                                     f"{units.shown(limit, var.unit, var.span)} here")]
-            causes = _user_values(flat, name, env, given)
-            if flat.span is not None and where.path != flat.span.path and causes:
+            causes = _user_values(flat, references(var.value), env, given)
+            if _in_library(where.path) and causes:
                 # computed in the library from values the user wrote: blame the first of them
                 cause, cause_value, cause_span = causes[0]
                 message += f": it follows from '{cause}' = {cause_value}"
@@ -225,17 +228,17 @@ def bound_violations(flat: FlatModel, env: dict, given: dict) -> list[Diagnostic
     return out
 
 
-def _user_values(flat: FlatModel, name: str, env: dict, given: dict):
+def _user_values(flat: FlatModel, names: set[str], env: dict, given: dict):
     """(name, value, where) of the parameters the user wrote — in the study's own file, in a
-    sweep or on the command line — that ``name``'s value depends on through the library's
-    formulas: where a user looks first."""
-    user_file = flat.span.path if flat.span is not None else None
-    out, seen, stack = [], set(), [name]
+    sweep or on the command line — that ``names`` depend on through the library's formulas:
+    where a user looks first."""
+    out, seen, stack = [], set(), [None]
     while stack:
-        var = flat.variables[stack.pop()]
-        if var.value is None or isinstance(var.value, ast.Str):
+        top = stack.pop()
+        var = flat.variables.get(top) if top is not None else None
+        if top is not None and (var.value is None or isinstance(var.value, ast.Str)):
             continue
-        for ref in sorted(references(var.value)):
+        for ref in sorted(names if top is None else references(var.value)):
             dep = flat.variables.get(ref)
             if ref in seen or dep is None or not dep.is_parameter:
                 continue
@@ -245,8 +248,43 @@ def _user_values(flat: FlatModel, name: str, env: dict, given: dict):
                 np.all(value == value[0]) else "the values given"
             if ref in given:
                 out.append((ref, shown, given[ref]))
-            elif dep.value is not None and dep.value.span.path == user_file:
+            elif dep.value is not None and not _in_library(dep.value.span.path):
                 out.append((ref, shown, dep.value.span))
             elif dep.value is not None:
                 stack.append(ref)
+    return out
+
+
+def _in_library(path: str) -> bool:
+    """True for a file of the shipped standard library (what a user did not write)."""
+    return Path(path).resolve().is_relative_to(stdlib_root().resolve())
+
+
+def broken_assertions(flat: FlatModel, env: dict, n: int):
+    """(assertion, the designs that break it) for each assert() some design breaks."""
+    out = []
+    for rule in flat.assertions:
+        with np.errstate(all="ignore"):
+            holds = np.broadcast_to(np.asarray(evaluate(rule.condition, env), dtype=bool), (n,))
+        if not holds.all():
+            out.append((rule, ~holds))
+    return out
+
+
+def assertion_violations(flat: FlatModel, env: dict, given: dict, n: int) -> list[Diagnostic]:
+    """An assert() of the library that every design breaks: an error at the value the user
+    wrote that it follows from (the rule and its message as a note); one that only some
+    designs break makes those designs infeasible instead (solve.pmp)."""
+    out = []
+    for rule, broken in broken_assertions(flat, env, n):
+        if not broken.all():
+            continue
+        causes = _user_values(flat, references(rule.condition), env, given)
+        note = Note(rule.span, f"the rule of '{'.'.join(rule.owner) or flat.name}'")
+        if causes:
+            cause, value, where = causes[0]
+            out.append(Diagnostic(where, f"{rule.message}: it fails with '{cause}' = {value}",
+                                  notes=(note,)))
+        else:
+            out.append(Diagnostic(rule.span, rule.message))
     return out

@@ -38,6 +38,16 @@ class FlatVar:
 
 
 @dataclass
+class FlatAssert:
+    """A rule on parameters (resolved), checked for every design point."""
+
+    condition: ast.Expr
+    message: str
+    span: Span
+    owner: tuple[str, ...]
+
+
+@dataclass
 class FlatEquation:
     lhs: ast.Expr
     rhs: ast.Expr
@@ -62,6 +72,7 @@ class FlatModel:
     variables: dict[str, FlatVar] = field(default_factory=dict)
     equations: list[FlatEquation] = field(default_factory=list)
     initial_equations: list[FlatEquation] = field(default_factory=list)
+    assertions: list[FlatAssert] = field(default_factory=list)
     components: dict[str, str] = field(default_factory=dict)  # instance path -> class qname
     component_bases: dict[str, tuple[str, ...]] = field(default_factory=dict)  # path -> all bases
     partial: bool = False

@@ -73,7 +73,8 @@ def slim_flat(group: Group) -> FlatModel:
     names |= {v.name for v in flat.variables.values()
               if v.is_parameter and (v.min is not None or v.max is not None)}
     return FlatModel(flat.name, flat.kind, {k: v for k, v in flat.variables.items()
-                                            if k in names}, span=flat.span)
+                                            if k in names}, span=flat.span,
+                     assertions=flat.assertions)  # checked per design, see pmp
 
 
 def group_spec(group: Group) -> dict:

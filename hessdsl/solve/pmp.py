@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hessdsl.model import units
-from hessdsl.model.evaluate import evaluate
+from hessdsl.model.evaluate import broken_assertions, evaluate
 from hessdsl.solve.kernel import FAIL, kernel_source, leaf, load_kernel, run_kernel
 
 
@@ -81,6 +81,10 @@ def design_constraint_failures(group) -> list[str | None]:
                     reasons[d] = (f"design constraint: {var.name} = {_fmt(value, d, var)} "
                                   f"{'<' if which == 'min' else '>'} {which} "
                                   f"{_fmt(limit, d, var)} ({var.span})")
+    for rule, broken in broken_assertions(group.flat, env, group.n):
+        for d in np.flatnonzero(broken):
+            if reasons[d] is None:
+                reasons[d] = f"design constraint: {rule.message} ({rule.span})"
     return reasons
 
 
