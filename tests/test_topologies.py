@@ -25,6 +25,7 @@ import pytest
 import hessdsl
 from hessdsl.compile import contract
 from hessdsl.compile.contract import CONVERTER_VARIABLES, STORE_PARAMETERS, STORE_VARIABLES
+from hessdsl.diagnostics import HessError
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.evaluate import evaluate
 from hessdsl.model.library import Library, library_roots
@@ -312,3 +313,18 @@ def test_a_class_sweep_of_the_topology_has_an_optimum_per_topology(runs, run_cli
         assert pairs[topology]["optimum"]["gamma"] == best.gamma
         assert pairs[topology]["optimum"]["J_E_kWh"] == pytest.approx(best.metrics["J_E_kWh"],
                                                                       rel=1e-12)
+
+
+def test_two_sustained_stores_are_refused_not_ignored(tmp_path, run_cli):
+    path = tmp_path / "study.hess"
+    path.write_text("import HESS.*;\n\nstudy S \"two held stores\"\n  Vehicles.Model3Glider car;\n"
+                    "  Cycles.WLTC3bLow cycle;\n  Topologies.SemiActiveHESS hess(he.cell = "
+                    "Cells.NCA_M35A, hp.cell = Cells.NMC_VTC4, he.sustained = true,\n"
+                    "    P_design = 50 [kW]);\nend S;\n", encoding="utf-8")
+    with pytest.raises(HessError) as err:
+        hessdsl.load(path)
+    (d,) = err.value.diagnostics
+    assert (d.span.line, d.span.column) == (6, 29)
+    assert d.message == "charge-sustaining holds one store; sustained = true on 'he', 'hp'"
+    code, _, text = run_cli("check", path)  # hess check says so too, at the same place
+    assert code == 1 and f"{path}:6:29: error: charge-sustaining holds one store" in text

@@ -9,11 +9,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hessdsl.compile.study import check_objective, elaborate_study, find_roles, study_contract
+from hessdsl.compile.study import (
+    check_objective,
+    check_sustained,
+    elaborate_study,
+    find_roles,
+    study_contract,
+)
 from hessdsl.compile.system import build_system, summary
 from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.model.elaborate import Elaborator
-from hessdsl.model.evaluate import parameter_order
+from hessdsl.model.evaluate import evaluate_parameters, parameter_order
 from hessdsl.model.library import Library, library_roots
 
 
@@ -71,8 +77,9 @@ def _check_study(path: str, lib_paths, name: str) -> list[Checked]:
     for labels, flat in flats:
         parameter_order(flat)
         roles = find_roles(flat, study.entry.node.span)
-        check_objective(study, flat, study_contract(study, flat, roles),
-                        study.objective or "energy")
+        contract = study_contract(study, flat, roles)
+        check_objective(study, flat, contract, study.objective or "energy")
+        check_sustained(study, contract, evaluate_parameters(flat, {}, 1))
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))

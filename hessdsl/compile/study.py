@@ -180,6 +180,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
         params = evaluate_parameters(
             flat, {k: np.array([pt[k] for pt in points]) for k in (points[0] if points else {})},
             len(points))
+        check_sustained(study, contract, params)
         # the code is generated from the vehicle and the topology only: combinations that
         # differ elsewhere (e.g. in the cycle) share it
         coded = {p: label for p, label in labels.items()
@@ -252,6 +253,16 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
     return contract
+
+
+def check_sustained(study: StudyDef, contract: Contract, params: dict) -> None:
+    """One co-state is shot: a second sustained store would be ignored, so it is refused."""
+    held = contract.sustained(params)
+    if len(held) > 1:
+        raise HessError(Diagnostic(
+            declaration_span(study.entry.node, contract.topology, study.entry.node.span),
+            "charge-sustaining holds one store; sustained = true on "
+            + ", ".join(f"'{s.name}'" for s in held), ("set sustained = true on one store only",)))
 
 
 def topology_objectives(flat: FlatModel, contract: Contract) -> list[str]:
