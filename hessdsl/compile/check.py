@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from hessdsl.compile.study import (
     check_objective,
+    check_sustained,
     design_parameters,
     elaborate_study,
     find_roles,
@@ -104,9 +105,11 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
     out = []
     for labels, flat in flats:
         parameter_order(flat)
-        design_parameters(study, flat, {})
+        _, params = design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
-        check_objective(study, flat, study_contract(study, flat, roles), study.objective)
+        contract = study_contract(study, flat, roles)
+        check_objective(study, flat, contract, study.objective)
+        check_sustained(study, contract, params)
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))
