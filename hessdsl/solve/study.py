@@ -209,10 +209,13 @@ class Study:
     def points(self, objective: str | None = None, keep_traces: bool = False,
                chunk: int | None = None, results: Results | None = None,
                on_progress: Callable[[Progress], None] | None = None,
-               executor=None) -> Iterator[Point]:
+               executor=None, chunk_seconds: float | None = None) -> Iterator[Point]:
         """Yield design points as they finish, a batch (see :meth:`batches`) at a time,
         ``chunk`` designs at once.
 
+        ``chunk_seconds`` (in process, without ``chunk``) sizes the chunks from the measured
+        rate so that each takes about that long (the first of a batch is one design): a
+        caller that stops iterating between chunks (the TUI cancelling) is answered quickly.
         ``executor`` (e.g. hessdsl.solve.executors.DaskExecutor) solves the chunks elsewhere
         and yields them as they complete, in any order; None solves them here, in order."""
         objective = objective or self.objective
@@ -226,12 +229,19 @@ class Study:
             for batch in self.batches():
                 # bounded memory: the motor-power arrays are steps x designs per chunk
                 steps = self.cycles[batch.cycle].intervals.n
-                size = chunk or min(batch.group.n, max(1, CHUNK_ELEMENTS // steps))
-                for start in range(0, batch.group.n, size):
+                most = chunk or min(batch.group.n, max(1, CHUNK_ELEMENTS // steps))
+                timed = chunk is None and chunk_seconds is not None
+                size, start = (1 if timed else most), 0
+                while start < batch.group.n:
                     idx = np.arange(start, min(batch.group.n, start + size))
                     part = subset(batch.group, idx) if len(idx) != batch.group.n \
                         else batch.group
+                    began = time.perf_counter()
                     yield part, batch.members[idx], batch.cycle
+                    start += len(idx)
+                    if timed:  # from the rate of this chunk (solved before the next request)
+                        took = max(time.perf_counter() - began, 1e-9)
+                        size = min(most, max(1, int(chunk_seconds * len(idx) / took)))
 
         def solved():  # in process, one chunk after the other
             for part, where, c in chunks():
@@ -297,12 +307,21 @@ class Study:
             rank = {(gi, int(d)): r for r, (gi, d) in enumerate(
                 (gi, d) for _, parts in self._batch_plan() for gi, idx in parts for d in idx)}
             results.points.sort(key=lambda p: rank[(p.group, p.index)])
-        solve = time.perf_counter() - t0
-        results.timings = {"parse": self.compiled.timings["parse"],
-                           "compile": self.compiled.timings["compile"], "solve": solve,
-                           "total": self.compiled.timings["parse"] +
-                           self.compiled.timings["compile"] + solve}
+        results.timings = self.timings(time.perf_counter() - t0)
         return results
+
+    def timings(self, solve_s: float) -> dict[str, float]:
+        """Seconds of a run that solved for ``solve_s``: parse, compile, solve and total."""
+        parse, compile_s = self.compiled.timings["parse"], self.compiled.timings["compile"]
+        return {"parse": parse, "compile": compile_s, "solve": solve_s,
+                "total": parse + compile_s + solve_s}
+
+    @property
+    def gamma_grid(self) -> list[float]:
+        """The distinct values of the topology's γ over the study's designs, ascending."""
+        topo = self.compiled.groups[0].roles["topology"]
+        return sorted({pt[f"{topo}.gamma"] for g in self.compiled.groups
+                       for pt in g.value_points if f"{topo}.gamma" in pt})
 
     def _sweep_labels(self, group: Group, values: dict) -> list[str]:
         """Labels of the sweeps other than γ and the stores' cells (e.g. 'cycle=UDDS',

@@ -1,26 +1,31 @@
 """`hess tui`: open a study, watch its sweep stream in, inspect designs, write outputs.
 
-Threads: loading (parse, check, compile) and the sweep run in Textual thread workers; they
-talk to the interface only through messages (``post_message`` is thread-safe), tagged with a
-token so that a superseded load or run (file changed, objective switched, γ grid edited) is
-ignored and stops at its next progress report.
+Loading (parse, check, compile) and the sweep are Textual workers (``exclusive``: a new load
+or run cancels the one before); their blocking part runs in daemon threads (see
+:mod:`hessdsl.views.tui.runner`), so a cancelled or quitting app never waits for the solver.
 """
 
 from __future__ import annotations
 
-import time
 import traceback
+from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
 from textual import on, work
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.message import Message
+from textual.reactive import reactive
 from textual.widgets import DataTable, Footer, Header, Label, ProgressBar, Static
 
+from hessdsl import __version__
+from hessdsl.compile.check import check_file
 from hessdsl.diagnostics import HessError, SourceCache, render_all
+from hessdsl.results import export
 from hessdsl.results.store import Point, Results, pair_label
+from hessdsl.solve.study import Progress, Study, load
+from hessdsl.views.tui.runner import Finished, in_daemon_thread, sweep
 from hessdsl.views.tui.screens import (
     GammaDialog,
     SourceView,
@@ -41,75 +46,33 @@ from hessdsl.views.tui.widgets import (
 OBJECTIVES = ("energy", "tco", "energy_cs")
 
 
-# -- messages from the workers ----------------------------------------------------------------
+class State(StrEnum):
+    """Where the app is: what the keys may do and what the status line says."""
 
-class Loaded(Message):
-    def __init__(self, token: int, study, watched: list[str]):
-        super().__init__()
-        self.token, self.study, self.watched = token, study, watched
-
-
-class LoadFailed(Message):
-    def __init__(self, token: int, title: str, text: str, watched: list[str]):
-        super().__init__()
-        self.token, self.title, self.text, self.watched = token, title, text, watched
+    IDLE = "idle"
+    LOADING = "loading"
+    LOADED = "loaded"
+    RUNNING = "running"
+    DONE = "done"
+    ERROR = "error"
 
 
-class RunStarted(Message):
-    def __init__(self, token: int, results: Results, total: int):
-        super().__init__()
-        self.token, self.results, self.total = token, results, total
+@dataclass(frozen=True)
+class Failure:
+    """A study that does not check: its diagnostics, rendered, and the files to watch."""
 
-
-class PointReady(Message):
-    def __init__(self, token: int, point: Point):
-        super().__init__()
-        self.token, self.point = token, point
-
-
-class RunProgress(Message):
-    def __init__(self, token: int, done: int, total: int, elapsed: float):
-        super().__init__()
-        self.token, self.done, self.total, self.elapsed = token, done, total, elapsed
-
-
-class RunFinished(Message):
-    def __init__(self, token: int, elapsed: float, error: str | None = None):
-        super().__init__()
-        self.token, self.elapsed, self.error = token, elapsed, error
-
-
-class _Superseded(Exception):
-    """Raised inside a stale run's progress callback to stop its solve early."""
-
-
-def study_gammas(study) -> list[float]:
-    """The γ grid of a loaded study (from its compiled design points)."""
-    topo = study.compiled.groups[0].roles["topology"]
-    return sorted({pt[f"{topo}.gamma"] for g in study.compiled.groups for pt in g.value_points
-                   if f"{topo}.gamma" in pt})
-
-
-def default_chunk(total: int) -> int:
-    """Designs solved together: about 20 batches, so the table fills progressively."""
-    return max(1, -(-total // 20))
+    title: str
+    text: str
+    watched: list[str]
 
 
 class HessApp(App):
     """The study screen: status, progress, live table, sweep plots, selected design."""
 
+    state: reactive[State] = reactive(State.IDLE, init=False)
+
     TITLE = "hess"
-    CSS = """
-    #status { height: 1; padding: 0 1; background: $boost; }
-    #progress-row { height: 1; padding: 0 1; }
-    #progress { width: 50; }
-    #progress-text { padding: 0 2; }
-    #main { height: 1fr; min-height: 8; }
-    #table { width: 3fr; }
-    #plots { width: 2fr; padding-left: 1; }
-    #detail { height: 45%; min-height: 10; border-top: solid $accent; }
-    #detail-left { width: 52; }
-    """
+    CSS_PATH = "app.tcss"
     BINDINGS = [
         Binding("r", "run", "run"),
         Binding("o", "objective", "objective"),
@@ -141,15 +104,12 @@ class HessApp(App):
         self.show_timing = show_timing
         self.study = None
         self.results: Results | None = None
-        self.state = "idle"  # idle, loading, error, running, done
         self.error_text = ""
         self.progress_log: list[tuple[int, int]] = []
         self.stream_log: list[int] = []  # table rows after each streamed point
-        self._token = 0
         self._watched: dict[str, float | None] = {}
         self._best: dict[tuple[str, str], Point] = {}
         self._plots_dirty = False
-        self._run_started = 0.0
         self.last_output: Path | None = None
 
     # -- layout -------------------------------------------------------------------------------
@@ -188,36 +148,34 @@ class HessApp(App):
         if not path:
             return
         self.path = str(path)
-        self._token += 1
-        self.state = "loading"
+        self.workers.cancel_group(self, "run")
+        self.state = State.LOADING
         self.sub_title = display_path(Path(self.path).resolve())
         self.query_one("#status", Static).update(f"loading {self.sub_title} …")
-        self._load(self._token, self.path, self.gamma)
+        self._load(self.path, self.gamma)
 
-    @work(thread=True, exclusive=True, group="load")
-    def _load(self, token: int, path: str, gamma) -> None:
-        import hessdsl
+    @work(exclusive=True, group="load")
+    async def _load(self, path: str, gamma) -> None:
+        def produce(emit) -> None:
+            try:
+                emit(load(path, self.lib_paths, None, gamma, self.study_name))
+            except HessError as err:
+                emit(self._diagnose(path, err))
 
-        watched = [path]
         try:
-            study = hessdsl.load(path, self.lib_paths, None, gamma, self.study_name)
-        except HessError as err:
-            title, text, watched = self._diagnose(path, err)
-            self.post_message(LoadFailed(token, title, text, watched))
-            return
+            async for outcome in in_daemon_thread(produce, "hess-load"):
+                if isinstance(outcome, Failure):
+                    self._show_failure(outcome)
+                else:
+                    self._loaded(outcome)
         except Exception as err:  # noqa: BLE001 - shown in the error panel, not a crash
-            self.post_message(LoadFailed(
-                token, f"internal error while loading {path}",
+            self._show_failure(Failure(
+                f"internal error while loading {path}",
                 f"{type(err).__name__}: {err}. This is a bug; please report it.\n\n"
-                + traceback.format_exc(), watched))
-            return
-        watched += list(getattr(study.compiled.library, "texts", {}) or {})
-        self.post_message(Loaded(token, study, watched))
+                + "".join(traceback.format_exception(err)), [path]))
 
-    def _diagnose(self, path: str, err: HessError) -> tuple[str, str, list[str]]:
+    def _diagnose(self, path: str, err: HessError) -> Failure:
         """`hess check` diagnostics of the file (all of them), else the load error's."""
-        from hessdsl.compile.check import check_file
-
         sources = SourceCache()
         diags = list(err.diagnostics)
         watched = [path]
@@ -231,31 +189,25 @@ class HessApp(App):
             pass
         n = len(diags)
         title = f"{display_path(Path(path).resolve())}: {n} problem{'s' if n != 1 else ''}"
-        return title, render_all(diags, sources), watched
+        return Failure(title, render_all(diags, sources), watched)
 
-    @on(LoadFailed)
-    def _on_load_failed(self, msg: LoadFailed) -> None:
-        if msg.token != self._token:
-            return
-        self._watch(msg.watched)
-        self.state = "error"
+    def _show_failure(self, failure: Failure) -> None:
+        self._watch(failure.watched)
+        self.state = State.ERROR
         self.study = None
-        self.error_text = msg.text
+        self.error_text = failure.text
         self.query_one("#progress", ProgressBar).update(total=1, progress=0)
-        self.query_one(ErrorPanel).show_text(msg.title, msg.text)
+        self.query_one(ErrorPanel).show_text(failure.title, failure.text)
         self.query_one("#status", Static).update(
             f"{self.sub_title}: does not check — fix the file, it reloads on save")
 
-    @on(Loaded)
-    def _on_loaded(self, msg: Loaded) -> None:
-        if msg.token != self._token:
-            return
-        self._watch(msg.watched)
+    def _loaded(self, study: Study) -> None:
+        self._watch([study.compiled.path, *(getattr(study.compiled.library, "texts", {}) or {})])
         self.query_one(ErrorPanel).hide()
         self.error_text = ""
-        self.study = msg.study
-        self.objective = self.objective or msg.study.objective
-        self.state = "loaded"
+        self.study = study
+        self.objective = self.objective or study.objective
+        self.state = State.LOADED
         self._update_status()
         if self.auto_run:
             self.action_run()
@@ -268,7 +220,7 @@ class HessApp(App):
         cycles = ", ".join(f"{c.name} ×{c.repeat}" + (
             f" ({c.info()['distance_km']:.1f} km, {c.intervals.n} steps)"
             if len(s.cycles) == 1 else "") for c in s.cycles)
-        grid = study_gammas(s)
+        grid = s.gamma_grid
         self.query_one("#status", Static).update(
             f"{s.name} · cycle{'s' if len(s.cycles) > 1 else ''} {cycles} · objective "
             f"{self.objective} · γ {grid_text(grid)} · {s.total_points} designs")
@@ -279,68 +231,56 @@ class HessApp(App):
             if self.path:
                 self.open(self.path)
             return
-        self._token += 1
-        self.state = "running"
-        self._run(self._token, self.study, self.objective)
+        self.state = State.RUNNING
+        self._run(self.study, self.objective)
 
-    @work(thread=True, exclusive=True, group="run")
-    def _run(self, token: int, study, objective: str) -> None:
+    @work(exclusive=True, group="run")
+    async def _run(self, study: Study, objective: str) -> None:
+        """Stream the sweep into the screen; cancelled (quit, new run, reload), it stops
+        listening at once and the solver thread stops after its chunk."""
         results = study.new_results(objective)
-        total = study.total_points
-        self.post_message(RunStarted(token, results, total))
-        t0 = time.perf_counter()
+        self._started(results, study.total_points)
 
-        def progress(p) -> None:
-            if token != self._token:
-                raise _Superseded
-            self.post_message(RunProgress(token, p.done, p.total, p.elapsed_s))
+        def produce(emit) -> None:
+            try:
+                sweep(study, objective, results, self.chunk, emit)
+            except HessError as err:
+                emit(self._diagnose(study.compiled.path, err))
 
         try:
-            chunk = self.chunk or default_chunk(total)
-            for point in study.points(objective, True, chunk, results, progress):
-                if token != self._token:
-                    return
-                self.post_message(PointReady(token, point))
-        except _Superseded:
-            return
-        except HessError as err:
-            title, text, _ = self._diagnose(study.compiled.path, err)
-            self.post_message(LoadFailed(token, title, text, [study.compiled.path]))
-            return
+            async for item in in_daemon_thread(produce, "hess-sweep"):
+                if isinstance(item, Point):
+                    self._add_point(item)
+                elif isinstance(item, Progress):
+                    self._progress(item)
+                elif isinstance(item, Failure):
+                    self._show_failure(item)
+                elif isinstance(item, Finished):
+                    results.timings = item.timings
+                    self._finished(item.timings["solve"])
         except Exception as err:  # noqa: BLE001 - shown in the error panel, not a crash
-            self.post_message(RunFinished(token, time.perf_counter() - t0,
-                                          f"{type(err).__name__}: {err}\n\n"
-                                          + traceback.format_exc()))
-            return
-        solve = time.perf_counter() - t0
-        tm = study.compiled.timings
-        results.timings = {"parse": tm["parse"], "compile": tm["compile"], "solve": solve,
-                           "total": tm["parse"] + tm["compile"] + solve}
-        self.post_message(RunFinished(token, solve))
+            self.state = State.ERROR
+            self.error_text = f"{type(err).__name__}: {err}\n\n" + "".join(
+                traceback.format_exception(err))
+            self.query_one(ErrorPanel).show_text("internal error while solving (a bug; please "
+                                                 "report it)", self.error_text)
 
-    @on(RunStarted)
-    def _on_run_started(self, msg: RunStarted) -> None:
-        if msg.token != self._token:
-            return
-        self.results = msg.results
+    def _started(self, results: Results, total: int) -> None:
+        self.results = results
         self._best = {}
         self.progress_log = []
         self.stream_log = []
-        self._run_started = time.perf_counter()
         self.query_one(SweepTable).reset()
-        self.query_one("#progress", ProgressBar).update(total=msg.total, progress=0)
-        self._set_progress_text(0, msg.total, 0.0)
+        self.query_one("#progress", ProgressBar).update(total=total, progress=0)
+        self._set_progress_text(0, total, 0.0)
         self._update_status()
         self._show_point(None)
         self._redraw_plots()
 
-    @on(RunProgress)
-    def _on_run_progress(self, msg: RunProgress) -> None:
-        if msg.token != self._token:
-            return
-        self.progress_log.append((msg.done, msg.total))
-        self.query_one("#progress", ProgressBar).update(total=msg.total, progress=msg.done)
-        self._set_progress_text(msg.done, msg.total, msg.elapsed)
+    def _progress(self, p: Progress) -> None:
+        self.progress_log.append((p.done, p.total))
+        self.query_one("#progress", ProgressBar).update(total=p.total, progress=p.done)
+        self._set_progress_text(p.done, p.total, p.elapsed_s)
 
     def _set_progress_text(self, done: int, total: int, elapsed: float,
                            finished: bool = False) -> None:
@@ -355,12 +295,8 @@ class HessApp(App):
                 text += f" · {elapsed:.1f} s · ETA {eta:.0f} s" if done else " · ETA --"
         self.query_one("#progress-text", Label).update(text)
 
-    @on(PointReady)
-    def _on_point(self, msg: PointReady) -> None:
-        if msg.token != self._token or self.results is None:
-            return
+    def _add_point(self, point: Point) -> None:
         results = self.results
-        point = msg.point
         results.points.append(point)
         table = self.query_one(SweepTable)
         names = pair_names(results, results.pairs())
@@ -376,20 +312,11 @@ class HessApp(App):
             self._show_point(table.point_at_cursor())
         self._plots_dirty = True
 
-    @on(RunFinished)
-    def _on_run_finished(self, msg: RunFinished) -> None:
-        if msg.token != self._token:
-            return
-        if msg.error:
-            self.state = "error"
-            self.error_text = msg.error
-            self.query_one(ErrorPanel).show_text("internal error while solving (a bug; please "
-                                                 "report it)", msg.error)
-            return
-        self.state = "done"
+    def _finished(self, elapsed: float) -> None:
+        self.state = State.DONE
         n = len(self.results.points) if self.results else 0
         self.query_one("#progress", ProgressBar).update(total=max(n, 1), progress=max(n, 1))
-        self._set_progress_text(n, n, msg.elapsed, finished=True)
+        self._set_progress_text(n, n, elapsed, finished=True)
         self._redraw_plots()
 
     def _redraw_if_dirty(self) -> None:
@@ -449,7 +376,7 @@ class HessApp(App):
             self.push_screen(SourceView(self.path))
 
     def action_gamma(self) -> None:
-        current = grid_text(study_gammas(self.study)) if self.study is not None else ""
+        current = grid_text(self.study.gamma_grid) if self.study is not None else ""
 
         def apply(values: list[float] | None) -> None:
             if values:
@@ -459,7 +386,7 @@ class HessApp(App):
         self.push_screen(GammaDialog(current), apply)
 
     def _finished_results(self) -> Results | None:
-        if self.results is None or self.state != "done":
+        if self.results is None or self.state != State.DONE:
             self.notify("no finished run yet: press r and wait for it", severity="warning")
             return None
         return self.results
@@ -468,9 +395,6 @@ class HessApp(App):
         return Path(self.path).stem if self.path else "study"
 
     def action_export(self) -> None:
-        from hessdsl import __version__
-        from hessdsl.results import export
-
         results = self._finished_results()
         if results is None:
             return
@@ -496,7 +420,7 @@ class HessApp(App):
 
     @work(thread=True, group="outputs")
     def _write_rrd(self, results: Results, target: Path, points) -> None:
-        from hessdsl.views.rerun_log import write_recording
+        from hessdsl.views.rerun_log import write_recording  # rerun: heavy, on demand only
 
         self.call_from_thread(self.notify, f"writing {target} …")
         try:
@@ -516,7 +440,7 @@ class HessApp(App):
 
     @work(thread=True, group="outputs")
     def _write_figures(self, study, results: Results, folder: Path) -> None:
-        from hessdsl.views.figures import study_figures
+        from hessdsl.views.figures import study_figures  # matplotlib: heavy, on demand only
 
         self.call_from_thread(self.notify, "drawing the figures (and a run with a lossless "
                                            "DC-DC for Fig. 5) …")
@@ -536,7 +460,7 @@ class HessApp(App):
         self._watched = {p: _mtime(p) for p in dict.fromkeys(paths)}
 
     def _poll_files(self) -> None:
-        if not self._watched or self.state == "loading":
+        if not self._watched or self.state == State.LOADING:
             return
         for p, seen in self._watched.items():
             if _mtime(p) != seen:

@@ -1,0 +1,94 @@
+"""The TUI's work off the event loop: loading a study and streaming its sweep.
+
+Blocking work (parse, compile, the numba kernel) runs in a *daemon* thread that is never
+joined: a thread inside a numba call cannot be interrupted, so cancelling (quit, a new run)
+only stops listening to it. Its items reach the event loop through a queue; the sweep checks
+the stop flag before it hands over each item, that is between chunks of
+:data:`CHUNK_SECONDS`, and stops there. Nothing here computes: the sweep is the Study API's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
+from dataclasses import dataclass
+
+from hessdsl.results.store import Point, Results
+from hessdsl.solve.study import Study
+
+CHUNK_SECONDS = 0.1  # target solve time of one chunk: the longest a cancelled sweep runs on
+
+
+class Stopped(Exception):
+    """Raised in the daemon thread when nobody listens any more: unwinds the solve."""
+
+
+_END = object()
+
+
+async def in_daemon_thread(produce: Callable[[Callable[[object], None]], None],
+                           name: str) -> AsyncIterator[object]:
+    """Run ``produce(emit)`` in a daemon thread; yield what it emits, as it emits it.
+
+    When the consumer stops (its worker is cancelled, or it breaks out), the next ``emit``
+    raises :class:`Stopped` in the thread; the thread is never waited for. An exception in
+    ``produce`` is raised here."""
+    loop = asyncio.get_running_loop()
+    queue: asyncio.Queue = asyncio.Queue()
+    stop = threading.Event()
+
+    def put(item) -> None:
+        try:
+            loop.call_soon_threadsafe(queue.put_nowait, item)
+        except RuntimeError:  # the event loop is closed: the app has exited
+            stop.set()
+
+    def emit(item) -> None:
+        if stop.is_set():
+            raise Stopped
+        put((item, None))
+
+    def body() -> None:
+        try:
+            produce(emit)
+        except Stopped:
+            return
+        except BaseException as err:  # noqa: BLE001 - handed to the consumer
+            put((_END, err))
+            return
+        put((_END, None))
+
+    threading.Thread(target=body, name=name, daemon=True).start()
+    try:
+        while True:
+            item, err = await queue.get()
+            if item is _END:
+                if err is not None:
+                    raise err
+                return
+            yield item
+    finally:
+        stop.set()
+
+
+@dataclass(frozen=True)
+class Finished:
+    """The sweep's last item: its timings (from the Study)."""
+
+    timings: dict[str, float]
+
+
+def sweep(study: Study, objective: str, results: Results, chunk: int | None,
+          emit: Callable[[object], None]) -> None:
+    """Solve every design of ``study``, emitting each :class:`Point`, each
+    :class:`Progress` and, at the end, :class:`Finished` (traces go into ``results``)."""
+    t0 = time.perf_counter()
+    stream: Iterator[Point] = study.points(
+        objective, True, chunk, results, emit,
+        chunk_seconds=None if chunk else CHUNK_SECONDS)
+    for point in stream:
+        emit(point)
+    emit(Finished(study.timings(time.perf_counter() - t0)))
+
