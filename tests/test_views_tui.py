@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import pytest_textual_snapshot
+from textual import events
 
 import hessdsl
 from hessdsl.views.tui.app import HessApp
@@ -392,3 +393,37 @@ def test_hess_tui_command_passes_its_options(monkeypatch, tmp_path):
     assert cli.main(["tui", str(SHORT), "--name", "ShortStudy"]) == 0
     assert seen["study_name"] == "ShortStudy"
     assert cli.main(["tui"]) == 0 and seen["path"] is None  # the picker
+
+
+# -- the app never blocks -------------------------------------------------------------------------
+
+PAPER = REPO / "models" / "paper_study.hess"
+
+
+@pytest.mark.parametrize("objective", ["energy", "energy_cs"])
+def test_quit_during_a_paper_sweep_exits_at_once(objective, tmp_path):
+    """`q` in the middle of the full paper sweep: the app is gone in 0.3 s, without waiting
+    for the solver's running chunk (issue 12: it used to take 2.5 s, 6.6-8.9 s with _cs)."""
+    pressed = {}
+
+    async def quit_mid_sweep():
+        app = HessApp(str(PAPER), objective=objective, out_dir=tmp_path, poll_interval=3600)
+        async with app.run_test(size=SIZE) as pilot:
+            await wait_for(pilot, lambda: app.state == "running", timeout=120)
+            await pilot.pause(0.5)  # the solver thread is inside its first chunk (~1-4 s)
+            assert len(app.stream_log) < app.study.total_points  # still running
+            pressed["at"] = time.perf_counter()
+            # the key as the terminal sends it (pilot.press would then wait up to 2 s for
+            # the process to go idle, which it is not while the solver thread works on)
+            app.post_message(events.Key("q", "q"))
+            while app.is_running and time.perf_counter() - pressed["at"] < 10:
+                await asyncio.sleep(0.002)
+            pressed["closed"] = time.perf_counter()
+            assert not app.is_running  # closed by q, not by the end of run_test
+        pressed["points"] = len(app.stream_log)
+
+    asyncio.run(quit_mid_sweep())
+    gone = time.perf_counter()  # asyncio.run has shut its thread pool down too
+    print(f"{objective}: app closed {pressed['closed'] - pressed['at']:.3f} s and the event "
+          f"loop {gone - pressed['at']:.3f} s after q ({pressed['points']} points in)")
+    assert gone - pressed["at"] <= 0.3

@@ -286,9 +286,14 @@ class Study:
                      c: int) -> None:
         """Copy a chunk's traces into the store's arrays of cycle ``c``, a column per design."""
         columns = np.array([self.design_column[gi][d] for gi, d in where])
-        store = results.traces.setdefault(c, {
-            k: np.zeros((self.cycles[c].intervals.n, self.designs_per_cycle[c]))
-            for k in sim.traces})
+        if c not in results.traces:
+            results.traces[c] = {k: np.zeros((self.cycles[c].intervals.n,
+                                              self.designs_per_cycle[c])) for k in sim.traces}
+        store = results.traces[c]
+        if np.array_equal(columns, np.arange(columns[0], columns[0] + len(columns))):
+            # consecutive: a plain copy, which numpy runs without the GIL (the first chunk
+            # faults in all the trace memory: the TUI's event loop keeps running meanwhile)
+            columns = slice(columns[0], columns[0] + len(columns))
         for k, v in sim.traces.items():
             store[k][:, columns] = v
 
