@@ -12,12 +12,10 @@ from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 
-from textual import on, work
-from textual.app import App, ComposeResult
+from textual import work
+from textual.app import App
 from textual.binding import Binding
-from textual.containers import Horizontal, Vertical
 from textual.reactive import reactive
-from textual.widgets import DataTable, Footer, Header, Label, ProgressBar, Static
 
 from hessdsl import __version__
 from hessdsl.compile.check import check_file
@@ -33,15 +31,7 @@ from hessdsl.views.tui.screens import (
     display_path,
     grid_text,
 )
-from hessdsl.views.tui.widgets import (
-    EnergyBar,
-    ErrorPanel,
-    PointInfo,
-    SweepPlot,
-    SweepTable,
-    TracePlot,
-    pair_names,
-)
+from hessdsl.views.tui.study_screen import StudyScreen
 
 OBJECTIVES = ("energy", "tco", "energy_cs")
 
@@ -108,36 +98,14 @@ class HessApp(App):
         self.progress_log: list[tuple[int, int]] = []
         self.stream_log: list[int] = []  # table rows after each streamed point
         self._watched: dict[str, float | None] = {}
-        self._best: dict[tuple[str, str], Point] = {}
-        self._plots_dirty = False
+        self.main = StudyScreen(show_timing)
         self.last_output: Path | None = None
 
-    # -- layout -------------------------------------------------------------------------------
-    def compose(self) -> ComposeResult:
-        yield Header()
-        yield Static("no study open", id="status")
-        with Horizontal(id="progress-row"):
-            yield ProgressBar(total=None, show_eta=False, id="progress")
-            yield Label("", id="progress-text")
-        yield ErrorPanel(id="errors")
-        with Horizontal(id="main"):
-            yield SweepTable(id="table")
-            with Vertical(id="plots"):
-                yield SweepPlot("J_E_kWh", "J_E [kWh] vs γ", id="plot-je")
-                yield SweepPlot("J_TCO_usd", "J_TCO [USD] vs γ", id="plot-tco")
-        with Horizontal(id="detail"):
-            with Vertical(id="detail-left"):
-                yield PointInfo(id="info")
-                yield EnergyBar(id="energy")
-            yield TracePlot("power [kW]", "P", 1e-3, bus=True, id="trace-power")
-            yield TracePlot("SoC", "SoC", id="trace-soc")
-            yield TracePlot("cell T [K]", "T", id="trace-temp")
-        yield Footer()
+    def get_default_screen(self) -> StudyScreen:
+        return self.main
 
-    def on_mount(self) -> None:
-        self.query_one(SweepTable).focus()
+    def on_ready(self) -> None:  # the study screen is composed: open the study into it
         self.set_interval(self.poll_interval, self._poll_files)
-        self.set_interval(0.25, self._redraw_if_dirty)
         if self.path is None:
             self.push_screen(StudyPicker(self.roots), self.open)
         else:
@@ -151,7 +119,7 @@ class HessApp(App):
         self.workers.cancel_group(self, "run")
         self.state = State.LOADING
         self.sub_title = display_path(Path(self.path).resolve())
-        self.query_one("#status", Static).update(f"loading {self.sub_title} …")
+        self.main.show_status(f"loading {self.sub_title} …")
         self._load(self.path, self.gamma)
 
     @work(exclusive=True, group="load")
@@ -196,14 +164,13 @@ class HessApp(App):
         self.state = State.ERROR
         self.study = None
         self.error_text = failure.text
-        self.query_one("#progress", ProgressBar).update(total=1, progress=0)
-        self.query_one(ErrorPanel).show_text(failure.title, failure.text)
-        self.query_one("#status", Static).update(
+        self.main.show_failure(failure.title, failure.text)
+        self.main.show_status(
             f"{self.sub_title}: does not check — fix the file, it reloads on save")
 
     def _loaded(self, study: Study) -> None:
         self._watch([study.compiled.path, *(getattr(study.compiled.library, "texts", {}) or {})])
-        self.query_one(ErrorPanel).hide()
+        self.main.hide_errors()
         self.error_text = ""
         self.study = study
         self.objective = self.objective or study.objective
@@ -221,7 +188,7 @@ class HessApp(App):
             f" ({c.info()['distance_km']:.1f} km, {c.intervals.n} steps)"
             if len(s.cycles) == 1 else "") for c in s.cycles)
         grid = s.gamma_grid
-        self.query_one("#status", Static).update(
+        self.main.show_status(
             f"{s.name} · cycle{'s' if len(s.cycles) > 1 else ''} {cycles} · objective "
             f"{self.objective} · γ {grid_text(grid)} · {s.total_points} designs")
 
@@ -238,8 +205,10 @@ class HessApp(App):
     async def _run(self, study: Study, objective: str) -> None:
         """Stream the sweep into the screen; cancelled (quit, new run, reload), it stops
         listening at once and the solver thread stops after its chunk."""
-        results = study.new_results(objective)
-        self._started(results, study.total_points)
+        self.results = results = study.new_results(objective)
+        self.progress_log, self.stream_log = [], []
+        self.main.start(results, study.total_points)
+        self._update_status()
 
         def produce(emit) -> None:
             try:
@@ -250,117 +219,23 @@ class HessApp(App):
         try:
             async for item in in_daemon_thread(produce, "hess-sweep"):
                 if isinstance(item, Point):
-                    self._add_point(item)
+                    results.points.append(item)
+                    self.stream_log.append(self.main.add_point(item))
                 elif isinstance(item, Progress):
-                    self._progress(item)
+                    self.progress_log.append((item.done, item.total))
+                    self.main.progress(item)
                 elif isinstance(item, Failure):
                     self._show_failure(item)
                 elif isinstance(item, Finished):
                     results.timings = item.timings
-                    self._finished(item.timings["solve"])
+                    self.state = State.DONE
+                    self.main.finish(item.timings["solve"])
         except Exception as err:  # noqa: BLE001 - shown in the error panel, not a crash
             self.state = State.ERROR
             self.error_text = f"{type(err).__name__}: {err}\n\n" + "".join(
                 traceback.format_exception(err))
-            self.query_one(ErrorPanel).show_text("internal error while solving (a bug; please "
-                                                 "report it)", self.error_text)
-
-    def _started(self, results: Results, total: int) -> None:
-        self.results = results
-        self._best = {}
-        self.progress_log = []
-        self.stream_log = []
-        self.query_one(SweepTable).reset()
-        self.query_one("#progress", ProgressBar).update(total=total, progress=0)
-        self._set_progress_text(0, total, 0.0)
-        self._update_status()
-        self._show_point(None)
-        self._redraw_plots()
-
-    def _progress(self, p: Progress) -> None:
-        self.progress_log.append((p.done, p.total))
-        self.query_one("#progress", ProgressBar).update(total=p.total, progress=p.done)
-        self._set_progress_text(p.done, p.total, p.elapsed_s)
-
-    def _set_progress_text(self, done: int, total: int, elapsed: float,
-                           finished: bool = False) -> None:
-        if finished:
-            text = f"done: {done} design points"
-            if self.show_timing:
-                text += f" in {elapsed:.2f} s"
-        else:
-            text = f"{done}/{total} design points"
-            if self.show_timing:
-                eta = elapsed / done * (total - done) if done else float("nan")
-                text += f" · {elapsed:.1f} s · ETA {eta:.0f} s" if done else " · ETA --"
-        self.query_one("#progress-text", Label).update(text)
-
-    def _add_point(self, point: Point) -> None:
-        results = self.results
-        results.points.append(point)
-        table = self.query_one(SweepTable)
-        names = pair_names(results, results.pairs())
-        best = results.optimum(point.pair)
-        old = self._best.get(point.pair)
-        table.add_point(point, names[point.pair], best is point)
-        if best is not None and best is not old:
-            if old is not None:
-                table.set_best(old, False)
-            self._best[point.pair] = best
-        self.stream_log.append(table.row_count)
-        if self.query_one(PointInfo).point is None:
-            self._show_point(table.point_at_cursor())
-        self._plots_dirty = True
-
-    def _finished(self, elapsed: float) -> None:
-        self.state = State.DONE
-        n = len(self.results.points) if self.results else 0
-        self.query_one("#progress", ProgressBar).update(total=max(n, 1), progress=max(n, 1))
-        self._set_progress_text(n, n, elapsed, finished=True)
-        self._redraw_plots()
-
-    def _redraw_if_dirty(self) -> None:
-        if self._plots_dirty:
-            self._redraw_plots()
-
-    def _redraw_plots(self) -> None:
-        self._plots_dirty = False
-        key = self.results.key_metric() if self.results is not None else None
-        for plot in self.query(SweepPlot):
-            plot.draw(self.results, key)
-
-    # -- the selected design ------------------------------------------------------------------
-    @on(DataTable.RowHighlighted, "#table")
-    def _on_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
-        # the cursor, not the event's row: a sort may have moved rows since it was posted
-        self._show_point(self.query_one(SweepTable).point_at_cursor())
-
-    @on(DataTable.HeaderSelected, "#table")
-    def _on_header(self, event: DataTable.HeaderSelected) -> None:
-        table = self.query_one(SweepTable)
-        table.sort_by(event.column_key.value)
-        self._show_point(table.point_at_cursor())
-
-    def selected_point(self) -> Point | None:
-        return self.query_one(SweepTable).point_at_cursor()
-
-    def _show_point(self, point: Point | None) -> None:
-        results = self.results
-        name = ""
-        if point is not None and results is not None:
-            name = pair_names(results, results.pairs())[point.pair]
-        cycle = results.cycle_of(point) if point is not None and results is not None else None
-        self.query_one(PointInfo).show_point(point, name, cycle)
-        self.query_one(EnergyBar).show_point(point)
-        traces = None
-        if point is not None and results is not None:
-            try:
-                traces = results.trace(point)
-            except KeyError:
-                traces = None
-        for plot in self.query(TracePlot):
-            plot.draw(results.time_of(point) if traces is not None else None, traces,
-                      point.store_names if point is not None else ())
+            self.main.show_failure("internal error while solving (a bug; please report it)",
+                                   self.error_text)
 
     # -- keys ---------------------------------------------------------------------------------
     def action_objective(self) -> None:
@@ -403,7 +278,7 @@ class HessApp(App):
         self.notify(f"wrote {target}")
 
     def action_rrd_point(self) -> None:
-        point = self.selected_point()
+        point = self.main.selected_point()
         if self.results is None or point is None:
             self.notify("select a design first", severity="warning")
             return
