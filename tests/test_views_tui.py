@@ -10,6 +10,7 @@ import functools
 import json
 import os
 import shutil
+import threading
 import time
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from textual import events
 
 import hessdsl
 from hessdsl.views.tui.app import HessApp
-from hessdsl.views.tui.screens import StudyPicker, parse_grid
+from hessdsl.views.tui.screens import SourceView, StudyPicker, parse_grid
 from hessdsl.views.tui.widgets import (
     EnergyBar,
     ErrorPanel,
@@ -267,6 +268,27 @@ async def test_outputs_from_the_keys(expected, tmp_path):
     figs = sorted(p.name for p in (tmp_path / "short_study_figures").iterdir())
     assert figs == sorted(f"{n}.{ext}" for n in ("fig4_energy_breakdown", "fig5_density",
                                                  "fig_tco") for ext in ("png", "svg"))
+
+
+@sync
+async def test_a_dialog_over_a_running_sweep_and_restarts(expected, tmp_path):
+    """The sweep fills the study screen under a modal screen; `r` twice restarts it: the
+    superseded runs' threads stop, and the table is the last run's."""
+    app = HessApp(str(SHORT), out_dir=tmp_path, chunk=1, auto_run=False)
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_for(pilot, lambda: app.state == "loaded")
+        await pilot.press("s")  # the source view
+        app.action_run()  # a run under it (as a reload on save starts one)
+        await wait_for(pilot, lambda: app.state == "done")
+        assert isinstance(app.screen, SourceView)
+        await pilot.press("escape")
+        assert_table_matches(app.query_one(SweepTable), expected)
+        await pilot.press("r", "r")
+        await wait_done(pilot)
+        assert_table_matches(app.query_one(SweepTable), expected)
+        assert app.stream_log == list(range(1, len(expected.points) + 1))
+        await wait_for(pilot, lambda: not any(t.name == "hess-sweep"
+                                              for t in threading.enumerate()), timeout=10)
 
 
 BROKEN_LINE = "  Vehicles.Model3Glidr car;"
