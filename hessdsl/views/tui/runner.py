@@ -69,6 +69,7 @@ async def in_daemon_thread(produce: Callable[[Callable[[object], None]], None],
                     raise err
                 return
             yield item
+            await asyncio.sleep(0)  # a burst of items leaves the keys their turn
     finally:
         stop.set()
 

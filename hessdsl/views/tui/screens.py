@@ -6,6 +6,7 @@ import os
 import re
 from pathlib import Path
 
+from rich.syntax import Syntax
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Vertical, VerticalScroll
@@ -13,14 +14,15 @@ from textual.screen import ModalScreen, Screen
 from textual.widgets import Footer, Input, Label, OptionList, Static
 from textual.widgets.option_list import Option
 
+from hessdsl.lang.highlight import HessLexer
+from hessdsl.resources import stdlib_root
+
 STUDY_DECL = re.compile(r"^\s*study\s+\w+", re.MULTILINE)
 SKIP_DIRS = {".git", "__pycache__", ".venv", "venv", "node_modules", ".cache"}
 
 
 def library_roots() -> list[Path]:
     """Where studies are looked for: the working folder, HESS_PATH, the standard library."""
-    from hessdsl.resources import stdlib_root
-
     roots = [Path.cwd()]
     roots += [Path(p) for p in os.environ.get("HESS_PATH", "").split(os.pathsep) if p]
     try:
@@ -183,10 +185,6 @@ class SourceView(ModalScreen[None]):
         self.path = Path(path)
 
     def compose(self) -> ComposeResult:
-        from rich.syntax import Syntax
-
-        from hessdsl.lang.highlight import HessLexer
-
         try:
             text = self.path.read_text(encoding="utf-8", errors="replace")
         except OSError as err:

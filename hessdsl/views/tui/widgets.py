@@ -206,6 +206,7 @@ class SweepPlot(CachedPlot):
         self.data: dict = {}  # what is drawn, by pair (tests read it)
 
     def draw(self, results: Results | None, optimum_metric: str | None = None) -> None:
+        # figures imports matplotlib (heavy): deferred until the screen is up and draws
         from hessdsl.views.figures import power_constraint_gamma
 
         plt = self.plt
