@@ -132,11 +132,15 @@ class HessApp(App):
 
         try:
             async for outcome in in_daemon_thread(produce, "hess-load"):
+                if not self.is_running:  # the app is closing: its screens go away
+                    return
                 if isinstance(outcome, Failure):
                     self._show_failure(outcome)
                 else:
                     self._loaded(outcome)
         except Exception as err:  # noqa: BLE001 - shown in the error panel, not a crash
+            if not self.is_running:
+                return
             self._show_failure(Failure(
                 f"internal error while loading {path}",
                 f"{type(err).__name__}: {err}. This is a bug; please report it.\n\n"
@@ -218,6 +222,8 @@ class HessApp(App):
 
         try:
             async for item in in_daemon_thread(produce, "hess-sweep"):
+                if not self.is_running:  # the app is closing: its screens go away
+                    return
                 if isinstance(item, Point):
                     results.points.append(item)
                     self.stream_log.append(self.main.add_point(item))
@@ -231,6 +237,8 @@ class HessApp(App):
                     self.state = State.DONE
                     self.main.finish(item.timings["solve"])
         except Exception as err:  # noqa: BLE001 - shown in the error panel, not a crash
+            if not self.is_running:
+                return
             self.state = State.ERROR
             self.error_text = f"{type(err).__name__}: {err}\n\n" + "".join(
                 traceback.format_exception(err))
