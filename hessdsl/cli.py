@@ -172,6 +172,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="a data file the fitted model is compared with, not fitted to "
                          "(repeatable)")
     fp.add_argument("--plot", metavar="DIR", help="write data vs model per data set as PNG")
+    fp.add_argument("--table", action="append", default=[], metavar="VALUES=POINTS.csv",
+                    help="write the table parameter VALUES of the cell (e.g. ocv) from the "
+                         "points in the file, resampled on an even grid, not fitted "
+                         "(repeatable)")
     common(fp)
     return p
 
@@ -416,9 +420,18 @@ def _fit(args) -> int:
             raise HessError(Diagnostic(Span("--set"), f"cannot read '--set {item}'",
                                        ("write --set NAME=VALUE, e.g. --set 'Q=5 [A*h]'",)))
         settings.append((pname.strip(), text, f"--set {pname.strip()}"))
+    tables = []
+    for item in args.table:
+        pname, eq, path = item.partition("=")
+        if not eq or not pname.strip() or not path.strip():
+            raise HessError(Diagnostic(Span("--table"), f"cannot read '--table {item}'",
+                                       ("write --table VALUES=POINTS.csv, e.g. --table "
+                                        "ocv=ocv.csv",)))
+        tables.append((pname.strip(), path.strip(), f"--table {pname.strip()}"))
     fit = fit_cell(args.data, args.name, base=args.base, fit=args.fit, like=args.like,
                    settings=settings, out=args.out, lib_paths=args.lib,
-                   description=args.description, plot=args.plot, check=args.check)
+                   description=args.description, plot=args.plot, check=args.check,
+                   tables=tables)
     print(report(fit))
     return 0
 

@@ -24,6 +24,7 @@ from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
 from hessdsl.fit import lsq
 from hessdsl.fit.data import FitData, read_fit_data
 from hessdsl.fit.law import CellLaw, compile_law
+from hessdsl.fit.table import PointTable, find_table, placeholder, points_table
 from hessdsl.fit.writer import (
     DIGITS,
     class_entry,
@@ -94,6 +95,7 @@ class CellFit:
     unset: list[str] = field(default_factory=list)
     plots: list[Path] = field(default_factory=list)
     checks: list[DataFit] = field(default_factory=list)  # data compared with, not fitted
+    tables: list[PointTable] = field(default_factory=list)  # tables written from points
     written: bool = False
 
     def display(self, name: str) -> float:
@@ -158,13 +160,16 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
              fit: list[str], like: str | None = None,
              settings: list[tuple[str, str, str]] = (), out: str | os.PathLike | None = None,
              lib_paths=(), description: str | None = None, plot: str | None = None,
-             check: list[str | os.PathLike[str]] = (), write: bool = True) -> CellFit:
+             check: list[str | os.PathLike[str]] = (), tables: list[tuple[str, str, str]] = (),
+             write: bool = True) -> CellFit:
     """Fit the parameters ``fit`` of the cell class ``base`` to the data sets ``data``.
 
     ``settings`` are (parameter, value text, label for messages) from the command line, e.g.
     ``("Q", "5 [A*h]", "--set Q")``; they win over the modifiers of the ``like`` cell, which
     win over the base class's values. A setting of a fitted parameter is its start value.
     The data sets ``check`` are not fitted: the fitted model is only compared with them.
+    ``tables`` are (table parameter, file of points, label for messages), e.g. ``("ocv",
+    "ocv.csv", "--table ocv")``: those tables are written from the points (fit/table.py).
     Raises a located :class:`HessError` (and writes nothing) when the data do not determine
     the parameters."""
     path, within, lib_paths, notes = _check_name_and_out(name, out, lib_paths)
@@ -202,6 +207,9 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
             raise error(Span(label), f"'{base_entry.name}' has no parameter '{pname}'",
                         did_you_mean(pname, params))
         mods[pname] = ast.Modification((pname,), setting_value(v, text, label))
+    calls = [(find_table(lib, base_entry, pname, label), src) for pname, src, label in tables]
+    for call, _ in calls:
+        mods.update({m.path[0]: m for m in placeholder(call, base_flat)})
     order = {v: i for i, v in enumerate(base_flat.variables)}
 
     def ordered(m: dict) -> list:
@@ -209,6 +217,11 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
 
     _, flat = elaborate_generated(abspath, name, "preliminary", within, base_entry,
                                   ordered(mods), lib_paths)
+    point_tables = [points_table(call, src, flat, base_entry.name) for call, src in calls]
+    if point_tables:
+        mods.update({m.path[0]: m for t in point_tables for m in t.modifiers})
+        _, flat = elaborate_generated(abspath, name, "preliminary", within, base_entry,
+                                      ordered(mods), lib_paths)
     sets = [read_fit_data(d, base_entry.name, flat.variables) for d in data]
     checks = [read_fit_data(d, base_entry.name, flat.variables) for d in check]
     law = compile_law(flat, sets + checks, base_entry.name)
@@ -283,14 +296,15 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
                            if like_entry is not None else f"cell {name}")
     summary = "; ".join(f"{r.data.name}{' (check)' if r.data in checks else ''}: "
                         f"{_residual_text(r, law)}" for r in results)
-    desc = f"{lead}; hess fit of {', '.join(fitted)}: {summary}"
+    desc = "; ".join([f"{lead}", *(table_text(t) for t in point_tables),
+                      f"hess fit of {', '.join(fitted)}: {summary}"])
     text, final = elaborate_generated(abspath, name, desc, within, base_entry, ordered(mods),
                                       lib_paths)
     unset = [v.name for v in final.parameters() if v.value is None]
     fitres = CellFit(name, base_entry.name, like_entry.name if like_entry else None, copied,
                      fitted, written, stderr, units_of, sol.condition, sol.evaluations,
                      results[:len(sets)], law, text, path, notes, unset, plots,
-                     results[len(sets):])
+                     results[len(sets):], point_tables)
     if write:
         write_atomic(path, text)
         fitres.written = True
@@ -371,6 +385,15 @@ def _residual_text(r: DataFit, law: CellLaw) -> str:
     if r.energy_error is not None:
         parts.append(f"energy {100 * r.energy_error:+.2f} %")
     return ", ".join(parts)
+
+
+def table_text(t: PointTable) -> str:
+    """How a table was made from points, and how closely it follows them."""
+    factor, unit = residual_unit(t.unit)
+    axis = t.modifiers[0].value
+    return (f"{t.call.values} from {t.points} points of {t.data.name} on {t.call.axis} = "
+            f"{print_expr(axis)}, {len(t.grid)} values (RMS {t.rms / factor:.3g} {unit}, max "
+            f"{t.max_error / factor:.3g} {unit} off the points)")
 
 
 def _refusals(fitted, sol: lsq.Solution, variables, lower, upper) -> list[Diagnostic]:

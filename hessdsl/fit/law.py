@@ -77,10 +77,11 @@ class CellLaw:
         return y
 
 
-def compile_law(flat: FlatModel, data: list[FitData], cell: str) -> CellLaw:
+def compile_law(flat: FlatModel, data: list[FitData], cell: str,
+                targets: tuple[str, ...] | None = None) -> CellLaw:
     """Causalize ``flat`` (of the class ``cell``, as messages name it) with the data's columns
-    known and its measured variables as targets; refuse (located) what cannot be simulated
-    from the data."""
+    known and its measured variables (or the variables ``targets``, computed from the
+    columns) as targets; refuse (located) what cannot be simulated from the data."""
     where = flat.span or Span(flat.name)
     system = build_system(flat)
     variables = flat.variables
@@ -94,7 +95,8 @@ def compile_law(flat: FlatModel, data: list[FitData], cell: str) -> CellLaw:
                         "fit time series and points without time in separate runs")
     states = set(system.states)
     given = {c for c in named if c in states or c in system.inputs}
-    targets = tuple(sorted(c for c in named if c not in given))
+    if targets is None:
+        targets = tuple(sorted(c for c in named if c not in given))
     if not targets:
         names = [v for v in variables if not variables[v].is_parameter]
         raise error(Span(data[0].path, data[0].header_line, 1),
