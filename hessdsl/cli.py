@@ -413,6 +413,12 @@ def _figures(args) -> int:
 def _fit(args) -> int:
     from hessdsl.fit import fit_cell, report  # SymPy and SciPy: only for this command
 
+    print(report(fit_cell(**fit_options(args))))
+    return 0
+
+
+def fit_options(args) -> dict:
+    """The keyword arguments of fit_cell from the parsed `hess fit` options."""
     settings = []
     for item in args.set:
         pname, eq, text = item.partition("=")
@@ -428,12 +434,9 @@ def _fit(args) -> int:
                                        ("write --table VALUES=POINTS.csv, e.g. --table "
                                         "ocv=ocv.csv",)))
         tables.append((pname.strip(), path.strip(), f"--table {pname.strip()}"))
-    fit = fit_cell(args.data, args.name, base=args.base, fit=args.fit, like=args.like,
-                   settings=settings, out=args.out, lib_paths=args.lib,
-                   description=args.description, plot=args.plot, check=args.check,
-                   tables=tables)
-    print(report(fit))
-    return 0
+    return dict(data=args.data, name=args.name, base=args.base, fit=args.fit, like=args.like,
+                settings=settings, out=args.out, lib_paths=args.lib,
+                description=args.description, plot=args.plot, check=args.check, tables=tables)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from hessdsl.fit.cell import CellFit, residual_unit
+from hessdsl.fit.cell import CellFit, residual_unit, table_text
 from hessdsl.fit.writer import DIGITS, to_display
 
 
@@ -25,6 +25,7 @@ def report(fit: CellFit) -> str:
         lines.append(f"{d.path}: {len(d)} samples ({cols}){span}"
                      + (f"; not used: {', '.join(d.ignored)}" if d.ignored else "")
                      + (" (check only, not fitted)" if r in fit.checks else ""))
+    lines += [f"{t.data.path}: {table_text(t)}; not fitted" for t in fit.tables]
     how = []
     if law.integrated:
         how.append(f"{', '.join(law.integrated)} integrated by explicit Euler on the data's "
