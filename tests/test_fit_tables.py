@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_fit import modifiers_of, value_of
 
 from hessdsl import cli
 from hessdsl.fit import fit_cell
 from hessdsl.lang import ast
-from hessdsl.lang.parser import parse
 from hessdsl.model.tables import uniform_step
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,15 +34,6 @@ def from_fit_file(fit_file: str, out: Path, *more: str):
         return fit_cell(**cli.fit_options(args))
 
 
-def modifiers_of(path: Path) -> dict:
-    (cls,) = parse(path.read_text(encoding="utf-8"), str(path)).classes
-    return {".".join(m.path): m.value for m in cls.extends[0].mods}
-
-
-def value_of(e):
-    return -value_of(e.operand) if isinstance(e, ast.Unary) else e.value
-
-
 @pytest.fixture(scope="module")
 def thevenin(tmp_path_factory):
     """HESS.Cells.TheveninCell: the OCV table from PyBaMM's open-circuit points, R0, R1, C1
@@ -55,7 +46,7 @@ def test_the_ocv_table_is_the_points_on_an_even_grid(thevenin):
     (table,) = thevenin.tables
     assert thevenin.fitted == ("R0", "R1", "C1")  # the table is data, not least squares
     text = np.loadtxt(DATA / "lgm50_ocv.csv", delimiter=",", comments="#", skiprows=2)
-    mods = modifiers_of(thevenin.path)
+    mods, _ = modifiers_of(thevenin.path)
     soc = 1 - text[:, 0] / value_of(mods["Q"])  # the cell's SoC = 1 - It/Q at the points
     ocv = text[:, 1]
     assert isinstance(mods["soc"], ast.Range)  # written start:step:stop
