@@ -140,6 +140,8 @@ BAD_TABLES = [
     (["--table", "R0=ocv.csv"],
      "--table R0: error: 'HESS.Cells.TheveninCell' has no table whose values are 'R0'"),
     (["--table", "ocv"], "cannot read '--table ocv'"),
+    (["--table", "ocv=ocv.csv", "--table", "ocv=d.csv"],
+     "--table ocv: error: this table is given twice"),
     (["--table", "ocv=novoc.csv"], "novoc.csv:1:1: error: the points of the table 'ocv' need a "
                                    "column 'Voc' (the variable it defines)"),
     (["--base", "HESS.Cells.TableCell", "--fit", "Q", "--table", "ocv=ocv.csv"],

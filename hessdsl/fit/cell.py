@@ -207,6 +207,10 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
             raise error(Span(label), f"'{base_entry.name}' has no parameter '{pname}'",
                         did_you_mean(pname, params))
         mods[pname] = ast.Modification((pname,), setting_value(v, text, label))
+    twice = [label for i, (pname, _, label) in enumerate(tables)
+             if pname in (t[0] for t in tables[:i])]
+    if twice:
+        raise error(Span(twice[0]), "this table is given twice", "give one file of points")
     calls = [(find_table(lib, base_entry, pname, label), src) for pname, src, label in tables]
     for call, _ in calls:
         mods.update({m.path[0]: m for m in placeholder(call, base_flat)})
