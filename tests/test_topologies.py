@@ -41,8 +41,8 @@ PACKAGE = HERE.parent / "hessdsl"
 STDLIB_NAMES = ("hp", "he", "dcdc", "P_dc", "P_ec", "P_em", "cost_rate", "m_cells", "J_b", "Np",
                 "Ns", "E_rated", "P_avail", "d_l", "J_Q", "E_he_abs")
 DOTTED = ("cell.T", "cell.delta", "cell.SoC", "cell.I")
-# the Rerun recording is being reworked under issue 16; it still labels the paper's two packs
-NOT_YET = {"views/rerun_log.py"}
+# every module reads the model: no exceptions left
+NOT_YET: set[str] = set()
 
 
 @pytest.fixture(scope="module")

@@ -239,3 +239,14 @@ def test_replay_without_viewer_says_how(tmp_path, monkeypatch, capsys):
     assert "pip install rerun-sdk" in err and f"rerun {rrd}" in err
     assert cli.main(["replay", str(tmp_path / "missing.rrd")]) == 1
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_a_study_without_gamma_is_refused_with_a_message(tmp_path, run_cli):
+    """The recording is laid out along γ; a single pack has none: a located refusal, not a
+    crash, and no file."""
+    studies = Path(__file__).resolve().parent / "data" / "topologies" / "studies.hess"
+    out = tmp_path / "single.rrd"
+    code, _, err = run_cli("run", studies, "--name", "SingleHp", "--quiet", "--rrd", out)
+    assert code == 1
+    assert "a Rerun recording is laid out along the energy share γ" in err
+    assert not out.exists()

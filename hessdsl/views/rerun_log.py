@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.results.export import atomic_path
 from hessdsl.results.store import Point, Results, efficiencies, pair_label
 from hessdsl.views.tables import gamma_decimals, pair_table
@@ -49,28 +50,31 @@ DESIGN_TABS = 12  # a recording of at most this many designs has a tab for each
 PRECISION = 1e-3  # a trace is stored as float32 when that moves no value by more than this
 #                   fraction of its plot's range (less than a pixel of a plot 1000 px high)
 
-# Time traces of a design, one entity per quantity: (entity, unit, series of the whole drive
-# train, trace-name prefix of the one series per store, e.g. "SoC_" for SoC_hp, SoC_he).
-QUANTITIES: tuple[tuple[str, str, tuple[str, ...], str | None], ...] = (
-    ("speed", "m/s", ("v",), None),
-    ("power", "W", ("P_em", "P_dc"), "P_"),
-    ("current", "A", (), "I_"),
-    ("voltage", "V", (), "V_"),
-    ("soc", "1", (), "SoC_"),
-    ("temperature", "K", (), "T_"),
-    ("degradation", "1", (), "delta_"),
-    ("dc_limits", "W", ("P_dc_min", "P_dc_max"), None),
+# Time traces of a design, one entity per quantity: (entity, unit, which series of the whole
+# drive train: "speed", the topology's own powers (demand and controls) or the controls'
+# admissible limits; trace-name prefix of the one series per store, e.g. "SoC_" for SoC_hp).
+QUANTITIES: tuple[tuple[str, str, str | None, str | None], ...] = (
+    ("speed", "m/s", "speed", None),
+    ("power", "W", "powers", "P_"),
+    ("current", "A", None, "I_"),
+    ("voltage", "V", None, "V_"),
+    ("soc", "1", None, "SoC_"),
+    ("temperature", "K", None, "T_"),
+    ("degradation", "1", None, "delta_"),
+    ("dc_limits", "W", "limits", None),
 )
 TITLES = {"speed": "speed [m/s]", "power": "power [W]", "current": "current [A]",
           "voltage": "voltage [V]", "soc": "state of charge", "temperature": "temperature [K]",
-          "degradation": "degradation δ", "dc_limits": "admissible P_dc [W]"}
+          "degradation": "degradation δ", "dc_limits": "admissible control [W]"}
 
 # Fixed colours: a store keeps its colour in every quantity, design and viewer; the drive-train
 # series have their own. Pairs (summary views) use a palette of their own.
 STORE_COLORS = ((31, 119, 180), (255, 127, 14), (148, 103, 189), (140, 86, 75),
                 (227, 119, 194), (23, 190, 207))
-SERIES_COLORS = {"v": (188, 189, 34), "P_em": (190, 190, 190), "P_dc": (44, 160, 44),
-                 "P_dc_min": (127, 127, 127), "P_dc_max": (214, 39, 40)}
+SPEED_COLOR = (188, 189, 34)
+# the topology's own series (demand, controls; a control's lower and upper limit), by name order
+DRIVE_COLORS = ((44, 160, 44), (190, 190, 190), (23, 190, 207), (188, 189, 34))
+LIMIT_COLORS = ((214, 39, 40), (127, 127, 127))
 PAIR_COLORS = ((214, 39, 40), (44, 160, 44), (23, 190, 207), (188, 189, 34), (227, 119, 194),
                (140, 86, 75))
 
@@ -95,9 +99,18 @@ def quantities(results: Results) -> list[tuple[str, str, list[Series]]]:
     """The quantities traced in this run, each with its series (entity, unit, series)."""
     traced = set(next(iter(results.traces.values()), {}))
     stores = results.stores()
+    limits = sorted(k for k in traced if k.endswith(("_min", "_max")) and k[:-4] in traced)
+    powers = sorted(k for k in traced if k.startswith("P_") and k[2:] not in stores
+                    and k not in limits)
+    system_series = {
+        "speed": [Series("v", "v", SPEED_COLOR)] if "v" in traced else [],
+        "powers": [Series(k, k, DRIVE_COLORS[i % len(DRIVE_COLORS)])
+                   for i, k in enumerate(powers)],
+        "limits": [Series(k, k, LIMIT_COLORS[k.endswith("_min")]) for k in limits],
+    }
     out = []
     for sub, unit, system, prefix in QUANTITIES:
-        series = [Series(k, k, SERIES_COLORS[k]) for k in system if k in traced]
+        series = list(system_series.get(system, []))
         if prefix:
             series += [Series(prefix + s, prefix + s if system else s,
                               STORE_COLORS[i % len(STORE_COLORS)])
@@ -140,14 +153,14 @@ def design_markdown(point: Point, stores: Sequence[str]) -> str:
     verdict = "feasible" if point.feasible else f"**infeasible**: {point.reason}"
     lines = [f"### {pair_name(point.pair)}, γ = {point.gamma:g}", "",
              f"{verdict}  ", f"chemistry {' + '.join(point.chemistry)}, cell mass "
-             f"{_fmt(m.get('mass_cells_kg'), '.1f')} kg, P_avail "
+             f"{_fmt(m.get('mass_cells_kg'), '.1f')} kg, bus power "
              f"{_fmt(e.get('P_avail_kW'), '.1f')} kW", ""]
     if point.feasible:
         lines += [f"J_E = **{_fmt(m['J_E_kWh'], '.5f')} kWh**, J_TCO = "
                   f"**{_fmt(m['J_TCO_usd'], '.1f')} USD**  ",
                   "efficiency " + ", ".join(f"{k.removeprefix('eff_')} {_fmt(v, '.4f')}"
                                             for k, v in efficiencies(point).items()), ""]
-    lines += ["| store | Ns × Np | E kWh | ΔSoC | T peak K |", "|---|---:|---:|---:|---:|"]
+    lines += ["| store | series × strings | E kWh | ΔSoC | T peak K |", "|---|---:|---:|---:|---:|"]
     for s in stores:
         size = f"{int(m[f'Ns_{s}'])} × {int(m[f'Np_{s}'])}" if f"Ns_{s}" in m else "-"
         used = point.feasible
@@ -219,6 +232,12 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
 
     path = Path(path)
     chosen = list(results.points if points is None else points)
+    if any(p.gamma is None for p in results.points):
+        raise HessError(Diagnostic(
+            Span(results.source), "a Rerun recording is laid out along the energy share γ, "
+                                  "and this study's topology has none",
+            ("record a topology with a γ (e.g. a hybrid of two stores), or export the traces "
+             "with --traces / --traces-parquet",)))
     for p in chosen:
         results.trace(p)  # fail early (KeyError) when the run kept no traces
     if focus is None:
