@@ -23,6 +23,7 @@ import hashlib
 import importlib.util
 import os
 import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -484,9 +485,12 @@ def load_kernel(source: str):
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"hess_kernel_{digest}.py"
     if not path.exists() or path.read_text(encoding="utf-8") != source:
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(source, encoding="utf-8")
-        tmp.replace(path)
+        # a unique temporary name: two processes (Dask workers, test workers) may write the
+        # same kernel at once, and each rename is atomic
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=path.stem, suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(source)
+        os.replace(tmp, path)
     name = f"hess_kernel_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
