@@ -324,7 +324,7 @@ def test_two_sustained_stores_are_refused_not_ignored(tmp_path, run_cli):
     path.write_text("import HESS.*;\n\nstudy S \"two held stores\"\n  Vehicles.Model3Glider car;\n"
                     "  Cycles.WLTC3bLow cycle;\n  Topologies.SemiActiveHESS hess(he.cell = "
                     "Cells.NCA_M35A, hp.cell = Cells.NMC_VTC4, he.sustained = true,\n"
-                    "    P_design = 50 [kW]);\nend S;\n", encoding="utf-8")
+                    "    P_design = 50 [kW]);\n  objective energy_cs;\nend S;\n", encoding="utf-8")
     with pytest.raises(HessError) as err:
         hessdsl.load(path)
     (d,) = err.value.diagnostics

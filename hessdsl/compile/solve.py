@@ -70,8 +70,13 @@ def _sqrt_term(expr, env: dict):
     root = roots[0]
     rest = expr - root
     with np.errstate(all="ignore"):
-        same = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env)) > 0
-    return None if np.all(same) else (rest, root)
+        signs = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env))
+    # designs where the terms are not finite (a store that does not exist: Np = 0) or zero say
+    # nothing; judging by them made the form depend on which designs compiled the code first
+    known = np.isfinite(signs) & (signs != 0)
+    if not known.any():
+        return None
+    return None if np.all(signs[known] > 0) else (rest, root)
 
 
 def _numeric(expr, env: dict):
