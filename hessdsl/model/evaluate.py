@@ -151,12 +151,21 @@ def constant_bounds(var: FlatVar):
     return out
 
 
-def breaks(values, which: str, limit: float):
-    """Where ``values`` lie outside the bound (inclusive, as Modelica's min/max)."""
+def breaks(values, which: str, limit):
+    """Where ``values`` lie outside the bound ``limit`` (a number or an array over designs;
+    inclusive, as Modelica's min/max)."""
     values = np.asarray(values, dtype=float)
-    slack = 1e-12 * abs(limit)  # rounding of the parameter arithmetic
+    slack = 1e-12 * np.abs(limit)  # rounding of the parameter arithmetic
     with np.errstate(invalid="ignore", over="ignore"):
         return values < limit - slack if which == "min" else values > limit + slack
+
+
+def _bound_words(var: FlatVar, which: str, limit: float) -> tuple[str, str, Note]:
+    """('below its minimum', '0 kW*h', the note at the declaration) for a broken bound."""
+    bound = units.shown(limit, var.unit, var.span)
+    word = "below its minimum" if which == "min" else "above its maximum"
+    return word, bound, Note(var.span, f"'{var.name.rsplit('.', 1)[-1]}' is declared with "
+                                       f"{which} = {bound} here")
 
 
 def out_of_bounds(var: FlatVar, values, labels, span, what: str) -> list[Diagnostic]:
@@ -168,14 +177,11 @@ def out_of_bounds(var: FlatVar, values, labels, span, what: str) -> list[Diagnos
                if hit]
         if bad:
             listed = ", ".join(bad[:4]) + (f" … ({len(bad)} values)" if len(bad) > 4 else "")
-            word = "below its minimum" if which == "min" else "above its maximum"
-            bound = units.shown(limit, var.unit, var.span)
+            word, bound, declared = _bound_words(var, which, limit)
             problems.append(Diagnostic(
                 span, f"{what} {'goes' if what.startswith('the sweep') else 'go'} {word} "
                       f"{bound}: {listed}",
-                ("keep the values within the parameter's bounds",),
-                notes=(Note(var.span, f"'{var.name.rsplit('.', 1)[-1]}' is declared with "
-                                      f"{which} = {bound} here"),)))
+                ("keep the values within the parameter's bounds",), notes=(declared,)))
     return problems
 
 
@@ -209,11 +215,10 @@ def bound_violations(flat: FlatModel, env: dict, given: dict) -> list[Diagnostic
             where = var.value.span if var.value.span.line else var.span
             value = units.shown(float(values.flat[0]), var.unit, var.span) if \
                 np.all(values == values.flat[0]) else "every swept value"
-            word = "below its minimum" if which == "min" else "above its maximum"
-            message = f"'{name}' = {value} is {word} {units.shown(limit, var.unit, var.span)}"
+            word, bound, declared = _bound_words(var, which, limit)
+            message = f"'{name}' = {value} is {word} {bound}"
             short = name.rsplit(".", 1)[-1]
-            notes = [Note(var.span, f"'{short}' is declared with {which} = "
-                                    f"{units.shown(limit, var.unit, var.span)} here")]
+            notes = [declared]
             causes = _user_values(flat, references(var.value), env, given)
             if _in_library(where.path) and causes:
                 # computed in the library from values the user wrote: blame the first of them

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hessdsl.model import units
-from hessdsl.model.evaluate import broken_assertions, evaluate
+from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
 from hessdsl.solve.kernel import FAIL, kernel_source, leaf, load_kernel, run_kernel
 
 
@@ -73,9 +73,7 @@ def design_constraint_failures(group) -> list[str | None]:
             if expr is None:
                 continue
             limit = np.broadcast_to(np.asarray(evaluate(expr, env), dtype=float), (group.n,))
-            slack = 1e-12 * np.abs(limit)  # rounding of the parameter arithmetic
-            with np.errstate(over="ignore"):  # a limit near the float range: ±inf
-                violated = value < limit - slack if which == "min" else value > limit + slack
+            violated = breaks(value, which, limit)
             for d in np.flatnonzero(np.broadcast_to(violated, (group.n,))):
                 if reasons[d] is None:
                     reasons[d] = (f"design constraint: {var.name} = {_fmt(value, d, var)} "
@@ -100,8 +98,7 @@ def vehicle_limit_failures(group, drive: Drive, reasons: list[str | None]) -> No
                 continue
             limit = np.broadcast_to(np.asarray(evaluate(expr, group.params), dtype=float),
                                     (group.n,))
-            slack = 1e-12 * np.abs(limit)
-            bad = values < limit - slack if which == "min" else values > limit + slack
+            bad = breaks(values, which, limit)
             for d in np.flatnonzero(bad.any(axis=0)):
                 if reasons[d] is None:
                     k = int(np.argmax(bad[:, d]))
