@@ -63,6 +63,17 @@ def test_a_2d_map_is_bilinear():
     assert np.allclose(P, bilinear([0, 500, 1000], [-200, 0, 200], z, omega, tau), rtol=1e-14)
 
 
+def test_along_an_axis_of_one_point_a_table_is_constant():
+    """As Modelica's tables of one row or column: the map of one torque is the 1-D curve over
+    speed at any torque, and a table of one point is its value."""
+    flat = flatten(TABLES, "OneColumn")
+    omega = np.array([-10.0, 250.0, 1000.0, 730.0, 2000.0])
+    tau = np.array([100.0, -200.0, 50.0, 13.0, 0.0])
+    P, k = compiled(flat, ["P_loss", "k"])(omega=omega, tau=tau)
+    assert np.allclose(P, np.interp(omega, [0, 500, 1000], [400, 2400, 5400]), rtol=1e-14)
+    assert np.all(k == 0.7)
+
+
 @pytest.fixture(scope="module")
 def kernel_lookup(tmp_path_factory):
     """The scalar (numba) source written for a table and its derivatives, imported as a
@@ -107,6 +118,8 @@ def line_of(path: Path, text: str) -> int:
                           "point 2 (0.5)"),
     ("{0, 1}, {1, 2, 3}", 27, "size mismatch: the table's points are {2}, its "
                                         "values {3}"),
+    ("{0.5}, {1}", 19, "one point along x with extrapolation = \"refuse\": every other "
+                       "value is outside the table"),
     ("{1, 2}, u,", 35, "a table's argument has the unit of its points, 1 (dimensionless); "
                        "found V"),
     ("{0, x}", 19, "the points of a table must be known when the model is built, but 'x' is "

@@ -1646,8 +1646,8 @@ class Resolver:
                                                      f"points, {units.describe(d)}; found "
                                                      f"{units.describe(da)}"))
             args.append(value)
-        return ast.Table(("interpolate",), tuple(args), grid=tuple(grid), values=tuple(values),
-                         extrapolation=rule.value, span=e.span), d_out
+        return tables.table(args, grid, values, rule.value, e.span,
+                            [a.span for a in e.args[:dims]], ("x", "y")), d_out
 
     def _table_points(self, arg, inst, scope, rank: int) -> tuple[list[float], object]:
         value, dims = self.expr(arg, inst, scope)

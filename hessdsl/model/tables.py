@@ -28,9 +28,9 @@ UNIFORM = 1e-9  # relative spread of the steps below which a grid is evenly spac
 
 
 def check_breakpoints(points: list[float], span: Span, what: str) -> None:
-    if len(points) < 2:
-        raise HessError(Diagnostic(span, f"a table needs at least 2 points along {what}, "
-                                         f"found {len(points)}"))
+    if not points:
+        raise HessError(Diagnostic(span, f"a table needs at least 1 point along {what}, "
+                                         "found none"))
     for i, (a, b) in enumerate(zip(points, points[1:], strict=False)):
         if not (math.isfinite(a) and math.isfinite(b)):
             raise HessError(Diagnostic(span, f"the points along {what} must be finite numbers"))
@@ -38,6 +38,29 @@ def check_breakpoints(points: list[float], span: Span, what: str) -> None:
             raise HessError(Diagnostic(span, f"the points along {what} must increase: point "
                                              f"{i + 2} ({b:g}) is not above point {i + 1} "
                                              f"({a:g})"))
+
+
+def table(args, grid, values, extrapolation: str, span: Span, axis_spans, axis_names):
+    """The Table of the points, or fewer dimensions: along an axis of one point the table is
+    constant (as Modelica's tables of one row or column), so that axis and its argument are
+    dropped; a table of one point is that value. "refuse" needs two points along each axis
+    (with one, every other value would be outside)."""
+    single = [i for i, g in enumerate(grid) if len(g) == 1]
+    if single and extrapolation == "refuse":
+        what = axis_names[single[0]]
+        raise HessError(Diagnostic(axis_spans[single[0]], f"one point along {what} with "
+                                   "extrapolation = \"refuse\": every other value is "
+                                   "outside the table",
+                                   (f"give 2 points or more along {what}, or extrapolation = "
+                                    f"\"hold\" (the table is then constant along {what})",)))
+    z = np.asarray(values, dtype=float).reshape([len(g) for g in grid])
+    z = z[tuple(0 if len(g) == 1 else slice(None) for g in grid)]
+    kept = [i for i, g in enumerate(grid) if len(g) > 1]
+    if not kept:
+        return ast.Num(float(z), repr(float(z)), span=span)
+    return ast.Table(("interpolate",), tuple(args[i] for i in kept),
+                     grid=tuple(grid[i] for i in kept), values=tuple(z.ravel().tolist()),
+                     extrapolation=extrapolation, span=span)
 
 
 def uniform_step(points: tuple[float, ...]) -> float | None:
