@@ -156,12 +156,14 @@ def _parser() -> argparse.ArgumentParser:
                                     "(docs/fit.md). Options can be kept in a fit file: "
                                     "hess fit @cell.fit (shell words, # comments).")
     fp.convert_arg_line_to_args = _fit_file_line
-    fp.add_argument("data", nargs="+", metavar="DATA.csv", help="one or more data files")
+    fp.add_argument("data", nargs="*", metavar="DATA.csv",
+                    help="data files to fit to (none when only --table is given)")
     fp.add_argument("--base", required=True, metavar="CLASS",
                     help="cell class whose equations are fitted and extended, e.g. "
                          "MyCells.Thevenin")
-    fp.add_argument("--fit", required=True, metavar="P1,P2,…", type=_names,
-                    help="the parameters to fit (the others keep their values)")
+    fp.add_argument("--fit", default=[], metavar="P1,P2,…", type=_names,
+                    help="the parameters to fit (the others keep their values); none when "
+                         "the cell is only tables from points (--table)")
     fp.add_argument("--name", required=True, help="name of the cell model to write")
     fp.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a parameter's value, e.g. --set 'Q=5 [A*h]' (a fitted one: its start "
@@ -176,9 +178,9 @@ def _parser() -> argparse.ArgumentParser:
                          "(repeatable)")
     fp.add_argument("--plot", metavar="DIR", help="write data vs model per data set as PNG")
     fp.add_argument("--table", action="append", default=[], metavar="VALUES=POINTS.csv",
-                    help="write the table parameter VALUES of the cell (e.g. ocv) from the "
-                         "points in the file, resampled on an even grid, not fitted "
-                         "(repeatable)")
+                    help="write the table parameter VALUES of the cell (e.g. ocv, or ocv and "
+                         "r of Cells.TableCell over SoC and T) from the points in the file, "
+                         "resampled on an even grid, not fitted (repeatable)")
     common(fp)
     return p
 

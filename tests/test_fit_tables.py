@@ -50,17 +50,18 @@ def test_the_ocv_table_is_the_points_on_an_even_grid(thevenin):
     soc = 1 - text[:, 0] / value_of(mods["Q"])  # the cell's SoC = 1 - It/Q at the points
     ocv = text[:, 1]
     assert isinstance(mods["soc"], ast.Range)  # written start:step:stop
-    h = uniform_step(tuple(table.grid))
+    (grid,) = table.grid
+    h = uniform_step(tuple(grid))
     assert h == pytest.approx(0.01)  # the round step below the points' mean spacing
-    assert table.grid[0] <= soc.min() < table.grid[0] + h
-    assert table.grid[-1] - h < soc.max() <= table.grid[-1]
-    inside = (table.grid >= soc.min()) & (table.grid <= soc.max())
+    assert grid[0] <= soc.min() < grid[0] + h
+    assert grid[-1] - h < soc.max() <= grid[-1]
+    inside = (grid >= soc.min()) & (grid <= soc.max())
     order = np.argsort(soc)
-    assert table.table[inside] == pytest.approx(np.interp(table.grid[inside], soc[order],
+    assert table.table[inside] == pytest.approx(np.interp(grid[inside], soc[order],
                                                           ocv[order]), abs=1e-7)
     written = np.array([value_of(v) for v in mods["ocv"].items])
     assert written == pytest.approx(table.table, abs=1e-12)
-    follow = np.interp(soc, table.grid, table.table) - ocv
+    follow = np.interp(soc, grid, table.table) - ocv
     assert table.rms == pytest.approx(np.sqrt(np.mean(follow**2)))
     assert table.rms < 0.003  # V
     assert "ocv from 60 points of lgm50_ocv on soc = " in thevenin.text
@@ -130,7 +131,7 @@ def test_a_table_from_points_in_the_cells_own_argument(tmp_path):
                    lib_paths=[DATA], out=tmp_path / "Synthetic.hess",
                    tables=[("ocv", str(points), "--table ocv")])
     (table,) = fit.tables
-    assert table.grid == pytest.approx(grid)
+    assert table.grid[0] == pytest.approx(grid)
     assert table.table == pytest.approx(np.interp(grid, soc, ocv), abs=1e-7)  # 8 digits
     assert fit.values["R0"] == pytest.approx(0.04, rel=1e-5)
     assert fit.sets[0].rms[0] < 1e-7
@@ -145,8 +146,8 @@ BAD_TABLES = [
     (["--table", "ocv=novoc.csv"], "novoc.csv:1:1: error: the points of the table 'ocv' need a "
                                    "column 'Voc' (the variable it defines)"),
     (["--base", "HESS.Cells.TableCell", "--fit", "Q", "--table", "ocv=ocv.csv"],
-     "TableCell.hess:12:9: error: 'ocv' is a table on a grid (2-D): hess fit makes 1-D tables "
-     "from points only"),
+     "TableCell.hess:13:7: error: the table 'r' is on the points soc, temp of 'ocv' too: hess "
+     "fit writes them on one grid, so it needs the points of both"),
 ]
 
 

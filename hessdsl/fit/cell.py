@@ -24,7 +24,13 @@ from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
 from hessdsl.fit import lsq
 from hessdsl.fit.data import FitData, read_fit_data
 from hessdsl.fit.law import CellLaw, compile_law
-from hessdsl.fit.table import PointTable, find_table, placeholder, points_table
+from hessdsl.fit.table import (
+    PointTable,
+    check_companions,
+    find_table,
+    placeholder,
+    point_tables,
+)
 from hessdsl.fit.writer import (
     DIGITS,
     class_entry,
@@ -157,7 +163,7 @@ def _check_name_and_out(name: str, out, lib_paths):
 
 
 def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
-             fit: list[str], like: str | None = None,
+             fit: list[str] = (), like: str | None = None,
              settings: list[tuple[str, str, str]] = (), out: str | os.PathLike | None = None,
              lib_paths=(), description: str | None = None, plot: str | None = None,
              check: list[str | os.PathLike[str]] = (), tables: list[tuple[str, str, str]] = (),
@@ -170,8 +176,9 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     The data sets ``check`` are not fitted: the fitted model is only compared with them.
     ``tables`` are (table parameter, file of points, label for messages), e.g. ``("ocv",
     "ocv.csv", "--table ocv")``: those tables are written from the points (fit/table.py).
-    Raises a located :class:`HessError` (and writes nothing) when the data do not determine
-    the parameters."""
+    With tables and nothing to fit (``fit`` and ``data`` empty) the cell is the tables and
+    the settings. Raises a located :class:`HessError` (and writes nothing) when the data do
+    not determine the parameters."""
     path, within, lib_paths, notes = _check_name_and_out(name, out, lib_paths)
     abspath = path.resolve()
     lib = Library(library_roots(abspath, lib_paths))
@@ -179,8 +186,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     base_flat = Elaborator(lib).flatten(base_entry, check_values=False)
     params = [v.name for v in base_flat.parameters()]
     fitted = tuple(dict.fromkeys(fit))
-    if not fitted:
-        raise error(Span("--fit"), "no parameter to fit", "name them: --fit R0,R1,C1")
+    _check_the_task(fitted, data, tables)
     for p in fitted:
         v = base_flat.variables.get(p)
         if v is None or not v.is_parameter:
@@ -190,7 +196,6 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
             raise error(Span("--fit"), f"'{p}' is a {v.base_type} parameter; only Real "
                                        "parameters are fitted")
     mods: dict = {}
-    copied: list[str] = []
     like_entry = None
     if like is not None:
         like_entry = class_entry(lib, like, "--like")
@@ -199,8 +204,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
                                         f"'{base_entry.name}'", "choose a cell of the base class")
         Elaborator(lib).flatten(like_entry, check_values=False)  # its own errors, located
         mods = inherited_modifiers(lib, like_entry, base_entry)
-        copied = [f"{k} = {print_expr(m.value)}" for k, m in mods.items()
-                  if isinstance(m, ast.Modification) and m.value is not None]
+    like_mods = dict(mods)
     for pname, text, label in settings:
         v = base_flat.variables.get(pname)
         if v is None or not v.is_parameter:
@@ -212,6 +216,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     if twice:
         raise error(Span(twice[0]), "this table is given twice", "give one file of points")
     calls = [(find_table(lib, base_entry, pname, label), src) for pname, src, label in tables]
+    check_companions(lib, base_entry, [c for c, _ in calls])
     for call, _ in calls:
         mods.update({m.path[0]: m for m in placeholder(call, base_flat)})
     order = {v: i for i, v in enumerate(base_flat.variables)}
@@ -221,18 +226,92 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
 
     _, flat = elaborate_generated(abspath, name, "preliminary", within, base_entry,
                                   ordered(mods), lib_paths)
-    point_tables = [points_table(call, src, flat, base_entry.name) for call, src in calls]
-    if point_tables:
-        mods.update({m.path[0]: m for t in point_tables for m in t.modifiers})
+    made = point_tables(calls, flat, base_entry.name)
+    if made:
+        mods.update({m.path[0]: m for t in made for m in t.modifiers})
         _, flat = elaborate_generated(abspath, name, "preliminary", within, base_entry,
                                       ordered(mods), lib_paths)
+    copied = [f"{k} = {print_expr(m.value)}" for k, m in like_mods.items()
+              if isinstance(m, ast.Modification) and m.value is not None and mods[k] is m]
     sets = [read_fit_data(d, base_entry.name, flat.variables) for d in data]
     checks = [read_fit_data(d, base_entry.name, flat.variables) for d in check]
-    law = compile_law(flat, sets + checks, base_entry.name)
+    law = compile_law(flat, sets + checks, base_entry.name) if sets or checks else None
+    if law is not None:
+        _check_parameters(law, flat, fitted, like, base_entry.name)
+    ls = _least_squares(flat, law, fitted, sets, base_entry.name) if fitted else None
+    sol = ls.sol if ls is not None else None
+
+    # the values as written (rounded), and everything reported from them
+    variables = flat.variables
+    written: dict[str, float] = {}
+    for j, p in enumerate(fitted):
+        unit = variables[p].unit
+        literal = number_literal(to_display(sol.values[j], unit), unit, DIGITS)
+        mods[p] = ast.Modification((p,), literal)
+        num = literal.operand if isinstance(literal, ast.Unary) else literal
+        written[p] = to_si(-num.value if isinstance(literal, ast.Unary) else num.value, unit)
+    results = []
+    if law is not None:
+        env = evaluate_parameters(flat, {p: np.array([v]) for p, v in written.items()}, 1)
+        results = [_data_fit(d, law, law.simulate(d, env)[0]) for d in sets + checks]
+    if ls is not None:
+        notes += _limiting(flat, law, fitted, sol, ls.residuals, evaluate_parameters(
+            flat, {}, 1))
+    plots = _plots(plot, name, results, law) if plot is not None and results else []
+    problems = _refusals(fitted, sol, variables, ls.lower, ls.upper) if ls is not None else []
+    if problems:
+        last = problems[-1]
+        problems[-1] = Diagnostic(last.span, last.message,
+                                  (*last.hints, *(f"note: {n}" for n in notes),
+                                   "no model was written"))
+        raise HessError(problems)
+
+    lead = description or (f"cell {name}" if like_entry is None else
+                           f"{like_entry.node.description or like_entry.name}, refitted"
+                           if fitted else f"tables from points, the rest as {like_entry.name}")
+    summary = "; ".join(f"{r.data.name}{' (check)' if r.data in checks else ''}: "
+                        f"{_residual_text(r, law)}" for r in results)
+    desc = "; ".join([f"{lead}", *(table_text(t) for t in made),
+                      *([f"hess fit of {', '.join(fitted)}: {summary}"] if fitted else []),
+                      *([f"compared with {summary}"] if summary and not fitted else [])])
+    text, final = elaborate_generated(abspath, name, desc, within, base_entry, ordered(mods),
+                                      lib_paths)
+    unset = [v.name for v in final.parameters() if v.value is None]
+    fitres = CellFit(name, base_entry.name, like_entry.name if like_entry else None, copied,
+                     fitted, written, dict(zip(fitted, map(float, sol.stderr), strict=True))
+                     if sol is not None else {}, {p: variables[p].unit for p in fitted},
+                     sol.condition if sol is not None else math.nan,
+                     sol.evaluations if sol is not None else 0, results[:len(sets)], law,
+                     text, path, notes, unset, plots, results[len(sets):], made)
+    if write:
+        write_atomic(path, text)
+        fitres.written = True
+    return fitres
+
+
+def _check_the_task(fitted, data, tables) -> None:
+    """Parameters to fit need data to fit to, and data need parameters; tables alone are a
+    task of their own."""
+    if not fitted and not tables:
+        raise error(Span("--fit"), "nothing to do: no parameter to fit and no table to write",
+                    "name the parameters to fit: --fit R0,R1,C1, or give a table's points: "
+                    "--table ocv=POINTS.csv")
+    if fitted and not data:
+        raise error(Span("--fit"), f"no data to fit {', '.join(fitted)} to",
+                    "give the data files first: hess fit DATA.csv … --fit …")
+    if data and not fitted:
+        raise error(Span(os.fspath(data[0])), "a data file to fit to, but no parameter to fit",
+                    "name the parameters with --fit, or give the file with --check to "
+                    "compare the cell with it")
+
+
+def _check_parameters(law: CellLaw, flat, fitted, like, cell: str) -> None:
+    """Every fitted parameter changes the measured variables, every other one they depend
+    on has a value."""
     unused = [p for p in fitted if p not in law.parameters]
     if unused:
         raise error(Span("--fit"), f"the measured {', '.join(law.targets)} of "
-                                   f"'{base_entry.name}' do not depend on "
+                                   f"'{cell}' do not depend on "
                                    f"{', '.join(unused)}, so the data cannot determine "
                                    f"{'it' if len(unused) == 1 else 'them'}",
                     f"it depends on {', '.join(p for p in law.parameters)}")
@@ -247,7 +326,23 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
                                     f"measured {', '.join(law.targets)} depend on it",
                                     (f"give it with --set {p}=VALUE, or fit it too", hint))
                          for p in missing])
+
+
+@dataclass
+class _LeastSquares:
+    """The solution, its residual function (for the notes on fixed parameters) and the
+    bounds (for the refusals)."""
+
+    sol: lsq.Solution
+    residuals: object
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+def _least_squares(flat, law: CellLaw, fitted, sets, cell: str) -> _LeastSquares:
+    """The fitted parameters by bounded least squares, each data set weighing the same."""
     variables = flat.variables
+    env1 = evaluate_parameters(flat, {}, 1)
     lower = np.full(len(fitted), -np.inf)
     upper = np.full(len(fitted), np.inf)
     for j, p in enumerate(fitted):
@@ -256,63 +351,20 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     x0 = _start_values(fitted, variables, env1, lower, upper)
     weights = [math.sqrt(sum(len(d) for d in sets) / (len(sets) * len(d))) for d in sets]
     measured = [np.stack([d.columns[t] for t in law.targets]) for d in sets]
-
-    def simulate(overrides: dict, k: int, on=sets) -> list[np.ndarray]:
-        env = evaluate_parameters(flat, overrides, k)
-        return [law.simulate(d, env) for d in on]
-
-    def residuals(X: np.ndarray, extra: dict | None = None) -> np.ndarray:
-        overrides = {p: X[:, j] for j, p in enumerate(fitted)} | (extra or {})
-        out = [(y - m[None]) * w for y, m, w in zip(simulate(overrides, X.shape[0]),
-                                                    measured, weights, strict=True)]
-        r = np.concatenate([o.reshape(X.shape[0], -1) for o in out], axis=1)
-        return np.where(np.abs(r) <= limit, r, np.nan)
-
     limit = ABSURD * max(float(np.max(np.abs(m))) * w for m, w in zip(measured, weights,
                                                                        strict=True))
 
-    _refuse_a_broken_start(residuals(x0[None, :])[0], sets, law, fitted, x0, base_entry.name)
-    sol = lsq.solve(residuals, x0, lower, upper, _linear(law, fitted))
+    def residuals(X: np.ndarray, extra: dict | None = None) -> np.ndarray:
+        overrides = {p: X[:, j] for j, p in enumerate(fitted)} | (extra or {})
+        env = evaluate_parameters(flat, overrides, X.shape[0])
+        out = [(law.simulate(d, env) - m[None]) * w
+               for d, m, w in zip(sets, measured, weights, strict=True)]
+        r = np.concatenate([o.reshape(X.shape[0], -1) for o in out], axis=1)
+        return np.where(np.abs(r) <= limit, r, np.nan)
 
-    # the values as written (rounded), and everything reported from them
-    written: dict[str, float] = {}
-    for j, p in enumerate(fitted):
-        unit = variables[p].unit
-        literal = number_literal(to_display(sol.values[j], unit), unit, DIGITS)
-        mods[p] = ast.Modification((p,), literal)
-        num = literal.operand if isinstance(literal, ast.Unary) else literal
-        written[p] = to_si(-num.value if isinstance(literal, ast.Unary) else num.value, unit)
-    models = simulate({p: np.array([v]) for p, v in written.items()}, 1, sets + checks)
-    results = [_data_fit(d, law, y[0]) for d, y in zip(sets + checks, models, strict=True)]
-    stderr = dict(zip(fitted, map(float, sol.stderr), strict=True))
-    units_of = {p: variables[p].unit for p in fitted}
-    notes += _limiting(flat, law, fitted, sol, residuals, env1)
-    plots = _plots(plot, name, results, law) if plot is not None else []
-    problems = _refusals(fitted, sol, variables, lower, upper)
-    if problems:
-        last = problems[-1]
-        problems[-1] = Diagnostic(last.span, last.message,
-                                  (*last.hints, *(f"note: {n}" for n in notes),
-                                   "no model was written"))
-        raise HessError(problems)
-
-    lead = description or (f"{like_entry.node.description or like_entry.name}, refitted"
-                           if like_entry is not None else f"cell {name}")
-    summary = "; ".join(f"{r.data.name}{' (check)' if r.data in checks else ''}: "
-                        f"{_residual_text(r, law)}" for r in results)
-    desc = "; ".join([f"{lead}", *(table_text(t) for t in point_tables),
-                      f"hess fit of {', '.join(fitted)}: {summary}"])
-    text, final = elaborate_generated(abspath, name, desc, within, base_entry, ordered(mods),
-                                      lib_paths)
-    unset = [v.name for v in final.parameters() if v.value is None]
-    fitres = CellFit(name, base_entry.name, like_entry.name if like_entry else None, copied,
-                     fitted, written, stderr, units_of, sol.condition, sol.evaluations,
-                     results[:len(sets)], law, text, path, notes, unset, plots,
-                     results[len(sets):], point_tables)
-    if write:
-        write_atomic(path, text)
-        fitres.written = True
-    return fitres
+    _refuse_a_broken_start(residuals(x0[None, :])[0], sets, law, fitted, x0, cell)
+    return _LeastSquares(lsq.solve(residuals, x0, lower, upper, _linear(law, fitted)),
+                         residuals, lower, upper)
 
 
 def _start_values(fitted, variables, env1, lower, upper) -> np.ndarray:
@@ -394,10 +446,13 @@ def _residual_text(r: DataFit, law: CellLaw) -> str:
 def table_text(t: PointTable) -> str:
     """How a table was made from points, and how closely it follows them."""
     factor, unit = residual_unit(t.unit)
-    axis = t.modifiers[0].value
-    return (f"{t.call.values} from {t.points} points of {t.data.name} on {t.call.axis} = "
-            f"{print_expr(axis)}, {len(t.grid)} values (RMS {t.rms / factor:.3g} {unit}, max "
-            f"{t.max_error / factor:.3g} {unit} off the points)")
+    axes = " × ".join(f"{a} = {print_expr(m.value)}" for a, m in zip(t.call.axes, t.modifiers,
+                                                                      strict=False))
+    single = [a for a, g in zip(t.call.arguments, t.grid, strict=True) if len(g) == 1]
+    return (f"{t.call.values} from {t.points} points of {t.data.name} on {axes}, "
+            f"{' × '.join(str(len(g)) for g in t.grid)} values (RMS {t.rms / factor:.3g} "
+            f"{unit}, max {t.max_error / factor:.3g} {unit} off the points)"
+            + "".join(f"; one {a} only: the table is the same at every {a}" for a in single))
 
 
 def _refusals(fitted, sol: lsq.Solution, variables, lower, upper) -> list[Diagnostic]:

@@ -27,23 +27,26 @@ def report(fit: CellFit) -> str:
                      + (" (check only, not fitted)" if r in fit.checks else ""))
     lines += [f"{t.data.path}: {table_text(t)}; not fitted" for t in fit.tables]
     how = []
-    if law.integrated:
+    if law is not None and law.integrated:
         how.append(f"{', '.join(law.integrated)} integrated by explicit Euler on the data's "
                    "time steps")
-    if law.held:
+    if law is not None and law.held:
         how.append(f"{', '.join(law.held)} held at the start value (no time column)")
-    lines.append(f"fit of {', '.join(fit.fitted)} to {', '.join(law.targets)} of {fit.base} "
-                 f"(least squares, {fit.evaluations} evaluations"
-                 + (f"; {'; '.join(how)}" if how else "") + "):")
-    width = max(len(p) for p in fit.fitted)
-    for p in fit.fitted:
-        unit = fit.units[p]
-        se = fit.stderr[p]
-        se_text = (f"  ± {to_display(se, unit) if unit else se:.2g}" + (f" {unit}" if unit
-                                                                         else "")
-                   if math.isfinite(se) else "")
-        lines.append(f"  {p:<{width}} = {_value(fit.display(p), unit)}{se_text}")
-    lines.append(f"condition number of the scaled Jacobian: {fit.condition:.3g}")
+    if fit.fitted:
+        lines.append(f"fit of {', '.join(fit.fitted)} to {', '.join(law.targets)} of "
+                     f"{fit.base} (least squares, {fit.evaluations} evaluations"
+                     + (f"; {'; '.join(how)}" if how else "") + "):")
+        width = max(len(p) for p in fit.fitted)
+        for p in fit.fitted:
+            unit = fit.units[p]
+            se = fit.stderr[p]
+            se_text = (f"  ± {to_display(se, unit) if unit else se:.2g}"
+                       + (f" {unit}" if unit else "") if math.isfinite(se) else "")
+            lines.append(f"  {p:<{width}} = {_value(fit.display(p), unit)}{se_text}")
+        lines.append(f"condition number of the scaled Jacobian: {fit.condition:.3g}")
+    elif fit.checks:
+        lines.append(f"the tables and settings of {fit.base}, nothing fitted; compared with "
+                     "the --check data" + (f" ({'; '.join(how)})" if how else "") + ":")
     for r in fit.sets + fit.checks:
         for j, t in enumerate(r.targets):
             factor, unit = residual_unit(law.flat.variables[t].unit)
