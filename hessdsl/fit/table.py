@@ -261,8 +261,8 @@ def _on_one_grid(group: list[_Points], flat: FlatModel) -> list[PointTable]:
     dims = len(call.axes)
     arg_units = [flat.variables[a].unit for a in call.arguments]
     pooled = [np.unique(np.concatenate([p.x[:, i] for p in group])) for i in range(dims)]
-    along = 0 if dims == 1 or len(pooled[0]) > len(pooled[1]) else 1
-    kept = 1 - along if dims == 2 else None
+    kept = _kept_axis(pooled) if dims == 2 else None
+    along = 1 - kept if kept is not None else 0
     levels = pooled[kept] if kept is not None else np.zeros(1)
     curves = [c for p in group for c in _curves(p, kept, levels, group, arg_units)]
     arg, unit = call.arguments[along], arg_units[along]
@@ -292,6 +292,12 @@ def _on_one_grid(group: list[_Points], flat: FlatModel) -> list[PointTable]:
             grid.reverse()
     return [_table(p, [c for c in curves if c.points is p], grid_along, tuple(grid), along,
                    tuple(axis_mods), flat) for p in group]
+
+
+def _kept_axis(pooled) -> int:
+    """The axis the points are curves at (a datasheet's temperatures): the one with fewer
+    distinct values, the later on a tie."""
+    return 0 if len(pooled[0]) < len(pooled[1]) else 1
 
 
 def _curves(p: _Points, kept, levels, group, arg_units) -> list[_Curve]:
