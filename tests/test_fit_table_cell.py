@@ -134,6 +134,35 @@ def test_the_written_cell_runs_a_study_like_the_law(nca, run_cli, tmp_path):
                 table[f"E_loss_{s}_kWh"], rel=1e-6, abs=1e-12)
 
 
+def test_a_discharge_checked_against_the_written_cell(tmp_path):
+    """--check with tables only: a 1C discharge at 25 degC made from the law; the model's
+    voltage is off by the tables' linear interpolation along SoC (25 degC is on the grid),
+    within h²/8 (max|Voc''| + I max|R''|) of each SoC step."""
+    time = np.arange(0.0, 3001.0, 10.0)
+    current = 3.5
+    soc = 0.9 - current * time / Q  # It starts at 0.1 Q; Euler is exact for a constant I
+    voc, r = nca_law(soc, TREF)
+    data = write(tmp_path / "c1.csv", "time [s],I [A],T [K],V [V]",
+                 [(a, current, TREF, v) for a, v in zip(time, voc - r * current, strict=True)])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(REPO)
+        args = cli._parser().parse_args(["fit", "@tests/data/fit/nca_table.fit", "--check",
+                                         str(data), "--out", str(tmp_path / "C.hess")])
+        fit = fit_cell(**cli.fit_options(args))
+    (checked,) = fit.checks
+    x = sp.symbols("x")
+    curvature = [sp.lambdify(x, sp.diff(f, x, 2), "numpy")
+                 for f in nca_law(x, TREF, lib=sp)]
+    k = np.minimum((soc / 0.05).astype(int), len(SOC) - 2)
+    bound = [0.05**2 / 8 * (np.max(np.abs(curvature[0](w))) + current * np.max(np.abs(
+        curvature[1](w)))) for w in (np.linspace(SOC[i], SOC[i + 1], 41) for i in
+                                     range(len(SOC) - 1))]
+    error = np.abs(checked.model[0] - (voc - r * current))
+    assert np.all(error <= np.array(bound)[k] * 1.02 + 1e-7)
+    assert 0.001 < checked.rms[0] < 0.003  # V: 2.3 mV, the exponential zone at 5 % steps
+    assert "compared with c1 (check): V RMS" in fit.text
+
+
 def test_points_at_one_temperature_give_a_table_constant_in_temperature(tmp_path, capsys):
     rows = [ln for ln in POINTS.read_text(encoding="utf-8").splitlines()
             if not ln.startswith("#")]
