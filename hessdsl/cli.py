@@ -152,8 +152,10 @@ def _parser() -> argparse.ArgumentParser:
                                     "(time [s], inputs such as I [A], states such as It [A*h], "
                                     "the measured V [V]), by least squares over the cell's own "
                                     "equations, and write a .hess cell extending it; refuse "
-                                    "when the data do not determine the parameters "
-                                    "(docs/fit.md). Options can be kept in a fit file: "
+                                    "when the data do not determine the parameters. A "
+                                    "cell's tables (--table) are written from points, "
+                                    "resampled on a grid, not fitted (docs/fit.md). Options "
+                                    "can be kept in a fit file: "
                                     "hess fit @cell.fit (shell words, # comments).")
     fp.convert_arg_line_to_args = _fit_file_line
     fp.add_argument("data", nargs="*", metavar="DATA.csv",
