@@ -187,6 +187,23 @@ def test_points_at_one_temperature_give_a_table_constant_in_temperature(tmp_path
     assert lookup(tables["R"], SOC) == pytest.approx(r, rel=5e-8)
 
 
+def test_a_table_cell_from_pybamm_hppc_points(tmp_path):
+    """PyBaMM's HPPC of the LG M50 at 0, 25, 45 degC (tests/data/fit/make_table_points.py)
+    as OCV and 10 s DCIR tables, against PyBaMM's 1C discharges at 0, 10 (between the
+    tables' temperatures) and 45 degC: the Rint cell with a 10 s resistance misses the
+    DFN's diffusion polarisation at the end of an hour at 1C, alike at every temperature."""
+    fit = from_fit_file("tests/data/fit/lgm50_tablecell.fit", tmp_path / "LGM50TableCell.hess")
+    ocv, r = fit.tables
+    assert ocv.grid[0] == pytest.approx(np.linspace(0, 1, 11))
+    assert ocv.grid[1] == pytest.approx(TEMP) and r.grid[1] == pytest.approx(TEMP)
+    assert ocv.rms < 0.007 and r.rms < 0.0005  # V, Ohm: the points are 0.103 apart, the grid 0.1
+    checks = {c.data.name: c for c in fit.checks}
+    for name in ("lgm50_1C_0degC", "lgm50_1C_10degC", "lgm50_1C_45degC"):
+        assert checks[name].rms[0] < 0.115, name  # V
+        assert 0 < checks[name].energy_error < 0.03, name
+    assert cli.main(["check", str(fit.path)]) == 0
+
+
 def write(path: Path, header: str, rows) -> Path:
     path.write_text(header + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
                                               for row in rows) + "\n", encoding="utf-8")
