@@ -251,7 +251,7 @@ BAD_POINTS = [
      "T = 298.15 K: after 0.5 (line 3) they increase"),
     ({1: "0.3,298.15,3.3,0.05"}, [],
      "pts.csv:2:1: error: the points of the table 'ocv' at T = 298.15 K end at SoC = 0.3, "
-     "more than a step (0.2) from the end of the grid 0:0.2:1 [1] that other points reach"),
+     "more than a step (0.2) from the end of the grid 0:0.2:1 that other points reach"),
     ({7: "0.5,308.15,3.3,0.05"}, [],
      "pts.csv:8:1: error: the points of the table 'ocv' at T = 308.15 K have one SoC only"),
     ({0: "SoC,Voc,R"} | {i: GOOD[i].replace(",298.15", "").replace(",318.15", "")

@@ -255,8 +255,9 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
         env = evaluate_parameters(flat, {p: np.array([v]) for p, v in written.items()}, 1)
         results = [_data_fit(d, law, law.simulate(d, env)[0]) for d in sets + checks]
     if ls is not None:
-        notes += _limiting(flat, law, fitted, sol, ls.residuals, evaluate_parameters(
-            flat, {}, 1))
+        with np.errstate(all="ignore"):
+            env1 = evaluate_parameters(flat, {}, 1)
+        notes += _limiting(flat, law, fitted, sol, ls.residuals, env1)
     plots = _plots(plot, name, results, law) if plot is not None and results else []
     problems = _refusals(fitted, sol, variables, ls.lower, ls.upper) if ls is not None else []
     if problems:
@@ -342,7 +343,8 @@ class _LeastSquares:
 def _least_squares(flat, law: CellLaw, fitted, sets, cell: str) -> _LeastSquares:
     """The fitted parameters by bounded least squares, each data set weighing the same."""
     variables = flat.variables
-    env1 = evaluate_parameters(flat, {}, 1)
+    with np.errstate(all="ignore"):
+        env1 = evaluate_parameters(flat, {}, 1)
     lower = np.full(len(fitted), -np.inf)
     upper = np.full(len(fitted), np.inf)
     for j, p in enumerate(fitted):

@@ -363,8 +363,8 @@ def _check_cover(c: _Curve, span, start, stop, step, along, arg, unit, kept, lev
             raise error(Span(data.path, int(data.lines[row]), 1),
                         f"the points {_at(c, kept, levels, arg_units)} end at {arg} = "
                         f"{value:g}, more than a step ({step:g}) from the end of the grid "
-                        f"{start:g}:{step:g}:{stop:g} [{unit or '1'}] that other points "
-                        "reach",
+                        f"{start:g}:{step:g}:{stop:g}{f' [{unit}]' if unit else ''} that "
+                        "other points reach",
                         "a table on a grid needs every curve over the whole grid: give "
                         f"points there, or leave out those of other curves beyond {value:g}")
 
