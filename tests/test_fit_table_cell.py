@@ -291,3 +291,6 @@ def test_nothing_to_do_is_refused(run_cli, tmp_path):
                            "--out", tmp_path / "X.hess")
     assert code == 1
     assert "--fit: error: nothing to do: no parameter to fit and no table to write" in err
+    code, _, err = run_cli("fit", "--base", "HESS.Cells.GenericCell", "--fit", "V0", "--name",
+                           "X", "--out", tmp_path / "X.hess")
+    assert code == 1 and "--fit: error: no data to fit V0 to" in err
