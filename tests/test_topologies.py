@@ -47,7 +47,8 @@ NOT_YET: set[str] = set()
 
 @pytest.fixture(scope="module")
 def runs():
-    names = ("Semi", "Mirror", "UserMirror", "Paper", "Active", "SingleHp", "SingleHe", "Passive")
+    names = ("Semi", "Mirror", "UserMirror", "Paper", "Active", "SingleHp", "SingleHe", "Passive",
+             "Converted")
     return {n: hessdsl.load(STUDIES, study_name=n).run(keep_traces=n == "Passive")
             for n in names}
 
@@ -144,14 +145,44 @@ def test_a_single_pack_is_the_hybrid_with_one_store_left(runs):
         assert p.metrics["E_loss_dc_kWh"] == q.metrics["E_loss_dc_kWh"] == 0
 
 
+# where each hybrid's store is left alone at γ = 0 and γ = 1: the single-pack study it is
+# then (SingleHe/SingleHp: on the bus; Converted: behind a DC-DC, by cell) and its store
+# (the cells: Semi has NMC in he and NCA in hp, the others NCA in he and NMC in hp)
+ENDS = {"Paper": (("Converted", "NCA_M35A", "he"), ("SingleHp", None, "hp")),
+        "Semi": (("Converted", "NMC_VTC4", "he"), ("SingleHe", None, "hp")),
+        "Mirror": (("SingleHe", None, "he"), ("Converted", "NMC_VTC4", "hp")),
+        "UserMirror": (("SingleHe", None, "bulk"), ("Converted", "NMC_VTC4", "boost")),
+        "Active": (("Converted", "NCA_M35A", "he"), ("Converted", "NMC_VTC4", "hp")),
+        "Passive": (("SingleHe", None, "he"), ("SingleHp", None, "hp"))}
+
+
+@pytest.mark.parametrize("name", sorted(ENDS))
+def test_at_gamma_0_and_1_every_hybrid_is_the_pack_left_alone(runs, name):
+    """A store that does not exist carries no power in every wiring (topologies.md): at γ = 0
+    and 1 each hybrid is the single pack that is left, on the bus or behind its converter;
+    in the passive wiring the missing pack is an open circuit (compile/power_split.py)."""
+    by = _by_gamma(runs[name])
+    for gamma, (single, cell, store) in zip((0.0, 1.0), ENDS[name], strict=True):
+        (q,) = [p for p in runs[single].points if cell is None or p.cells == (cell,)]
+        p = by[gamma]
+        assert p.feasible and q.feasible, (p.reason, q.reason)
+        assert p.metrics["J_E_kWh"] == pytest.approx(q.metrics["J_E_kWh"], rel=1e-9)
+        for key in ("E_ec_{}_kWh", "E_t_{}_kWh", "E_loss_{}_kWh", "dSoC_{}", "T_peak_{}_K",
+                    "delta_{}"):
+            assert p.metrics[key.format(store)] == pytest.approx(q.metrics[key.format("pack")],
+                                                                 rel=1e-9, abs=1e-12), key
+        assert p.metrics["E_loss_dc_kWh"] == pytest.approx(q.metrics["E_loss_dc_kWh"],
+                                                           rel=1e-9, abs=1e-12)
+
+
 def test_passive_wiring_is_simulated_as_one_circuit(runs):
     """No control: both packs share the bus voltage and their powers add up to the demand
-    at every step; a store that does not exist makes the design infeasible (the solver cannot
-    take it out of the wiring), not silently wrong."""
+    at every step; a pack that does not exist carries nothing and has no voltage."""
     results = runs["Passive"]
     by = _by_gamma(results)
-    for g in (0.0, 1.0):
-        assert not by[g].feasible and "does not exist (strings = 0)" in by[g].reason
+    tr = results.trace(by[0.0])
+    assert not np.any(tr["P_hp"]) and not np.any(tr["I_hp"]) and np.all(np.isnan(tr["V_hp"]))
+    np.testing.assert_allclose(tr["P_he"], tr["P_em"], rtol=1e-12)
     for g in (0.25, 0.5, 0.75):
         p = by[g]
         assert p.feasible, p.reason

@@ -13,6 +13,9 @@ control, its demand and its stores: hessdsl.compile.contract), SymPy derives:
   closed form (objectives without one are minimised numerically by the kernel);
 - ``rest``: per store, the control at which it carries no power (a store that does not
   exist holds the control there);
+- ``open_<j>`` (no control): the wiring with store j open, i.e. not there (no power, no
+  current, its terminal voltage whatever the rest of the circuit sets): the outputs of
+  ``forward`` and ``values`` for a design where that store does not exist;
 - ``bound_<i>``: for every variable with `min`/`max`, the control at which it reaches a given
   bound (an inverse problem: the same equations, sorted with that variable known and the
   control unknown). Bounds on quantities of the states only (SoC) apply after the step.
@@ -33,6 +36,7 @@ from hessdsl.compile.names import BOUND, DT, LAM
 from hessdsl.compile.solve import causalize, inline, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
+from hessdsl.diagnostics import HessError
 from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
 
@@ -45,6 +49,7 @@ class Constraint:
     max_expr: object
     control: str  # this constraint's own copy of the control in the generated functions
     store: str | None  # the store it belongs to (it applies only where that store exists)
+    checked: object = None  # what is checked: the variable, or a state's value after the step
 
 
 @dataclass
@@ -60,6 +65,8 @@ class PowerSplitCode:
     derivatives: dict[str, str] = field(default_factory=dict)  # state -> der name
     closed_form: list[str] = field(default_factory=list)  # objectives with closed minimisers
     objectives: list[str] = field(default_factory=list)  # every objective with a rate
+    # no control: per store, None where ``open_<j>`` runs the wiring without it, else why not
+    open: dict[str, str | None] = field(default_factory=dict)
 
 
 def _abstract(expr, var):
@@ -175,6 +182,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         _rests(contract, system, res, spans, forward_nominal, emit)
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
+    opened = {} if control else _open_stores(contract, system, res, spans, pre + post,
+                                             constraints, nominal, emit)
     return PowerSplitCode(
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
@@ -182,7 +191,7 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
                       "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store}
                      for i, k in enumerate(constraints)],
         states=list(system.states), closed_form=closed, objectives=list(objectives),
-        derivatives={s: der_name(s) for s in system.states})
+        derivatives={s: der_name(s) for s in system.states}, open=opened)
 
 
 def _objectives(contract: Contract, objectives: list[str], post, keep: set, nominal: dict,
@@ -269,7 +278,8 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
             r = [x.xreplace({symbol(name): bound}) for x in res]
             unknowns = [x for x in system.unknowns if x != name] + [control]
             after = False
-            value = inline(symbol(name), post, keep)
+            checked = symbol(name)
+            value = inline(checked, post, keep)
         else:
             expr = inline(symbol(name), pre, set()) if name in pre_names else symbol(name)
             if not ({str(s) for s in expr.free_symbols} & state_set):
@@ -279,13 +289,14 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
             r = res + [shifted - bound]
             unknowns = list(system.unknowns) + [control]
             after = True
+            checked = shifted
             ders = {symbol(der_name(s)): inline(symbol(der_name(s)), post, keep)
                     for s in system.states}
             value = inline(shifted.xreplace(ders), post, keep)
         if control is None:  # nothing to invert: the value is checked against its bounds
             value_assigns.append((f"value#{i}", value))
             constraints.append(Constraint(name, after, var.min, var.max, None,
-                                          owner.name if owner else None))
+                                          owner.name if owner else None, checked))
             continue
         inv_env = dict(forward_nominal)
         inv_env[str(bound)] = forward_nominal.get(name, np.nan)
@@ -300,11 +311,44 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         # beyond the solution branch, e.g. a current past the maximum-power point)
         value_assigns.append((f"value#{i}", value.xreplace({c: own_control})))
         constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}",
-                                      owner.name if owner else None))
+                                      owner.name if owner else None, checked))
     if control is not None:
         emit("bounds", inverse_assigns, [k.control for k in constraints])
     emit("values", value_assigns, [f"value#{i}" for i in range(len(constraints))])
     return constraints
+
+
+def _open_stores(contract: Contract, system: System, res, spans, assignments, constraints,
+                 nominal: dict, emit) -> dict[str, str | None]:
+    """A wiring without a control, with one store that does not exist: the store is an open
+    circuit. Outside the store its power and current are 0 and its terminal voltage is a new
+    unknown (whatever the rest of the circuit sets, e.g. the bus voltage of a parallel
+    wiring); its own equations still run, at no power. ``open_<j>`` computes the outputs of
+    ``pre``, ``forward`` and ``values`` of that circuit; where it has no solution (the wiring
+    cannot do without that store) the reason is kept instead, and such a design is infeasible."""
+    computed = [n for n, _ in assignments]
+    opened: dict[str, str | None] = {}
+    for j, store in enumerate(contract.stores):
+        inside = tuple(store.path.split("."))
+        p, i, v = (symbol(store.var(m)) for m in ("P", "I", "V"))
+        terminal = symbol(f"{store.var('V')}#open")
+        cut = [r.xreplace({p: sp.Integer(0)}) if e.owner[: len(inside)] == inside
+               else r.xreplace({p: sp.Integer(0), i: sp.Integer(0), v: terminal})
+               for e, r in zip(system.equations, res, strict=True)]
+        unknowns = [u for u in system.unknowns if u != str(p)]
+        if any(terminal in r.free_symbols for r in cut):
+            unknowns.append(str(terminal))
+        try:
+            assigns = causalize(cut, spans, unknowns, dict(nominal), {},
+                                f"{system.name} without store {store.name}")
+        except HessError as err:
+            opened[store.name] = err.diagnostics[0].message
+            continue
+        assigns = [(str(p), sp.Integer(0))] + assigns
+        values = [(f"value#{k}", c.checked) for k, c in enumerate(constraints)]
+        emit(f"open_{j}", assigns + values, computed + [n for n, _ in values])
+        opened[store.name] = None
+    return opened
 
 
 def causalize_for(res, spans, unknowns, env, start, model, target):

@@ -284,7 +284,7 @@ def _complete(payload: dict | None) -> bool:
     try:
         return all(key in payload["split"] for key in ("source", "array_source", "args",
                                                         "outputs", "constraints", "states",
-                                                        "closed_form", "objectives")) \
+                                                        "closed_form", "objectives", "open")) \
             and "contract" in payload \
             and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
     except (KeyError, TypeError):
@@ -386,6 +386,6 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
-                  "objectives": split.objectives},
+                  "objectives": split.objectives, "open": split.open},
         "contract": contract.as_dict(),
     }

@@ -144,11 +144,11 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
     add("            dt = DT[k]")
     add("            " + call("pre"))
     if control is None:
-        _limits_step(add, call, constraints)
+        _circuit_step(add, call, L, split, contract)
     else:
         _split_step(add, call, L, split, contract, objective, interval_args, numeric)
-    # 3. forward, bookkeeping, update
-    add("            " + call("forward"))
+        add("            " + call("forward"))
+    # 3. bookkeeping, update
     for o in split["objectives"]:
         add(f"            {tot('J_' + o)} += {L[contract.topology + '.' + o]} * dt")
     for j, st in enumerate(stores):
@@ -279,14 +279,30 @@ def _split_step(add, call, L, split: dict, contract, objective: str,
     add(f"            {L[control]} = best")
 
 
-def _limits_step(add, call, constraints) -> None:
-    """A topology without a control: every limited variable is checked at the step; the first
-    step that breaks one records all values there (FAIL[d, 7 + i]; NaN: held), and FAIL[d, 1]
-    counts the steps that break limits."""
+def _circuit_step(add, call, L, split: dict, contract) -> None:
+    """A topology without a control: the circuit is solved (``forward``; with a store that
+    does not exist, the circuit without it: ``open_<j>``) and every limited variable is
+    checked at the step; the first step that breaks one records all values there
+    (FAIL[d, 7 + i]; NaN: held), and FAIL[d, 1] counts the steps that break limits. A design
+    the circuit cannot run without a store (several missing, or ``split["open"]`` says why)
+    runs as if it were there and is reported infeasible (solve/pmp.py)."""
+    constraints = split["constraints"]
     n = len(constraints)
+    values = [f"y{i}" for i in range(n)]
+    whole = ["            " + call("values", None, values)] if n else []
+    whole.append("            " + call("forward"))
+    opened = [j for j, s in enumerate(contract.stores) if split["open"].get(s.name, "") is None]
+    for branch, j in enumerate(opened):
+        outs = [f"y{o.split('#', 1)[1]}" if o.startswith("value#") else L[o]
+                for o in split["outputs"][f"open_{j}"]]
+        add(f"            {'elif' if branch else 'if'} not on_{j}:")
+        add("                " + call(f"open_{j}", None, outs))
+    if opened:
+        add("            else:")
+    for line in whole:
+        add(("    " if opened else "") + line)
     if n == 0:
         return
-    add("            " + call("values", None, [f"y{i}" for i in range(n)]))
     add("            broken = False")
     for i in range(n):
         add(f"            t0 = {INTERVAL_TOLERANCE} * (1.0 + abs(b0_{i}))")

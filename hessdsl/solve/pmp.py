@@ -156,10 +156,7 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     absent = ~store_exists(group)
     for d in range(n):
         if reasons[d] is None and not contract.controls and absent[d].any():
-            missing = [s.name for s, gone in zip(contract.stores, absent[d], strict=True)
-                       if gone]
-            reasons[d] = (f"store '{missing[0]}' does not exist (strings = 0): a topology "
-                          "without a control cannot keep it out of its wiring")
+            reasons[d] = open_circuit_failure(group, absent[d])
         if reasons[d] is None and fail[d, 0] >= 0:
             reasons[d] = (step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
                                       constraints, int(fail[d, 3]), int(fail[d, 4]),
@@ -178,6 +175,21 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces[leaf(contract.demand)] = drive.P_em
     return Simulation(totals, feasible, reasons, final, traces, design_failures)
+
+
+def open_circuit_failure(group, absent: np.ndarray) -> str | None:
+    """Why a topology without a control cannot run with the stores ``absent`` (one design's
+    row) left out, or None: it runs the circuit without one store, where the compiler found
+    that circuit's solution (``open_<j>``)."""
+    missing = [s.name for s, gone in zip(group.contract.stores, absent, strict=True) if gone]
+    if len(missing) > 1:
+        return (f"stores {', '.join(repr(m) for m in missing)} do not exist (strings = 0): a "
+                "topology without a control runs with one store left out at most")
+    why = group.split["open"].get(missing[0])
+    if why is None:
+        return None
+    return (f"store '{missing[0]}' does not exist (strings = 0) and the wiring has no solution "
+            f"without it: {why}")
 
 
 def store_exists(group) -> np.ndarray:
