@@ -116,3 +116,24 @@ def test_a_corrupt_cache_entry_is_a_miss(tmp_path, monkeypatch):
     k = cache.key("x")
     (tmp_path / f"{k}.json").write_text("{not json", encoding="utf-8")
     assert cache.load(k) is None
+
+
+def test_the_key_follows_the_generator_this_process_runs(tmp_path, monkeypatch):
+    """An edit to the generator's files while a process runs (a TUI, a language server, a
+    test session) leaves that process's key alone (it describes the code it loaded), and the
+    process writes no entry from then on: the modules it imports only on a miss would run the
+    edited code under the old key."""
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path / "c"))
+    monkeypatch.delenv("HESS_NO_CACHE", raising=False)
+    edited = tmp_path / "compiler"
+    shutil.copytree(Path(cache.__file__).parent, edited)
+    before = cache.key("model")
+    cache._compiler_digest.cache_clear()
+    monkeypatch.setattr(cache, "_FOLDER", edited)
+    (edited / "power_split.py").write_text("# edited\n", encoding="utf-8")
+    assert cache.key("model") == before
+    cache.store(before, {"source": "stale"})
+    assert cache.load(before) is None and not (tmp_path / "c").exists()
+    (edited / "power_split.py").write_bytes(cache._LOADED["power_split.py"])  # edit undone
+    cache.store(before, {"source": "fresh"})
+    assert cache.load(before) == {"source": "fresh"}

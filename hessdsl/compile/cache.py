@@ -25,18 +25,29 @@ def cache_dir() -> Path:
     return Path(base) / "hessdsl"
 
 
+# The modules whose code decides what is generated.
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "power_split.py", "solve.py",
+               "study.py", "symbolic.py", "system.py")
+_FOLDER = Path(__file__).parent
+
+
+def _generator_sources() -> dict[str, bytes]:
+    return {name: (_FOLDER / name).read_bytes() for name in _GENERATORS}
+
+
+# The generator as this process runs it, read once when the compiler is imported (with
+# hessdsl.compile.study): an edit on disk later does not change the key of what this process
+# generates (see store for the modules it imports only on a miss).
+_LOADED = _generator_sources()
+
+
 @functools.cache
 def _compiler_digest() -> str:
     """The compiler's own source: changing how code is generated invalidates the cache."""
     h = hashlib.sha256()
     for name in _GENERATORS:
-        h.update((Path(__file__).parent / name).read_bytes())
+        h.update(_LOADED[name])
     return h.hexdigest()
-
-
-# The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "power_split.py", "solve.py",
-               "study.py", "symbolic.py", "system.py")
 
 
 def key(*parts: str) -> str:
@@ -58,8 +69,11 @@ def load(k: str) -> dict | None:
 
 
 def store(k: str, payload: dict) -> None:
-    """Write atomically (temp file + rename); a read-only cache folder is not an error."""
-    if os.environ.get("HESS_NO_CACHE"):
+    """Write atomically (temp file + rename); a read-only cache folder is not an error.
+
+    Nothing is written once the generator's files differ from what this process read: the
+    modules imported only on a miss (SymPy's) may then run code the key does not describe."""
+    if os.environ.get("HESS_NO_CACHE") or _generator_sources() != _LOADED:
         return
     folder = cache_dir()
     try:
