@@ -27,13 +27,12 @@ from hessdsl.compile import contract
 from hessdsl.compile.contract import CONVERTER_VARIABLES, STORE_PARAMETERS, STORE_VARIABLES
 from hessdsl.diagnostics import HessError
 from hessdsl.model.elaborate import Elaborator
-from hessdsl.model.evaluate import evaluate
 from hessdsl.model.library import Library, library_roots
-from hessdsl.solve.pmp import drive_for, simulate
-from hessdsl.solve.study import subset
+from hessdsl.solve.verify import balance_residual, brute_force_excess
 
 HERE = Path(__file__).parent
 STUDIES = HERE / "data" / "topologies" / "studies.hess"
+OWN = HERE / "data" / "own_wiring" / "studies.hess"
 PACKAGE = HERE.parent / "hessdsl"
 # names of the standard library's topologies, packs, converters and cells that the solver
 # once read by name (issue 10); the interfaces' own members are the contract. ("chemistry"
@@ -48,8 +47,8 @@ NOT_YET: set[str] = set()
 @pytest.fixture(scope="module")
 def runs():
     names = ("Semi", "Mirror", "UserMirror", "Paper", "Active", "SingleHp", "SingleHe", "Passive",
-             "Converted")
-    return {n: hessdsl.load(STUDIES, study_name=n).run(keep_traces=n == "Passive")
+             "Converted", "PassivePairs")
+    return {n: hessdsl.load(STUDIES, study_name=n).run(keep_traces=n.startswith("Passive"))
             for n in names}
 
 
@@ -84,16 +83,45 @@ def test_a_users_own_topology_runs_like_the_stdlib_one(run_cli, tmp_path):
     assert [s["name"] for s in ours["stores"]] == ["bulk", "boost"]
     assert ours["stores"][1] == {"name": "boost", "class": "HESS.Packs.Pack",
                                  "cell": "NMC_VTC4", "chemistry": "NMC"}
-    rename = {"bulk": "he", "boost": "hp"}
+    _assert_same_results(ours, theirs, {"bulk": "he", "boost": "hp"})
+
+
+def _assert_same_results(ours: dict, theirs: dict, rename: dict[str, str]) -> None:
+    """Two JSON pair entries agree to 1e-12 on every point and metric, the stores of ``ours``
+    named as ``rename`` says in ``theirs``."""
+    names = "|".join(rename)
     for p, q in zip(ours["points"], theirs["points"], strict=True):
-        assert p["feasible"] == q["feasible"] and p["gamma"] == q["gamma"]
+        assert p["feasible"] == q["feasible"] and p["gamma"] == q["gamma"], (p, q)
         for key, value in p.items():
             if key in ("reason", "feasible", "gamma"):
                 continue
-            theirs_key = re.sub(r"(bulk|boost)", lambda m: rename[m.group(1)], key)
+            theirs_key = re.sub(rf"({names})", lambda m: rename[m.group(1)], key)
             assert value == pytest.approx(q[theirs_key], rel=1e-12, abs=1e-15), key
     assert ours["optimum"]["J_E_kWh"] == pytest.approx(theirs["optimum"]["J_E_kWh"], rel=1e-12)
-    assert ours["optimum"]["eff_boost"] == pytest.approx(theirs["optimum"]["eff_hp"], rel=1e-12)
+    for mine, stdlib in rename.items():
+        assert ours["optimum"][f"eff_{mine}"] == pytest.approx(theirs["optimum"][f"eff_{stdlib}"],
+                                                               rel=1e-12)
+
+
+@pytest.mark.parametrize("stdlib, own", [("Paper", "BoostOnBus"), ("Passive", "Parallel")])
+def test_a_wiring_written_in_a_users_folder_runs_like_the_stdlib_one(run_cli, tmp_path, stdlib,
+                                                                     own):
+    """tests/data/own_wiring/Lab: the paper's wiring and the passive one written out by a
+    user on HESS.Topologies.Topology alone, with stores of their own names: `hess check`
+    accepts the study, and `hess run` gives the stdlib topology's results to 1e-12 (the ends
+    γ = 0 and 1 included: a pack that does not exist is out of the circuit)."""
+    code, out, err = run_cli("check", OWN)
+    assert code == 0, err
+    entries = {}
+    for study, name in ((STUDIES, stdlib), (OWN, own)):
+        path = tmp_path / f"{name}.json"
+        code, _, err = run_cli("run", study, "--name", name, "--json", path)
+        assert code == 0, err
+        (entries[name],) = json.loads(path.read_text())["pairs"]
+    assert entries[own]["topology"] == f"Lab.{own}"
+    assert [s["name"] for s in entries[own]["stores"]] == ["bulk", "boost"]
+    assert all(p["feasible"] for p in entries[own]["points"])
+    _assert_same_results(entries[own], entries[stdlib], {"bulk": "he", "boost": "hp"})
 
 
 def test_fully_active_ends_are_the_single_pack_wirings(runs):
@@ -108,7 +136,7 @@ def test_fully_active_ends_are_the_single_pack_wirings(runs):
 
 
 @pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Paper", "Active",
-                                  "SingleHp", "SingleHe", "Passive"])
+                                  "SingleHp", "SingleHe", "Passive", "Converted", "PassivePairs"])
 def test_energy_balance_closes_on_every_feasible_point(runs, name):
     feasible = [p for p in runs[name].points if p.feasible]
     assert feasible
@@ -124,6 +152,7 @@ def test_energy_balance_closes_on_every_feasible_point(runs, name):
         # J_E is the integral of the model's energy rate: the stores' electrochemical energy
         assert m["J_E_kWh"] == pytest.approx(sum(m[f"E_ec_{s}_kWh"] for s in stores),
                                              rel=1e-9, abs=1e-12)
+        assert balance_residual(p) <= 1e-9  # what benchmarks/topology_checks.py reports
         eff = hessdsl.results.store.efficiencies(p)
         for s in stores:  # None where the store moved no energy
             assert eff[f"eff_through_{s}"] is None or 0.9 < eff[f"eff_through_{s}"] <= 1.0
@@ -194,46 +223,29 @@ def test_passive_wiring_is_simulated_as_one_circuit(runs):
             "eff_dc"] is None
 
 
-def test_the_numeric_minimiser_matches_a_per_step_brute_force():
-    """FullyActiveHESS has kinks at 0 and at P_em (both converters): no closed form, the
-    bisection-guarded Newton minimiser runs. Replay its controls step by step and search the
-    admissible interval densely at every step: no grid point has a lower rate."""
-    study = hessdsl.load(STUDIES, study_name="Active", gamma=[0.5])
-    batch = study.batches()[0].group
-    assert "energy" not in batch.split["closed_form"]
-    part = subset(batch, np.arange(1))
-    intervals = study.cycle.intervals
-    drive = drive_for(part, intervals, study.cycle.samples.distance_m)
-    sim = simulate(part, drive, "energy", keep_traces=True)
-    fn, args, outs = part.functions, part.split["args"], part.split["outputs"]
-    control, demand = part.contract.controls[0], part.contract.demand
-    env = {k: (float(np.asarray(v)[0]) if isinstance(v, np.ndarray) else v)
-           for k, v in part.params.items()}
-    for s in part.split["states"]:
-        env[s] = float(evaluate(part.flat.variables[s].start, env))
-    worse = 0
-    for k in range(120):
-        env[demand], env["dt"] = float(drive.P_em[k, 0]), float(drive.dt[k])
-        env.update(zip(outs["pre"], fn["pre"](*[env[a] for a in args["pre"]]), strict=True))
-        lo, hi = sim.traces["P_he_bus_min"][k, 0], sim.traces["P_he_bus_max"][k, 0]
-        chosen = sim.traces["P_he_bus"][k, 0]
-        grid = np.concatenate([np.linspace(lo, hi, 4001), [0.0, env[demand]]])
-        grid = grid[(grid >= lo) & (grid <= hi)]
+def test_a_parallel_circuit_takes_the_high_voltage_root(runs):
+    """The circuit's quadratic has a second root at V = 0 (all the power lost in the cells);
+    the compiler takes the root within the cells' declared voltage limits, so the wiring is
+    feasible with the LTO high-power cell too (it once took V = 0 with it, and with LFP)."""
+    results = runs["PassivePairs"]
+    assert len(results.points) == 1
+    for p in results.points:
+        assert p.feasible, p.reason
+        tr = results.trace(p)
+        np.testing.assert_allclose(tr["V_hp"], tr["V_he"], rtol=1e-9)
+        assert np.all(tr["V_hp"] > 300.0)
+        np.testing.assert_allclose(tr["P_hp"] + tr["P_he"], tr["P_em"], rtol=1e-9, atol=1e-6)
 
-        def rate(u):
-            e = dict(env)
-            e[control] = u
-            return np.asarray(fn["rate_energy"](*[e[a] for a in args["rate_energy"]])[0])
 
-        best = np.nanmin(rate(grid))
-        mine = float(rate(np.array([chosen]))[0])
-        worse += mine > best + 1e-6 * (1 + abs(best))
-        env[control] = chosen
-        env.update(zip(outs["forward"], fn["forward"](*[env[a] for a in args["forward"]]),
-                       strict=True))
-        for s, d in part.split["derivatives"].items():
-            env[s] = env[s] + env["dt"] * env[d]
-    assert worse == 0
+@pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Active"])
+def test_the_minimiser_matches_a_per_step_brute_force(name):
+    """Every one-control wiring (Active has kinks at 0 and at P_em, both converters: no closed
+    form, the bisection-guarded Newton minimiser runs): replay the kernel's controls step by
+    step and search the admissible interval densely at every step: no grid point has a lower
+    rate (benchmarks/topology_checks.py runs it on the paper's pairs)."""
+    study = hessdsl.load(STUDIES, study_name=name, gamma=[0.25, 0.75])
+    excess, steps = brute_force_excess(study, steps=150, designs_per_group=2)
+    assert steps == 300 and excess <= 1e-9
 
 
 def _check(run_cli, tmp_path, text):
@@ -312,10 +324,6 @@ def test_the_numeric_minimiser_forced_matches_the_closed_form(run_cli, tmp_path)
                 assert q["dSoC_hp"] == pytest.approx(p["dSoC_hp"], rel=1e-5, abs=1e-9)
 
 
-@pytest.mark.xfail(reason="known problem: on SemiActiveHP and FullyActiveHESS the DP finds no "
-                          "admissible path for some compilations (the generated forms depend on "
-                          "the order SymPy solves a block in, which varies with the hash seed); "
-                          "PMP is unaffected", strict=False)
 @pytest.mark.parametrize("name", ["Mirror", "Active"])
 def test_dp_charge_sustaining_agrees_with_pmp_on_other_wirings(name):
     """The DP reference runs on every one-control topology (Active: no closed form, dense

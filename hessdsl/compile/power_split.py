@@ -149,7 +149,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         var = flat.variables.get(name)
         if var is not None and var.start is not None:
             start[name] = evaluate(var.start, nominal)
-    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name)
+    limits = declared_limits(flat, system, nominal)
+    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits)
     forward_nominal = dict(env)
     inputs = {demand} | ({control} if control else set())
     control_dependent = _depends(assignments, inputs)
@@ -183,7 +184,7 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
     opened = {} if control else _open_stores(contract, system, res, spans, pre + post,
-                                             constraints, nominal, emit)
+                                             constraints, nominal, limits, emit)
     return PowerSplitCode(
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
@@ -192,6 +193,18 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
                      for i, k in enumerate(constraints)],
         states=list(system.states), closed_form=closed, objectives=list(objectives),
         derivatives={s: der_name(s) for s in system.states}, open=opened)
+
+
+def declared_limits(flat: FlatModel, system: System, nominal: dict) -> dict:
+    """min and max of every limited unknown at the nominal point (None: not declared): the
+    compiler picks a block's solution within them."""
+    out = {}
+    for name in system.unknowns:
+        var = flat.variables.get(name)
+        if var is not None and (var.min is not None or var.max is not None):
+            out[name] = tuple(None if e is None else evaluate(e, nominal)
+                              for e in (var.min, var.max))
+    return out
 
 
 def _objectives(contract: Contract, objectives: list[str], post, keep: set, nominal: dict,
@@ -319,7 +332,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
 
 
 def _open_stores(contract: Contract, system: System, res, spans, assignments, constraints,
-                 nominal: dict, emit) -> dict[str, str | None]:
+                 nominal: dict, limits: dict, emit) -> dict[str, str | None]:
     """A wiring without a control, with one store that does not exist: the store is an open
     circuit. Outside the store its power and current are 0 and its terminal voltage is a new
     unknown (whatever the rest of the circuit sets, e.g. the bus voltage of a parallel
@@ -340,7 +353,7 @@ def _open_stores(contract: Contract, system: System, res, spans, assignments, co
             unknowns.append(str(terminal))
         try:
             assigns = causalize(cut, spans, unknowns, dict(nominal), {},
-                                f"{system.name} without store {store.name}")
+                                f"{system.name} without store {store.name}", limits)
         except HessError as err:
             opened[store.name] = err.diagnostics[0].message
             continue

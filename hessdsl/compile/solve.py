@@ -3,7 +3,8 @@
 Each block (one equation, or an algebraic loop) is solved for its unknowns in closed form.
 When a block has several solutions (the quadratic P = (Voc - R*I)*I has two), the compiler
 takes the one nearest the unknowns' start values (default 0) at the nominal point: knowns at
-their start values, over all design points (median distance). Piecewise solutions that are
+their start values, over all design points (median distance), among the solutions within
+the unknowns' declared min/max there. Piecewise solutions that are
 each valid on a region are merged into one.
 """
 
@@ -86,29 +87,49 @@ def _numeric(expr, env: dict):
         return np.asarray(fn(*[env.get(str(s), np.nan) for s in free]), dtype=float)
 
 
-def _choose(candidates: list[dict], unknowns: list[sp.Symbol], env: dict, start: dict):
+def _choose(candidates: list[dict], unknowns: list[sp.Symbol], env: dict, start: dict,
+            limits: dict):
+    """The candidate nearest the start values, among those whose every unknown lies within
+    its declared min/max at the nominal point (median over the designs): a root the model's
+    limits exclude (the low-voltage root of a parallel circuit, V = 0) is taken only where
+    every candidate is excluded. Distance alone favoured V = 0 over a bus voltage of 400 V."""
     if len(candidates) == 1:
         return candidates[0]
-    best, best_score = None, np.inf
+    best, best_score = None, (np.inf, np.inf)
     for cand in candidates:
-        score = 0.0
+        outside, score = 0, 0.0
         for u in unknowns:
             value = _numeric(cand[u], env)
             with np.errstate(all="ignore"):
                 dist = np.abs(value - start.get(str(u), 0.0))
             finite = dist[np.isfinite(dist)] if dist.ndim else dist[None][np.isfinite(dist)]
             score += float(np.median(finite)) if finite.size else np.inf
-        if score < best_score:
-            best, best_score = cand, score
+            outside += _outside(value, *limits.get(str(u), (None, None)))
+        if (outside, score) < best_score:
+            best, best_score = cand, (outside, score)
     return best if best is not None else candidates[0]
 
 
+def _outside(value, lo, hi) -> bool:
+    """Whether most designs' ``value`` lie beyond a bound (None: no bound)."""
+    bounds = [(np.asarray(b, dtype=float), sign) for b, sign in ((lo, -1.0), (hi, 1.0))
+              if b is not None]
+    with np.errstate(all="ignore"):
+        value = np.broadcast_arrays(np.atleast_1d(value), *[b for b, _ in bounds])[0]
+        beyond = np.zeros(value.shape, dtype=bool)
+        for bound, sign in bounds:
+            beyond |= sign * (value - bound) > 1e-9 * (1.0 + np.abs(bound))
+        known = np.isfinite(value)
+    return bool(known.any() and np.mean(beyond[known]) > 0.5)
+
+
 def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict,
-              start: dict, model: str) -> list[tuple[str, sp.Expr]]:
+              start: dict, model: str, limits: dict | None = None) -> list[tuple[str, sp.Expr]]:
     """Explicit assignments [(name, expr)] solving residual = 0 for the unknowns, in order.
 
     ``env`` holds nominal numeric values of the knowns and is extended with the nominal
-    value of each solved unknown (used to pick among several solutions)."""
+    value of each solved unknown (used to pick among several solutions, with ``limits``:
+    name -> (min, max) at the nominal point, None where not declared)."""
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in residuals]
     blocks = sort_equations(incidence, unknowns, spans, model)
@@ -136,7 +157,7 @@ def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict
             raise HessError(Diagnostic(spans[block.equations[0]],
                                        f"no solution for {', '.join(block.unknowns)}",
                                        ("check the equation: it may be contradictory",)))
-        chosen = _choose(candidates, syms, env, start)
+        chosen = _choose(candidates, syms, env, start, limits or {})
         for u in syms:
             expr = chosen[u] if explicit is not None else _without_cancellation(chosen[u], env)
             assignments.append((str(u), expr))
