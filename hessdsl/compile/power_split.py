@@ -241,6 +241,8 @@ def _objectives(contract: Contract, objectives: list[str], post, keep: set, nomi
                     roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
                 except NotImplementedError:
                     roots = []
+                if any(r.has(sp.I) for r in roots):
+                    roots = []  # Cardano's complex form of a cubic's real roots: numeric
             sides.append((side, [sign * r.xreplace(coefficients) for r in roots]))
         if all(roots for _, roots in sides):
             closed.append(objective)
