@@ -22,6 +22,7 @@ from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
 from hessdsl.compile.system import System, build_system
+from hessdsl.compile.wiring import wiring_problems
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model import units
 from hessdsl.model.elaborate import (
@@ -314,7 +315,8 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
                                          "solver handles topologies with one control or none",
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
-    problems = unenforced_limits(flat, roles, contract)
+    problems = unenforced_limits(flat, roles, contract) + \
+        wiring_problems(flat, contract, topology_objectives(flat, contract))
     if problems:
         raise HessError(problems)
     return contract
