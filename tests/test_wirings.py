@@ -7,9 +7,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import hessdsl
+from hessdsl.solve.pmp import drive_for, simulate
 from hessdsl.solve.verify import balance_residual, brute_force_excess
 
 HERE = Path(__file__).parent
@@ -28,6 +30,16 @@ def test_a_converter_with_a_smooth_loss_is_minimised_numerically():
     assert all(p.feasible for p in results.points)
     assert max(balance_residual(p) for p in results.points) <= 1e-9
     assert results.points[0].metrics["E_loss_dc_kWh"] > 0
+
+
+def test_a_state_of_the_topology_outside_the_stores_is_integrated():
+    """der(E_bus) = P_em in the topology (once: an internal error): the state is integrated
+    with the stores' (explicit Euler), so it ends at the demand's energy."""
+    study = hessdsl.load(SMOOTH)
+    group = study.batches()[0].group
+    drive = drive_for(group, study.cycle.intervals, study.cycle.samples.distance_m)
+    sim = simulate(group, drive)
+    np.testing.assert_allclose(sim.final["hess.E_bus"], sim.totals["E_em"], rtol=1e-12)
 
 
 HEAD = "import HESS.*;\nimport HESS.Units.*;\n\n"
