@@ -83,3 +83,18 @@ def test_what_the_minimiser_cannot_handle_is_refused_by_check(run_cli, tmp_path,
     for command in ("check", "run"):
         code, _, err = run_cli(command, path)
         assert code == 1 and f"{path}:{line}:" in err and words in err, err
+
+
+def test_a_wiring_that_cannot_do_without_a_pack_says_so_at_the_ends():
+    """A fixed split (hp.P = 0.3·P_em, he.P = 0.7·P_em) has no solution with a pack left out:
+    γ = 0 and 1 are infeasible with that reason and the equation that has nothing left to
+    solve; γ = 0.5 is solved."""
+    path = HERE / "data" / "wirings" / "fixed_split.hess"
+    by = {p.gamma: p for p in hessdsl.load(path).run().points}
+    assert by[0.5].feasible, by[0.5].reason
+    for gamma, store in ((0.0, "hp"), (1.0, "he")):
+        reason = by[gamma].reason
+        assert not by[gamma].feasible
+        assert reason.startswith(f"store '{store}' does not exist (strings = 0) and the wiring "
+                                 "has no solution without it: "), reason
+        assert f"{path}:" in reason and "over-determined" in reason, reason

@@ -357,7 +357,8 @@ def _open_stores(contract: Contract, system: System, res, spans, assignments, co
             assigns = causalize(cut, spans, unknowns, dict(nominal), {},
                                 f"{system.name} without store {store.name}", limits)
         except HessError as err:
-            opened[store.name] = err.diagnostics[0].message
+            first = err.diagnostics[0]
+            opened[store.name] = f"{first.message} ({first.span})"
             continue
         assigns = [(str(p), sp.Integer(0))] + assigns
         values = [(f"value#{k}", c.checked) for k, c in enumerate(constraints)]
