@@ -224,3 +224,20 @@ def test_a_linear_equation_is_solved_without_a_choice():
                     "M")
     assert out == [("x", sp.Integer(3)), ("y", k * x)]  # in order, later ones use earlier
     assert env["y"].tolist() == [6.0]
+
+
+def test_a_root_within_the_declared_limits_is_preferred_to_the_nearest():
+    """P = V·(Voc − V)/R has a high root (V near Voc) and a low one (V near 0, nearly all the
+    power lost in R). The start value (0) alone picks the low one; a declared V(min = 300)
+    excludes it, so the compiler takes the high root (the parallel circuit's bus voltage)."""
+    V, P = symbol("V"), 1e5
+    residual = V * (400 - V) / sp.Float(0.1) - P
+    low, high = sorted(np.roots([-10.0, 4000.0, -P]))
+
+    def chosen(limits):
+        ((name, expr),) = causalize([residual], [Span("m")], ["V"], {}, {}, "m", limits)
+        return float(expr)
+
+    assert chosen(None) == pytest.approx(low, rel=1e-12)
+    assert chosen({"V": (300.0, None)}) == pytest.approx(high, rel=1e-12)
+    assert chosen({"V": (None, 200.0)}) == pytest.approx(low, rel=1e-12)

@@ -47,8 +47,8 @@ NOT_YET: set[str] = set()
 @pytest.fixture(scope="module")
 def runs():
     names = ("Semi", "Mirror", "UserMirror", "Paper", "Active", "SingleHp", "SingleHe", "Passive",
-             "Converted", "PassivePairs")
-    return {n: hessdsl.load(STUDIES, study_name=n).run(keep_traces=n.startswith("Passive"))
+             "Converted")
+    return {n: hessdsl.load(STUDIES, study_name=n).run(keep_traces=n == "Passive")
             for n in names}
 
 
@@ -136,7 +136,7 @@ def test_fully_active_ends_are_the_single_pack_wirings(runs):
 
 
 @pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Paper", "Active",
-                                  "SingleHp", "SingleHe", "Passive", "Converted", "PassivePairs"])
+                                  "SingleHp", "SingleHe", "Passive", "Converted"])
 def test_energy_balance_closes_on_every_feasible_point(runs, name):
     feasible = [p for p in runs[name].points if p.feasible]
     assert feasible
@@ -221,20 +221,6 @@ def test_passive_wiring_is_simulated_as_one_circuit(runs):
         np.testing.assert_allclose(tr["V_hp"] * tr["I_hp"], tr["P_hp"], rtol=1e-9, atol=1e-6)
         assert p.metrics["E_loss_dc_kWh"] == 0 and hessdsl.results.store.efficiencies(p)[
             "eff_dc"] is None
-
-
-def test_a_parallel_circuit_takes_the_high_voltage_root(runs):
-    """The circuit's quadratic has a second root at V = 0 (all the power lost in the cells);
-    the compiler takes the root within the cells' declared voltage limits, so the wiring is
-    feasible with the LTO high-power cell too (it once took V = 0 with it, and with LFP)."""
-    results = runs["PassivePairs"]
-    assert len(results.points) == 1
-    for p in results.points:
-        assert p.feasible, p.reason
-        tr = results.trace(p)
-        np.testing.assert_allclose(tr["V_hp"], tr["V_he"], rtol=1e-9)
-        assert np.all(tr["V_hp"] > 300.0)
-        np.testing.assert_allclose(tr["P_hp"] + tr["P_he"], tr["P_em"], rtol=1e-9, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ["Semi", "Mirror", "UserMirror", "Active"])
