@@ -22,6 +22,7 @@ from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
 from hessdsl.compile.system import System, build_system
+from hessdsl.compile.wiring import wiring_problems
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model import units
 from hessdsl.model.elaborate import (
@@ -284,7 +285,7 @@ def _complete(payload: dict | None) -> bool:
     try:
         return all(key in payload["split"] for key in ("source", "array_source", "args",
                                                         "outputs", "constraints", "states",
-                                                        "closed_form", "objectives")) \
+                                                        "closed_form", "objectives", "open")) \
             and "contract" in payload \
             and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
     except (KeyError, TypeError):
@@ -314,7 +315,8 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
                                          "solver handles topologies with one control or none",
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
-    problems = unenforced_limits(flat, roles, contract)
+    problems = unenforced_limits(flat, roles, contract) + \
+        wiring_problems(flat, contract, topology_objectives(flat, contract))
     if problems:
         raise HessError(problems)
     return contract
@@ -386,6 +388,6 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
-                  "objectives": split.objectives},
+                  "objectives": split.objectives, "open": split.open},
         "contract": contract.as_dict(),
     }
