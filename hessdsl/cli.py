@@ -91,7 +91,9 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a study: γ sweep × cell pairs, PMP power split")
     r.add_argument("study")
-    r.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
+    r.add_argument("--objective", metavar="NAME",
+                   help="minimise another objective the topology declares (e.g. tco) instead "
+                        "of the study's")
     r.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B",
                    help="override the study's γ grid")
     which_study(r)
@@ -127,7 +129,7 @@ def _parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("tui", help="interactive terminal view: live sweep, traces, outputs")
     t.add_argument("study", nargs="?", help="study file (default: pick one)")
-    t.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
+    t.add_argument("--objective", metavar="NAME", help="an objective the topology declares")
     t.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
     which_study(t)
     t.add_argument("--out", default=".", metavar="DIR", help="folder for JSON, .rrd, figures")
@@ -139,7 +141,7 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("figures", help="write the paper's figures (PNG and SVG)")
     f.add_argument("study")
     f.add_argument("--out", default="figures", metavar="DIR")
-    f.add_argument("--objective", choices=("energy", "tco", "energy_cs"))
+    f.add_argument("--objective", metavar="NAME", help="an objective the topology declares")
     f.add_argument("--gamma", type=_parse_range, metavar="A:STEP:B")
     which_study(f)
     common(f)

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hessdsl.compile.objectives import study_objective
 from hessdsl.compile.study import (
-    check_objective,
     check_sustained,
     design_parameters,
     elaborate_study,
@@ -108,7 +108,7 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
         _, params = design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
         contract = study_contract(study, flat, roles)
-        check_objective(study, flat, contract, study.objective)
+        objective = study_objective(flat, contract, study, None)
         check_sustained(study, contract, params)
         parts = []
         for role in ("vehicle", "topology"):
@@ -122,6 +122,6 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
                 n_points *= len(s.values)
         out.append(Checked(f"{study.entry.name}" + (f" [{choice}]" if choice else ""), "study",
                            "; ".join(parts) + f"; {n_points} design points, objective "
-                                              f"{study.objective}",
+                                              f"{objective}",
                            flat, study.sweeps))
     return out

@@ -28,11 +28,13 @@ import numpy as np
 import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
-from hessdsl.compile.contract import SUSTAINING, Contract
+from hessdsl.compile.contract import Contract
 from hessdsl.compile.names import BOUND, DT, LAM
+from hessdsl.compile.objectives import Objective, co_state_store
 from hessdsl.compile.solve import causalize, inline, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
+from hessdsl.lang import ast
 from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
 
@@ -59,7 +61,9 @@ class PowerSplitCode:
     states: list[str] = field(default_factory=list)
     derivatives: dict[str, str] = field(default_factory=dict)  # state -> der name
     closed_form: list[str] = field(default_factory=list)  # objectives with closed minimisers
-    objectives: list[str] = field(default_factory=list)  # every objective with a rate
+    objectives: list[str] = field(default_factory=list)  # every objective's key
+    rates: dict[str, str] = field(default_factory=dict)  # key -> the variable integrated
+    co_states: dict[str, str | None] = field(default_factory=dict)  # key -> store of lam
 
 
 def _abstract(expr, var):
@@ -127,10 +131,11 @@ def _algebraic_in(expr, var) -> bool:
 
 
 def compile_power_split(flat: FlatModel, system: System, contract: Contract,
-                        objectives: list[str], nominal: dict) -> PowerSplitCode:
-    """``objectives``: the objective names the topology defines (its variables of those
-    names are the rates); one whose name ends in ``_cs`` adds ``lam`` times the current of
-    the sustained store (a constant co-state, found by shooting). A topology without a
+                        objectives: list[Objective], nominal: dict) -> PowerSplitCode:
+    """``objectives``: what the study can minimise (hessdsl.compile.objectives); one that
+    holds a store adds ``lam`` times that store's current to its rate (a constant co-state,
+    found by shooting). A rate that is not a variable of the model is computed by
+    ``forward`` as a variable of its own (the kernel integrates it). A topology without a
     control (passive wiring) gets ``pre``, ``forward`` and ``values`` only: it is simulated,
     and its limits are checked, not imposed."""
     control, demand = (contract.controls or [None])[0], contract.demand
@@ -148,6 +153,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     control_dependent = _depends(assignments, inputs)
     pre = [(n, e) for n, e in assignments if n not in control_dependent]
     post = [(n, e) for n, e in assignments if n in control_dependent]
+    post += [(o.variable, to_sympy(o.rate)) for o in objectives
+             if not isinstance(o.rate, ast.Ref) and o.variable not in {n for n, _ in post}]
     pre_names = [n for n, _ in pre]
 
     sources: list[str] = []  # scalar code for the compiled kernel
@@ -170,7 +177,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     emit("forward", post, [n for n, _ in post])
 
     keep = set(pre_names)
-    closed = _objectives(contract, objectives, post, keep, nominal, emit) if control else []
+    co_states = {o.key: co_state_store(o, contract, nominal) for o in objectives}
+    closed = _objectives(contract, objectives, co_states, post, keep, emit) if control else []
     if control:
         _rests(contract, system, res, spans, forward_nominal, emit)
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
@@ -181,24 +189,26 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         constraints=[{"variable": k.variable, "after_step": k.after_step,
                       "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store}
                      for i, k in enumerate(constraints)],
-        states=list(system.states), closed_form=closed, objectives=list(objectives),
+        states=list(system.states), closed_form=closed, objectives=[o.key for o in objectives],
+        rates={o.key: o.variable for o in objectives},
+        co_states={k: s.name if s else None for k, s in co_states.items()},
         derivatives={s: der_name(s) for s in system.states})
 
 
-def _objectives(contract: Contract, objectives: list[str], post, keep: set, nominal: dict,
-                emit) -> list[str]:
+def _objectives(contract: Contract, objectives: list[Objective], co_states: dict, post,
+                keep: set, emit) -> list[str]:
     """rate/drate/newton of every objective, and its closed-form minimisers on each side of
-    0 where SymPy finds them; returns the objectives that have them."""
+    0 where SymPy finds them; returns the keys of the objectives that have them."""
     control = contract.controls[0]
     c, u = symbol(control), sp.Symbol("u_side", positive=True)
     lam = symbol(LAM)
-    sustained = contract.sustained(nominal)
     closed: list[str] = []
-    for objective in objectives:
-        rate = _abs_as_piecewise(inline(symbol(f"{contract.topology}.{objective}"), post, keep))
+    for o in objectives:
+        objective = o.key
+        rate = _abs_as_piecewise(inline(symbol(o.variable), post, keep))
         extra = []
-        if objective.endswith(SUSTAINING) and sustained:
-            rate = rate + lam * inline(symbol(sustained[0].var("I")), post, keep)
+        if co_states[objective] is not None:
+            rate = rate + lam * inline(symbol(co_states[objective].var("I")), post, keep)
             extra = [LAM]
         d1 = _strip_dirac(sp.diff(rate, c))
         d2 = _strip_dirac(sp.diff(d1, c))

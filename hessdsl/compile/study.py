@@ -21,6 +21,7 @@ import numpy as np
 from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
+from hessdsl.compile.objectives import Objective, compiled, study_objective
 from hessdsl.compile.system import System, build_system
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model import units
@@ -47,8 +48,6 @@ ROLE_BASES = {
     "cycle": "HESS.Cycles.Cycle",
     "topology": TOPOLOGY,
 }
-# the short names of the standard library's objectives (HESS.Topologies.Topology)
-OBJECTIVES = ("energy", "tco", "energy_cs")
 # what the solver reports from the vehicle interface besides the demand
 VEHICLE_OUTPUTS = ("P_shaft", "P_loss_em")
 
@@ -69,6 +68,7 @@ class Group:
     # string, so that at rest (P = 0) every rate it contributes to is exactly 0, not 0/0
     kernel_params: dict = field(default_factory=dict)
     functions: dict = field(default_factory=dict)  # vehicle and topology, over numpy arrays
+    objectives: dict[str, Objective] = field(default_factory=dict)  # compiled, by key
 
     @property
     def n(self) -> int:
@@ -81,10 +81,31 @@ class CompiledStudy:
     path: str
     study: StudyDef
     groups: list[Group]
-    objective: str
+    objective: Objective  # what the study minimises (or --objective)
     library: Library
     timings: dict[str, float]
     cache_hits: int = 0
+
+    def objectives(self) -> dict[str, Objective]:
+        """The registry: every objective this study can minimise, by name (the topology's
+        declared ones, and the study's own)."""
+        out = {o.name: o for o in self.groups[0].objectives.values() if not o.written}
+        out[self.objective.name] = self.objective
+        return out
+
+    def objective_named(self, objective: Objective | str | None) -> Objective:
+        """An objective of the registry (None: the study's); an unknown name is an error."""
+        if objective is None:
+            return self.objective
+        if isinstance(objective, Objective):
+            return objective
+        known = self.objectives()
+        if objective not in known:
+            raise HessError(Diagnostic(
+                self.study.objective_span or self.study.entry.node.span,
+                f"unknown objective '{objective}'",
+                (did_you_mean(objective, list(known)), "objectives: " + ", ".join(known))))
+        return known[objective]
 
 
 def find_study(lib: Library, path: str, name: str | None = None) -> ClassEntry:
@@ -216,7 +237,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                   value_overrides: dict[str, list[float]] | None = None) -> CompiledStudy:
     t0 = time.perf_counter()
     lib, study, flats = elaborate_study(path, lib_paths, study_name)
-    objective = objective or study.objective
+    run: Objective | None = None
     t_parse = time.perf_counter() - t0
     groups: list[Group] = []
     hits = 0
@@ -225,7 +246,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
     for labels, flat in flats:
         roles = find_roles(flat, study.entry.node.span)
         contract = study_contract(study, flat, roles)
-        check_objective(study, flat, contract, objective)
+        run = study_objective(flat, contract, study, objective)
         if gamma_override is not None:
             overrides[f"{roles['topology']}.gamma"] = gamma_override
         for p in overrides:
@@ -247,11 +268,12 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
         # differ elsewhere (e.g. in the cycle) share it
         coded = {p: label for p, label in labels.items()
                  if p.split(".", 1)[0] in (roles["vehicle"], roles["topology"])}
+        objectives = compiled(flat, contract, run)
         k = cache.key(lib.source_digest(), repr(sorted(coded.items())),
-                      repr(sorted(roles.items())))
+                      repr(sorted(roles.items())), "|".join(o.identity() for o in objectives))
         payload = generated.get(k) or cache.load(k)
         if not _complete(payload):
-            payload = _generate(flat, roles, contract, params)
+            payload = _generate(flat, roles, contract, params, objectives)
             cache.store(k, payload)
         else:
             hits += 1
@@ -260,9 +282,10 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                       contract, absent_as_one_string(flat, contract, params, points))
         group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
                                          payload["split"]["array_source"])
+        group.objectives = {o.key: o for o in objectives}
         groups.append(group)
     t_total = time.perf_counter() - t0
-    return CompiledStudy(study.entry.qname[-1], path, study, groups, objective, lib,
+    return CompiledStudy(study.entry.qname[-1], path, study, groups, run, lib,
                          {"parse": t_parse, "compile": t_total - t_parse}, hits)
 
 
@@ -284,7 +307,8 @@ def _complete(payload: dict | None) -> bool:
     try:
         return all(key in payload["split"] for key in ("source", "array_source", "args",
                                                         "outputs", "constraints", "states",
-                                                        "closed_form", "objectives")) \
+                                                        "closed_form", "objectives", "rates",
+                                                        "co_states")) \
             and "contract" in payload \
             and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
     except (KeyError, TypeError):
@@ -330,30 +354,8 @@ def check_sustained(study: StudyDef, contract: Contract, params: dict) -> None:
             + ", ".join(f"'{s.name}'" for s in held), ("set sustained = true on one store only",)))
 
 
-def topology_objectives(flat: FlatModel, contract: Contract) -> list[str]:
-    """The library's objectives (OBJECTIVES) this topology defines a rate for."""
-    return [o for o in OBJECTIVES if f"{contract.topology}.{o}" in flat.variables]
-
-
-def check_objective(study: StudyDef, flat: FlatModel, contract: Contract,
-                    objective: str | None):
-    """The objective must be one the topology defines; a study without one (and none given
-    on the command line) is an error: there is no silent default."""
-    known = topology_objectives(flat, contract)
-    if objective is None:
-        raise HessError(Diagnostic(
-            study.entry.node.span, f"study '{study.entry.qname[-1]}' names no objective",
-            (f"add e.g. 'objective {known[0]};' before its end" if known else "",
-             "objectives: " + (", ".join(known) or f"none in {contract.cls}"),
-             "or give one on the command line: --objective NAME")))
-    if objective not in known:
-        raise HessError(Diagnostic(
-            study.objective_span or study.entry.node.span, f"unknown objective '{objective}'",
-            (did_you_mean(objective, known),
-             "objectives: " + (", ".join(known) or f"none in {contract.cls}"))))
-
-
-def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params: dict) -> dict:
+def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params: dict,
+              objectives: list[Objective]) -> dict:
     """Cache miss: SymPy derives and codegen writes the functions."""
     from hessdsl.compile.codegen import generate_function
     from hessdsl.compile.power_split import compile_power_split, residuals
@@ -365,7 +367,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                           if flat.variables[s].start is None]:
         raise HessError(Diagnostic(span, f"state '{missing}' needs a start value",
                                    ("write e.g. 'Real x(start = 0)'",)))
-    split = compile_power_split(flat, hess, contract, topology_objectives(flat, contract),
+    split = compile_power_split(flat, hess, contract, objectives,
                                 nominal_env(flat, hess, params))
     car = build_system(flat, (roles["vehicle"],))
     env = nominal_env(flat, car, params)
@@ -386,6 +388,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
-                  "objectives": split.objectives},
+                  "objectives": split.objectives, "rates": split.rates,
+                  "co_states": split.co_states},
         "contract": contract.as_dict(),
     }

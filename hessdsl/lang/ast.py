@@ -189,7 +189,18 @@ class Sweep:
 
 @dataclass(frozen=True)
 class Objective:
-    name: str
+    """`objective EXPR;` in a study; `objective NAME(rate = …, …) "…";` in a model."""
+
+    expr: Expr
+    description: str | None = None
+    span: Span = field(default=NO_SPAN, compare=False)
+
+
+@dataclass(frozen=True)
+class Sustain:
+    """`sustain hess.hp;`: the stores that end the cycle at their start state of charge."""
+
+    paths: tuple[Name, ...]
     span: Span = field(default=NO_SPAN, compare=False)
 
 
@@ -252,6 +263,7 @@ class ClassDef:
     algorithm: tuple[Assign, ...] = ()  # functions: the statements, in order
     sweeps: tuple[Sweep, ...] = ()
     objectives: tuple[Objective, ...] = ()
+    sustains: tuple[Sustain, ...] = ()
     # short type definitions `type Voltage = Real(unit = "V")` keep their base here:
     type_base: Name | None = None
     type_mods: tuple[Mod, ...] = ()

@@ -25,7 +25,8 @@ from hessdsl.resources import grammar_path
 KEYWORDS = (
     "model record connector package study type end within import extends parameter constant "
     "input output replaceable constrainedby redeclare partial flow equation initial connect if "
-    "then elseif else and or not true false sweep in objective for loop function algorithm assert"
+    "then elseif else and or not true false sweep in objective sustain for loop function "
+    "algorithm assert"
 ).split()
 
 # What the user typed instead of a terminal name, for "expected …" messages.
@@ -339,7 +340,11 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def objective_stmt(self, meta, children):
-        return ast.Objective(str(children[0]), span=self.sp(meta))
+        return ast.Objective(children[0], children[1], span=self.sp(meta))
+
+    @v_args(meta=True)
+    def sustain_stmt(self, meta, children):
+        return ast.Sustain(tuple(c.name for c in children), span=self.sp(meta))
 
     @v_args(meta=True)
     def equation(self, meta, children):
@@ -395,7 +400,8 @@ class _ToAst(Transformer):
                 f"'end {end_name};' closes {kind} '{name}'",
                 (f"write 'end {name};'",)))
         buckets: dict[str, list] = {k: [] for k in
-                                    ("extends", "decl", "cls", "imp", "sweep", "obj")}
+                                    ("extends", "decl", "cls", "imp", "sweep", "obj",
+                                              "sustain")}
         equations: list = []
         initial: list = []
         algorithm: list = []
@@ -412,6 +418,8 @@ class _ToAst(Transformer):
                 buckets["sweep"].append(el)
             elif isinstance(el, ast.Objective):
                 buckets["obj"].append(el)
+            elif isinstance(el, ast.Sustain):
+                buckets["sustain"].append(el)
             elif isinstance(el, tuple) and el and el[0] == "equation":
                 equations.extend(el[1])
             elif isinstance(el, tuple) and el and el[0] == "initial":
@@ -424,7 +432,7 @@ class _ToAst(Transformer):
             classes=tuple(buckets["cls"]), imports=tuple(buckets["imp"]),
             equations=tuple(equations), initial_equations=tuple(initial),
             algorithm=tuple(algorithm), sweeps=tuple(buckets["sweep"]),
-            objectives=tuple(buckets["obj"]), span=span)
+            objectives=tuple(buckets["obj"]), sustains=tuple(buckets["sustain"]), span=span)
 
     def within_clause(self, children):
         return ("within", children[0].name)

@@ -223,7 +223,8 @@ def class_def(c: ast.ClassDef, indent: str = "") -> str:
     lines += [inner + declaration(d) for d in c.declarations]
     lines += [class_def(k, inner) for k in c.classes]
     lines += [f"{inner}sweep {name(s.path)} in {sweep_values(s.values)};" for s in c.sweeps]
-    lines += [f"{inner}objective {o.name};" for o in c.objectives]
+    lines += [inner + objective(o) for o in c.objectives]
+    lines += [inner + sustain(x) for x in c.sustains]
     for keyword, items in (("equation", c.equations), ("initial equation", c.initial_equations)):
         if items:
             lines.append(f"{indent}{keyword}")
@@ -234,6 +235,14 @@ def class_def(c: ast.ClassDef, indent: str = "") -> str:
                   for a in c.algorithm]
     lines.append(f"{indent}end {c.name};")
     return "\n".join(lines)
+
+
+def objective(o: ast.Objective) -> str:
+    return f"objective {expr(o.expr)}{_description(o.description)};"
+
+
+def sustain(x: ast.Sustain) -> str:
+    return f"sustain {', '.join(name(p) for p in x.paths)};"
 
 
 def file(f: ast.File) -> str:
@@ -267,5 +276,7 @@ def unparse(node) -> str:
     if isinstance(node, ast.Sweep):
         return f"sweep {name(node.path)} in {expr(node.values)};"
     if isinstance(node, ast.Objective):
-        return f"objective {node.name};"
+        return objective(node)
+    if isinstance(node, ast.Sustain):
+        return sustain(node)
     raise TypeError(f"cannot print {type(node).__name__}")

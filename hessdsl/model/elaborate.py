@@ -16,7 +16,7 @@ import numpy as np
 
 from hessdsl.diagnostics import Diagnostic, HessError, Note, Span, did_you_mean
 from hessdsl.lang import ast, printer
-from hessdsl.model import arrays, connections, tables, units
+from hessdsl.model import arrays, connections, objectives, tables, units
 from hessdsl.model.arrays import Arr, ElementOf
 from hessdsl.model.evaluate import evaluate, out_of_bounds, references
 from hessdsl.model.flat import FlatAssert, FlatEquation, FlatModel, FlatVar, Sweep
@@ -91,6 +91,7 @@ class Instance:
     elements: dict[str, Instance | VarSlot] = field(default_factory=dict)
     equations: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
     initial: list[tuple[ast.Equation | ast.Connect, ClassEntry]] = field(default_factory=list)
+    objectives: list[tuple[ast.Objective, ClassEntry]] = field(default_factory=list)
     bases: list[ClassEntry] = field(default_factory=list)
     broken: set[str] = field(default_factory=set)  # elements that failed (already reported)
     # a replaceable component is seen from outside through its constraining class only:
@@ -285,6 +286,7 @@ class Elaborator:
         decls.extend((d, entry) for d in node.declarations)
         inst.equations.extend((e, entry) for e in node.equations)
         inst.initial.extend((e, entry) for e in node.initial_equations)
+        inst.objectives.extend((o, entry) for o in node.objectives)
 
     def _element(self, decl: ast.Declaration, scope: ClassEntry, owner: Instance,
                  node: ModNode | None, depth: int):
@@ -756,6 +758,7 @@ class Elaborator:
                                                    "declaration equation"))
                 v.value = None
         self._collect_equations(root, flat, resolver)
+        objectives.collect(root, flat, resolver, self.report)
         links, flat.boundary_flows = connections.equations(self._connectors, resolver.connections)
         flat.equations.extend(links)
         self._apply_initial_equations(flat)
@@ -1804,7 +1807,7 @@ def read_sweeps(elab: Elaborator, entry: ClassEntry) -> StudyDef:
     objective = node.objectives[-1] if node.objectives else None
     if len(node.objectives) > 1:
         elab.report(HessError(Diagnostic(node.objectives[1].span, "a study has one objective")))
-    return StudyDef(entry, sweeps, objective.name if objective else None,
+    return StudyDef(entry, sweeps, printer.expr(objective.expr) if objective else None,
                     objective.span if objective else None)
 
 

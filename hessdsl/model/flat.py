@@ -48,6 +48,27 @@ class FlatAssert:
 
 
 @dataclass
+class FlatObjective:
+    """An objective, resolved: J = fixed + (distance / cycle distance) * integral of rate dt
+    (without distance, fixed + the integral). ``name`` is a model's declared name, None for
+    what a study writes; a study that names a declared objective has ``refers_to`` instead of
+    a rate. ``sustained``: the stores whose own `sustained` parameter is true end the cycle
+    at their start state of charge."""
+
+    name: str | None
+    owner: tuple[str, ...]  # instance path that declares it ("hess"); () for a study's
+    rate: ast.Expr | None
+    dims: Dims | None  # of the rate
+    span: Span
+    fixed: ast.Expr | None = None
+    distance: ast.Expr | None = None
+    sustained: bool = False
+    text: str = ""  # as written
+    description: str | None = None
+    refers_to: str | None = None
+
+
+@dataclass
 class FlatEquation:
     lhs: ast.Expr
     rhs: ast.Expr
@@ -73,6 +94,9 @@ class FlatModel:
     equations: list[FlatEquation] = field(default_factory=list)
     initial_equations: list[FlatEquation] = field(default_factory=list)
     assertions: list[FlatAssert] = field(default_factory=list)
+    objectives: list[FlatObjective] = field(default_factory=list)  # declared by the models
+    study_objective: FlatObjective | None = None  # what the study minimises
+    sustain: list[tuple[str, Span]] = field(default_factory=list)  # `sustain hess.hp;`
     components: dict[str, str] = field(default_factory=dict)  # instance path -> class qname
     component_bases: dict[str, tuple[str, ...]] = field(default_factory=dict)  # path -> all bases
     partial: bool = False

@@ -8,8 +8,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hessdsl.diagnostics import Span
+from hessdsl.model import units
+
 KWH = 3.6e6  # J per kWh
 
+
+def objective_unit(objective) -> tuple[str, float]:
+    """The unit a point reports its objective total ``J`` in, and its size in SI: kWh for
+    an energy, else the SI unit of the integral."""
+    if objective.dims == units.unit("J", Span("")).dims:
+        return "kWh", KWH
+    return objective.unit, 1.0
 
 
 def metric_names(stores) -> list[str]:
@@ -113,7 +123,7 @@ def efficiencies(p: Point) -> dict[str, float | None]:
 class Results:
     study: str
     source: str
-    objective: str
+    objective: object  # the Objective minimised (hessdsl.compile.objectives)
     cycles: list[dict]  # name, repeat, distance_km, duration_s, steps of every cycle driven
     points: list[Point] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
@@ -156,7 +166,8 @@ class Results:
         return [p for p in self.points if p.pair == pair]
 
     def key_metric(self) -> str:
-        return "J_TCO_usd" if self.objective == "tco" else "J_E_kWh"
+        """The metric the run minimised: the objective's total, in objective_unit."""
+        return "J"
 
     def optimum(self, pair) -> Point | None:
         """The feasible point of least objective (ties: the smaller γ)."""
@@ -234,7 +245,7 @@ class Results:
             pairs.append(entry)
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,
-            "objective": self.objective, "method": self.method,
+            "objective": self.objective.name, "method": self.method,
             "cycle": _cycle_json(self.cycle),
             **({"cycles": [_cycle_json(c) for c in self.cycles]} if len(self.cycles) > 1 else {}),
             "pairs": pairs,

@@ -1,7 +1,7 @@
 """Deterministic dynamic programming over one store's SoC: a global reference for PMP.
 
-The grid store is the one a charge-sustaining objective holds (``sustained = true`` in the
-topology; else the topology's first store); "hp" below stands for it, as in the paper's
+The grid store is the one the objective holds (its terminal constraint; else the store of
+``sustained = true``, else the topology's first); "hp" below stands for it, as in the paper's
 topology. The power split of each design is solved backward in time on a grid of its state of
 charge (``grid`` points between its limits), with linear interpolation of the cost-to-go, all
 grid points and control candidates of a step evaluated at once over numpy arrays. All physics
@@ -23,8 +23,10 @@ controls that land the hp SoC exactly on the neighbouring grid points (its break
 chosen control of every grid point is checked against every limited variable with the compiled
 ``values``; a violation discards it and the next best is taken.
 
-Objectives: ``energy`` (J_E = Σ P_ec·dt, free end) and ``energy_cs`` (charge-sustaining: the hp
-pack ends within CS_TOLERANCE of its initial SoC). For the charge-sustaining case the grid of
+Objectives: any whose compiled rate carries a co-state on the grid store (the library's
+``energy`` through ``energy_cs``, which has the same rate; every objective a study writes):
+free end, or charge-sustaining where the objective holds the store (the hp pack ends within
+CS_TOLERANCE of its initial SoC). For the charge-sustaining case the grid of
 each step spans the states from which that terminal window is still reachable (computed
 backward from the window with the extreme admissible controls), so the terminal constraint is
 exact. Grid points with no admissible path are +inf; the edge of the feasible range inside the
@@ -42,7 +44,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hessdsl.compile.contract import SUSTAINING
 from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
@@ -59,6 +60,7 @@ from hessdsl.solve.kernel import (
 from hessdsl.solve.pmp import (
     Drive,
     Simulation,
+    compiled_objective,
     complete_totals,
     design_constraint_failures,
     limit_arrays,
@@ -71,7 +73,6 @@ from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, subset
 
 GRID = 201  # grid points of the hp SoC between its limits
 CANDIDATES = 25  # dense P_dc candidates per grid point and step
-OBJECTIVES = ("energy", "energy_cs")  # the library's; the DP runs on the _cs variant's rate
 LIMIT_TOLERANCE = 1e-7  # relative slack of a candidate on a limit (rounding of the inverse)
 SNAP = 1e-7  # a next state within SNAP grid cells of a grid point is on it
 PENALTY = 1e12  # J per unit SoC outside the feasible tube (forward pass only)
@@ -117,8 +118,9 @@ class Model:
     Arrays of one step have the shape (designs, points, candidates): per-design parameters are
     (D, 1, 1), the state of each point (D, M, 1), controls (D, M, C)."""
 
-    def __init__(self, group, drive: Drive):
+    def __init__(self, group, drive: Drive, objective):
         self.group = group
+        self.objective = objective = compiled_objective(group, objective)
         self.drive = drive
         self.fn = group.functions
         self.args = group.split["args"]
@@ -129,7 +131,8 @@ class Model:
                                        f"dynamic programming needs a control: {contract.cls} "
                                        "has none (hess run simulates it)"))
         self.control, self.demand = contract.controls[0], contract.demand
-        self.held = grid_store(group)
+        self.held = grid_store(group, objective)
+        self.sustaining = bool(objective.stores(contract, group.params))
         self.states = list(group.split["states"])
         self.ders = group.split["derivatives"]
         self.constraints = group.split["constraints"]
@@ -148,8 +151,9 @@ class Model:
         self.lim = limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
         self.soc_name = self.held.var("SoC")
         where = group.flat.variables[self.soc_name].span
-        self.rate = sustaining(group.split, where)
-        self.kernel = load_kernel(kernel_source(group.split, contract, self.rate))
+        self.rate = co_state_rate(group.split, objective, self.held, where)
+        self.kernel = load_kernel(kernel_source(group.split, contract,
+                                                group.objectives[self.rate]))
         exists = store_exists(group)
         self.exists = {st.name: exists[:, j] for j, st in enumerate(contract.stores)}
         self.on = [c["store"] for c in self.constraints]
@@ -560,7 +564,7 @@ def _peak(tot: dict, env, stores, on: dict) -> None:
         tot[peak] = np.where(on[b.name] & (T > tot[peak]), T, tot[peak])
 
 
-def tube(model: Model, aux: dict, objective: str, soc0: np.ndarray):
+def tube(model: Model, aux: dict, soc0: np.ndarray):
     """Grid bounds (N+1, D) per step: the SoC limits, and for charge-sustaining the states
     from which the terminal window |SoC - SoC0| <= CS_TOLERANCE is still reachable with the
     extreme admissible controls (a fixed point per edge and step, on the frozen trajectory).
@@ -571,7 +575,7 @@ def tube(model: Model, aux: dict, objective: str, soc0: np.ndarray):
     a = np.empty((N + 1, D))
     b = np.empty((N + 1, D))
     a[:], b[:] = lim
-    if not objective.endswith(SUSTAINING):
+    if not model.sustaining:
         return a, b
     window = CS_TOLERANCE * (1 - 1e-6)
     a[N] = np.maximum(lim[0], soc0 - window)
@@ -668,19 +672,19 @@ class Solution:
     value0: np.ndarray  # (D,) cost-to-go at the initial state, J
 
 
-def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | None = None,
+def solve_batch(group, drive: Drive, objective, opt: Options | None = None,
                 keep_traces: bool = False, aux_controls: np.ndarray | None = None) -> Solution:
     """DP power split of every design of ``group`` (both packs present). The states other than
     the hp SoC follow the replay of ``aux_controls`` (N, D) (default: the PMP λ = 0 controls)."""
     opt = opt or Options()
-    model = Model(group, drive)
+    model = Model(group, drive, objective)
     N, D = len(drive.dt), group.n
-    pmp = simulate(group, drive, "energy", keep_traces=True)
+    pmp = simulate(group, drive, model.objective, keep_traces=True)
     controls = pmp.traces[leaf(model.control)] if aux_controls is None else aux_controls
     _, aux, _, _ = rollout(model, lambda k, env, lo, hi: controls[k], keep_traces=False,
                            replay=True)
     soc0 = np.ravel(model.env(0, model.states_at(aux, 0))[model.soc_name])
-    a, b = tube(model, aux, objective, soc0)
+    a, b = tube(model, aux, soc0)
     V, flo, fhi = backward(model, aux, a, b, opt)
     value0 = interp(_Next(V[0], a[0], b[0], flo[0], fhi[0]), soc0.reshape(D, 1, 1))[:, 0, 0]
 
@@ -703,9 +707,8 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
         if reasons[d] is None and not np.isfinite(value0[d]):
             reasons[d] = ("charge-sustaining is out of reach for the DP: no admissible path "
                           f"ends at the initial {model.held.name} SoC"
-                          if objective.endswith(SUSTAINING) else
-                          "the DP found no admissible path")
-        if reasons[d] is None and objective.endswith(SUSTAINING) and \
+                          if model.sustaining else "the DP found no admissible path")
+        if reasons[d] is None and model.sustaining and \
                 abs(totals[swing][d]) > CS_TOLERANCE:
             reasons[d] = (f"the DP trajectory ends at {swing} = {totals[swing][d]:.3g} "
                           f"(|{swing}| > {CS_TOLERANCE})")
@@ -727,12 +730,13 @@ def solve_batch(group, drive: Drive, objective: str = "energy", opt: Options | N
     return Solution(sim, V, a, b, flo, fhi, aux, value0)
 
 
-def _single_pack(group, drive: Drive, objective: str, keep_traces: bool) -> Simulation:
+def _single_pack(group, drive: Drive, objective, keep_traces: bool) -> Simulation:
     """A single store fixes the control at every step: the DP has nothing to choose, PMP is
     exact."""
-    sim = simulate(group, drive, "energy", keep_traces=keep_traces)
-    if objective.endswith(SUSTAINING):
-        held = grid_store(group)
+    objective = compiled_objective(group, objective)
+    sim = simulate(group, drive, objective, keep_traces=keep_traces)
+    if objective.stores(group.contract, group.params):
+        held = grid_store(group, objective)
         exists = store_exists(group)
         alone = exists[:, group.contract.stores.index(held)] & ~np.all(exists, axis=1)
         swing = sim.totals[f"dSoC_{held.name}"]
@@ -744,23 +748,31 @@ def _single_pack(group, drive: Drive, objective: str, keep_traces: bool) -> Simu
     return sim
 
 
-def grid_store(group):
-    """The store whose SoC the DP grids: the sustained one, else the topology's first."""
-    held = group.contract.sustained(group.params)
+def grid_store(group, objective):
+    """The store whose SoC the DP grids: the one the objective holds, else the sustained
+    one, else the topology's first."""
+    held = objective.stores(group.contract, group.params) or \
+        group.contract.sustained(group.params)
     return held[0] if held else group.contract.stores[0]
 
 
-def sustaining(split: dict, where) -> str:
-    """The objective whose compiled rate (and closed-form minimisers, where it has them) the
-    DP runs on: the charge-sustaining variant of the energy objective, whose co-state term
-    gives the store's current."""
-    name = OBJECTIVES[0] + SUSTAINING
-    if f"rate_{name}" not in split["args"]:
-        raise HessError(Diagnostic(where, f"dynamic programming needs the objective '{name}'"))
-    return name
+def co_state_rate(split: dict, objective, store, where) -> str:
+    """The compiled objective the DP runs on: ``objective`` itself where its rate carries a
+    co-state on the grid store, else a declared one with the same rate that does (the
+    co-state term gives the store's current)."""
+    if split["co_states"][objective.key] == store.name:
+        return objective.key
+    same = [k for k in split["objectives"] if split["co_states"][k] == store.name
+            and split["rates"][k] == split["rates"][objective.key]]
+    if not same:
+        raise HessError(Diagnostic(where, f"dynamic programming of '{objective}' needs its "
+                                          f"rate with a co-state on store '{store.name}'",
+                                   ("write the objective in the study (objective EXPR;), "
+                                    "or declare it with sustained = true",)))
+    return same[0]
 
 
-def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "energy",
+def solve_dp(study: Study, gammas: list[float] | None = None, objective=None,
              grid: int = GRID, candidates: int = CANDIDATES, keep_traces: bool = False,
              on_progress: Callable[[Progress], None] | None = None,
              designs: list[tuple[int, int]] | None = None) -> Results:
@@ -768,16 +780,14 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
 
     ``gammas`` selects the design points whose γ is in the list (None: every point of the
     study); ``designs`` instead selects points by (group, index), as a PMP run's points name
-    them (``Point.group``, ``Point.index``). ``objective`` is "energy" (free end) or
-    "energy_cs" (charge-sustaining); ``grid`` points of the hp SoC between its limits,
+    them (``Point.group``, ``Point.index``). ``objective``: an Objective or a name (None:
+    the study's), free end or charge-sustaining (see co_state_rate); ``grid`` points of the
+    hp SoC between its limits,
     ``candidates`` dense P_dc candidates per grid point and step. Returns the same
     Results/Point objects as ``study.run`` (every metric from a true simulation of the DP's
     controls); ``extra["dp_value_kWh"]`` is the DP's own cost-to-go at the start, whose gap to
     J_E measures the interpolation error."""
-    if objective not in OBJECTIVES:
-        raise HessError(Diagnostic(study.compiled.study.entry.node.span,
-                                   f"dynamic programming solves the objectives "
-                                   f"{', '.join(OBJECTIVES)}, not '{objective}'"))
+    objective = study.compiled.objective_named(objective)
     if grid < 2 or candidates < 2:
         raise HessError(Diagnostic(study.compiled.study.entry.node.span,
                                    "dynamic programming needs grid >= 2 and candidates >= 2"))
@@ -832,7 +842,7 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
                 study.store_traces(results, sim, members[chunk], c)
             for j, m in enumerate(chunk):
                 gi, d = (int(x) for x in members[m])
-                p = study._point(gi, groups[gi], part, sim, drive, j, d, None)
+                p = study._point(gi, groups[gi], part, sim, drive, j, d, None, objective)
                 p.extra["dp_grid"] = float(grid)  # solved by DP (extra holds numbers only)
                 if value0 is not None:
                     p.extra["dp_value_kWh"] = float(value0[j]) / KWH

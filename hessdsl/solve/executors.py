@@ -80,7 +80,8 @@ def slim_flat(group: Group) -> FlatModel:
 def group_spec(group: Group) -> dict:
     """Everything of a group but its designs' parameters and its functions."""
     return {"labels": group.labels, "flat": slim_flat(group), "roles": group.roles,
-            "vehicle": group.vehicle, "split": group.split, "contract": group.contract}
+            "vehicle": group.vehicle, "split": group.split, "contract": group.contract,
+            "objectives": group.objectives}
 
 
 _FUNCTIONS: dict[str, dict] = {}  # per worker process: generated functions by source digest
@@ -108,7 +109,7 @@ def _use_cache_dir(folder: str | None) -> None:
 
 
 def solve_chunk(spec: dict, params: dict, kernel_params: dict, value_points: list, intervals,
-                distance_m: float, objective: str, keep_traces: bool,
+                distance_m: float, objective, keep_traces: bool,
                 cache_folder: str | None = None):
     """Worker side: rebuild the group, compute the motor power, solve as ``Study._solve``.
 
@@ -121,7 +122,7 @@ def solve_chunk(spec: dict, params: dict, kernel_params: dict, value_points: lis
     os.environ.setdefault("HESS_THREADS", "1")  # the cluster already runs a worker per core
     group = Group(spec["labels"], spec["flat"], params, value_points, spec["roles"],
                   spec["vehicle"], spec["split"], spec["contract"], kernel_params,
-                  _functions(spec))
+                  _functions(spec), spec["objectives"])
     try:
         return solve_group(group, drive_for(group, intervals, distance_m), objective,
                            keep_traces)
@@ -208,7 +209,7 @@ class DaskExecutor:
         return self.start().client.run(peak_rss_bytes)
 
     # the executor protocol of Study.points
-    def solve(self, study, chunks: Iterable, objective: str, keep_traces: bool) -> Iterator:
+    def solve(self, study, chunks: Iterable, objective, keep_traces: bool) -> Iterator:
         """Submit every chunk ``(part, where, cycle)`` (cut smaller), yield ``(part, where,
         cycle, drive, sim, lam)`` as the futures complete. ``drive`` carries only the cycle's
         arrays and distance (the motor power stays in the workers)."""

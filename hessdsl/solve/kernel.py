@@ -85,9 +85,10 @@ def parameter_names(split: dict, states: list[str]) -> list[str]:
     return sorted(names - computed - set(states) - special)
 
 
-def kernel_source(split: dict, contract, objective: str, numeric: bool = False) -> str:
+def kernel_source(split: dict, contract, objective, numeric: bool = False) -> str:
     """Python source of the kernel module (numba-compiled on import) minimising the rate of
-    ``objective``: each objective compiles only the code it runs. ``numeric`` uses the
+    ``objective`` (hessdsl.compile.objectives.Objective): each objective compiles only the
+    code it runs. ``numeric`` uses the
     numeric minimiser even where a closed form exists, started from the middle of each side
     (a check of the closed forms)."""
     control, demand = (contract.controls or [None])[0], contract.demand
@@ -146,11 +147,11 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
     if control is None:
         _limits_step(add, call, constraints)
     else:
-        _split_step(add, call, L, split, contract, objective, interval_args, numeric)
+        _split_step(add, call, L, split, contract, objective.key, interval_args, numeric)
     # 3. forward, bookkeeping, update
     add("            " + call("forward"))
     for o in split["objectives"]:
-        add(f"            {tot('J_' + o)} += {L[contract.topology + '.' + o]} * dt")
+        add(f"            {tot('J_' + o)} += {L[split['rates'][o]]} * dt")
     for j, st in enumerate(stores):
         Ib, Vb, Vocb = L[st.var("I")], L[st.var("V")], L[st.var("Voc")]
         add(f"            if on_{j}:")

@@ -121,11 +121,18 @@ def _fmt(arr, d, var) -> str:
     return f"{x:.6g}"
 
 
-def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | None = None,
+def compiled_objective(group, objective):
+    """The group's compiled objective: an Objective, or the key of one (a declared name)."""
+    return group.objectives[objective] if isinstance(objective, str) else objective
+
+
+def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
              keep_traces: bool = False, minimiser: str = "auto") -> Simulation:
-    """Run the power split over the whole drive for every design of ``group``."""
+    """Run the power split over the whole drive for every design of ``group``, minimising
+    ``objective`` (an Objective, or a key of ``group.objectives``) with co-states ``lam``."""
     contract = group.contract
-    module = load_kernel(kernel_source(group.split, contract, objective,
+    module = load_kernel(kernel_source(group.split, contract,
+                                       compiled_objective(group, objective),
                                        numeric=minimiser == "numeric"))
     n, steps = group.n, len(drive.dt)
     env = group.kernel_params

@@ -10,22 +10,30 @@ from pathlib import Path
 
 import numpy as np
 
-from hessdsl.compile.contract import DISTANCE, FIXED, SUSTAINING
+from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.lang import ast
-from hessdsl.results.store import KWH, Point, Results
+from hessdsl.results.store import KWH, Point, Results, objective_unit
 from hessdsl.solve import cycle as cycles
 from hessdsl.solve.kernel import leaf
-from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate, store_exists
+from hessdsl.solve.pmp import (
+    Drive,
+    Simulation,
+    compiled_objective,
+    drive_for,
+    simulate,
+    store_exists,
+)
 
 CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
 CS_ITERATIONS = 30
 CHUNK_ELEMENTS = 20_000_000  # steps x designs solved at once (each array 160 MB at most)
 TRACE_MEMORY_LIMIT = 8 * 2**30  # bytes of time traces kept for a run
 CS_LAMBDA_PER_CELL = 0.1  # V per series cell: first guess of the co-state's bracket
-# the objectives every point reports (J_E_kWh, J_TCO_usd), where the topology defines them
-REPORTED_OBJECTIVES = ("energy", "tco")
+# the results contract's totals (results-json.md): the declared objective each reports, and
+# the unit it is reported in; a topology without one reports NaN
+CONTRACT_TOTALS = {"J_E_kWh": ("energy", KWH), "J_TCO_usd": ("tco", 1.0)}
 
 
 @dataclass
@@ -171,8 +179,13 @@ class Study:
         self.designs_per_cycle = count
 
     @property
-    def objective(self) -> str:
+    def objective(self) -> Objective:
+        """What the study minimises (its `objective`, or the one it was loaded with)."""
         return self.compiled.objective
+
+    def objectives(self) -> dict[str, Objective]:
+        """Every objective this study can minimise, by name (see CompiledStudy.objectives)."""
+        return self.compiled.objectives()
 
     @property
     def total_points(self) -> int:
@@ -207,7 +220,7 @@ class Study:
                                       for gi, idx in parts]), c)
                 for c, parts in self._batch_plan()]
 
-    def points(self, objective: str | None = None, keep_traces: bool = False,
+    def points(self, objective: Objective | str | None = None, keep_traces: bool = False,
                chunk: int | None = None, results: Results | None = None,
                on_progress: Callable[[Progress], None] | None = None,
                executor=None, chunk_seconds: float | None = None) -> Iterator[Point]:
@@ -219,7 +232,7 @@ class Study:
         caller that stops iterating between chunks (the TUI cancelling) is answered quickly.
         ``executor`` (e.g. hessdsl.solve.executors.DaskExecutor) solves the chunks elsewhere
         and yields them as they complete, in any order; None solves them here, in order."""
-        objective = objective or self.objective
+        objective = self.compiled.objective_named(objective)
         t0 = time.perf_counter()
         done, total = 0, self.total_points
         groups = self.compiled.groups
@@ -256,7 +269,8 @@ class Study:
                 self.store_traces(results, sim, where, c)
             for j in range(len(where)):
                 gi, d = where[j]
-                yield self._point(int(gi), groups[gi], part, sim, drive, j, int(d), lam)
+                yield self._point(int(gi), groups[gi], part, sim, drive, j, int(d), lam,
+                                  objective)
             done += len(where)
             if on_progress is not None:
                 on_progress(Progress(done, total, time.perf_counter() - t0))
@@ -277,9 +291,9 @@ class Study:
                 f"(limit {TRACE_MEMORY_LIMIT / 2**30:.0f} GiB)",
                 ("run without traces, on fewer design points, or on a shorter cycle",)))
 
-    def new_results(self, objective: str | None = None) -> Results:
+    def new_results(self, objective: Objective | str | None = None) -> Results:
         """An empty result store for this study (fill it with :meth:`points`)."""
-        return Results(self.name, self.compiled.path, objective or self.objective,
+        return Results(self.name, self.compiled.path, self.compiled.objective_named(objective),
                        [c.info() for c in self.cycles],
                        times=[np.asarray(c.intervals.t0) for c in self.cycles])
 
@@ -298,11 +312,11 @@ class Study:
         for k, v in sim.traces.items():
             store[k][:, columns] = v
 
-    def run(self, objective: str | None = None, keep_traces: bool = False,
+    def run(self, objective: Objective | str | None = None, keep_traces: bool = False,
             chunk: int | None = None,
             on_progress: Callable[[Progress], None] | None = None,
             on_point: Callable[[Point], None] | None = None, executor=None) -> Results:
-        objective = objective or self.objective
+        objective = self.compiled.objective_named(objective)
         results = self.new_results(objective)
         t0 = time.perf_counter()
         for p in self.points(objective, keep_traces, chunk, results, on_progress, executor):
@@ -345,11 +359,11 @@ class Study:
         return out
 
     # -- inner problem per objective
-    def _solve(self, group: Group, drive: Drive, objective: str, keep_traces: bool):
+    def _solve(self, group: Group, drive: Drive, objective: Objective, keep_traces: bool):
         return solve_group(group, drive, objective, keep_traces, self.minimiser)
 
     def _point(self, gi, group: Group, part: Group, sim: Simulation, drive: Drive, j: int,
-               d: int, lam) -> Point:
+               d: int, lam, objective: Objective) -> Point:
         contract = group.contract
         P = part.params
         tot = {k: float(v[j]) for k, v in sim.totals.items()}
@@ -361,9 +375,13 @@ class Study:
             return v if isinstance(v, str) else float(np.asarray(v)[j] if np.ndim(v) else v)
 
         d_c = drive.distance_m
-        objectives = {o: self._objective_total(contract, param, tot, o, d_c)
-                      for o in REPORTED_OBJECTIVES if f"J_{o}" in tot}
-        J_E, J_TCO = (objectives.get(o, float("nan")) for o in REPORTED_OBJECTIVES)
+        value = parameter_value(P, j)
+        declared = {o.name: o for o in group.objectives.values() if not o.written}
+        contract_totals = {
+            key: declared[name].total(tot[f"J_{name}"], value, d_c) / unit
+            if name in declared else float("nan")
+            for key, (name, unit) in CONTRACT_TOTALS.items()}
+        J = objective.total(tot[f"J_{objective.key}"], value, d_c)
         stores = contract.stores
         exists = {s.name: param(s.var("strings")) > 0 for s in stores}
 
@@ -373,7 +391,7 @@ class Study:
         mass = param(contract.mass[0]) if contract.mass else \
             sum(param(s.var("m_store")) for s in stores)
         metrics = {
-            "J_E_kWh": J_E / KWH, "J_TCO_usd": J_TCO,
+            **contract_totals, "J": J / objective_unit(objective)[1],
             **per_store("E_ec_{}_kWh", lambda s: tot[f"E_ec_{s.name}"] / KWH),
             **per_store("E_t_{}_kWh", lambda s: tot[f"E_t_{s.name}"] / KWH),
             "E_shaft_kWh": tot["E_shaft"] / KWH, "E_em_kWh": tot["E_em"] / KWH,
@@ -406,25 +424,14 @@ class Study:
         pair = (*[s["cell"] for s in info], *self._sweep_labels(group, values))
         feasible, reason = bool(sim.feasible[j]), sim.reasons[j]
         bad = [k for k, v in metrics.items() if not np.isfinite(v) and k != "J_TCO_usd"]
-        if feasible and (bad or (d_c > 0 and not np.isfinite(J_TCO))):
+        undefined = [k for k in ("J_TCO_usd", "J") if not np.isfinite(metrics[k])]
+        if feasible and (bad or (d_c > 0 and undefined)):
             feasible = False
-            reason = f"numerical failure: {(bad or ['J_TCO_usd'])[0]} is not finite"
+            reason = f"numerical failure: {(bad or undefined)[0]} is not finite"
         gamma = param(f"{contract.topology}.gamma", None)
         return Point(pair, tuple(s["chemistry"] for s in info), gamma, values, feasible, reason,
                      metrics, extra, gi, d, int(self.design_cycle[gi][d]),
                      int(self.design_column[gi][d]), contract.cls, tuple(info))
-
-    @staticmethod
-    def _objective_total(contract, param, tot: dict, objective: str, d_c: float) -> float:
-        """J = NAME_fixed + (NAME_distance / d_cycle) * integral of the rate NAME (the
-        conventions of HESS.Topologies.Topology); without NAME_distance, the integral itself.
-        Scaled to a distance, it is undefined for a standstill cycle."""
-        name = f"{contract.topology}.{objective}"
-        fixed = param(name + FIXED, 0.0)
-        distance = param(name + DISTANCE, None)
-        if distance is None:
-            return fixed + tot[f"J_{objective}"]
-        return fixed + distance / d_c * tot[f"J_{objective}"] if d_c > 0 else float("nan")
 
 
 def design_power(group: Group) -> str | None:
@@ -452,14 +459,15 @@ def store_info(group: Group) -> list[dict]:
     return out
 
 
-def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool,
+def solve_group(group: Group, drive: Drive, objective, keep_traces: bool,
                 minimiser: str = "auto"):
-    """(simulation, co-states or None): a charge-sustaining objective (name ending in _cs)
-    shoots the co-state of the sustained store, any other is one simulation. ``minimiser``
-    "numeric" minimises every objective numerically (a check of the closed forms)."""
-    held = group.contract.sustained(group.params) if objective.endswith(SUSTAINING) else []
+    """(simulation, co-states or None): an objective that holds stores shoots the co-state
+    of the held store, any other is one simulation. ``minimiser`` "numeric" minimises every
+    objective numerically (a check of the closed forms)."""
+    objective = compiled_objective(group, objective)
+    held = objective.stores(group.contract, group.params)
     if held and group.contract.controls:
-        return charge_sustaining(group, drive, objective, keep_traces, minimiser)
+        return charge_sustaining(group, drive, objective, keep_traces, minimiser, held)
     sim = simulate(group, drive, objective, keep_traces=keep_traces, minimiser=minimiser)
     for s in held:  # nothing to shoot: the wiring alone decides where the store ends
         swing = sim.totals[f"dSoC_{s.name}"]
@@ -470,16 +478,17 @@ def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool,
     return sim, None
 
 
-def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: bool,
-                      minimiser: str = "auto"):
-    """Shoot the constant co-state λ on the sustained store's current so that store ends at
-    its start SoC.
+def charge_sustaining(group: Group, drive: Drive, objective, keep_traces: bool,
+                      minimiser: str = "auto", held=None):
+    """Shoot the constant co-state λ on the held store's current so that store ends at its
+    start SoC (``held``: the objective's stores, one today).
 
     ΔSoC grows monotonically with λ. Per design, a bracket [λ_lo, λ_hi] around the root is
     grown from λ = 0, then closed by regula falsi with the Illinois modification; every
     iteration re-simulates only the designs that have not converged (vectorised over them)."""
     n = group.n
-    held = group.contract.sustained(group.params)[0]
+    objective = compiled_objective(group, objective)
+    held = (held or objective.stores(group.contract, group.params))[0]
     others = " and ".join(s.name for s in group.contract.stores if s is not held)
     swing = f"dSoC_{held.name}"
     both = np.all(store_exists(group), axis=1)

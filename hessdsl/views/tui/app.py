@@ -22,7 +22,7 @@ from hessdsl.compile.check import check_file
 from hessdsl.diagnostics import HessError, SourceCache, render_all
 from hessdsl.results import export
 from hessdsl.results.store import Point, Results, pair_label
-from hessdsl.solve.study import Progress, Study, load
+from hessdsl.solve.study import Objective, Progress, Study, load
 from hessdsl.views.tui.runner import Finished, in_daemon_thread, sweep
 from hessdsl.views.tui.screens import (
     GammaDialog,
@@ -32,8 +32,6 @@ from hessdsl.views.tui.screens import (
     grid_text,
 )
 from hessdsl.views.tui.study_screen import StudyScreen
-
-OBJECTIVES = ("energy", "tco", "energy_cs")
 
 
 class State(StrEnum):
@@ -85,7 +83,7 @@ class HessApp(App):
         self.study_name = study_name  # which study of the file (None: the last one)
         self.path = path
         self.gamma = gamma
-        self.objective = objective
+        self.objective = objective  # a name (the command line's) until a study is loaded
         self.lib_paths = tuple(lib_paths)
         self.out_dir = Path(out_dir)
         self.chunk = chunk
@@ -126,7 +124,9 @@ class HessApp(App):
     async def _load(self, path: str, gamma) -> None:
         def produce(emit) -> None:
             try:
-                emit(load(path, self.lib_paths, None, gamma, self.study_name))
+                # the command line's name, checked by the load; later the choice is by name
+                asked = self.objective if isinstance(self.objective, str) else None
+                emit(load(path, self.lib_paths, asked, gamma, self.study_name))
             except HessError as err:
                 emit(self._diagnose(path, err))
 
@@ -177,7 +177,8 @@ class HessApp(App):
         self.main.hide_errors()
         self.error_text = ""
         self.study = study
-        self.objective = self.objective or study.objective
+        # the objective chosen before a reload, if the edited study still has it
+        self.objective = study.objectives().get(str(self.objective), study.objective)
         self.state = State.LOADED
         self._update_status()
         if self.auto_run:
@@ -206,7 +207,7 @@ class HessApp(App):
         self._run(self.study, self.objective)
 
     @work(exclusive=True, group="run")
-    async def _run(self, study: Study, objective: str) -> None:
+    async def _run(self, study: Study, objective: Objective) -> None:
         """Stream the sweep into the screen; cancelled (quit, new run, reload), it stops
         listening at once and the solver thread stops after its chunk."""
         self.results = results = study.new_results(objective)
@@ -247,9 +248,14 @@ class HessApp(App):
 
     # -- keys ---------------------------------------------------------------------------------
     def action_objective(self) -> None:
-        current = self.objective or "energy"
-        self.objective = OBJECTIVES[(OBJECTIVES.index(current) + 1) % len(OBJECTIVES)] \
-            if current in OBJECTIVES else OBJECTIVES[0]
+        """The next objective of the study's registry (its topology's, then its own)."""
+        if self.study is None:
+            return
+        names = list(self.study.objectives())
+        current = str(self.objective)
+        following = names[(names.index(current) + 1) % len(names)] if current in names \
+            else names[0]
+        self.objective = self.study.objectives()[following]
         self._update_status()
         self.notify(f"objective: {self.objective}")
         self.action_run()

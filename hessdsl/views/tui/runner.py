@@ -16,7 +16,7 @@ from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass
 
 from hessdsl.results.store import Point, Results
-from hessdsl.solve.study import Study
+from hessdsl.solve.study import Objective, Study
 
 CHUNK_SECONDS = 0.1  # target solve time of one chunk: the longest a cancelled sweep runs on
 
@@ -81,7 +81,7 @@ class Finished:
     timings: dict[str, float]
 
 
-def sweep(study: Study, objective: str, results: Results, chunk: int | None,
+def sweep(study: Study, objective: Objective, results: Results, chunk: int | None,
           emit: Callable[[object], None]) -> None:
     """Solve every design of ``study``, emitting each :class:`Point`, each
     :class:`Progress` and, at the end, :class:`Finished` (traces go into ``results``)."""
