@@ -162,10 +162,11 @@ def test_missing_study_file(tmp_path, run_cli):
     assert "nope.hess" in err
 
 
-def test_unknown_objective_is_an_argparse_error():
+def test_unknown_objective_is_an_error_at_the_study_with_the_registry():
     proc = hess("run", SHORT, "--objective", "speed")
-    assert proc.returncode == 2
-    assert "--objective" in proc.stderr and "speed" in proc.stderr
+    assert proc.returncode == 1
+    assert "unknown objective 'speed'" in proc.stderr, proc.stderr
+    assert "objectives: energy, tco, energy_cs" in proc.stderr
     no_traceback(proc)
 
 

@@ -259,7 +259,7 @@ def test_sets_ranges_sweeps_objective():
     assert s[2].values == Range(n("300"), n("50"), n("500"), "V")
     assert s[3].values == SetLit((n("50"), n("60"), n("75")), "kW*h")
     assert s[4].values.items == (Call(("Cells", "NMC_VTC4"), (), (("N_cycles", n("600")),)),)
-    assert [o.name for o in cls.objectives] == ["energy"]
+    assert [o.expr for o in cls.objectives] == [r("energy")]
 
 
 def test_equation_and_initial_equation_sections():

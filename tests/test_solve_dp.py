@@ -58,7 +58,7 @@ def harsh():
 
 def test_dp_returns_the_run_contract(pairs):
     pmp, ours = pairs[("pmp", "energy")], pairs[("dp", "energy")]
-    assert ours.objective == "energy" and ours.cycle == pmp.cycle
+    assert ours.objective.name == "energy" and ours.cycle == pmp.cycle
     assert [(p.pair, p.gamma) for p in ours.points] == [(p.pair, p.gamma) for p in pmp.points]
     assert all(p.feasible for p in ours.points)
     assert set(ours.points[0].metrics) == set(pmp.points[0].metrics)

@@ -32,7 +32,7 @@ def runs():
         out[label] = {"study": study}
         for objective in ("energy", "tco", "energy_cs"):
             res = study.run(objective=objective)
-            assert res.objective == objective
+            assert res.objective.name == objective
             out[label][objective] = res
     return out
 

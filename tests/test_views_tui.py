@@ -69,7 +69,7 @@ async def wait_for(pilot, predicate, timeout: float = 60.0) -> None:
 async def wait_done(pilot, objective: str | None = None) -> None:
     app = pilot.app
     await wait_for(pilot, lambda: app.state == "done" and (
-        objective is None or (app.results is not None and app.results.objective == objective)))
+        objective is None or (app.results is not None and app.results.objective.name == objective)))
     await pilot.pause(0.05)
 
 
@@ -207,7 +207,7 @@ async def test_objective_switch_reruns(study, expected, tmp_path):
         await wait_done(pilot, "energy")
         await pilot.press("o")
         await wait_done(pilot, "tco")
-        assert app.objective == "tco"
+        assert app.objective.name == "tco"
         assert "objective tco" in str(app.query_one("#status").render())
         assert_table_matches(app.query_one(SweepTable), tco)
         await pilot.press("o")

@@ -19,7 +19,7 @@ reported at the user's term.
 
 from __future__ import annotations
 
-from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.diagnostics import Diagnostic, HessError, did_you_mean
 from hessdsl.lang import ast, printer
 from hessdsl.model import units
 from hessdsl.model.evaluate import references
@@ -103,11 +103,21 @@ def _written(obj: ast.Objective, root, resolver, flat: FlatModel) -> FlatObjecti
     """The study's `objective NAME;` (a declared objective) or `objective EXPR;`."""
     e = obj.expr
     text = printer.expr(e)
-    if isinstance(e, ast.Ref) and len(e.name) == 1 and not e.subscripts and \
-            any(o.name == e.name[0] for o in flat.objectives):
+    names = list(dict.fromkeys(o.name for o in flat.objectives))
+    bare = isinstance(e, ast.Ref) and len(e.name) == 1 and not e.subscripts
+    if bare and e.name[0] in names:
         return FlatObjective(None, (), None, None, obj.span, text=text,
                              description=obj.description, refers_to=e.name[0])
-    rate, dims = rate_of(e, root, root.entry, resolver)
+    try:
+        rate, dims = rate_of(e, root, root.entry, resolver)
+    except HessError:
+        if not bare:
+            raise
+        raise HessError(Diagnostic(obj.span, f"unknown objective '{e.name[0]}'",
+                                   (did_you_mean(e.name[0], names),
+                                    "objectives: " + (", ".join(names) or "none declared"),
+                                    "or write the rate to integrate, e.g. objective "
+                                    "hess.energy;"))) from None
     return FlatObjective(None, (), rate, dims, obj.span, text=text, description=obj.description)
 
 
