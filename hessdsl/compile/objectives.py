@@ -140,12 +140,26 @@ def _written(flat: FlatModel, contract: Contract, o: FlatObjective) -> Objective
     for name in sorted(references(o.rate)):
         var = flat.variables.get(name)
         if var is not None and not var.is_parameter and not name.startswith(topology):
-            raise HessError(Diagnostic(o.span, f"the objective uses '{name}', a variable "
+            where = next((r.span for r in _refs(o.rate) if r.name == (name,)), o.span)
+            raise HessError(Diagnostic(where, f"the objective uses '{name}', a variable "
                                                f"outside the topology '{contract.topology}'",
                                        (f"an objective's rate is made of the variables of "
                                         f"'{contract.topology}' and parameters",)))
     return Objective(o.text, WRITTEN, o.rate, _variable(o, contract, WRITTEN), _integral(o),
                      o.span, description=o.description, written=True)
+
+
+def _refs(e):
+    """Every name of a flat expression (with the span the user wrote it at)."""
+    if isinstance(e, ast.Ref):
+        yield e
+    elif isinstance(e, (tuple, list)):
+        for x in e:
+            yield from _refs(x)
+    elif isinstance(e, ast.Expr):
+        for f in e.__dataclass_fields__:
+            if f != "span":
+                yield from _refs(getattr(e, f))
 
 
 def _with_sustain(objective: Objective, flat: FlatModel, contract: Contract) -> Objective:

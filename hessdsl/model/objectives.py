@@ -141,15 +141,20 @@ def rate_of(e: ast.Expr, inst, scope, resolver):
         if first is None:
             first = (term, dims)
         elif dims != first[1]:
+            weight = f"{_short(first[1])}/({_short(dims)})"
             raise HessError(Diagnostic(
                 term.span, f"the terms of an objective need one unit: "
                            f"'{printer.expr(term)}' is in {units.describe(dims)}, "
                            f"'{printer.expr(first[0])}' in {units.describe(first[1])}",
-                (f"weigh it by a factor in {units.describe(units.div(first[1], dims))}, "
-                 f"e.g. 0.1 [{units.describe(units.div(first[1], dims))}] * "
+                (f"weigh it by a factor in {weight}, e.g. 0.1 [{weight}] * "
                  f"{printer.expr(term)}",)))
     value, _ = resolver.expr(e, inst, scope)
     return value, first[1] if first else ANY_UNIT
+
+
+def _short(d) -> str:
+    """A unit's common name where it has one ('W'), else its SI base units."""
+    return units.describe(d).split(" = ")[0]
 
 
 def _parameter(e: ast.Expr, dims, inst, scope, resolver, flat: FlatModel, what: str):

@@ -67,6 +67,7 @@ class Point:
         for k in metric_names(self.store_names):
             v = self.metrics.get(k)
             out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
+        out["J"] = _json_number(self.metrics.get("J")) if self.feasible else None
         if len(self.values) > 1:
             out["sweep"] = {k: _json_number(v) for k, v in self.values.items()}
         if "lam_V" in self.extra:  # the shot co-state (of a feasible design only)
@@ -236,6 +237,7 @@ class Results:
                 entry["cycle"] = _cycle_json(self.cycle_of(pts[0]))
             if best is not None:
                 entry["optimum"] = {"gamma": _json_number(best.gamma),
+                                    "J": _json_number(best.metrics["J"]),
                                     "J_E_kWh": _json_number(best.metrics["J_E_kWh"]),
                                     "J_TCO_usd": _json_number(best.metrics["J_TCO_usd"]),
                                     **{k: _json_number(v)
@@ -246,6 +248,7 @@ class Results:
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,
             "objective": self.objective.name, "method": self.method,
+            "objective_unit": objective_unit(self.objective)[0],
             "cycle": _cycle_json(self.cycle),
             **({"cycles": [_cycle_json(c) for c in self.cycles]} if len(self.cycles) > 1 else {}),
             "pairs": pairs,

@@ -523,7 +523,7 @@ def rollout(model: Model, policy: Callable, keep_traces: bool = True, replay: bo
         step = ChainMap(out, env)
         dt = float(model.drive.dt[k])
         for o in model.group.split["objectives"]:
-            tot[f"J_{o}"] += np.ravel(step[f"{contract.topology}.{o}"]) * dt
+            tot[f"J_{o}"] += np.ravel(step[model.group.split["rates"][o]]) * dt
         for b in stores:
             cur = np.ravel(step[b.var("I")])
             volt, voc = np.ravel(step[b.var("V")]), np.ravel(step[b.var("Voc")])

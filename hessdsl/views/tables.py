@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from hessdsl.results.store import Results, efficiencies
+from hessdsl.results.store import Results, efficiencies, objective_unit
 
 
 def _fmt(x, spec: str) -> str:
@@ -44,6 +44,9 @@ def pair_table(results: Results) -> str:
     lines = [f"{results.study}: objective {results.objective}, "
              f"cycle{'s' if len(results.cycles) > 1 else ''} {described}", ""]
     width = max([28] + [len(_combination(results, p)) for p in results.pairs()])
+    # an objective the study writes has a total of its own, in a column of its own
+    own = results.objective.written
+    total = f"J* {objective_unit(results.objective)[0]}"
     header = None
     for pair in results.pairs():
         pts = results.points_of(pair)
@@ -55,7 +58,8 @@ def pair_table(results: Results) -> str:
                     f"{'cells kg':>8} {np_head:>9} "
                     + " ".join(f"{'ΔSoC ' + s:>8}" for s in stores) + " "
                     + " ".join(f"{'eff ' + s:>7}" for s in stores)
-                    + f" {'eff dc':>7} {'eff em':>7} {'feasible γ':>12}")
+                    + f" {'eff dc':>7} {'eff em':>7} {'feasible γ':>12}"
+                    + (f" {total:>12}" if own else ""))
             lines += [head, "-" * len(head)]
         best = results.optimum(pair)
         name = _combination(results, pair)
@@ -74,7 +78,8 @@ def pair_table(results: Results) -> str:
             f"{m['J_TCO_usd']:>10.0f} {m['mass_cells_kg']:>8.1f} {counts:<9} "
             + " ".join(f"{m[f'dSoC_{s}']:>8.3f}" for s in stores) + " "
             + " ".join(_fmt(e[f"eff_{s}"], "7.4f") for s in stores)
-            + f" {_fmt(e['eff_dc'], '7.4f')} {_fmt(e['eff_em'], '7.4f')} {span:>12}")
+            + f" {_fmt(e['eff_dc'], '7.4f')} {_fmt(e['eff_em'], '7.4f')} {span:>12}"
+            + (f" {m['J']:>12.6g}" if own else ""))
     matrix = optimum_matrix(results)
     if matrix:
         lines += ["", matrix]
@@ -95,8 +100,8 @@ def optimum_matrix(results: Results) -> str:
         return ""
     key = results.key_metric()
     decimals = gamma_decimals(p.gamma for p in results.points if p.gamma is not None)
-    unit = "USD" if key == "J_TCO_usd" else "kWh"
-    spec = ".0f" if key == "J_TCO_usd" else ".4f"
+    unit = objective_unit(results.objective)[0]
+    spec = {"kWh": ".4f", "USD": ".0f"}.get(unit, ".6g")
     rows = [[" ".join(rest)] for rest in rests]
     for r, rest in enumerate(rests):
         for cell in cells:
