@@ -61,7 +61,7 @@ def test_weighted_total_is_energy_plus_the_weighted_cost(runs):
     parts the kernel integrates separately."""
     study = hessdsl.load(STUDIES, study_name="Weighted")
     group = study.compiled.groups[0]
-    d_l = float(group.params["hess.d_l"])
+    d_l = float(np.atleast_1d(group.params["hess.d_l"])[0])
     distance = runs["Weighted"].cycle["distance_km"] * 1e3
     for p in runs["Weighted"].points:
         assert p.feasible, p.reason
@@ -189,3 +189,23 @@ def test_objectives_round_trip_through_the_printer_and_fmt(run_cli):
     assert parse(unparse(tree), str(STUDIES)) == tree
     code, _, err = run_cli("fmt", "--check", STUDIES)
     assert code == 0, err
+
+
+def test_the_editor_hovers_the_names_of_an_objective_and_a_terminal_constraint():
+    from hessdsl.lsp.analysis import Workspace, hover
+
+    workspace = Workspace()
+    key = str(STUDIES.resolve())
+    workspace.buffers[key] = STUDIES.read_text(encoding="utf-8")
+    analysis = workspace.analyse(key)
+
+    def at(line_text: str, word: str) -> tuple[int, int]:  # 1-based, on the word's last part
+        for n, line in enumerate(analysis.text.splitlines(), 1):
+            if line_text in line:
+                return n, line.index(word) + len(word)
+        raise AssertionError(line_text)
+
+    found = hover(analysis, at("hess.energy + 1 [kW*h/USD]", "hess.tco"))
+    assert found is not None and "tco" in found.markdown, found
+    found = hover(analysis, at("sustain hess.hp", "hess.hp"))
+    assert found is not None and "Pack" in found.markdown, found

@@ -189,7 +189,7 @@ def _tiny_problem(steps=4, k0=30):
     sl = slice(k0, k0 + steps)
     drive = Drive(full.dt[sl], full.t0[sl], full.v_mean[sl], full.P_em[sl], full.P_shaft[sl],
                   full.P_loss_em[sl], full.distance_m)
-    model = dp.Model(part, drive)
+    model = dp.Model(part, drive, "energy")
     pmp = simulate(part, drive, "energy", keep_traces=True)
     _, aux, _, _ = dp.rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k],
                               keep_traces=False, replay=True)
@@ -271,7 +271,7 @@ def test_rollout_books_like_the_pmp_kernel():
     batch = study.batches()[0].group
     drive = drive_for(batch, study.cycle.intervals, study.cycle.samples.distance_m)
     pmp = simulate(batch, drive, "energy", keep_traces=True)
-    model = dp.Model(batch, drive)
+    model = dp.Model(batch, drive, "energy")
     tot, _, tr, fail = dp.rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k])
     assert fail == [None] * batch.n
     for key in ("J_energy", "E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_dcdc", "SoC_hp",

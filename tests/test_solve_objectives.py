@@ -62,9 +62,10 @@ def test_tco_objective_minimises_tco(runs, label):
     assert strictly >= 2  # the ageing terms do change the split somewhere
     # the optimum per pair is ranked by J_TCO under the tco objective
     res = runs[label]["tco"]
-    assert res.key_metric() == "J_TCO_usd"
+    assert res.key_metric() == "J"  # the run's objective total: J_TCO here
     for pair in res.pairs():
         best = res.optimum(pair)
+        assert best.metrics["J"] == best.metrics["J_TCO_usd"]
         assert best.metrics["J_TCO_usd"] == min(p.metrics["J_TCO_usd"]
                                                 for p in res.points_of(pair) if p.feasible)
 

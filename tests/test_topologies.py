@@ -249,18 +249,24 @@ def test_no_standard_library_name_is_a_string_in_the_solver():
     assert not found, "\n".join(found)
 
 
-def _members(qname: str) -> set[str]:
+def _flat(qname: str):
     lib = Library(library_roots(str(STUDIES), []))
     entry = lib.find(tuple(qname.split(".")))
-    flat = Elaborator(lib).flatten(entry, check_values=False)
-    return set(flat.variables)
+    return Elaborator(lib).flatten(entry, check_values=False)
+
+
+def _members(qname: str) -> set[str]:
+    return set(_flat(qname).variables)
 
 
 def test_the_solver_reads_only_what_the_interfaces_declare():
     assert set(STORE_PARAMETERS + STORE_VARIABLES) <= _members(contract.STORAGE)
     assert set(CONVERTER_VARIABLES) <= _members(contract.CONVERTER)
-    topology = _members(contract.TOPOLOGY)
-    assert {"energy", "energy_cs", "tco", "tco_fixed", "tco_distance", "P_design"} <= topology
+    topology = _flat(contract.TOPOLOGY)
+    assert {"energy", "tco", "tco_fixed", "P_design"} <= set(topology.variables)
+    # the library's objectives are declarations of the interface, not Python names
+    assert {o.name: o.text for o in topology.objectives} == \
+        {"energy": "energy", "tco": "tco", "energy_cs": "energy"}
 
 
 def test_the_numeric_minimiser_forced_matches_the_closed_form(run_cli, tmp_path):

@@ -301,7 +301,7 @@ def _target(model: Model, text: str, pos: Pos) -> _Target | None:
             elif isinstance(n, ast.Extends):
                 prefix = []
         return _Target(names, span, prefix, chain)
-    if isinstance(inner, ast.Sweep):
+    if isinstance(inner, (ast.Sweep, ast.Sustain)):
         return _Target(names, span, [], chain)
     return _Target(names, span, None, chain)  # extends, import, redeclare, class headers
 
