@@ -209,3 +209,12 @@ def test_the_editor_hovers_the_names_of_an_objective_and_a_terminal_constraint()
     assert found is not None and "tco" in found.markdown, found
     found = hover(analysis, at("sustain hess.hp", "hess.hp"))
     assert found is not None and "Pack" in found.markdown, found
+
+
+def test_the_lexer_highlights_the_new_statement():
+    from pygments.token import Keyword
+
+    from hessdsl.lang.highlight import HessLexer
+
+    seen = {v: t for t, v in HessLexer().get_tokens("objective hess.energy;\nsustain hess.hp;\n")}
+    assert seen["objective"] in Keyword and seen["sustain"] in Keyword

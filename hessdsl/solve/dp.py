@@ -765,8 +765,9 @@ def co_state_rate(split: dict, objective, store, where) -> str:
     same = [k for k in split["objectives"] if split["co_states"][k] == store.name
             and split["rates"][k] == split["rates"][objective.key]]
     if not same:
-        raise HessError(Diagnostic(where, f"dynamic programming of '{objective}' needs its "
-                                          f"rate with a co-state on store '{store.name}'",
+        raise HessError(Diagnostic(where, f"dynamic programming solves an objective whose "
+                                          f"rate has a co-state on store '{store.name}': "
+                                          f"'{objective}' has none",
                                    ("write the objective in the study (objective EXPR;), "
                                     "or declare it with sustained = true",)))
     return same[0]
@@ -788,6 +789,10 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective=None,
     controls); ``extra["dp_value_kWh"]`` is the DP's own cost-to-go at the start, whose gap to
     J_E measures the interpolation error."""
     objective = study.compiled.objective_named(objective)
+    where = study.compiled.study.objective_span or study.compiled.study.entry.node.span
+    for g in study.compiled.groups:  # before any work: an objective the DP cannot solve
+        if g.contract.controls:
+            co_state_rate(g.split, objective, grid_store(g, objective), where)
     if grid < 2 or candidates < 2:
         raise HessError(Diagnostic(study.compiled.study.entry.node.span,
                                    "dynamic programming needs grid >= 2 and candidates >= 2"))
