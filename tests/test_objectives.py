@@ -160,6 +160,8 @@ MISTAKES = [
     ("objective hess.energy;\n  sustain hess.dcdc;", 14, 3,
      "'hess.dcdc' is not a store of the topology 'hess'", "did you mean 'hess.hp'"),
     ("objective hess.energy > 0;", 13, 13, "an objective is a number", ""),
+    ("objective energy_cs;\n  sustain hess.he;", 14, 3,
+     "charge-sustaining holds one store; 'energy_cs; sustain hess.he' holds", "hold one store"),
 ]
 
 

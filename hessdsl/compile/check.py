@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hessdsl.compile.objectives import study_objective
+from hessdsl.compile.objectives import run_objective
 from hessdsl.compile.study import (
     check_sustained,
     design_parameters,
@@ -108,8 +108,8 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
         _, params = design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
         contract = study_contract(study, flat, roles)
-        objective = study_objective(flat, contract, study, None)
         check_sustained(study, contract, params)
+        objective = run_objective(flat, contract, study, params, None)
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))

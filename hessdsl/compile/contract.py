@@ -1,7 +1,7 @@
 """The solver's contract with a storage topology, read from the model by interface.
 
 The interfaces live in the standard library, not here: `HESS.Topologies.Topology` (the
-demand, the mass, the objectives), `HESS.Packs.Storage` (what a store exposes) and
+demand, the mass, its declared objectives), `HESS.Packs.Storage` (what a store exposes) and
 `HESS.Converters.Converter` (what a converter exposes). Python knows those three class names
 and the members they declare (the STORE and CONVERTER tuples mirror the .hess files; a test
 checks they agree); everything else (how many stores, their names, the wiring, the controls)
@@ -11,10 +11,8 @@ comes from the user's model:
 - the demand is the topology input that shares its name with a variable the vehicle computes,
   the mass fed back is the vehicle input that shares its name with a topology parameter;
 - the controls are the topology's other inputs (free: the solver chooses them);
-- an objective NAME is the integral of the topology variable NAME, plus the parameter
-  NAME_fixed, with the cycle's integral scaled by NAME_distance / d_cycle where declared; an
-  objective whose name ends in ``_cs`` brings every store with ``sustained = true`` back to
-  its start SoC.
+- the objectives are what the topology declares (`objective energy(rate = energy)`) and
+  what the study writes: hessdsl.compile.objectives, the one registry.
 """
 
 from __future__ import annotations
@@ -35,7 +33,6 @@ STORE_PARAMETERS = ("strings", "series", "E_store", "m_store", "sustained")
 STORE_VARIABLES = ("P", "V", "I", "Voc", "SoC", "T", "ageing")
 # members of HESS.Converters.Converter the solver reads, per converter
 CONVERTER_VARIABLES = ("P_bus", "P_bat", "P_loss")
-FIXED, DISTANCE, SUSTAINING = "_fixed", "_distance", "_cs"  # objective name conventions
 
 
 @dataclass

@@ -182,6 +182,23 @@ def _with_sustain(objective: Objective, flat: FlatModel, contract: Contract) -> 
     return replace(objective, name=text, key=WRITTEN, held=tuple(held), written=True)
 
 
+def run_objective(flat: FlatModel, contract: Contract, study, params: dict,
+                  name: str | None) -> Objective:
+    """:func:`study_objective`, checked against the designs: one co-state is shot today, so
+    an objective holding two stores (e.g. `sustain hess.he;` on energy_cs, which holds hp)
+    would leave one free, and is refused."""
+    objective = study_objective(flat, contract, study, name)
+    held = objective.stores(contract, params)
+    if len(held) > 1:
+        span = flat.sustain[0][1] if flat.sustain else \
+            study.objective_span or study.entry.node.span
+        raise HessError(Diagnostic(span, f"charge-sustaining holds one store; '{objective}' "
+                                         "holds " + ", ".join(f"'{s.name}'" for s in held),
+                                   ("hold one store: sustain it, or use an objective "
+                                    "without sustained = true",)))
+    return objective
+
+
 def compiled(flat: FlatModel, contract: Contract, run: Objective) -> list[Objective]:
     """The objectives compiled for a topology: every declared one (each point reports their
     totals) and the study's own when it is not one of them."""

@@ -21,7 +21,7 @@ import numpy as np
 from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
-from hessdsl.compile.objectives import Objective, compiled, study_objective
+from hessdsl.compile.objectives import Objective, compiled, run_objective
 from hessdsl.compile.system import System, build_system
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model import units
@@ -246,7 +246,6 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
     for labels, flat in flats:
         roles = find_roles(flat, study.entry.node.span)
         contract = study_contract(study, flat, roles)
-        run = study_objective(flat, contract, study, objective)
         if gamma_override is not None:
             overrides[f"{roles['topology']}.gamma"] = gamma_override
         for p in overrides:
@@ -264,6 +263,7 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                 raise HessError(problems)
         points, params = design_parameters(study, flat, overrides)
         check_sustained(study, contract, params)
+        run = run_objective(flat, contract, study, params, objective)
         # the code is generated from the vehicle and the topology only: combinations that
         # differ elsewhere (e.g. in the cycle) share it
         coded = {p: label for p, label in labels.items()
