@@ -41,6 +41,7 @@ class Objective:
     held: tuple[str, ...] = ()  # stores (component names) held by name (`sustain`)
     description: str | None = None
     written: bool = False  # written in the study (not declared by the topology)
+    declared_as: str | None = None  # the declared objective it is (or adds `sustain` to)
 
     def __str__(self) -> str:
         return self.name
@@ -78,7 +79,7 @@ def declared(flat: FlatModel, contract: Contract) -> dict[str, Objective]:
             continue
         out[o.name] = Objective(o.name, o.name, o.rate, _variable(o, contract, o.name),
                                 _integral(o), o.span, o.fixed, o.distance, o.sustained, (),
-                                o.description)
+                                o.description, declared_as=o.name)
     return out
 
 

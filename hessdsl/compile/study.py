@@ -232,11 +232,13 @@ def elaborate_study(path: str, lib_paths=(), study_name: str | None = None,
     return lib, study, flats
 
 
-def compile_study(path: str, lib_paths=(), objective: str | None = None,
+def compile_study(path: str, lib_paths=(), objective: Objective | str | None = None,
                   gamma_override: list[float] | None = None, study_name: str | None = None,
                   value_overrides: dict[str, list[float]] | None = None) -> CompiledStudy:
     t0 = time.perf_counter()
     lib, study, flats = elaborate_study(path, lib_paths, study_name)
+    if isinstance(objective, Objective):  # another compilation's: the same one by name here
+        objective = objective.declared_as
     run: Objective | None = None
     t_parse = time.perf_counter() - t0
     groups: list[Group] = []

@@ -287,7 +287,7 @@ class HessApp(App):
         results = self._finished_results()
         if results is None:
             return
-        target = self.out_dir / f"{self._stem()}_{results.objective}.json"
+        target = self.out_dir / f"{self._stem()}_{results.objective.key}.json"
         export.write_atomic(target, export.json_text(results, __version__))
         self.notify(f"wrote {target}")
 
@@ -304,7 +304,7 @@ class HessApp(App):
         results = self._finished_results()
         if results is None:
             return
-        self._write_rrd(results, self.out_dir / f"{self._stem()}_{results.objective}.rrd",
+        self._write_rrd(results, self.out_dir / f"{self._stem()}_{results.objective.key}.rrd",
                         None)
 
     @work(thread=True, group="outputs")
