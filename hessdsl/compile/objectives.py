@@ -2,7 +2,7 @@
 
 The topology's declared objectives (`objective energy(rate = energy) "…";` in
 `HESS.Topologies.Topology`, hessdsl.model.objectives) are registered by name; what the study
-writes (`objective hess.energy + 0.05 [kW/USD] * hess.tco;`, `sustain hess.hp;`) is one more,
+writes (`objective hess.energy + 1 [kW*h/USD]*hess.tco;`, `sustain hess.hp;`) is one more,
 keyed ``study``. The solvers, the results and the views take these values, never a name to
 branch on: the kernel minimises and integrates ``rate``, the co-state is shot on the ``held``
 stores, the total is ``fixed + distance / d_cycle * integral``.
