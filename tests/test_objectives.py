@@ -81,11 +81,14 @@ def test_weight_zero_is_the_plain_objective(runs):
     assert plain.optimum(plain.pairs()[0]).gamma == zero.optimum(zero.pairs()[0]).gamma
 
 
-def test_the_weight_moves_the_split(runs):
-    """A price on ageing changes the split (J_TCO moves), so the report follows the rate."""
-    moved = sum(abs(b.metrics["J_TCO_usd"] - a.metrics["J_TCO_usd"]) >
-                1e-6 * a.metrics["J_TCO_usd"]
-                for a, b in zip(runs["Plain"].points, runs["Weighted"].points, strict=True))
+def test_editing_the_weight_moves_the_split_and_the_report(runs):
+    """Weighted and Unweighted are one study with its weight edited from 1 to 0: the split
+    (J_TCO) and the reported total move with it."""
+    moved = 0
+    for a, b in zip(runs["Unweighted"].points, runs["Weighted"].points, strict=True):
+        moved += abs(b.metrics["J_TCO_usd"] - a.metrics["J_TCO_usd"]) > \
+            1e-6 * a.metrics["J_TCO_usd"]
+        assert b.metrics["J"] > a.metrics["J"]
     assert moved >= 3
 
 
@@ -114,33 +117,25 @@ def _integrate(folder: Path, weight: float) -> dict[float, float]:
     return out
 
 
-def test_total_is_the_integral_of_the_exported_traces_and_editing_the_rate_moves_it(
-        run_cli, tmp_path):
-    """The reported J is the integral of the written rate along the exported traces; editing
-    the rate (the weight on the hp current) changes the split and the report alike."""
-    totals = {}
-    for weight in (0.0, 0.5):
-        path = _study(tmp_path, TRACEABLE.format(w=weight), f"w{weight}.hess")
-        traces = tmp_path / f"traces{weight}"
-        code, out, err = run_cli("run", path, "--json", tmp_path / f"w{weight}.json",
-                                 "--traces", traces, "--quiet")
-        assert code == 0, err
-        data = json.loads((tmp_path / f"w{weight}.json").read_text(encoding="utf-8"))
-        assert data["objective_unit"] == "kWh"
-        integral = _integrate(traces, weight)
-        for point in data["pairs"][0]["points"]:
-            # the traces are written with 7 significant digits
-            assert point["J"] == pytest.approx(integral[point["gamma"]], rel=1e-5)
-        totals[weight] = {p["gamma"]: (p["J"], p["dSoC_hp"]) for p in data["pairs"][0]["points"]}
-    for gamma, (j0, swing0) in totals[0.0].items():
-        j1, swing1 = totals[0.5][gamma]
-        assert j1 > j0  # the same split costs more, and the split itself moved:
-        assert abs(swing1 - swing0) > 1e-4
+def test_total_is_the_integral_of_the_exported_traces(run_cli, tmp_path):
+    """The reported J is the integral of the written rate along the exported traces."""
+    weight = 0.5
+    path = _study(tmp_path, TRACEABLE.format(w=weight))
+    traces = tmp_path / "traces"
+    code, out, err = run_cli("run", path, "--json", tmp_path / "run.json", "--traces", traces)
+    assert code == 0, err
+    assert "J* kWh" in out  # the table has a column for the study's own objective
+    data = json.loads((tmp_path / "run.json").read_text(encoding="utf-8"))
+    assert data["objective_unit"] == "kWh"
+    integral = _integrate(traces, weight)
+    assert len(integral) == len(data["pairs"][0]["points"]) == 2
+    for point in data["pairs"][0]["points"]:
+        # the traces are written with 7 significant digits
+        assert point["J"] == pytest.approx(integral[point["gamma"]], rel=1e-5)
 
 
-def test_dp_honours_the_terminal_constraint(run_cli, tmp_path):
-    study = hessdsl.load(_study(tmp_path, "objective energy;\n  sustain hess.hp;"),
-                         gamma=[0.3])
+def test_dp_honours_the_terminal_constraint(runs):
+    study = hessdsl.load(STUDIES, study_name="Sustained", gamma=[0.3])  # its code compiled
     pmp = study.run()
     dp = solve_dp(study)
     assert dp.points[0].feasible, dp.points[0].reason
