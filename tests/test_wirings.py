@@ -38,7 +38,7 @@ def test_a_state_of_the_topology_outside_the_stores_is_integrated():
     study = hessdsl.load(SMOOTH)
     group = study.batches()[0].group
     drive = drive_for(group, study.cycle.intervals, study.cycle.samples.distance_m)
-    sim = simulate(group, drive)
+    sim = simulate(group, drive, study.objective)
     np.testing.assert_allclose(sim.final["hess.E_bus"], sim.totals["E_em"], rtol=1e-12)
 
 

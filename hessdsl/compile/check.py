@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hessdsl.compile.objectives import run_objective
 from hessdsl.compile.study import (
-    check_objective,
     check_sustained,
     design_parameters,
     elaborate_study,
@@ -108,8 +108,8 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
         _, params = design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
         contract = study_contract(study, flat, roles)
-        check_objective(study, flat, contract, study.objective)
         check_sustained(study, contract, params)
+        objective = run_objective(flat, contract, study, params, None)
         parts = []
         for role in ("vehicle", "topology"):
             system = build_system(flat, (roles[role],))
@@ -122,6 +122,6 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
                 n_points *= len(s.values)
         out.append(Checked(f"{study.entry.name}" + (f" [{choice}]" if choice else ""), "study",
                            "; ".join(parts) + f"; {n_points} design points, objective "
-                                              f"{study.objective}",
+                                              f"{objective}",
                            flat, study.sweeps))
     return out

@@ -16,6 +16,7 @@ the model:
 from __future__ import annotations
 
 from hessdsl.compile.contract import Contract
+from hessdsl.compile.objectives import Objective
 from hessdsl.compile.system import System, build_system
 from hessdsl.diagnostics import Diagnostic
 from hessdsl.lang import ast
@@ -35,7 +36,8 @@ def control_dependents(system: System, control: str) -> set[str]:
     return dependent
 
 
-def wiring_problems(flat: FlatModel, contract: Contract, objectives: list[str]) -> list[Diagnostic]:
+def wiring_problems(flat: FlatModel, contract: Contract,
+                    objectives: list[Objective]) -> list[Diagnostic]:
     if not contract.controls:
         return []
     system = build_system(flat, (contract.topology,))
@@ -43,11 +45,11 @@ def wiring_problems(flat: FlatModel, contract: Contract, objectives: list[str]) 
     for control in contract.controls:
         dependent = control_dependents(system, control)
         name = control.rsplit(".", 1)[-1]
-        if not any(f"{contract.topology}.{o}" in dependent for o in objectives):
+        if not any(references(o.rate) & dependent for o in objectives):
             problems.append(Diagnostic(
                 flat.variables[control].span,
                 f"the control '{name}' changes none of the objective rates "
-                f"({', '.join(objectives)}): there is nothing to choose it by",
+                f"({', '.join(o.name for o in objectives)}): there is nothing to choose it by",
                 ("a control is an input of the topology that no equation sets; use it in the "
                  "wiring (e.g. a converter's P_bus = " + name + ") or remove it",)))
             continue

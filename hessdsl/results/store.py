@@ -8,8 +8,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hessdsl.diagnostics import Span
+from hessdsl.model import units
+
 KWH = 3.6e6  # J per kWh
 
+
+def objective_unit(objective) -> tuple[str, float]:
+    """The unit a point reports its objective total ``J`` in, and its size in SI: kWh for
+    an energy, else the SI unit of the integral."""
+    if objective.dims == units.unit("J", Span("")).dims:
+        return "kWh", KWH
+    return objective.unit, 1.0
 
 
 def metric_names(stores) -> list[str]:
@@ -57,6 +67,7 @@ class Point:
         for k in metric_names(self.store_names):
             v = self.metrics.get(k)
             out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
+        out["J"] = _json_number(self.metrics.get("J")) if self.feasible else None
         if len(self.values) > 1:
             out["sweep"] = {k: _json_number(v) for k, v in self.values.items()}
         if "lam_V" in self.extra:  # the shot co-state (of a feasible design only)
@@ -113,7 +124,7 @@ def efficiencies(p: Point) -> dict[str, float | None]:
 class Results:
     study: str
     source: str
-    objective: str
+    objective: object  # the Objective minimised (hessdsl.compile.objectives)
     cycles: list[dict]  # name, repeat, distance_km, duration_s, steps of every cycle driven
     points: list[Point] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
@@ -156,7 +167,8 @@ class Results:
         return [p for p in self.points if p.pair == pair]
 
     def key_metric(self) -> str:
-        return "J_TCO_usd" if self.objective == "tco" else "J_E_kWh"
+        """The metric the run minimised: the objective's total, in objective_unit."""
+        return "J"
 
     def optimum(self, pair) -> Point | None:
         """The feasible point of least objective (ties: the smaller γ)."""
@@ -225,6 +237,7 @@ class Results:
                 entry["cycle"] = _cycle_json(self.cycle_of(pts[0]))
             if best is not None:
                 entry["optimum"] = {"gamma": _json_number(best.gamma),
+                                    "J": _json_number(best.metrics["J"]),
                                     "J_E_kWh": _json_number(best.metrics["J_E_kWh"]),
                                     "J_TCO_usd": _json_number(best.metrics["J_TCO_usd"]),
                                     **{k: _json_number(v)
@@ -234,7 +247,8 @@ class Results:
             pairs.append(entry)
         return {
             "hessdsl_version": version, "study": self.study, "source": self.source,
-            "objective": self.objective, "method": self.method,
+            "objective": self.objective.name, "method": self.method,
+            "objective_unit": objective_unit(self.objective)[0],
             "cycle": _cycle_json(self.cycle),
             **({"cycles": [_cycle_json(c) for c in self.cycles]} if len(self.cycles) > 1 else {}),
             "pairs": pairs,
