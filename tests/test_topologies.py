@@ -213,15 +213,15 @@ def _check(run_cli, tmp_path, text):
 
 
 def test_check_refuses_what_the_solver_cannot_handle_at_the_topology(run_cli, tmp_path):
-    text = ("import HESS.*;\n\nmodel Spare \"the paper's wiring and an input nothing sets\"\n"
-            "  extends HESS.Topologies.SemiActiveHESS;\n  input HESS.Units.Power P_spare;\n"
-            "end Spare;\n\nstudy S \"two controls\"\n  Vehicles.Model3Glider car;\n"
+    text = ("import HESS.*;\n\nmodel Spare \"the three-store wiring and an input nothing "
+            "sets\"\n  extends HESS.Topologies.ThreeStoreHESS;\n  input HESS.Units.Power P_spare;\n"
+            "end Spare;\n\nstudy S \"three controls\"\n  Vehicles.Model3Glider car;\n"
             "  Cycles.WLTC3bLow cycle;\n  Spare hess(he.cell = Cells.NCA_M35A, "
-            "hp.cell = Cells.NMC_VTC4, P_design = 50 [kW]);\nend S;\n")
+            "hp.cell = Cells.NMC_VTC4, P_design = 50 [kW]);\n  objective energy;\nend S;\n")
     path, code, err = _check(run_cli, tmp_path, text)
     assert code == 1
-    assert f"{path}:11:9: error: topology 'hess' (Spare) has 2 controls (P_dc, P_spare): " \
-        "the solver handles topologies with one control or none" in err, err
+    assert f"{path}:11:9: error: topology 'hess' (Spare) has 3 controls (P_he_bus, P_sc_bus, " \
+        "P_spare): the solver handles topologies with up to 2 controls" in err, err
 
 
 def _string_literals(path: Path):
@@ -329,6 +329,8 @@ def test_two_sustained_stores_are_refused_not_ignored(tmp_path, run_cli):
         hessdsl.load(path)
     (d,) = err.value.diagnostics
     assert (d.span.line, d.span.column) == (6, 29)
-    assert d.message == "charge-sustaining holds one store; sustained = true on 'he', 'hp'"
+    assert d.message == ("charge-sustaining holds at most 1 store in "
+                         "HESS.Topologies.SemiActiveHESS (one per control); sustained = true "
+                         "on 'he', 'hp'")
     code, _, text = run_cli("check", path)  # hess check says so too, at the same place
-    assert code == 1 and f"{path}:6:29: error: charge-sustaining holds one store" in text
+    assert code == 1 and f"{path}:6:29: error: charge-sustaining holds at most 1 store" in text

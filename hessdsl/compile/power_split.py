@@ -1,21 +1,28 @@
 """Compile a storage topology into the numeric functions the power-split solver calls.
 
-From the flat equations of the topology component (e.g. `hess`) and its contract (its one
-control, its demand and its stores: hessdsl.compile.contract), SymPy derives:
+From the flat equations of the topology component (e.g. `hess`) and its contract (its
+controls, its demand and its stores: hessdsl.compile.contract), SymPy derives:
 
 - ``pre``: everything that depends on the states only (OCV, resistance, SoC…), once per step;
-- ``forward``: everything else, given the motor power and the control;
+- ``forward``: everything else, given the motor power and the controls;
 - ``rate``/``drate``/``newton`` (slope and curvature) per objective, closed expressions of the
   control;
 - ``stationary_<objective>_pos``/``_neg``: the minimisers of an objective's rate (a
-  charge-sustaining one with a constant co-state ``lam`` on the sustained store's current) on
-  each side of the kink at control = 0, where SymPy solves the stationarity condition in
-  closed form (objectives without one are minimised numerically by the kernel);
+  charge-sustaining one with a constant co-state ``lam``, ``lam_1``… on the current of each
+  sustained store) on each side of the kink at control = 0, where SymPy solves the
+  stationarity condition in closed form (objectives without one are minimised numerically by
+  the kernel);
 - ``rest``: per store, the control at which it carries no power (a store that does not
   exist holds the control there);
 - ``bound_<i>``: for every variable with `min`/`max`, the control at which it reaches a given
   bound (an inverse problem: the same equations, sorted with that variable known and the
   control unknown). Bounds on quantities of the states only (SoC) apply after the step.
+
+With two controls the problem is nested (docs/solver.md): the second control is the *inner*
+one, and everything above is derived for it with the first (*outer*) control a known input;
+the limits and stores that do not depend on the inner control get their functions for the
+outer one (``bounds_outer``, ``values_outer``, ``rest_outer``), and ``rest_pairs`` gives the
+outer control at which two stores both carry no power.
 
 The result is Python source (cacheable) plus metadata naming each function's arguments.
 """
@@ -29,7 +36,7 @@ import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import SUSTAINING, Contract
-from hessdsl.compile.names import BOUND, DT, LAM
+from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.solve import causalize, inline, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
@@ -45,6 +52,7 @@ class Constraint:
     max_expr: object
     control: str  # this constraint's own copy of the control in the generated functions
     store: str | None  # the store it belongs to (it applies only where that store exists)
+    outer: bool = False  # with two controls: it does not depend on the inner control
 
 
 @dataclass
@@ -60,6 +68,9 @@ class PowerSplitCode:
     derivatives: dict[str, str] = field(default_factory=dict)  # state -> der name
     closed_form: list[str] = field(default_factory=list)  # objectives with closed minimisers
     objectives: list[str] = field(default_factory=list)  # every objective with a rate
+    # which stores each rest function covers: {"rest": [j…]}, with two controls also
+    # "rest_outer" (store indices) and "rest_pairs" ([j, k] pairs)
+    rests: dict[str, list] = field(default_factory=dict)
 
 
 def _abstract(expr, var):
@@ -133,7 +144,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     the sustained store (a constant co-state, found by shooting). A topology without a
     control (passive wiring) gets ``pre``, ``forward`` and ``values`` only: it is simulated,
     and its limits are checked, not imposed."""
-    control, demand = (contract.controls or [None])[0], contract.demand
+    controls, demand = contract.controls, contract.demand
+    control = controls[-1] if controls else None  # the inner control with two
     res = residuals(system)
     spans = [e.span for e in system.equations]
     env = dict(nominal)
@@ -144,7 +156,7 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
             start[name] = evaluate(var.start, nominal)
     assignments = causalize(res, spans, list(system.unknowns), env, start, system.name)
     forward_nominal = dict(env)
-    inputs = {demand} | ({control} if control else set())
+    inputs = {demand} | set(controls)
     control_dependent = _depends(assignments, inputs)
     pre = [(n, e) for n, e in assignments if n not in control_dependent]
     post = [(n, e) for n, e in assignments if n in control_dependent]
@@ -171,35 +183,37 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
 
     keep = set(pre_names)
     closed = _objectives(contract, objectives, post, keep, nominal, emit) if control else []
-    if control:
-        _rests(contract, system, res, spans, forward_nominal, emit)
+    rests = _rests(contract, system, res, spans, forward_nominal, emit,
+                   _depends(assignments, {control})) if control else {}
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
     return PowerSplitCode(
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
         constraints=[{"variable": k.variable, "after_step": k.after_step,
-                      "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store}
+                      "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store,
+                      "outer": k.outer}
                      for i, k in enumerate(constraints)],
         states=list(system.states), closed_form=closed, objectives=list(objectives),
-        derivatives={s: der_name(s) for s in system.states})
+        derivatives={s: der_name(s) for s in system.states}, rests=rests)
 
 
 def _objectives(contract: Contract, objectives: list[str], post, keep: set, nominal: dict,
                 emit) -> list[str]:
     """rate/drate/newton of every objective, and its closed-form minimisers on each side of
     0 where SymPy finds them; returns the objectives that have them."""
-    control = contract.controls[0]
+    control = contract.controls[-1]
     c, u = symbol(control), sp.Symbol("u_side", positive=True)
-    lam = symbol(LAM)
     sustained = contract.sustained(nominal)
     closed: list[str] = []
     for objective in objectives:
         rate = _abs_as_piecewise(inline(symbol(f"{contract.topology}.{objective}"), post, keep))
         extra = []
         if objective.endswith(SUSTAINING) and sustained:
-            rate = rate + lam * inline(symbol(sustained[0].var("I")), post, keep)
-            extra = [LAM]
+            # a constant co-state per sustained store, on its current
+            extra = [lam_name(j) for j in range(len(sustained))]
+            rate = rate + sum(symbol(lam) * inline(symbol(s.var("I")), post, keep)
+                              for lam, s in zip(extra, sustained, strict=True))
         d1 = _strip_dirac(sp.diff(rate, c))
         d2 = _strip_dirac(sp.diff(d1, c))
         emit(f"rate_{objective}", [("value", rate)], ["value"], extra)
@@ -228,33 +242,62 @@ def _objectives(contract: Contract, objectives: list[str], post, keep: set, nomi
     return closed
 
 
-def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict, emit):
+def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict, emit,
+           inner_dependent: set[str]) -> dict[str, list]:
     """The control at which each store carries no power: where a store that does not exist
-    (strings = 0) holds the control."""
-    control = contract.controls[0]
-    rest_assigns = []
-    for j, store in enumerate(contract.stores):
-        p_store = store.var("P")
-        r = [x.xreplace({symbol(p_store): sp.Integer(0)}) for x in res]
-        unknowns = [x for x in system.unknowns if x != p_store] + [control]
+    (strings = 0) holds the control. With two controls, a store whose power depends on the
+    inner control holds the inner one (``rest``), any other the outer one (``rest_outer``);
+    two stores that do not exist fix the outer control together (``rest_pairs``)."""
+    controls, stores = contract.controls, contract.stores
+    if len(controls) == 1:
+        every = list(range(len(stores)))
+        _emit_rests(system, res, spans, forward_nominal, emit, "rest", controls,
+                    [[j] for j in every], stores)
+        return {"rest": every}
+    outer, inner = controls
+    own = [j for j, s in enumerate(stores) if s.var("P") in inner_dependent]
+    rest = [j for j in range(len(stores)) if j not in own]
+    pairs = [[j, k] for j in range(len(stores)) for k in range(j + 1, len(stores))]
+    for fname, free, sets in (("rest", [inner], [[j] for j in own]),
+                              ("rest_outer", [outer], [[j] for j in rest]),
+                              ("rest_pairs", [outer, inner], pairs)):
+        _emit_rests(system, res, spans, forward_nominal, emit, fname, free, sets, stores)
+    return {"rest": own, "rest_outer": rest, "rest_pairs": pairs}
+
+
+def _emit_rests(system: System, res, spans, forward_nominal: dict, emit, fname: str,
+                free: list[str], sets: list[list[int]], stores) -> None:
+    """``fname``: for each set of stores, the control ``free[0]`` at which all of them carry
+    no power, the controls ``free`` unknown (outputs ``<control>#rest<j>[_<k>]``)."""
+    control = free[0]
+    assigns = []
+    for group in sets:
+        tag = "_".join(str(j) for j in group)
+        powers = [stores[j].var("P") for j in group]
+        r = [x.xreplace({symbol(p): sp.Integer(0) for p in powers}) for x in res]
+        unknowns = [x for x in system.unknowns if x not in powers] + free
         inv_env = dict(forward_nominal)
-        inv_env.pop(control, None)
-        inv = causalize_for(r, spans, unknowns, inv_env, {control: 0.0},
-                            f"{system.name} (store {store.name} at rest)", control)
-        rename = {symbol(n): symbol(f"{n}#rest{j}") for n, _ in inv}
-        rest_assigns += [(f"{n}#rest{j}", e.xreplace(rename)) for n, e in inv]
-    emit("rest", rest_assigns, [f"{control}#rest{j}" for j in range(len(contract.stores))])
+        for c in free:
+            inv_env.pop(c, None)
+        names = " and ".join(stores[j].name for j in group)
+        inv = causalize_for(r, spans, unknowns, inv_env, {c: 0.0 for c in free},
+                            f"{system.name} (store {names} at rest)", control)
+        rename = {symbol(n): symbol(f"{n}#rest{tag}") for n, _ in inv}
+        assigns += [(f"{n}#rest{tag}", e.xreplace(rename)) for n, e in inv]
+    emit(fname, assigns, [f"{control}#rest{'_'.join(str(j) for j in g)}" for g in sets])
 
 
 def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans, pre, post,
                  pre_names, control_dependent, forward_nominal: dict, emit) -> list:
     """Every limited variable of the topology: its value (``values``) and, with a control,
-    the control at which it reaches a given bound (``bounds``)."""
-    control = (contract.controls or [None])[0]
-    c = symbol(control) if control else None
+    the control at which it reaches a given bound (``bounds``). With two controls a limit
+    that does not depend on the inner control is inverted for the outer one
+    (``bounds_outer``, ``values_outer``)."""
+    controls = contract.controls
     keep = set(pre_names)
     constraints = []
-    inverse_assigns, value_assigns = [], []
+    inverse_assigns: dict[bool, list] = {False: [], True: []}
+    value_assigns: dict[bool, list] = {False: [], True: []}
     state_set = set(system.states)
     names = sorted(v.name for v in flat.variables.values()
                    if (v.min is not None or v.max is not None) and not v.is_parameter
@@ -262,12 +305,12 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
     for name in names:
         var = flat.variables[name]
         i = len(constraints)
-        bound, own_control = symbol(f"{BOUND}_{i}"), symbol(f"{control}#{i}")
+        bound = symbol(f"{BOUND}_{i}")
         owner = contract.store_of(name)
         if name in control_dependent:
             # inverse problem: `name` known (= bound), control unknown
             r = [x.xreplace({symbol(name): bound}) for x in res]
-            unknowns = [x for x in system.unknowns if x != name] + [control]
+            unknowns = [x for x in system.unknowns if x != name]
             after = False
             value = inline(symbol(name), post, keep)
         else:
@@ -277,16 +320,20 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
             shifted = expr.xreplace({symbol(s): symbol(s) + symbol(DT) * symbol(der_name(s))
                                      for s in system.states})
             r = res + [shifted - bound]
-            unknowns = list(system.unknowns) + [control]
+            unknowns = list(system.unknowns)
             after = True
             ders = {symbol(der_name(s)): inline(symbol(der_name(s)), post, keep)
                     for s in system.states}
             value = inline(shifted.xreplace(ders), post, keep)
-        if control is None:  # nothing to invert: the value is checked against its bounds
-            value_assigns.append((f"value#{i}", value))
+        if not controls:  # nothing to invert: the value is checked against its bounds
+            value_assigns[False].append((f"value#{i}", value))
             constraints.append(Constraint(name, after, var.min, var.max, None,
                                           owner.name if owner else None))
             continue
+        # the inner (or only) control, unless the limit does not depend on it
+        outer = len(controls) == 2 and symbol(controls[1]) not in value.free_symbols
+        control = controls[0] if outer else controls[-1]
+        unknowns.append(control)
         inv_env = dict(forward_nominal)
         inv_env[str(bound)] = forward_nominal.get(name, np.nan)
         inv_env[DT] = 1.0
@@ -295,15 +342,21 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
                             {control: 0.0}, f"{system.name} (limit on {name})", control)
         # rename this inverse's intermediate names so all inverses share one function
         rename = {symbol(n): symbol(f"{n}#{i}") for n, _ in inv}
-        inverse_assigns += [(f"{n}#{i}", e.xreplace(rename)) for n, e in inv]
+        inverse_assigns[outer] += [(f"{n}#{i}", e.xreplace(rename)) for n, e in inv]
         # the variable as a function of the control, to validate the inverse (a bound may lie
         # beyond the solution branch, e.g. a current past the maximum-power point)
-        value_assigns.append((f"value#{i}", value.xreplace({c: own_control})))
+        value_assigns[outer].append((f"value#{i}", value.xreplace(
+            {symbol(control): symbol(f"{control}#{i}")})))
         constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}",
-                                      owner.name if owner else None))
-    if control is not None:
-        emit("bounds", inverse_assigns, [k.control for k in constraints])
-    emit("values", value_assigns, [f"value#{i}" for i in range(len(constraints))])
+                                      owner.name if owner else None, outer))
+    for outer, suffix in ((False, ""), (True, "_outer")):
+        if outer and len(controls) < 2:
+            continue
+        own = [k for k in constraints if k.outer == outer]
+        if controls:
+            emit("bounds" + suffix, inverse_assigns[outer], [k.control for k in own])
+        emit("values" + suffix, value_assigns[outer],
+             [f"value#{i}" for i, k in enumerate(constraints) if k.outer == outer])
     return constraints
 
 

@@ -49,6 +49,7 @@ ROLE_BASES = {
 }
 # the short names of the standard library's objectives (HESS.Topologies.Topology)
 OBJECTIVES = ("energy", "tco", "energy_cs")
+MAX_CONTROLS = 2  # the kernel's minimiser: one control, or two nested (docs/solver.md)
 # what the solver reports from the vehicle interface besides the demand
 VEHICLE_OUTPUTS = ("P_shaft", "P_loss_em")
 
@@ -307,11 +308,12 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
     topo = roles["topology"]
     span = declaration_span(study.entry.node, topo, study.entry.node.span)
     contract = read_contract(flat, topo, roles["vehicle"], span)
-    if len(contract.controls) > 1:
+    if len(contract.controls) > MAX_CONTROLS:
         found = ", ".join(c.rsplit(".", 1)[-1] for c in contract.controls)
         raise HessError(Diagnostic(span, f"topology '{topo}' ({contract.cls}) has "
                                          f"{len(contract.controls)} controls ({found}): the "
-                                         "solver handles topologies with one control or none",
+                                         f"solver handles topologies with up to {MAX_CONTROLS} "
+                                         "controls (a nested minimiser per step)",
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
     problems = unenforced_limits(flat, roles, contract)
@@ -321,13 +323,18 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
 
 
 def check_sustained(study: StudyDef, contract: Contract, params: dict) -> None:
-    """One co-state is shot: a second sustained store would be ignored, so it is refused."""
+    """A constant co-state per sustained store is shot, and each needs a control of its own
+    to move its store's end SoC: more sustained stores than controls cannot all be met (the
+    demand's net energy must come from somewhere), so they are refused rather than missed."""
     held = contract.sustained(params)
-    if len(held) > 1:
+    most = len(contract.controls)
+    if most and len(held) > most:  # without a control the wiring alone decides (simulated)
         raise HessError(Diagnostic(
             declaration_span(study.entry.node, contract.topology, study.entry.node.span),
-            "charge-sustaining holds one store; sustained = true on "
-            + ", ".join(f"'{s.name}'" for s in held), ("set sustained = true on one store only",)))
+            f"charge-sustaining holds at most {most} store{'s' if most != 1 else ''} in "
+            f"{contract.cls} (one per control); sustained = true on "
+            + ", ".join(f"'{s.name}'" for s in held),
+            (f"set sustained = true on {most} store{'s' if most != 1 else ''} at most",)))
 
 
 def topology_objectives(flat: FlatModel, contract: Contract) -> list[str]:
@@ -386,6 +393,6 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
-                  "objectives": split.objectives},
+                  "objectives": split.objectives, "rests": split.rests},
         "contract": contract.as_dict(),
     }

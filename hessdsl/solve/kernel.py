@@ -29,16 +29,23 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from hessdsl.compile import cache
-from hessdsl.compile.names import DT, LAM
+from hessdsl.compile.names import DT, lam_name
 
 STORE_TOTALS = ("E_ec", "E_t", "E_loss", "E_abs", "SoC0", "SoC", "delta", "T_peak")
 CONVERTER_TOTALS = ("E_loss", "E_abs")
 STORE_TRACES = {"P": "P", "I": "I", "V": "V", "SoC": "SoC", "T": "T", "delta": "ageing"}
-FAIL = ("step", "lo", "hi", "lo_by", "hi_by", "nan_step", "nan_state")
+# the first step with an empty admissible set: its interval, the limits that set it and the
+# control it is of (with two controls: 0 the outer, 1 the inner); a state gone non-finite
+FAIL = ("step", "lo", "hi", "lo_by", "hi_by", "nan_step", "nan_state", "control")
 INTERVAL_TOLERANCE = 1e-9
 NEWTON_ITERATIONS = 40
 # relative step at which Newton stops: the rate is flat there, so its error is ~1e-14
 NEWTON_TOLERANCE = 1e-7
+# two controls: the outer one is scanned at OUTER_SCAN points on each side of its kink at 0,
+# then a golden-section search refines around the best scanned point (docs/solver.md)
+OUTER_SCAN = 9
+OUTER_ITERATIONS = 60
+GOLDEN = 0.3819660112501051  # 2 - the golden ratio: the probe's share of the larger segment
 
 
 def leaf(name: str) -> str:
@@ -56,7 +63,7 @@ def total_names(split: dict, contract) -> list[str]:
 def trace_names(contract) -> list[str]:
     """The kernel's time traces: the control and its admissible interval (where there is a
     control), then per store."""
-    own = [leaf(c) for c in contract.controls[:1]]
+    own = [leaf(c) for c in contract.controls]
     return [x for c in own for x in (c, f"{c}_min", f"{c}_max")] + \
         [f"{t}_{s.name}" for s in contract.stores for t in STORE_TRACES]
 
@@ -74,10 +81,18 @@ def absent_value(trace: str) -> float:
     return 0.0 if trace.startswith(("P_", "I_")) else float("nan")
 
 
+def costates(split: dict) -> list[str]:
+    """The co-states the generated functions take (one per sustained store; at least one:
+    the kernel's LAM array has a column per co-state)."""
+    names = {a for fargs in split["args"].values() for a in fargs}
+    found = [lam_name(j) for j in range(len(names)) if lam_name(j) in names]
+    return found or [lam_name(0)]
+
+
 def parameter_names(split: dict, states: list[str]) -> list[str]:
     """Every argument of the generated functions that is neither computed nor a state."""
     computed = {o for outs in split["outputs"].values() for o in outs}
-    special = {DT, LAM} | {c["bound"] for c in split["constraints"]} | \
+    special = {DT, *costates(split)} | {c["bound"] for c in split["constraints"]} | \
         {c["control"] for c in split["constraints"]}
     names = set()
     for fargs in split["args"].values():
@@ -90,10 +105,10 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
     ``objective``: each objective compiles only the code it runs. ``numeric`` uses the
     numeric minimiser even where a closed form exists, started from the middle of each side
     (a check of the closed forms)."""
-    control, demand = (contract.controls or [None])[0], contract.demand
+    controls, demand = contract.controls, contract.demand
     states = split["states"]
     params = parameter_names(split, states)
-    params = [p for p in params if p not in (control, demand)]
+    params = [p for p in params if p not in (*controls, demand)]
     L = _Names()
     stores = contract.stores
     index = {s.name: j for j, s in enumerate(stores)}
@@ -110,9 +125,10 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
     def tot(name):
         return f"TOT[d, {totals.index(name)}]"
 
-    inputs = interval_inputs(split)
-    interval_args = [L[a] for a in inputs] + \
-        [f"{x}_{i}" for i in range(len(constraints)) for x in ("b0", "b1", "c_on")]
+    inputs = {outer: interval_inputs(split, outer) for outer in (False, True)}
+    interval_args = {outer: [L[a] for a in inputs[outer]] +
+                     [f"{x}_{i}" for i, c in enumerate(constraints) if bool(c.get("outer")) == outer
+                      for x in ("b0", "b1", "c_on")] for outer in (False, True)}
     body: list[str] = []
     add = body.append
     add("    D = PAR.shape[0]")
@@ -124,8 +140,10 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
         add(f"        {L[s]} = S0[d, {j}]")
     for j in range(len(stores)):
         add(f"        on_{j} = EX[d, {j}]")
-    add("        all_on = " + " and ".join(f"on_{j}" for j in range(len(stores))))
-    add(f"        {L[LAM]} = LAM[d]")
+    for j, lam in enumerate(costates(split)):
+        add(f"        {L[lam]} = LAM[d, {j}]")
+    if len(controls) == 2:
+        add(f"        SU = numpy.empty({2 * OUTER_SCAN})")
     for i, c in enumerate(constraints):
         add(f"        b0_{i} = LIM[{i}, 0, d]")
         add(f"        b1_{i} = LIM[{i}, 1, d]")
@@ -143,10 +161,12 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
     add(f"            {L[DT]} = DT[k]")
     add("            dt = DT[k]")
     add("            " + call("pre"))
-    if control is None:
+    if not controls:
         _limits_step(add, call, constraints)
+    elif len(controls) == 1:
+        _split_step(add, call, L, split, contract, objective, interval_args[False], numeric)
     else:
-        _split_step(add, call, L, split, contract, objective, interval_args, numeric)
+        _nested_step(add, call, L, split, contract, objective, interval_args, numeric)
     # 3. forward, bookkeeping, update
     add("            " + call("forward"))
     for o in split["objectives"]:
@@ -162,7 +182,10 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
         add(f"            {tot('E_loss_' + leaf(cv))} += {L[cv + '.P_loss']} * dt")
         add(f"            {tot('E_abs_' + leaf(cv))} += abs({L[cv + '.P_bat']}) * dt")
     add("            if KEEP:")
-    trace_src = {traces[0]: L[control], traces[1]: "lo", traces[2]: "hi"} if control else {}
+    trace_src = {}
+    ends = (("lo1", "hi1"), ("lo", "hi"))[-len(controls):] if controls else ()
+    for c, (lo, hi) in zip(controls, ends, strict=True):
+        trace_src.update({leaf(c): L[c], f"{leaf(c)}_min": lo, f"{leaf(c)}_max": hi})
     for j, st in enumerate(stores):
         for t, member in STORE_TRACES.items():
             absent = "0.0" if absent_value(f"{t}_") == 0.0 else "numpy.nan"
@@ -201,12 +224,15 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
     header.append("")
     header.append(f"PARAMETERS = {params!r}")
     header.append(f"STATES = {states!r}")
-    header.append(f"INTERVAL_INPUTS = {inputs!r}")
+    header.append(f"INTERVAL_INPUTS = {inputs[False]!r}")
     header.append(f"TOTALS = {totals!r}")
     header.append(f"TRACES = {traces!r}")
     header.append("")
-    if control is not None:
-        header += _admissible_source(split, L, call, inputs, interval_args, jit)
+    if controls:
+        header += _admissible_source(split, L, call, inputs[False], interval_args[False], jit)
+    if len(controls) == 2:
+        header += _admissible_source(split, L, call, inputs[True], interval_args[True], jit,
+                                     outer=True)
     # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
     header.append(f"@{jit}")
     header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, KEEP, TOT, TR, FAIL):")
@@ -215,41 +241,77 @@ def kernel_source(split: dict, contract, objective: str, numeric: bool = False) 
 
 def _split_step(add, call, L, split: dict, contract, objective: str,
                 interval_args: list[str], numeric: bool) -> None:
-    """Steps 1 and 2 of one time step: the admissible interval and the minimiser."""
-    control, demand = contract.controls[0], contract.demand
-    stores = contract.stores
-    # 1. admissible interval (the one rule, shared with the DP through admissible_array)
-    add(f"            lo, hi, lo_by, hi_by = admissible({', '.join(interval_args)})")
-    # a store that does not exist carries no power: it fixes the control, and the control
-    # must meet the other stores' limits there
-    add(f"            tol = {INTERVAL_TOLERANCE} * (1.0 + abs({L[demand]}))")
-    add("            single = not all_on")
-    add("            fixed = 0.0")
-    add("            if single:")
-    add("                " + call("rest", None, [f"rest_{j}" for j in range(len(stores))]))
-    for j in range(len(stores)):
-        add(f"                if not on_{j}:")
-        add(f"                    fixed = rest_{j}")
-    add("            if single and (fixed < lo - tol or fixed > hi + tol) and lo <= hi + tol:")
-    add("                if fixed < lo:")
-    add("                    hi = fixed")
-    add("                    hi_by = -1")
-    add("                else:")
-    add("                    lo = fixed")
-    add("                    lo_by = -1")
-    add("            if lo > hi + tol and not failed:")
-    add("                failed = True")
-    add("                FAIL[d, 0] = k")
-    add("                FAIL[d, 1] = lo")
-    add("                FAIL[d, 2] = hi")
-    add("                FAIL[d, 3] = lo_by")
-    add("                FAIL[d, 4] = hi_by")
+    """Steps 1 and 2 of one time step with one control: the admissible interval and the
+    minimiser; an empty interval makes the design infeasible at this step."""
+    _interval(add, call, L, contract, "admissible", interval_args,
+              _rest_calls(split, "rest", [[j] for j in _rests(split)["rest"]]), "")
+    _record_failure(add, "lo", "hi", "lo_by", "hi_by", 0)
     add("            if hi < lo:")
     add("                hi = lo")
     add("            if single:")
     add("                lo = fixed")
     add("                hi = fixed")
-    # 2. the minimiser
+    _minimise(add, call, L, split, contract.controls[0], objective, numeric)
+
+
+def _rests(split: dict) -> dict[str, list]:
+    """Which stores each rest function covers (code cached before two controls: all, rest)."""
+    return split.get("rests") or {"rest": list(range(len(split["outputs"]["rest"])))}
+
+
+def _rest_calls(split: dict, fname: str, sets: list[list[int]]) -> list:
+    """(function, [(output name, condition)]) of the rest function ``fname``: the control at
+    which every store of a set carries no power, and when it applies (none of them exists)."""
+    tags = ["_".join(str(j) for j in g) for g in sets]
+    return [(fname, [(f"rest_{t}", " and ".join(f"not on_{j}" for j in g))
+                     for t, g in zip(tags, sets, strict=True)])] if sets else []
+
+
+def _interval(add, call, L, contract, fname: str, interval_args: list[str], rests: list,
+              x: str) -> None:
+    """lo{x}, hi{x} (and the limits that set them, lo{x}_by, hi{x}_by) from ``fname``; where a
+    store of ``rests`` does not exist it carries no power: it fixes the control (fixed{x},
+    single{x}), and the control must meet the other stores' limits there."""
+    lo, hi, lo_by, hi_by = f"lo{x}", f"hi{x}", f"lo{x}_by", f"hi{x}_by"
+    fixed, single = f"fixed{x}", f"single{x}"
+    add(f"            {lo}, {hi}, {lo_by}, {hi_by} = {fname}({', '.join(interval_args)})")
+    add(f"            tol = {INTERVAL_TOLERANCE} * (1.0 + abs({L[contract.demand]}))")
+    conditions = [cond for _, outs in rests for _, cond in outs]
+    add(f"            {single} = " + (" or ".join(f"({c})" for c in conditions) or "False"))
+    add(f"            {fixed} = 0.0")
+    add(f"            if {single}:")
+    for rest_fn, outs in rests:
+        add("                " + call(rest_fn, None, [name for name, _ in outs]))
+    for _, outs in rests:
+        for name, cond in outs:
+            add(f"                if {cond}:")
+            add(f"                    {fixed} = {name}")
+    add(f"            if {single} and ({fixed} < {lo} - tol or {fixed} > {hi} + tol) and "
+        f"{lo} <= {hi} + tol:")
+    add(f"                if {fixed} < {lo}:")
+    add(f"                    {hi} = {fixed}")
+    add(f"                    {hi_by} = -1")
+    add("                else:")
+    add(f"                    {lo} = {fixed}")
+    add(f"                    {lo_by} = -1")
+
+
+def _record_failure(add, lo: str, hi: str, lo_by: str, hi_by: str, control: int,
+                    condition: str | None = None) -> None:
+    """The first step whose admissible set is empty makes the design infeasible there."""
+    add(f"            if {condition or f'{lo} > {hi} + tol'} and not failed:")
+    add("                failed = True")
+    add("                FAIL[d, 0] = k")
+    add(f"                FAIL[d, 1] = {lo}")
+    add(f"                FAIL[d, 2] = {hi}")
+    add(f"                FAIL[d, 3] = {lo_by}")
+    add(f"                FAIL[d, 4] = {hi_by}")
+    add(f"                FAIL[d, 7] = {control}")
+
+
+def _minimise(add, call, L, split: dict, control: str, objective: str, numeric: bool) -> None:
+    """``best`` (and ``best_rate``): the control minimising the objective's rate on
+    [lo, hi], closed form where the compiler found one, else numerically."""
     add("            pos_lo = max(lo, 0.0)")
     add("            pos_hi = max(pos_lo, hi)")
     add("            neg_hi = min(hi, 0.0)")
@@ -277,6 +339,118 @@ def _split_step(add, call, L, split: dict, contract, objective: str,
     else:
         _newton_minimiser(add, call, L, control, objective, n_pos, n_neg)
     add(f"            {L[control]} = best")
+
+
+def _nested_step(add, call, L, split: dict, contract, objective: str,
+                 interval_args: dict, numeric: bool) -> None:
+    """Steps 1 and 2 with two controls, nested: for a value u1 of the outer control, the
+    inner control's interval and minimiser are the one-control step's (the inner rate's
+    closed form where SymPy finds one); the outer control minimises that inner minimum
+    phi(u1) over its own interval: OUTER_SCAN points on each side of its kink at 0 (the
+    ends and 0 included), then a golden-section search on the bracket around the best scanned
+    point, which keeps the best point found (an inner interval that is empty at u1 counts as
+    +inf, so the search closes in on the edge of the outer values that admit an inner one)."""
+    outer, inner = contract.controls
+    rests = _rests(split)
+    _interval(add, call, L, contract, "admissible_outer", interval_args[True],
+              _rest_calls(split, "rest_outer", [[j] for j in rests["rest_outer"]]) +
+              _rest_calls(split, "rest_pairs", rests["rest_pairs"]), "1")
+    _record_failure(add, "lo1", "hi1", "lo1_by", "hi1_by", 0)
+    add("            if hi1 < lo1:")
+    add("                hi1 = lo1")
+    add("            if single1:")
+    add("                lo1 = fixed1")
+    add("                hi1 = fixed1")
+    add("            sides = ((min(lo1, min(hi1, 0.0)), min(hi1, 0.0)), "
+        "(max(lo1, 0.0), max(max(lo1, 0.0), hi1)))")
+    add("            f_best = numpy.inf")
+    add("            i_best = -1")
+    add("            u1_best = lo1")
+    add("            u2_best = 0.0")
+    add("            lo2_best = 0.0")
+    add("            hi2_best = 0.0")
+    add("            gap = numpy.inf")
+    add("            g_u1 = lo1")
+    add("            g_lo = 0.0")
+    add("            g_hi = 0.0")
+    add("            g_lo_by = -1")
+    add("            g_hi_by = -1")
+    add("            xa = lo1")
+    add("            xb = hi1")
+    add(f"            for it in range({2 * OUTER_SCAN + OUTER_ITERATIONS}):")
+    add(f"                if it < {2 * OUTER_SCAN}:")
+    add(f"                    a1, b1 = sides[it // {OUTER_SCAN}]")
+    add(f"                    j1 = it % {OUTER_SCAN}")
+    add(f"                    u1 = min(max(a1 + (b1 - a1) * (j1 / {OUTER_SCAN - 1}), lo1), hi1)")
+    add("                    SU[it] = u1")
+    add("                    if j1 > 0 and b1 - a1 <= tol:")
+    add("                        continue")
+    add("                else:")
+    add(f"                    if it == {2 * OUTER_SCAN}:")
+    add("                        if i_best < 0:")
+    add("                            break")
+    add("                        xa = u1_best")  # the scanned neighbours of the best point
+    add("                        xb = u1_best")
+    add(f"                        for q in range({2 * OUTER_SCAN}):")
+    add("                            if SU[q] < u1_best and (xa == u1_best or SU[q] > xa):")
+    add("                                xa = SU[q]")
+    add("                            if SU[q] > u1_best and (xb == u1_best or SU[q] < xb):")
+    add("                                xb = SU[q]")
+    add(f"                    if xb - xa <= {NEWTON_TOLERANCE} * (1.0 + abs(u1_best)):")
+    add("                        break")
+    add("                    if u1_best - xa > xb - u1_best:")
+    add(f"                        u1 = u1_best - {GOLDEN} * (u1_best - xa)")
+    add("                    else:")
+    add(f"                        u1 = u1_best + {GOLDEN} * (xb - u1_best)")
+    add(f"                {L[outer]} = u1")
+
+    def shifted(line: str) -> None:  # the one-control step, inside the outer loop
+        add("    " + line)
+
+    _interval(shifted, call, L, contract, "admissible", interval_args[False],
+              _rest_calls(split, "rest", [[j] for j in rests["rest"]]), "")
+    shifted("            empty = lo > hi + tol")
+    shifted("            if empty and lo - hi < gap:")
+    for name, value in (("gap", "lo - hi"), ("g_u1", "u1"), ("g_lo", "lo"), ("g_hi", "hi"),
+                        ("g_lo_by", "lo_by"), ("g_hi_by", "hi_by")):
+        shifted(f"                {name} = {value}")
+    shifted("            if hi < lo:")
+    shifted("                hi = lo")
+    shifted("            if single:")
+    shifted("                lo = fixed")
+    shifted("                hi = fixed")
+    _minimise(shifted, call, L, split, inner, objective, numeric)
+    add("                f = numpy.inf if empty else best_rate")
+    add(f"                if it >= {2 * OUTER_SCAN}:  # golden section: keep the best inside")
+    add("                    if f < f_best:")
+    add("                        if u1 < u1_best:")
+    add("                            xb = u1_best")
+    add("                        else:")
+    add("                            xa = u1_best")
+    add("                    elif u1 < u1_best:")
+    add("                        xa = u1")
+    add("                    else:")
+    add("                        xb = u1")
+    add("                if f < f_best:")
+    add("                    f_best = f")
+    add("                    u1_best = u1")
+    add("                    u2_best = best")
+    add("                    lo2_best = lo")
+    add("                    hi2_best = hi")
+    add(f"                    if it < {2 * OUTER_SCAN}:")
+    add("                        i_best = it")
+    # no outer value admits an inner control: infeasible, with the inner limits that clash
+    # closest (the least empty inner interval)
+    _record_failure(add, "g_lo", "g_hi", "g_lo_by", "g_hi_by", 1, "i_best < 0")
+    add("            if i_best < 0:")
+    add("                u1_best = g_u1")
+    add("                u2_best = g_lo")
+    add("                lo2_best = g_lo")
+    add("                hi2_best = max(g_hi, g_lo)")
+    add(f"            {L[outer]} = u1_best")
+    add(f"            {L[inner]} = u2_best")
+    add("            lo = lo2_best")
+    add("            hi = hi2_best")
 
 
 def _limits_step(add, call, constraints) -> None:
@@ -348,46 +522,52 @@ def _newton_minimiser(add, call, L, control, objective: str, n_pos: int, n_neg: 
         _rate_check(add, call, f"rate_{objective}", L, control, "            ")
 
 
-def interval_inputs(split: dict) -> list[str]:
-    """The knowns the admissible interval depends on (parameters, states, demand, step): the
-    arguments of the compiled ``bounds`` and ``values`` but the limits and the controls."""
+def interval_inputs(split: dict, outer: bool = False) -> list[str]:
+    """The knowns the admissible interval depends on (parameters, states, demand, step; with
+    two controls the inner interval also on the outer control): the arguments of the
+    compiled ``bounds`` and ``values`` (``_outer``: of the outer control) but the limits and
+    the controls."""
     own = {c["bound"] for c in split["constraints"]} | \
         {c["control"] for c in split["constraints"]}
-    names = split["args"].get("bounds", []) + split["args"]["values"]
+    suffix = "_outer" if outer else ""
+    names = split["args"].get("bounds" + suffix, []) + split["args"].get("values" + suffix, [])
     return [a for a in dict.fromkeys(names) if a not in own]
 
 
 def _admissible_source(split: dict, L, call, inputs: list[str], interval_args: list[str],
-                       jit: str) -> list[str]:
+                       jit: str, outer: bool = False) -> list[str]:
     """``admissible``: [lo, hi] of the control at one point and the limits that set them,
     from every limit of the topology. Each limit's two bounds are inverted (``bounds``) and
     checked against the variable itself (``values``); a bound the branch never reaches
     leaves that side open, or closes it when the whole branch violates it. ``admissible_array``
-    runs it over flat arrays (the DP's grid of states)."""
-    constraints = split["constraints"]
-    n = len(constraints)
-    out = [f"@{jit}", f"def admissible({', '.join(interval_args)}):"]
+    runs it over flat arrays (the DP's grid of states). ``outer``: ``admissible_outer``, the
+    outer control's interval from the limits that do not depend on the inner one."""
+    suffix = "_outer" if outer else ""
+    constraints = {i: c for i, c in enumerate(split["constraints"])
+                   if bool(c.get("outer")) == outer}
+    out = [f"@{jit}", f"def admissible{suffix}({', '.join(interval_args)}):"]
     add = out.append
-    for i in range(n):
+    for i in constraints:
         for j in (0, 1):
             add(f"    f{j}_{i} = numpy.isfinite(b{j}_{i})")
             add(f"    a{j}_{i} = b{j}_{i} if f{j}_{i} else 0.0")
             add(f"    t{j}_{i} = 1e-6 * (1.0 + abs(a{j}_{i}))")
     for j in (0, 1):
-        add("    " + call("bounds", {c["bound"]: f"a{j}_{i}" for i, c in enumerate(constraints)},
-                          [f"e{j}_{i}" for i in range(n)]))
-    for i in range(n):
+        add("    " + call("bounds" + suffix,
+                          {c["bound"]: f"a{j}_{i}" for i, c in constraints.items()},
+                          [f"e{j}_{i}" for i in constraints]))
+    for i in constraints:
         for j in (0, 1):
             add(f"    p{j}_{i} = e{j}_{i} if numpy.isfinite(e{j}_{i}) else 0.0")
     for j in (0, 1):
-        add("    " + call("values", {c["control"]: f"p{j}_{i}"
-                                     for i, c in enumerate(constraints)},
-                          [f"y{j}_{i}" for i in range(n)]))
+        add("    " + call("values" + suffix, {c["control"]: f"p{j}_{i}"
+                                              for i, c in constraints.items()},
+                          [f"y{j}_{i}" for i in constraints]))
     add("    lo = -numpy.inf")
     add("    hi = numpy.inf")
     add("    lo_by = -1")
     add("    hi_by = -1")
-    for i in range(n):
+    for i in constraints:
         for j in (0, 1):
             add(f"    v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
                 f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
@@ -408,8 +588,10 @@ def _admissible_source(split: dict, L, call, inputs: list[str], interval_args: l
         add(f"        if upper < hi:\n            hi = upper\n            hi_by = {i}")
     add("    return lo, hi, lo_by, hi_by")
     add("")
+    if outer:
+        return out
     items = [f"X[{k}, j]" for k in range(len(inputs))] + \
-        [x for i in range(n) for x in (f"LIM[{i}, 0, j]", f"LIM[{i}, 1, j]", f"ON[{i}, j]")]
+        [x for i in constraints for x in (f"LIM[{i}, 0, j]", f"LIM[{i}, 1, j]", f"ON[{i}, j]")]
     out += [
         "",
         f"@{jit}",

@@ -16,7 +16,14 @@ import numpy as np
 
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
-from hessdsl.solve.kernel import FAIL, kernel_source, leaf, load_kernel, run_kernel
+from hessdsl.solve.kernel import (
+    FAIL,
+    costates,
+    kernel_source,
+    leaf,
+    load_kernel,
+    run_kernel,
+)
 
 
 @dataclass
@@ -143,7 +150,9 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
     constraints = group.split["constraints"]
     fail = np.zeros((n, len(FAIL) + len(constraints)))  # + each limit's value (no control)
     fail[:, 0] = fail[:, 5] = -1
-    lam = np.zeros(n) if lam is None else np.ascontiguousarray(lam, dtype=float)
+    # a column per co-state (one per sustained store)
+    lam = np.zeros((n, len(costates(group.split)))) if lam is None else \
+        np.ascontiguousarray(np.asarray(lam, dtype=float).reshape(n, -1))
     run_kernel(module, {"PAR": par, "S0": s0, "EX": exists, "LIM": limits, "PEM": drive.P_em,
                         "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
                         "KEEP": keep_traces, "TOT": tot,
@@ -163,7 +172,8 @@ def simulate(group, drive: Drive, objective: str = "energy", lam: np.ndarray | N
         if reasons[d] is None and fail[d, 0] >= 0:
             reasons[d] = (step_reason(int(fail[d, 0]), d, drive, fail[d, 1], fail[d, 2],
                                       constraints, int(fail[d, 3]), int(fail[d, 4]),
-                                      leaf(contract.controls[0]), leaf(contract.demand))
+                                      leaf(contract.controls[int(fail[d, 7])]),
+                                      leaf(contract.demand))
                           if contract.controls else
                           limits_reason(int(fail[d, 0]), d, drive, fail[d], group,
                                         leaf(contract.demand)))
