@@ -59,8 +59,9 @@ class Point:
             out[k] = _json_number(v) if self.feasible or k.startswith(("N", "mass")) else None
         if len(self.values) > 1:
             out["sweep"] = {k: _json_number(v) for k, v in self.values.items()}
-        if "lam_V" in self.extra:  # the shot co-state (of a feasible design only)
-            out["lam_V"] = _json_number(self.extra["lam_V"]) if self.feasible else None
+        for k, v in self.extra.items():  # the shot co-states (of a feasible design only)
+            if k.startswith("lam_") and k.endswith("_V"):
+                out[k] = _json_number(v) if self.feasible else None
         return out
 
 

@@ -399,8 +399,13 @@ class Study:
         covered = design_power(group)
         if covered is not None:
             extra["P_avail_kW"] = param(covered) / 1e3
-        if lam is not None:
-            extra["lam_V"] = float(lam[j])
+        if lam is not None:  # the shot co-states: lam_V, and per store where several
+            row = np.ravel(lam[j])
+            extra["lam_V"] = float(row[0])
+            if row.size > 1:
+                held = contract.sustained(group.params)
+                extra.update({f"lam_{s.name}_V": float(x) for s, x in zip(held, row,
+                                                                           strict=True)})
         info = store_info(group)
         values = dict(part.value_points[j])
         pair = (*[s["cell"] for s in info], *self._sweep_labels(group, values))
@@ -458,6 +463,8 @@ def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool,
     shoots the co-state of the sustained store, any other is one simulation. ``minimiser``
     "numeric" minimises every objective numerically (a check of the closed forms)."""
     held = group.contract.sustained(group.params) if objective.endswith(SUSTAINING) else []
+    if len(held) > 1 and group.contract.controls:
+        return sustain_several(group, drive, objective, keep_traces, minimiser)
     if held and group.contract.controls:
         return charge_sustaining(group, drive, objective, keep_traces, minimiser)
     sim = simulate(group, drive, objective, keep_traces=keep_traces, minimiser=minimiser)
@@ -545,6 +552,82 @@ def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: b
             sim.reasons[d] = f"charge-sustaining is impossible with the {held.name} pack alone"
         else:
             continue
+        sim.feasible[d] = False
+    return sim, lam
+
+
+def sustain_several(group: Group, drive: Drive, objective: str, keep_traces: bool,
+                    minimiser: str = "auto"):
+    """Shoot a constant co-state per sustained store (the columns of λ) so that every one of
+    them ends at its start SoC: the ΔSoC vector is driven to 0 by a damped Newton iteration
+    per design, its Jacobian first by finite differences (a simulation per store) and then
+    updated from every trial by Broyden's rank-one rule; a trial that does not reduce the
+    largest |ΔSoC| is refused and the design's step halved (its Jacobian re-measured).
+    A store that does not exist has no current to move: pinv gives its co-state no step.
+    Vectorised over the designs not yet converged, like the one-store regula falsi."""
+    n = group.n
+    held = group.contract.sustained(group.params)
+    names = [s.name for s in held]
+    S = len(held)
+    exists = store_exists(group)
+    index = [group.contract.stores.index(s) for s in held]
+    free = np.delete(exists, index, axis=1).any(axis=1)  # a store left to carry the demand
+
+    def swing(lam, idx):
+        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
+                       minimiser=minimiser)
+        return np.column_stack([np.nan_to_num(sim.totals[f"dSoC_{m}"], nan=1.0)
+                                for m in names]), sim
+
+    lam = np.zeros((n, S))
+    r, first = swing(lam, np.arange(n))
+    shoot = free & ~first.design_failures
+    scale = CS_LAMBDA_PER_CELL * np.column_stack(
+        [np.broadcast_to(np.asarray(group.params[s.var("series")], dtype=float), (n,))
+         for s in held])
+    J = np.zeros((n, S, S))
+    damp = np.ones(n)
+    measure = shoot.copy()  # designs whose Jacobian is (re-)measured by finite differences
+    active = np.flatnonzero(shoot & (np.abs(r).max(axis=1) > CS_TOLERANCE))
+    for _ in range(CS_ITERATIONS):
+        fresh = active[measure[active]]
+        for j in range(S):  # a column of the Jacobian per sustained store
+            if fresh.size == 0:
+                break
+            probe = lam.copy()
+            probe[fresh, j] += scale[fresh, j]
+            J[fresh, :, j] = (swing(probe, fresh)[0] - r[fresh]) / scale[fresh, j, None]
+        measure[fresh] = False
+        if active.size == 0:
+            break
+        step = -np.einsum("dij,dj->di", np.linalg.pinv(J[active]), r[active])
+        step = np.clip(step, -16 * scale[active], 16 * scale[active]) * damp[active, None]
+        trial = lam.copy()
+        trial[active] += step
+        r_trial = swing(trial, active)[0]
+        change = r_trial - r[active]
+        J[active] += np.einsum("di,dj->dij", change - np.einsum("dij,dj->di", J[active], step),
+                               step) / np.maximum((step ** 2).sum(axis=1), 1e-300)[:, None, None]
+        better = np.abs(r_trial).max(axis=1) < np.abs(r[active]).max(axis=1)
+        took, refused = active[better], active[~better]
+        lam[took], r[took] = trial[took], r_trial[better]
+        damp[took] = np.minimum(1.0, 2 * damp[took])
+        damp[refused] *= 0.5
+        measure[refused] = True
+        active = active[(np.abs(r[active]).max(axis=1) > CS_TOLERANCE) & (damp[active] > 1e-3)]
+    lam = np.where(shoot[:, None], lam, 0.0)
+    sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
+    for d in np.flatnonzero(sim.feasible):
+        ends = {m: float(sim.totals[f"dSoC_{m}"][d]) for m in names}
+        missed = {m: v for m, v in ends.items() if abs(v) > CS_TOLERANCE}
+        if not missed:
+            continue
+        got = ", ".join(f"dSoC_{m} = {v:.3g}" for m, v in missed.items())
+        sim.reasons[d] = (f"charge-sustaining shooting did not bring {', '.join(missed)} back "
+                          f"to the start SoC (|dSoC| <= {CS_TOLERANCE}): {got} with lam = "
+                          f"{', '.join(f'{x:.4g}' for x in lam[d])} V" if free[d] else
+                          f"charge-sustaining is impossible: no store other than "
+                          f"{', '.join(names)} exists to carry the cycle ({got})")
         sim.feasible[d] = False
     return sim, lam
 
