@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hessdsl.compile.contract import SUSTAINING
+from hessdsl.compile.contract import SUSTAINING, declaration_span
 from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
@@ -760,6 +760,25 @@ def sustaining(split: dict, where) -> str:
     return name
 
 
+def refuse_several_controls(study: Study, group) -> None:
+    """The DP grids one store's SoC and searches one control per step; with two controls it
+    would grid a SoC per sustained store and search a 2-D control set at every grid point
+    (G² states × C² candidates × steps: 201² × 25² × 9000 for the paper's cycle), beyond what
+    it can hold, so such a topology is refused at its declaration, not solved in part."""
+    contract = group.contract
+    if len(contract.controls) < 2:
+        return
+    node = study.compiled.study.entry.node
+    found = ", ".join(leaf(c) for c in contract.controls)
+    raise HessError(Diagnostic(
+        declaration_span(node, contract.topology, node.span),
+        f"dynamic programming handles one control: topology '{contract.topology}' "
+        f"({contract.cls}) has {len(contract.controls)} ({found})",
+        ("a DP over two controls and the SoC of every sustained store would need "
+         f"{GRID}² grid states × {CANDIDATES}² candidates per step, too large to hold",
+         "solve it by PMP: hess run without --method dp")))
+
+
 def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "energy",
              grid: int = GRID, candidates: int = CANDIDATES, keep_traces: bool = False,
              on_progress: Callable[[Progress], None] | None = None,
@@ -778,6 +797,8 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective: str = "
         raise HessError(Diagnostic(study.compiled.study.entry.node.span,
                                    f"dynamic programming solves the objectives "
                                    f"{', '.join(OBJECTIVES)}, not '{objective}'"))
+    for group in study.compiled.groups:
+        refuse_several_controls(study, group)
     if grid < 2 or candidates < 2:
         raise HessError(Diagnostic(study.compiled.study.entry.node.span,
                                    "dynamic programming needs grid >= 2 and candidates >= 2"))

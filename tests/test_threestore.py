@@ -1,0 +1,222 @@
+"""ThreeStoreHESS: two controls, and charge-sustaining on two stores (topologies.md).
+
+- a user's study of it (tests/data/threestore) passes `hess check` and `hess run`;
+- the energy balance closes on every feasible point;
+- the nested 2-D minimiser equals a per-step brute force over the admissible set;
+- a store that does not exist carries no power: with the third store empty (beta = 0) it is
+  the SemiActiveHESS it reduces to, and with hp empty too (gamma = 0) the he pack alone;
+- energy_cs brings both hp and sc back to their start SoC (a co-state each, shot together);
+- the DP refuses two controls at the topology's declaration.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hessdsl
+from hessdsl.diagnostics import HessError
+from hessdsl.model.evaluate import evaluate
+from hessdsl.solve.pmp import drive_for, limit_arrays, simulate
+from hessdsl.solve.study import CS_TOLERANCE, subset
+
+STUDY = Path(__file__).parent / "data" / "threestore" / "three.hess"
+STORES = ("he", "hp", "sc")
+
+
+@pytest.fixture(scope="module")
+def three():
+    return hessdsl.load(STUDY, study_name="Three")
+
+
+@pytest.fixture(scope="module")
+def runs(three):
+    return {"energy": three.run("energy"), "energy_cs": three.run("energy_cs"),
+            "semi": hessdsl.load(STUDY, study_name="Semi").run("energy")}
+
+
+def _key(p):
+    return round(p.gamma, 9), round(p.values["hess.beta"], 9)
+
+
+def test_a_users_study_checks_and_runs(run_cli, tmp_path):
+    code, out, err = run_cli("check", STUDY)
+    assert code == 0, err
+    assert "study Three" in out and "3 inputs" in out and "8 design points" in out
+    path = tmp_path / "three.json"
+    code, out, err = run_cli("run", STUDY, "--name", "Three", "--json", path)
+    assert code == 0, err
+    assert "optimum by beta" in out
+    pair = json.loads(path.read_text())["pairs"][0]
+    assert pair["topology"] == "HESS.Topologies.ThreeStoreHESS"
+    assert [s["name"] for s in pair["stores"]] == list(STORES)
+    assert pair["stores"][2]["cell"] == "LTO32140"  # the library's default third store
+    assert all(f"dSoC_{s}" in pair["points"][0] for s in STORES)
+
+
+@pytest.mark.parametrize("objective", ["energy", "energy_cs"])
+def test_energy_balance_closes_on_every_feasible_point(runs, objective):
+    feasible = [p for p in runs[objective].points if p.feasible]
+    assert len(feasible) >= 6
+    for p in feasible:
+        m = p.metrics
+        for s in STORES:
+            assert m[f"E_ec_{s}_kWh"] == pytest.approx(m[f"E_t_{s}_kWh"] + m[f"E_loss_{s}_kWh"],
+                                                       rel=1e-6, abs=1e-9)
+        assert sum(m[f"E_t_{s}_kWh"] for s in STORES) == pytest.approx(
+            m["E_em_kWh"] + m["E_loss_dc_kWh"], rel=1e-6, abs=1e-9)
+        assert m["J_E_kWh"] == pytest.approx(sum(m[f"E_ec_{s}_kWh"] for s in STORES),
+                                             rel=1e-9, abs=1e-12)
+
+
+def test_without_the_third_store_it_is_the_semi_active_wiring(runs):
+    """beta = 0: sc does not exist, DC-DC 2 carries nothing, and the rest is SemiActiveHESS
+    (he behind DC-DC 1, hp on the bus) at the same gamma; gamma = 0 leaves the he pack alone
+    behind its converter (two stores fixed at rest at once). J_E agrees to 1e-9; the split
+    between the stores to the golden-section search's resolution of the outer control (about
+    1e-3 W a step, where the rate is flat to rounding: 1e-6 of a store's energy)."""
+    semi = {round(p.gamma, 9): p for p in runs["semi"].points}
+    empty = [p for p in runs["energy"].points if p.values["hess.beta"] == 0]
+    assert len(empty) == 4
+    for p in empty:
+        q = semi[round(p.gamma, 9)]
+        assert p.feasible and q.feasible, (p.reason, q.reason)
+        assert p.metrics["Np_sc"] == 0 and p.metrics["E_ec_sc_kWh"] == 0
+        assert p.metrics["J_E_kWh"] == pytest.approx(q.metrics["J_E_kWh"], rel=1e-9)
+        for key in ("E_ec_{}_kWh", "E_loss_{}_kWh", "dSoC_{}", "T_peak_{}_K"):
+            for s in ("he", "hp"):
+                assert p.metrics[key.format(s)] == pytest.approx(q.metrics[key.format(s)],
+                                                                 rel=1e-6, abs=1e-12), key
+        assert p.metrics["E_loss_dc_kWh"] == pytest.approx(q.metrics["E_loss_dc_kWh"],
+                                                           rel=1e-6)
+
+
+def test_a_store_that_does_not_exist_carries_no_power(three):
+    study = hessdsl.load(STUDY, study_name="Three", gamma=[0.0, 0.9],
+                         overrides={"hess.beta": [0.0, 0.1]})
+    results = study.run("energy", keep_traces=True)
+    by = {_key(p): p for p in results.points}
+    for key, gone in (((0.0, 0.0), ("hp", "sc")), ((0.0, 0.1), ("hp",)), ((0.9, 0.0), ("sc",)),
+                      ((0.9, 0.1), ("he",))):
+        p = by[key]
+        assert p.feasible, p.reason
+        tr = results.trace(p)
+        for s in gone:
+            assert p.metrics[f"Np_{s}"] == 0
+            assert np.all(tr[f"P_{s}"] == 0) and np.all(tr[f"I_{s}"] == 0)
+        np.testing.assert_allclose(sum(tr[f"P_{s}"] for s in STORES if s not in gone),
+                                   tr["P_em"] + tr["P_he"] - tr["P_he_bus"] +
+                                   tr["P_sc"] - tr["P_sc_bus"], rtol=1e-9, atol=1e-6)
+
+
+def test_shares_above_one_are_a_design_constraint():
+    """gamma + beta <= 1 is the topology's assert: designs that break it are infeasible with
+    its message, and a study whose every design breaks it is an error at the user's value."""
+    study = hessdsl.load(STUDY, study_name="Three", gamma=[0.5, 0.95],
+                         overrides={"hess.beta": [0.1]})
+    ok, over = study.run("energy").points
+    assert ok.feasible and not over.feasible
+    assert "gamma + beta of hp and sc exceed 1" in over.reason
+    with pytest.raises(HessError) as err:
+        hessdsl.load(STUDY, study_name="Three", gamma=[0.95], overrides={"hess.beta": [0.1]})
+    assert "exceed 1: it fails with 'hess.beta' = 0.1" in str(err.value)
+
+
+def test_the_nested_minimiser_equals_a_brute_force_over_both_controls(three):
+    """Replay the kernel's controls step by step (gamma 0.2, beta 0.1: all three stores) and
+    search the admissible set densely at every step: every limit checked at every grid point
+    by the compiled values; no admissible point has a lower rate than the kernel's choice."""
+    batch = three.batches()[0].group
+    at = [i for i, pt in enumerate(batch.value_points)
+          if (pt["hess.gamma"], pt["hess.beta"]) == (0.2, 0.1)]
+    part = subset(batch, np.array(at))
+    drive = drive_for(part, three.cycle.intervals, three.cycle.samples.distance_m)
+    sim = simulate(part, drive, "energy", keep_traces=True)
+    fn, args, outs = part.functions, part.split["args"], part.split["outputs"]
+    outer, inner = part.contract.controls
+    name1, name2 = (c.rsplit(".", 1)[1] for c in part.contract.controls)
+    constraints = part.split["constraints"]
+    env = {k: (float(np.asarray(v)[0]) if isinstance(v, np.ndarray) else v)
+           for k, v in part.params.items()}
+    limits = limit_arrays(part, part.params, constraints, 1)[:, :, 0]
+    for s in part.split["states"]:
+        env[s] = float(evaluate(part.flat.variables[s].start, env))
+
+    def call(name, e):
+        return fn[name](*[e[a] for a in args[name]])
+
+    def rate_where_admissible(u1, u2):
+        e = dict(env)
+        e[outer], e[inner] = u1, u2
+        ok = np.ones(np.broadcast_shapes(np.shape(u1), np.shape(u2)), dtype=bool)
+        for suffix in ("", "_outer"):
+            for c in constraints:
+                e[c["control"]] = u1 if c["outer"] else u2
+            values = dict(zip(outs["values" + suffix], call("values" + suffix, e), strict=True))
+            for i in range(len(constraints)):
+                if f"value#{i}" in values:
+                    y, (b0, b1) = values[f"value#{i}"], limits[i]
+                    slack = 1e-7 * (1 + np.abs(np.where(np.isfinite([b0, b1]), [b0, b1], 0)))
+                    ok &= (y >= b0 - slack[0]) & (y <= b1 + slack[1])
+        with np.errstate(all="ignore"):
+            return np.where(ok, call("rate_energy", e)[0], np.inf)
+
+    worse = moved = 0
+    for k in range(0, 150):
+        env[part.contract.demand], env["dt"] = float(drive.P_em[k, 0]), float(drive.dt[k])
+        env.update(zip(outs["pre"], call("pre", env), strict=True))
+        chosen = sim.traces[name1][k, 0], sim.traces[name2][k, 0]
+        mine = float(rate_where_admissible(np.array(chosen[0]), np.array(chosen[1])))
+        assert np.isfinite(mine), k  # the kernel's choice is admissible
+        lo1, hi1 = sim.traces[name1 + "_min"][k, 0], sim.traces[name1 + "_max"][k, 0]
+        u1 = np.concatenate([np.linspace(lo1, hi1, 121), [0.0]])[:, None]
+        u2 = np.concatenate([np.linspace(-120e3, 120e3, 481), [0.0]])[None, :]
+        grid = rate_where_admissible(u1, u2)
+        i, j = np.unravel_index(np.argmin(grid), grid.shape)
+        # a finer grid around the coarse optimum
+        h1, h2 = (hi1 - lo1) / 120, 500.0
+        f1 = np.clip(u1[i, 0] + np.linspace(-h1, h1, 81), lo1, hi1)[:, None]
+        f2 = (u2[0, j] + np.linspace(-h2, h2, 81))[None, :]
+        best = min(np.min(grid), np.min(rate_where_admissible(f1, f2)))
+        worse += mine > best + 1e-6 * (1 + abs(best))
+        moved += abs(chosen[1]) > 1.0
+        env[outer], env[inner] = chosen
+        env.update(zip(outs["forward"], call("forward", env), strict=True))
+        for s, d in part.split["derivatives"].items():
+            env[s] = env[s] + env["dt"] * env[d]
+    assert worse == 0
+    assert moved > 10  # the third store takes part: the search is over both controls
+
+
+def test_charge_sustaining_holds_both_sustained_stores(runs):
+    """energy_cs with sustained hp and sc: a co-state each, shot together; both end at their
+    start SoC where a third store carries the cycle, and a design whose only remaining store
+    is the he-less pair is refused with the reason."""
+    points = {_key(p): p for p in runs["energy_cs"].points}
+    for key, p in points.items():
+        if key == (0.9, 0.1):  # he does not exist: hp and sc alone cannot be sustained
+            assert not p.feasible and "no store other than hp, sc" in p.reason
+            continue
+        assert p.feasible, (key, p.reason)
+        for s in ("hp", "sc"):
+            assert abs(p.metrics[f"dSoC_{s}"]) <= CS_TOLERANCE, (key, s)
+    both = points[(0.2, 0.1)]
+    assert both.extra["lam_hp_V"] > 0 and both.extra["lam_sc_V"] > 0
+    free = {_key(p): p for p in runs["energy"].points}
+    # holding the stores costs energy against the free end, and the he pack supplies it
+    assert both.metrics["J_E_kWh"] >= free[(0.2, 0.1)].metrics["J_E_kWh"] - 1e-9
+    assert both.metrics["dSoC_he"] < free[(0.2, 0.1)].metrics["dSoC_he"]
+
+
+def test_dp_refuses_two_controls_at_the_topology(three):
+    from hessdsl.solve.dp import solve_dp
+
+    with pytest.raises(HessError) as err:
+        solve_dp(three, [0.2], "energy_cs")
+    (d,) = err.value.diagnostics
+    assert (Path(d.span.path).name, d.span.line, d.span.column) == ("three.hess", 10, 29)
+    assert "dynamic programming handles one control" in d.message
+    assert "(P_he_bus, P_sc_bus)" in d.message
