@@ -220,3 +220,20 @@ def test_dp_refuses_two_controls_at_the_topology(three):
     assert (Path(d.span.path).name, d.span.line, d.span.column) == ("three.hess", 10, 29)
     assert "dynamic programming handles one control" in d.message
     assert "(P_he_bus, P_sc_bus)" in d.message
+
+
+def test_dp_holds_any_one_store_of_a_one_control_topology():
+    """The semi-active wiring with the he pack held instead of hp (the hp pack is small:
+    the he pack must help at the peaks and be recharged): the DP grids the he SoC, ends it
+    at its start like PMP's shot co-state, and agrees with PMP within 0.5 %."""
+    from hessdsl.solve.dp import solve_dp
+
+    study = hessdsl.load(STUDY, study_name="HeldHe")
+    (free,) = study.run("energy").points
+    (pmp,) = study.run("energy_cs").points
+    (dp,) = solve_dp(study, None, "energy_cs").points
+    assert free.feasible and pmp.feasible and dp.feasible, (pmp.reason, dp.reason)
+    assert abs(free.metrics["dSoC_he"]) > 10 * CS_TOLERANCE  # held, it has to move
+    for p in (pmp, dp):
+        assert abs(p.metrics["dSoC_he"]) <= CS_TOLERANCE
+    assert pmp.metrics["J_E_kWh"] == pytest.approx(dp.metrics["J_E_kWh"], rel=5e-3)
