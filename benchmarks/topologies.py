@@ -17,7 +17,7 @@ import hessdsl
 from hessdsl.diagnostics import HessError
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "topologies.hess"
-STUDIES = ("Semi", "Mirror", "Active", "Passive", "Single", "Compare")
+STUDIES = ("Semi", "Mirror", "Active", "Passive", "Single", "Three", "Compare")
 
 
 def main(names: list[str]) -> None:
@@ -34,7 +34,8 @@ def main(names: list[str]) -> None:
         solve = results.timings["solve"]
         for pair in results.pairs():
             best = results.optimum(pair)
-            cells = " + ".join(pair[:results.cells_in(pair)])
+            cells = " + ".join(pair[:results.cells_in(pair)]) + "".join(
+                f" {label}" for label in pair[results.cells_in(pair):])  # e.g. beta=0.01
             topology = results.points_of(pair)[0].topology.rsplit(".", 1)[-1]
             if best is None:
                 rows.append((topology, cells, "-", "-", "no feasible design"))

@@ -42,8 +42,9 @@ NEWTON_ITERATIONS = 40
 # relative step at which Newton stops: the rate is flat there, so its error is ~1e-14
 NEWTON_TOLERANCE = 1e-7
 # two controls: the outer one is scanned at OUTER_SCAN points on each side of its kink at 0,
-# then a golden-section search refines around the best scanned point (docs/solver.md)
-OUTER_SCAN = 9
+# then Brent's method (parabolic steps, golden-section where a parabola does not fit) refines
+# around the best scanned point (docs/solver.md)
+OUTER_SCAN = 5
 OUTER_ITERATIONS = 60
 GOLDEN = 0.3819660112501051  # 2 - the golden ratio: the probe's share of the larger segment
 
@@ -347,9 +348,11 @@ def _nested_step(add, call, L, split: dict, contract, objective: str,
     inner control's interval and minimiser are the one-control step's (the inner rate's
     closed form where SymPy finds one); the outer control minimises that inner minimum
     phi(u1) over its own interval: OUTER_SCAN points on each side of its kink at 0 (the
-    ends and 0 included), then a golden-section search on the bracket around the best scanned
-    point, which keeps the best point found (an inner interval that is empty at u1 counts as
-    +inf, so the search closes in on the edge of the outer values that admit an inner one)."""
+    ends and 0 included), then Brent's method on the bracket around the best scanned point:
+    parabolic steps through the three best points, golden-section steps where the parabola
+    does not fit, always keeping the best point found (an inner interval that is empty at u1
+    counts as +inf, so the search closes in on the edge of the outer values that admit an
+    inner one)."""
     outer, inner = contract.controls
     rests = _rests(split)
     _interval(add, call, L, contract, "admissible_outer", interval_args[True],
@@ -375,8 +378,8 @@ def _nested_step(add, call, L, split: dict, contract, objective: str,
     add("            g_hi = 0.0")
     add("            g_lo_by = -1")
     add("            g_hi_by = -1")
-    add("            xa = lo1")
-    add("            xb = hi1")
+    for name in ("xa", "xb", "bw", "bv", "fw", "fv", "bd", "be"):
+        add(f"            {name} = 0.0")
     add(f"            for it in range({2 * OUTER_SCAN + OUTER_ITERATIONS}):")
     add(f"                if it < {2 * OUTER_SCAN}:")
     add(f"                    a1, b1 = sides[it // {OUTER_SCAN}]")
@@ -396,12 +399,41 @@ def _nested_step(add, call, L, split: dict, contract, objective: str,
     add("                                xa = SU[q]")
     add("                            if SU[q] > u1_best and (xb == u1_best or SU[q] < xb):")
     add("                                xb = SU[q]")
-    add(f"                    if xb - xa <= {NEWTON_TOLERANCE} * (1.0 + abs(u1_best)):")
+    add("                        bw = u1_best")  # Brent: the second and third best
+    add("                        bv = u1_best")
+    add("                        fw = f_best")
+    add("                        fv = f_best")
+    add("                        bd = 0.0")  # the last step and the one before
+    add("                        be = 0.0")
+    add("                    xm = 0.5 * (xa + xb)")
+    add(f"                    tol1 = {NEWTON_TOLERANCE} * (1.0 + abs(u1_best))")
+    add("                    if abs(u1_best - xm) <= 2.0 * tol1 - 0.5 * (xb - xa):")
     add("                        break")
-    add("                    if u1_best - xa > xb - u1_best:")
-    add(f"                        u1 = u1_best - {GOLDEN} * (u1_best - xa)")
+    add("                    parabola = False")
+    add("                    if abs(be) > tol1:")  # a parabola through the three best points
+    add("                        r = (u1_best - bw) * (f_best - fv)")
+    add("                        q = (u1_best - bv) * (f_best - fw)")
+    add("                        p = (u1_best - bv) * q - (u1_best - bw) * r")
+    add("                        q = 2.0 * (q - r)")
+    add("                        if q > 0.0:")
+    add("                            p = -p")
+    add("                        q = abs(q)")
+    add("                        last = be")
+    add("                        be = bd")
+    add("                        if numpy.isfinite(p) and numpy.isfinite(q) and "
+        "abs(p) < abs(0.5 * q * last) and p > q * (xa - u1_best) and p < q * (xb - u1_best):")
+    add("                            parabola = True")
+    add("                            bd = p / q")
+    add("                            if u1_best + bd - xa < 2.0 * tol1 or "
+        "xb - (u1_best + bd) < 2.0 * tol1:")
+    add("                                bd = tol1 if xm >= u1_best else -tol1")
+    add("                    if not parabola:")  # else a golden-section step
+    add("                        be = (xa - u1_best) if u1_best >= xm else (xb - u1_best)")
+    add(f"                        bd = {GOLDEN} * be")
+    add("                    if abs(bd) >= tol1:")
+    add("                        u1 = u1_best + bd")
     add("                    else:")
-    add(f"                        u1 = u1_best + {GOLDEN} * (xb - u1_best)")
+    add("                        u1 = u1_best + (tol1 if bd >= 0.0 else -tol1)")
     add(f"                {L[outer]} = u1")
 
     def shifted(line: str) -> None:  # the one-control step, inside the outer loop
@@ -421,17 +453,30 @@ def _nested_step(add, call, L, split: dict, contract, objective: str,
     shifted("                hi = fixed")
     _minimise(shifted, call, L, split, inner, objective, numeric)
     add("                f = numpy.inf if empty else best_rate")
-    add(f"                if it >= {2 * OUTER_SCAN}:  # golden section: keep the best inside")
-    add("                    if f < f_best:")
-    add("                        if u1 < u1_best:")
-    add("                            xb = u1_best")
-    add("                        else:")
+    add(f"                if it >= {2 * OUTER_SCAN}:  # Brent: shrink the bracket")
+    add("                    if f <= f_best:")
+    add("                        if u1 >= u1_best:")
     add("                            xa = u1_best")
-    add("                    elif u1 < u1_best:")
-    add("                        xa = u1")
+    add("                        else:")
+    add("                            xb = u1_best")
+    add("                        bv = bw")
+    add("                        fv = fw")
+    add("                        bw = u1_best")
+    add("                        fw = f_best")
     add("                    else:")
-    add("                        xb = u1")
-    add("                if f < f_best:")
+    add("                        if u1 < u1_best:")
+    add("                            xa = u1")
+    add("                        else:")
+    add("                            xb = u1")
+    add("                        if f <= fw or bw == u1_best:")
+    add("                            bv = bw")
+    add("                            fv = fw")
+    add("                            bw = u1")
+    add("                            fw = f")
+    add("                        elif f <= fv or bv == u1_best or bv == bw:")
+    add("                            bv = u1")
+    add("                            fv = f")
+    add(f"                if f < f_best or (it >= {2 * OUTER_SCAN} and f <= f_best):")
     add("                    f_best = f")
     add("                    u1_best = u1")
     add("                    u2_best = best")
