@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from balance import assert_energy_balance
 
 import hessdsl
 from hessdsl.diagnostics import HessError
@@ -62,14 +63,8 @@ def test_energy_balance_closes_on_every_feasible_point(runs, objective):
     feasible = [p for p in runs[objective].points if p.feasible]
     assert len(feasible) >= 6
     for p in feasible:
-        m = p.metrics
-        for s in STORES:
-            assert m[f"E_ec_{s}_kWh"] == pytest.approx(m[f"E_t_{s}_kWh"] + m[f"E_loss_{s}_kWh"],
-                                                       rel=1e-6, abs=1e-9)
-        assert sum(m[f"E_t_{s}_kWh"] for s in STORES) == pytest.approx(
-            m["E_em_kWh"] + m["E_loss_dc_kWh"], rel=1e-6, abs=1e-9)
-        assert m["J_E_kWh"] == pytest.approx(sum(m[f"E_ec_{s}_kWh"] for s in STORES),
-                                             rel=1e-9, abs=1e-12)
+        assert p.store_names == list(STORES)
+        assert_energy_balance(p)
 
 
 def test_without_the_third_store_it_is_the_semi_active_wiring(runs):

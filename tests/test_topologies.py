@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from balance import assert_energy_balance
 
 import hessdsl
 from hessdsl.compile import contract
@@ -112,20 +113,7 @@ def test_energy_balance_closes_on_every_feasible_point(runs, name):
     feasible = [p for p in runs[name].points if p.feasible]
     assert feasible
     for p in feasible:
-        m = p.metrics
-        stores = p.store_names
-        for s in stores:  # per store: electrochemical = terminal + internal loss
-            assert m[f"E_ec_{s}_kWh"] == pytest.approx(m[f"E_t_{s}_kWh"] + m[f"E_loss_{s}_kWh"],
-                                                       rel=1e-6, abs=1e-9)
-        # the bus: what the stores deliver is the motor's demand plus the converters' losses
-        assert sum(m[f"E_t_{s}_kWh"] for s in stores) == pytest.approx(
-            m["E_em_kWh"] + m["E_loss_dc_kWh"], rel=1e-6, abs=1e-9)
-        # J_E is the integral of the model's energy rate: the stores' electrochemical energy
-        assert m["J_E_kWh"] == pytest.approx(sum(m[f"E_ec_{s}_kWh"] for s in stores),
-                                             rel=1e-9, abs=1e-12)
-        eff = hessdsl.results.store.efficiencies(p)
-        for s in stores:  # None where the store moved no energy
-            assert eff[f"eff_through_{s}"] is None or 0.9 < eff[f"eff_through_{s}"] <= 1.0
+        assert_energy_balance(p)
 
 
 def test_a_single_pack_is_the_hybrid_with_one_store_left(runs):
