@@ -232,3 +232,19 @@ def test_dp_holds_any_one_store_of_a_one_control_topology():
     for p in (pmp, dp):
         assert abs(p.metrics["dSoC_he"]) <= CS_TOLERANCE
     assert pmp.metrics["J_E_kWh"] == pytest.approx(dp.metrics["J_E_kWh"], rel=5e-3)
+
+
+def test_more_sustained_stores_than_controls_are_refused_at_the_topology(run_cli, tmp_path):
+    """Each sustained store needs a control to move its end SoC: all three is refused by
+    `hess check`, at the topology's declaration, not shot in vain."""
+    path = tmp_path / "held.hess"
+    path.write_text(
+        "import HESS.*;\n\nstudy T \"three held stores\"\n  Vehicles.Model3Glider car;\n"
+        "  Cycles.WLTC3bLow cycle;\n  Topologies.ThreeStoreHESS hess(he.cell = Cells.NCA_M35A, "
+        "hp.cell = Cells.NMC_VTC4,\n    he.sustained = true, P_design = 50 [kW]);\n"
+        "  objective energy_cs;\nend T;\n", encoding="utf-8")
+    code, _, err = run_cli("check", path)
+    assert code == 1
+    assert f"{path}:6:29: error: charge-sustaining holds at most 2 stores in " \
+        "HESS.Topologies.ThreeStoreHESS (one per control); sustained = true on 'he', 'hp', " \
+        "'sc'" in err, err

@@ -11,6 +11,9 @@ steps. Per step, with the states frozen at the step's start (explicit Euler):
 2. the control minimising the objective's rate on that interval: the closed-form stationary
    points on each side of the converter's kink (energy objectives), or a bisection-guarded
    Newton iteration on each side (TCO), plus the interval ends and 0, compared by rate;
+   with two controls, steps 1 and 2 are nested: the inner control's interval and minimiser
+   for a value of the outer one, and a scan plus Brent's method over the outer control's
+   own interval (``_nested_step``);
 3. the forward model at that control, bookkeeping, and the state update.
 
 The module source is written to the cache folder and imported from there, so numba's own
@@ -62,8 +65,8 @@ def total_names(split: dict, contract) -> list[str]:
 
 
 def trace_names(contract) -> list[str]:
-    """The kernel's time traces: the control and its admissible interval (where there is a
-    control), then per store."""
+    """The kernel's time traces: each control and its admissible interval (with two, the
+    inner one's at the chosen outer value), then per store."""
     own = [leaf(c) for c in contract.controls]
     return [x for c in own for x in (c, f"{c}_min", f"{c}_max")] + \
         [f"{t}_{s.name}" for s in contract.stores for t in STORE_TRACES]

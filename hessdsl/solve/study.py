@@ -21,6 +21,7 @@ from hessdsl.solve.pmp import Drive, Simulation, drive_for, simulate, store_exis
 
 CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
 CS_ITERATIONS = 30
+CS_SWEEPS = 4  # several sustained stores: Gauss-Seidel sweeps where Newton did not converge
 CHUNK_ELEMENTS = 20_000_000  # steps x designs solved at once (each array 160 MB at most)
 TRACE_MEMORY_LIMIT = 8 * 2**30  # bytes of time traces kept for a run
 CS_LAMBDA_PER_CELL = 0.1  # V per series cell: first guess of the co-state's bracket
@@ -480,11 +481,7 @@ def solve_group(group: Group, drive: Drive, objective: str, keep_traces: bool,
 def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: bool,
                       minimiser: str = "auto"):
     """Shoot the constant co-state λ on the sustained store's current so that store ends at
-    its start SoC.
-
-    ΔSoC grows monotonically with λ. Per design, a bracket [λ_lo, λ_hi] around the root is
-    grown from λ = 0, then closed by regula falsi with the Illinois modification; every
-    iteration re-simulates only the designs that have not converged (vectorised over them)."""
+    its start SoC (:func:`shoot_costate` from λ = 0)."""
     n = group.n
     held = group.contract.sustained(group.params)[0]
     others = " and ".join(s.name for s in group.contract.stores if s is not held)
@@ -496,46 +493,11 @@ def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: b
                        minimiser=minimiser)
         return np.nan_to_num(sim.totals[swing], nan=1.0)
 
-    lo = np.zeros(n)
-    first = simulate(group, drive, objective, lo, minimiser=minimiser)
-    f_lo = np.nan_to_num(first.totals[swing], nan=1.0)
+    first = simulate(group, drive, objective, np.zeros(n), minimiser=minimiser)
     both &= ~first.design_failures  # the sizing fails whatever λ is: nothing to shoot
     scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[held.var("series")], dtype=float)
-    hi = np.where(f_lo < 0, scale, -scale)
-    f_hi = np.zeros(n)
-    todo = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE))
-    unbracketed = np.zeros(n, dtype=bool)
-    for _ in range(6):  # grow the bracket until ΔSoC changes sign
-        if todo.size == 0:
-            break
-        f_hi[todo] = dsoc(hi, todo)
-        same = todo[np.sign(f_hi[todo]) == np.sign(f_lo[todo])]
-        # ΔSoC no longer moves with λ: the limits pin the split, the sign change is out of reach
-        pinned = np.abs(f_hi[same] - f_lo[same]) <= CS_TOLERANCE
-        unbracketed[same[pinned]] = True
-        lo[same], f_lo[same] = hi[same], f_hi[same]
-        hi[same] *= 4
-        todo = same[~pinned]
-    unbracketed[todo] = True
-    lam = np.where(np.abs(f_lo) <= CS_TOLERANCE, lo, hi)
-    active = np.flatnonzero(both & (np.abs(f_lo) > CS_TOLERANCE) & (np.abs(f_hi) > CS_TOLERANCE)
-                            & (np.sign(f_lo) != np.sign(f_hi)))
-    kept = np.zeros(n, dtype=int)  # which end survived last time: Illinois halves a stale end
-    for _ in range(CS_ITERATIONS):
-        if active.size == 0:
-            break
-        a, b, fa, fb = lo[active], hi[active], f_lo[active], f_hi[active]
-        c = b - fb * (b - a) / (fb - fa)
-        lam[active] = c
-        fc = dsoc(lam, active)
-        left = np.sign(fc) == np.sign(fa)  # root lies between c and b
-        lo[active] = np.where(left, c, a)
-        f_lo[active] = np.where(left, fc, np.where(kept[active] == -1, fa / 2, fa))
-        hi[active] = np.where(left, b, c)
-        f_hi[active] = np.where(left, np.where(kept[active] == 1, fb / 2, fb), fc)
-        kept[active] = np.where(left, 1, -1)
-        active = active[np.abs(fc) > CS_TOLERANCE]
-    lam = np.where(both, lam, 0.0)
+    lam, unbracketed = shoot_costate(dsoc, np.zeros(n),
+                                     np.nan_to_num(first.totals[swing], nan=1.0), scale, both)
     sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
     end = sim.totals[swing]
     for d in range(n):
@@ -556,6 +518,56 @@ def charge_sustaining(group: Group, drive: Drive, objective: str, keep_traces: b
     return sim, lam
 
 
+def shoot_costate(dsoc, start: np.ndarray, f_start: np.ndarray, scale, shoot: np.ndarray,
+                  plateaus: bool = True):
+    """Per design of ``shoot``, the co-state λ (one, the others held) at which its store ends
+    at its start SoC: ``dsoc(lam, idx)`` is the store's ΔSoC for the designs ``idx``, at
+    ``f_start`` from ``start``. ΔSoC grows monotonically with λ: a bracket is grown from the
+    start (steps of ``scale``, times 4 each time), then closed by regula falsi with the
+    Illinois modification; every iteration re-simulates only the designs not converged.
+    Returns λ (``start`` outside ``shoot``) and where no bracket was found (the limits pin
+    the split: the sign change is out of reach). ``plateaus``: a ΔSoC that does not move
+    between two probes ends the search; False keeps growing the bracket (a store that
+    saturates, e.g. a small supercapacitor bank full or empty, moves again further on)."""
+    n = len(start)
+    lo, f_lo = start.copy(), f_start.copy()
+    hi = np.where(f_lo < 0, start + scale, start - scale)
+    f_hi = np.zeros(n)
+    todo = np.flatnonzero(shoot & (np.abs(f_lo) > CS_TOLERANCE))
+    unbracketed = np.zeros(n, dtype=bool)
+    for _ in range(6):  # grow the bracket until ΔSoC changes sign
+        if todo.size == 0:
+            break
+        f_hi[todo] = dsoc(hi, todo)
+        same = todo[np.sign(f_hi[todo]) == np.sign(f_lo[todo])]
+        # ΔSoC no longer moves with λ: the limits pin the split, the sign change is out of reach
+        pinned = (np.abs(f_hi[same] - f_lo[same]) <= CS_TOLERANCE) & plateaus
+        unbracketed[same[pinned]] = True
+        lo[same], f_lo[same] = hi[same], f_hi[same]
+        hi[same] = start[same] + 4 * (hi[same] - start[same])
+        todo = same[~pinned]
+    unbracketed[todo] = True
+    lam = np.where(np.abs(f_lo) <= CS_TOLERANCE, lo, hi)
+    active = np.flatnonzero(shoot & (np.abs(f_lo) > CS_TOLERANCE)
+                            & (np.abs(f_hi) > CS_TOLERANCE) & (np.sign(f_lo) != np.sign(f_hi)))
+    kept = np.zeros(n, dtype=int)  # which end survived last time: Illinois halves a stale end
+    for _ in range(CS_ITERATIONS):
+        if active.size == 0:
+            break
+        a, b, fa, fb = lo[active], hi[active], f_lo[active], f_hi[active]
+        c = b - fb * (b - a) / (fb - fa)
+        lam[active] = c
+        fc = dsoc(lam, active)
+        left = np.sign(fc) == np.sign(fa)  # root lies between c and b
+        lo[active] = np.where(left, c, a)
+        f_lo[active] = np.where(left, fc, np.where(kept[active] == -1, fa / 2, fa))
+        hi[active] = np.where(left, b, c)
+        f_hi[active] = np.where(left, np.where(kept[active] == 1, fb / 2, fb), fc)
+        kept[active] = np.where(left, 1, -1)
+        active = active[np.abs(fc) > CS_TOLERANCE]
+    return np.where(shoot, lam, start), unbracketed
+
+
 def sustain_several(group: Group, drive: Drive, objective: str, keep_traces: bool,
                     minimiser: str = "auto"):
     """Shoot a constant co-state per sustained store (the columns of λ) so that every one of
@@ -564,7 +576,9 @@ def sustain_several(group: Group, drive: Drive, objective: str, keep_traces: boo
     updated from every trial by Broyden's rank-one rule; a trial that does not reduce the
     largest |ΔSoC| is refused and the design's step halved (its Jacobian re-measured).
     A store that does not exist has no current to move: pinv gives its co-state no step.
-    Vectorised over the designs not yet converged, like the one-store regula falsi."""
+    Where Newton does not converge, Gauss-Seidel sweeps shoot each store's co-state in turn
+    with the one-store bracketed regula falsi (:func:`shoot_costate`), the others held.
+    Vectorised over the designs not yet converged, like the one-store shooting."""
     n = group.n
     held = group.contract.sustained(group.params)
     names = [s.name for s in held]
@@ -615,6 +629,21 @@ def sustain_several(group: Group, drive: Drive, objective: str, keep_traces: boo
         damp[refused] *= 0.5
         measure[refused] = True
         active = active[(np.abs(r[active]).max(axis=1) > CS_TOLERANCE) & (damp[active] > 1e-3)]
+    # the bracketed fallback where Newton did not converge (a ΔSoC that the limits flatten
+    # or steepen over λ): Gauss-Seidel sweeps, each store's co-state shot in turn by the
+    # one-store regula falsi with the others held
+    for _ in range(CS_SWEEPS):
+        rest = shoot & (np.abs(r).max(axis=1) > CS_TOLERANCE)
+        if not rest.any():
+            break
+        for j in range(S):
+            def own(column, idx, j=j):
+                trial = lam.copy()
+                trial[:, j] = column
+                return swing(trial, idx)[0][:, j]
+
+            lam[:, j] = shoot_costate(own, lam[:, j], r[:, j], scale[:, j], rest, False)[0]
+            r[rest] = swing(lam, np.flatnonzero(rest))[0]
     lam = np.where(shoot[:, None], lam, 0.0)
     sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
     for d in np.flatnonzero(sim.feasible):
