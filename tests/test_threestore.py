@@ -248,3 +248,24 @@ def test_more_sustained_stores_than_controls_are_refused_at_the_topology(run_cli
     assert f"{path}:6:29: error: charge-sustaining holds at most 2 stores in " \
         "HESS.Topologies.ThreeStoreHESS (one per control); sustained = true on 'he', 'hp', " \
         "'sc'" in err, err
+
+
+def test_the_recording_carries_both_controls(tmp_path):
+    """`--rrd` of a two-control study: every design's series, both controls and their
+    intervals among them, read back with Rerun's own reader equal the traces."""
+    from test_views_rerun import check_design, chunks_by_entity
+
+    from hessdsl.views import rerun_log
+
+    results = hessdsl.load(STUDY, study_name="Three", gamma=[0.2],
+                           overrides={"hess.beta": [0.1]}).run("energy", keep_traces=True)
+    (p,) = results.points
+    trace = results.trace(p)
+    for control in ("P_he_bus", "P_sc_bus"):
+        assert np.all(trace[f"{control}_min"] <= trace[control] + 1e-6)
+        assert np.all(trace[control] <= trace[f"{control}_max"] + 1e-6)
+    assert {"P_he_bus", "P_sc_bus"} <= {s.key for _, _, series in rerun_log.quantities(results)
+                                         for s in series}
+    path = tmp_path / "three.rrd"
+    rec = rerun_log.write_recording(results, path)
+    check_design(chunks_by_entity(path), rec.designs[(p.pair, p.gamma)], results, p)
