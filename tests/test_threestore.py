@@ -269,3 +269,33 @@ def test_the_recording_carries_both_controls(tmp_path):
     path = tmp_path / "three.rrd"
     rec = rerun_log.write_recording(results, path)
     check_design(chunks_by_entity(path), rec.designs[(p.pair, p.gamma)], results, p)
+
+
+def test_the_tui_shows_three_stores_and_two_controls(three, runs, tmp_path):
+    """The TUI's pilot: the sweep of the two-control study fills the table, and a row's
+    power traces are the demand, both controls and the three stores, as the API gives them."""
+    from test_views_tui import SIZE, sync, wait_done
+
+    from hessdsl.views.tui.app import HessApp
+    from hessdsl.views.tui.widgets import SweepTable, TracePlot
+
+    @sync
+    async def drive():
+        app = HessApp(str(STUDY), study_name="Three", out_dir=tmp_path)
+        async with app.run_test(size=SIZE) as pilot:
+            await wait_done(pilot)
+            assert app.query_one(SweepTable).row_count == len(runs["energy"].points)
+            await pilot.press("down")
+            await pilot.pause(0.1)
+            plot = app.query_one("#trace-power", TracePlot)
+            # the bus's own traces first (the demand, then the controls), then the stores
+            assert plot.keys[:3] == ("P_em", "P_he_bus", "P_sc_bus")
+            assert sorted(plot.keys[3:]) == ["P_he", "P_hp", "P_sc"]
+            assert sorted(app.query_one("#trace-soc", TracePlot).keys) == \
+                ["SoC_he", "SoC_hp", "SoC_sc"]
+            point = app.query_one("PointInfo").point
+            np.testing.assert_allclose(plot.data["P_sc_bus"],
+                                       app.results.trace(point)["P_sc_bus"] * 1e-3, rtol=1e-9,
+                                       atol=1e-12)
+
+    drive()
