@@ -157,7 +157,8 @@ MISTAKES = [
      "'hess.dcdc' is not a store of the topology 'hess'", "did you mean 'hess.hp'"),
     ("objective hess.energy > 0;", 13, 13, "an objective is a number", ""),
     ("objective energy_cs;\n  sustain hess.he;", 14, 3,
-     "charge-sustaining holds one store; 'energy_cs; sustain hess.he' holds", "hold one store"),
+     "charge-sustaining holds at most 1 store in HESS.Topologies.SemiActiveHESS (one per "
+     "control); 'energy_cs; sustain hess.he' holds 'he', 'hp'", "hold 1 store at most"),
 ]
 
 

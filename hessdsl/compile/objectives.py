@@ -175,28 +175,33 @@ def _with_sustain(objective: Objective, flat: FlatModel, contract: Contract) -> 
                                              f"'{contract.topology}'",
                                        (did_you_mean(path, list(names)),
                                         "stores: " + ", ".join(names))))
+        if names[path] in held:
+            raise HessError(Diagnostic(span, f"'{path}' is sustained twice",
+                                       ("name each store once",)))
         held.append(names[path])
-    if len(held) > 1:  # one co-state is shot today (several: multi-store shooting)
-        raise HessError(Diagnostic(flat.sustain[1][1], "charge-sustaining holds one store; "
-                                   "sustain names " + ", ".join(f"'{h}'" for h in held)))
     text = f"{objective.name}; sustain " + ", ".join(p for p, _ in flat.sustain)
     return replace(objective, name=text, key=WRITTEN, held=tuple(held), written=True)
 
 
 def run_objective(flat: FlatModel, contract: Contract, study, params: dict,
                   name: str | None) -> Objective:
-    """:func:`study_objective`, checked against the designs: one co-state is shot today, so
-    an objective holding two stores (e.g. `sustain hess.he;` on energy_cs, which holds hp)
-    would leave one free, and is refused."""
+    """:func:`study_objective`, checked against the designs: a constant co-state is shot per
+    held store and each needs a control of its own to move its store's end SoC, so an
+    objective holding more stores than the topology has controls (e.g. `sustain hess.he;` on
+    energy_cs, which holds hp, with one control) would leave one free, and is refused."""
     objective = study_objective(flat, contract, study, name)
     held = objective.stores(contract, params)
-    if len(held) > 1:
+    most = len(contract.controls)
+    if most and len(held) > most:
         span = flat.sustain[0][1] if flat.sustain else \
             study.objective_span or study.entry.node.span
-        raise HessError(Diagnostic(span, f"charge-sustaining holds one store; '{objective}' "
-                                         "holds " + ", ".join(f"'{s.name}'" for s in held),
-                                   ("hold one store: sustain it, or use an objective "
-                                    "without sustained = true",)))
+        raise HessError(Diagnostic(span, f"charge-sustaining holds at most {most} store"
+                                         f"{'s' if most != 1 else ''} in {contract.cls} (one "
+                                         f"per control); '{objective}' holds "
+                                         + ", ".join(f"'{s.name}'" for s in held),
+                                   (f"hold {most} store{'s' if most != 1 else ''} at most: "
+                                    "sustain fewer, or use an objective without "
+                                    "sustained = true",)))
     return objective
 
 
@@ -209,17 +214,17 @@ def compiled(flat: FlatModel, contract: Contract, run: Objective) -> list[Object
     return out
 
 
-def co_state_store(objective: Objective, contract: Contract, params: dict) -> Store | None:
-    """The store whose current carries the co-state in the compiled rate: the first held
-    one; a written objective always carries one (on the store the DP grids: the sustained,
-    else the first), so that the DP can solve it free-ended too."""
+def co_state_stores(objective: Objective, contract: Contract, params: dict) -> list[Store]:
+    """The stores whose currents carry the co-states in the compiled rate (``lam``, ``lam_1``…
+    in this order): the held ones; a written objective always carries one (on the store the
+    DP grids: the sustained, else the first), so that the DP can solve it free-ended too."""
     held = objective.stores(contract, params)
     if held:
-        return held[0]
+        return held
     if objective.written:
         flagged = contract.sustained(params)
-        return (flagged or contract.stores)[0]
-    return None
+        return [(flagged or contract.stores)[0]]
+    return []
 
 
 def parameter_value(params: dict, j: int | None = None):

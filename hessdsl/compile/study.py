@@ -21,7 +21,13 @@ import numpy as np
 from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
-from hessdsl.compile.objectives import Objective, compiled, declared, run_objective
+from hessdsl.compile.objectives import (
+    Objective,
+    co_state_stores,
+    compiled,
+    declared,
+    run_objective,
+)
 from hessdsl.compile.system import System, build_system
 from hessdsl.compile.wiring import wiring_problems
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
@@ -49,6 +55,7 @@ ROLE_BASES = {
     "cycle": "HESS.Cycles.Cycle",
     "topology": TOPOLOGY,
 }
+MAX_CONTROLS = 2  # the kernel's minimiser: one control, or two nested (docs/solver.md)
 # what the solver reports from the vehicle interface besides the demand
 VEHICLE_OUTPUTS = ("P_shaft", "P_loss_em")
 
@@ -273,7 +280,10 @@ def compile_study(path: str, lib_paths=(), objective: Objective | str | None = N
                  if p.split(".", 1)[0] in (roles["vehicle"], roles["topology"])}
         objectives = compiled(flat, contract, run)
         k = cache.key(lib.source_digest(), repr(sorted(coded.items())),
-                      repr(sorted(roles.items())), "|".join(o.identity() for o in objectives))
+                      repr(sorted(roles.items())), "|".join(o.identity() for o in objectives),
+                      # the stores whose currents carry co-states are baked into the code
+                      repr([[s.name for s in co_state_stores(o, contract, params)]
+                            for o in objectives]))
         payload = generated.get(k) or cache.load(k)
         if not _complete(payload):
             payload = _generate(flat, roles, contract, params, objectives)
@@ -334,11 +344,12 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
     topo = roles["topology"]
     span = declaration_span(study.entry.node, topo, study.entry.node.span)
     contract = read_contract(flat, topo, roles["vehicle"], span)
-    if len(contract.controls) > 1:
+    if len(contract.controls) > MAX_CONTROLS:
         found = ", ".join(c.rsplit(".", 1)[-1] for c in contract.controls)
         raise HessError(Diagnostic(span, f"topology '{topo}' ({contract.cls}) has "
                                          f"{len(contract.controls)} controls ({found}): the "
-                                         "solver handles topologies with one control or none",
+                                         f"solver handles topologies with up to {MAX_CONTROLS} "
+                                         "controls (a nested minimiser per step)",
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
     problems = unenforced_limits(flat, roles, contract) + \
@@ -349,13 +360,18 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
 
 
 def check_sustained(study: StudyDef, contract: Contract, params: dict) -> None:
-    """One co-state is shot: a second sustained store would be ignored, so it is refused."""
+    """A constant co-state per sustained store is shot, and each needs a control of its own
+    to move its store's end SoC: more sustained stores than controls cannot all be met (the
+    demand's net energy must come from somewhere), so they are refused rather than missed."""
     held = contract.sustained(params)
-    if len(held) > 1:
+    most = len(contract.controls)
+    if most and len(held) > most:  # without a control the wiring alone decides (simulated)
         raise HessError(Diagnostic(
             declaration_span(study.entry.node, contract.topology, study.entry.node.span),
-            "charge-sustaining holds one store; sustained = true on "
-            + ", ".join(f"'{s.name}'" for s in held), ("set sustained = true on one store only",)))
+            f"charge-sustaining holds at most {most} store{'s' if most != 1 else ''} in "
+            f"{contract.cls} (one per control); sustained = true on "
+            + ", ".join(f"'{s.name}'" for s in held),
+            (f"set sustained = true on {most} store{'s' if most != 1 else ''} at most",)))
 
 
 def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params: dict,
@@ -393,6 +409,6 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
                   "objectives": split.objectives, "rates": split.rates,
-                  "co_states": split.co_states, "open": split.open},
+                  "co_states": split.co_states, "open": split.open, "rests": split.rests},
         "contract": contract.as_dict(),
     }

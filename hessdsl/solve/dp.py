@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hessdsl.compile.contract import declaration_span
 from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
@@ -760,9 +761,9 @@ def co_state_rate(split: dict, objective, store, where) -> str:
     """The compiled objective the DP runs on: ``objective`` itself where its rate carries a
     co-state on the grid store, else a declared one with the same rate that does (the
     co-state term gives the store's current)."""
-    if split["co_states"][objective.key] == store.name:
+    if split["co_states"][objective.key] == [store.name]:
         return objective.key
-    same = [k for k in split["objectives"] if split["co_states"][k] == store.name
+    same = [k for k in split["objectives"] if split["co_states"][k] == [store.name]
             and split["rates"][k] == split["rates"][objective.key]]
     if not same:
         raise HessError(Diagnostic(where, f"dynamic programming solves an objective whose "
@@ -771,6 +772,25 @@ def co_state_rate(split: dict, objective, store, where) -> str:
                                    ("write the objective in the study (objective EXPR;), "
                                     "or declare it with sustained = true",)))
     return same[0]
+
+
+def refuse_several_controls(study: Study, group) -> None:
+    """The DP grids one store's SoC and searches one control per step; with two controls it
+    would grid a SoC per sustained store and search a 2-D control set at every grid point
+    (G² states × C² candidates × steps: 201² × 25² × 9000 for the paper's cycle), beyond what
+    it can hold, so such a topology is refused at its declaration, not solved in part."""
+    contract = group.contract
+    if len(contract.controls) < 2:
+        return
+    node = study.compiled.study.entry.node
+    found = ", ".join(leaf(c) for c in contract.controls)
+    raise HessError(Diagnostic(
+        declaration_span(node, contract.topology, node.span),
+        f"dynamic programming handles one control: topology '{contract.topology}' "
+        f"({contract.cls}) has {len(contract.controls)} ({found})",
+        ("a DP over two controls and the SoC of every sustained store would need "
+         f"{GRID}² grid states × {CANDIDATES}² candidates per step, too large to hold",
+         "solve it by PMP: hess run without --method dp")))
 
 
 def solve_dp(study: Study, gammas: list[float] | None = None, objective=None,
@@ -790,7 +810,8 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective=None,
     J_E measures the interpolation error."""
     objective = study.compiled.objective_named(objective)
     where = study.compiled.study.objective_span or study.compiled.study.entry.node.span
-    for g in study.compiled.groups:  # before any work: an objective the DP cannot solve
+    for g in study.compiled.groups:  # before any work: what the DP cannot solve
+        refuse_several_controls(study, g)
         if g.contract.controls:
             co_state_rate(g.split, objective, grid_store(g, objective), where)
     if grid < 2 or candidates < 2:
