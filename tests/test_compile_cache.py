@@ -1,5 +1,7 @@
-"""The on-disk cache of generated code: a hit skips SymPy (measured in fresh processes), and
-editing a model file changes the key (a miss)."""
+"""The on-disk cache of generated code, keyed by structure: a hit skips SymPy (measured in
+fresh processes); a value edit (a comment, a cell's resistance) is a hit that runs with the new
+value and without SymPy or numba compiling; a structural edit of one cell recompiles its pair
+only."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from hessdsl.compile import cache
+from hessdsl.resources import stdlib_root
 
 REPO = Path(__file__).resolve().parents[1]
 STUDY = REPO / "tests" / "data" / "short_study.hess"
@@ -21,19 +24,31 @@ LOAD = """
 import json, sys, time
 t0 = time.perf_counter()
 import hessdsl
-hessdsl.load('tests/data/short_study.hess')
+hessdsl.load('short_study.hess')
 print(json.dumps({'seconds': time.perf_counter() - t0, 'sympy': 'sympy' in sys.modules}))
 """
 
-# Compile with the SymPy stage replaced by a tripwire: a hit never reaches it, a miss does.
+# Compile, counting the combinations that reach the SymPy stage (misses).
 PROBE = """
 import json, sys
 from hessdsl.compile import study as cs
-def tripwire(*args, **kwargs):
-    raise SystemExit('MISS')
-cs._generate = tripwire
+generate, misses = cs._generate, []
+def counted(flat, *args, **kwargs):
+    misses.append(flat.name)
+    return generate(flat, *args, **kwargs)
+cs._generate = counted
 compiled = cs.compile_study(sys.argv[1])
-print(json.dumps({'hits': compiled.cache_hits, 'sympy': 'sympy' in sys.modules}))
+print(json.dumps({'hits': compiled.cache_hits, 'misses': len(misses),
+                  'sympy': 'sympy' in sys.modules,
+                  'R25': [float(g.params['hess.hp.cell.R25'][0]) for g in compiled.groups]}))
+"""
+
+# The whole `hess run`, in the process a user starts, then what it imported.
+RUN = """
+import json, sys
+from hessdsl.cli import main
+code = main(['run', 'short_study.hess', '--quiet', '--json', 'out.json'])
+print(json.dumps({'code': code, 'sympy': 'sympy' in sys.modules}))
 """
 
 
@@ -45,14 +60,27 @@ def run(code: str, cwd: Path, cache_dir: Path, *args: str) -> subprocess.Complet
                           capture_output=True, text=True, timeout=300)
 
 
+def probe(work: Path, cache_dir: Path) -> dict:
+    proc = run(PROBE, work, cache_dir, "short_study.hess")
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def kernel_files(cache_dir: Path) -> dict[str, int]:
+    """Every kernel module and numba cache file, with its modification time."""
+    return {str(p.relative_to(cache_dir)): p.stat().st_mtime_ns
+            for p in (cache_dir / "kernels").rglob("*") if p.is_file()}
+
+
 @pytest.fixture(scope="module")
 def two_loads(tmp_path_factory):
-    """Load the short study twice in fresh processes sharing one empty cache folder."""
+    """Load the short study twice in fresh processes sharing one empty cache folder, on a
+    private copy of the study and of the library (found first, next to the study)."""
     tmp = tmp_path_factory.mktemp("cache_test")
-    # a private copy of the study at the same relative path, so editing it is safe
     work = tmp / "work"
-    (work / "tests" / "data").mkdir(parents=True)
-    shutil.copy(STUDY, work / "tests" / "data" / "short_study.hess")
+    work.mkdir()
+    shutil.copy(STUDY, work / "short_study.hess")
+    shutil.copytree(stdlib_root() / "HESS", work / "HESS")
     cache_dir = tmp / "cache"
 
     def load() -> dict:
@@ -68,32 +96,90 @@ def two_loads(tmp_path_factory):
     return {"work": work, "cache": cache_dir, "cold": cold, "warm": warm, "entries": entries}
 
 
+def edited(path: Path, old: str, new: str):
+    """Replace ``old`` by ``new`` in ``path`` (once, and it must be there)."""
+    text = path.read_text(encoding="utf-8")
+    assert text.count(old) == 1, old
+    path.write_text(text.replace(old, new), encoding="utf-8")
+    return text
+
+
 def test_a_cache_hit_is_faster_and_never_reaches_sympy(two_loads):
     work, cache_dir = two_loads["work"], two_loads["cache"]
     cold, warm = two_loads["cold"], two_loads["warm"]
     assert cold["sympy"] is True  # the first load compiled
-    assert len(two_loads["entries"]) == 2  # one entry per cell pair (NMC, LTO)
+    # NMC_VTC4 and LTO32140 are one model (GenericCell) with other values: one entry
+    assert len(two_loads["entries"]) == 1
     assert warm["seconds"] < cold["seconds"]
     assert sorted(p.name for p in cache_dir.glob("*.json")) == two_loads["entries"]
-
-    # the same file again: both groups hit, the SymPy stage is never reached
-    probe = run(PROBE, work, cache_dir, "tests/data/short_study.hess")
-    assert probe.returncode == 0, probe.stderr
-    assert json.loads(probe.stdout)["hits"] == 2
-
-    # edit the model file (a comment is enough: the key hashes the source text) -> a miss
-    path = work / "tests" / "data" / "short_study.hess"
-    original = path.read_text(encoding="utf-8")
-    path.write_text(original + "// edited\n", encoding="utf-8")
-    try:
-        probe = run(PROBE, work, cache_dir, "tests/data/short_study.hess")
-        assert probe.returncode == 1 and probe.stderr.strip() == "MISS", probe.stderr
-    finally:
-        path.write_text(original, encoding="utf-8")
+    assert probe(work, cache_dir) == {"hits": 2, "misses": 0, "sympy": False,
+                                      "R25": [0.020, 0.0015]}
 
 
 def test_a_cache_hit_does_not_import_sympy(two_loads):
     assert two_loads["warm"]["sympy"] is False
+
+
+def test_a_value_edit_runs_without_sympy_or_numba_compiling(two_loads):
+    """A comment and a cell's resistance edited: the same code, the new value."""
+    work, cache_dir = two_loads["work"], two_loads["cache"]
+    cell = work / "HESS" / "Cells" / "NMC_VTC4.hess"
+    proc = run(RUN, work, cache_dir)
+    assert proc.returncode == 0, proc.stderr
+    before = json.loads((work / "out.json").read_text(encoding="utf-8"))
+    kernels = kernel_files(cache_dir)
+    original = edited(cell, "R25 = 0.020 [Ohm],", "R25 = 0.9*0.020 [Ohm], // less resistive")
+    try:
+        assert probe(work, cache_dir) == {"hits": 2, "misses": 0, "sympy": False,
+                                          "R25": [0.9 * 0.020, 0.0015]}
+        proc = run(RUN, work, cache_dir)
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"code": 0, "sympy": False}
+        assert kernel_files(cache_dir) == kernels  # nothing written, nothing recompiled
+        after = json.loads((work / "out.json").read_text(encoding="utf-8"))
+    finally:
+        cell.write_text(original, encoding="utf-8")
+    def optimum(results, cell):
+        return [p for p in results["pairs"] if p["hp"] == cell][0]["optimum"]["J_E_kWh"]
+
+    nmc, lto = optimum(before, "NMC_VTC4"), optimum(before, "LTO32140")
+    nmc_after, lto_after = optimum(after, "NMC_VTC4"), optimum(after, "LTO32140")
+    assert nmc_after < nmc  # less loss in the hp cells
+    assert lto_after == lto  # the other pair untouched
+
+
+def test_a_structural_edit_recompiles_only_its_pair(two_loads):
+    work, cache_dir = two_loads["work"], two_loads["cache"]
+    cell = work / "HESS" / "Cells" / "NMC_VTC4.hess"
+    original = edited(cell, "end NMC_VTC4;", "  Power heat \"twice the loss\";\n"
+                                             "equation\n  heat = 2*P_loss;\nend NMC_VTC4;")
+    try:
+        assert probe(work, cache_dir)["misses"] == 1  # the NMC pair only
+        assert probe(work, cache_dir)["misses"] == 0  # and then it is cached
+    finally:
+        cell.write_text(original, encoding="utf-8")
+    assert probe(work, cache_dir)["misses"] == 0  # the first form is still there
+
+
+def test_values_that_choose_another_root_recompile(two_loads):
+    """A start value that makes the other root of the hp pack's quadratic the nearest: the
+    cached code fails its judgement and the combinations compile anew (a second variant);
+    the first variant still serves the study's own values."""
+    work, cache_dir = two_loads["work"], two_loads["cache"]
+    study = work / "short_study.hess"
+    original = edited(study, "P_design = car.motor.P_max)",
+                      "P_design = car.motor.P_max, hp.I(start = 1e5 [A]))")
+    try:
+        assert probe(work, cache_dir)["misses"] == 1  # both pairs judge alike: one variant
+    finally:
+        study.write_text(original, encoding="utf-8")
+    [entry] = [json.loads(p.read_text(encoding="utf-8")) for p in cache_dir.glob("*.json")
+               if p.name in two_loads["entries"]]
+    first, second = entry["variants"]
+    assert first["split"]["source"] != second["split"]["source"]
+    assert [c["chosen"] for c in first["judged"]["checks"] if c["kind"] == "nearest"][0] != \
+        [c["chosen"] for c in second["judged"]["checks"] if c["kind"] == "nearest"][0]
+    assert probe(work, cache_dir)["misses"] == 0
 
 
 def test_cache_key_and_store(tmp_path, monkeypatch):

@@ -1,4 +1,5 @@
-"""On-disk cache of generated code, keyed by a hash of every source file that went into it.
+"""On-disk cache of generated code, keyed by the structure it is generated from
+(compile/structure); the few choices nominal values made are judged again at load.
 
 A hit returns the generated source and its metadata without importing SymPy.
 """
@@ -35,8 +36,8 @@ def _compiler_digest() -> str:
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "power_split.py", "solve.py",
-               "study.py", "symbolic.py", "system.py")
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py", "power_split.py",
+               "solve.py", "structure.py", "study.py", "symbolic.py", "system.py")
 
 
 def key(*parts: str) -> str:

@@ -24,16 +24,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import SUSTAINING, Contract
 from hessdsl.compile.names import BOUND, DT, LAM
-from hessdsl.compile.solve import causalize, inline, prune
+from hessdsl.compile.nominal import start_name, start_value
+from hessdsl.compile.solve import Nominal, causalize, inline, learn, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
-from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
 
 
@@ -136,14 +135,14 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     control, demand = (contract.controls or [None])[0], contract.demand
     res = residuals(system)
     spans = [e.span for e in system.equations]
-    env = dict(nominal)
-    start = {}
+    env = nominal.copy()
+    start = {}  # each unknown's start value, a known of its own: choices made on it are judged
     for name in system.unknowns:
-        var = flat.variables.get(name)
-        if var is not None and var.start is not None:
-            start[name] = evaluate(var.start, nominal)
+        if name in flat.variables:
+            env[start_name(name)] = start_value(flat, name, env)
+            start[name] = symbol(start_name(name))
     assignments = causalize(res, spans, list(system.unknowns), env, start, system.name)
-    forward_nominal = dict(env)
+    forward_nominal = env.copy()
     inputs = {demand} | ({control} if control else set())
     control_dependent = _depends(assignments, inputs)
     pre = [(n, e) for n, e in assignments if n not in control_dependent]
@@ -193,6 +192,8 @@ def _objectives(contract: Contract, objectives: list[str], post, keep: set, nomi
     c, u = symbol(control), sp.Symbol("u_side", positive=True)
     lam = symbol(LAM)
     sustained = contract.sustained(nominal)
+    if isinstance(nominal, Nominal):
+        nominal.judgements.sustained([s.name for s in sustained])
     closed: list[str] = []
     for objective in objectives:
         rate = _abs_as_piecewise(inline(symbol(f"{contract.topology}.{objective}"), post, keep))
@@ -237,7 +238,7 @@ def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict
         p_store = store.var("P")
         r = [x.xreplace({symbol(p_store): sp.Integer(0)}) for x in res]
         unknowns = [x for x in system.unknowns if x != p_store] + [control]
-        inv_env = dict(forward_nominal)
+        inv_env = forward_nominal.copy()
         inv_env.pop(control, None)
         inv = causalize_for(r, spans, unknowns, inv_env, {control: 0.0},
                             f"{system.name} (store {store.name} at rest)", control)
@@ -287,9 +288,9 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
             constraints.append(Constraint(name, after, var.min, var.max, None,
                                           owner.name if owner else None))
             continue
-        inv_env = dict(forward_nominal)
-        inv_env[str(bound)] = forward_nominal.get(name, np.nan)
-        inv_env[DT] = 1.0
+        inv_env = forward_nominal.copy()
+        learn(inv_env, str(bound), symbol(name))
+        learn(inv_env, DT, sp.Integer(1))
         inv_env.pop(control, None)
         inv = causalize_for(r, spans + [var.span] * (len(r) - len(spans)), unknowns, inv_env,
                             {control: 0.0}, f"{system.name} (limit on {name})", control)

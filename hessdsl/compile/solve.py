@@ -4,7 +4,9 @@ Each block (one equation, or an algebraic loop) is solved for its unknowns in cl
 When a block has several solutions (the quadratic P = (Voc - R*I)*I has two), the compiler
 takes the one nearest the unknowns' start values (default 0) at the nominal point: knowns at
 their start values, over all design points (median distance). Piecewise solutions that are
-each valid on a region are merged into one.
+each valid on a region are merged into one. With a `Nominal` environment every such choice is
+recorded (`Judgements`), so that cached code can be re-judged for other values without SymPy
+(compile/nominal).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 import sympy as sp
 
 from hessdsl.compile.causal import sort_equations
+from hessdsl.compile.nominal import ABSENT, cancels, nearest
 from hessdsl.compile.symbolic import symbol
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 
@@ -62,21 +65,17 @@ def _without_cancellation(expr, env: dict):
 
 def _sqrt_term(expr, env: dict):
     """(a, c*sqrt(b)) of a sum a + c*sqrt(b) whose two parts have opposite signs at the
-    nominal values (they cancel); None otherwise."""
+    nominal values (they cancel: compile/nominal.cancels); None otherwise."""
     roots = [t for t in expr.args
              if any(f.is_Pow and f.exp == sp.Rational(1, 2) for f in sp.Mul.make_args(t))]
     if len(roots) != 1:
         return None
     root = roots[0]
     rest = expr - root
-    with np.errstate(all="ignore"):
-        signs = np.sign(_numeric(rest, env)) * np.sign(_numeric(root, env))
-    # designs where the terms are not finite (a store that does not exist: Np = 0) or zero say
-    # nothing; judging by them made the form depend on which designs compiled the code first
-    known = np.isfinite(signs) & (signs != 0)
-    if not known.any():
-        return None
-    return None if np.all(signs[known] > 0) else (rest, root)
+    found = cancels(_numeric(rest, env), _numeric(root, env))
+    if isinstance(env, Nominal):
+        env.judgements.cancels(env.over_knowns(rest), env.over_knowns(root), found)
+    return (rest, root) if found else None
 
 
 def _numeric(expr, env: dict):
@@ -87,20 +86,85 @@ def _numeric(expr, env: dict):
 
 
 def _choose(candidates: list[dict], unknowns: list[sp.Symbol], env: dict, start: dict):
+    """The candidate nearest the start values (``start``: numbers or expressions of the
+    knowns; 0 where not given) at the nominal values (compile/nominal.nearest)."""
     if len(candidates) == 1:
         return candidates[0]
-    best, best_score = None, np.inf
-    for cand in candidates:
-        score = 0.0
-        for u in unknowns:
-            value = _numeric(cand[u], env)
-            with np.errstate(all="ignore"):
-                dist = np.abs(value - start.get(str(u), 0.0))
-            finite = dist[np.isfinite(dist)] if dist.ndim else dist[None][np.isfinite(dist)]
-            score += float(np.median(finite)) if finite.size else np.inf
-        if score < best_score:
-            best, best_score = cand, score
-    return best if best is not None else candidates[0]
+    starts = [sp.sympify(start.get(str(u), 0)) for u in unknowns]
+    chosen = nearest([[_numeric(c[u], env) for u in unknowns] for c in candidates],
+                     [_numeric(s, env) for s in starts])
+    if isinstance(env, Nominal):
+        env.judgements.nearest([[env.over_knowns(c[u]) for u in unknowns] for c in candidates],
+                               [env.over_knowns(s) for s in starts], chosen)
+    return candidates[chosen]
+
+
+class Judgements:
+    """The choices nominal values made while compiling one combination, with the quantities
+    each was made on (expressions of the knowns), for compile/nominal.hold."""
+
+    def __init__(self):
+        self.quantities: list[tuple[str, sp.Expr]] = []
+        self.checks: list[dict] = []
+
+    def _quantity(self, expr) -> str:
+        name = f"q{len(self.quantities)}"
+        self.quantities.append((name, expr))
+        return name
+
+    def nearest(self, values: list[list], starts: list, chosen: int) -> None:
+        self.checks.append({"kind": "nearest", "chosen": chosen,
+                            "values": [[self._quantity(v) for v in c] for c in values],
+                            "starts": [self._quantity(s) for s in starts]})
+
+    def cancels(self, rest, root, found: bool) -> None:
+        self.checks.append({"kind": "cancels", "found": found, "rest": self._quantity(rest),
+                            "root": self._quantity(root)})
+
+    def sustained(self, stores: list[str]) -> None:
+        self.checks.append({"kind": "sustained", "stores": stores})
+
+    def as_dict(self) -> dict:
+        """Generated numpy source of every quantity (one function, `judged`) and the checks."""
+        from hessdsl.compile.codegen import generate_function
+
+        outputs = [n for n, _ in self.quantities]
+        args = sorted({str(s) for _, e in self.quantities for s in e.free_symbols})
+        source = generate_function("judged", args, self.quantities, outputs) \
+            if self.quantities else ""
+        return {"source": source, "args": args, "outputs": outputs, "checks": self.checks}
+
+
+class Nominal(dict):
+    """Nominal values of the knowns (name → value over the designs), each with the expression
+    of the root knowns it was computed from (parameters, start values: those without one),
+    so that a choice made on them can be recorded as a function of the root knowns."""
+
+    def __init__(self, values: dict, judgements: Judgements, exprs: dict | None = None):
+        super().__init__(values)
+        self.judgements = judgements
+        self.exprs = dict(exprs or {})  # symbol -> expression of the root knowns
+
+    def copy(self) -> Nominal:
+        return Nominal(self, self.judgements, self.exprs)
+
+    def pop(self, name, *default):
+        self.exprs.pop(symbol(name), None)
+        return super().pop(name, *default)
+
+    def over_knowns(self, expr):
+        """``expr`` over the root knowns; a name the environment lacks is ABSENT (NaN, as in
+        `_numeric`; a symbol, since SymPy refuses NaN in a comparison)."""
+        expr = sp.sympify(expr).xreplace(self.exprs)
+        missing = {s: symbol(ABSENT) for s in expr.free_symbols if str(s) not in self}
+        return expr.xreplace(missing) if missing else expr
+
+
+def learn(env: dict, name: str, expr) -> None:
+    """Add ``name`` = ``expr`` (of names in ``env``) to the nominal environment."""
+    if isinstance(env, Nominal):
+        env.exprs[symbol(name)] = env.over_knowns(expr)
+    env[name] = _numeric(sp.sympify(expr), env)
 
 
 def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict,
@@ -140,7 +204,7 @@ def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict
         for u in syms:
             expr = chosen[u] if explicit is not None else _without_cancellation(chosen[u], env)
             assignments.append((str(u), expr))
-            env[str(u)] = _numeric(expr, env)
+            learn(env, str(u), expr)
     return assignments
 
 

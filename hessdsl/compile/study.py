@@ -21,7 +21,9 @@ import numpy as np
 from hessdsl.compile import cache
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
-from hessdsl.compile.system import System, build_system
+from hessdsl.compile.nominal import hold, nominal_env
+from hessdsl.compile.structure import structure_key
+from hessdsl.compile.system import build_system
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model import units
 from hessdsl.model.elaborate import (
@@ -34,7 +36,6 @@ from hessdsl.model.elaborate import (
 from hessdsl.model.evaluate import (
     assertion_violations,
     bound_violations,
-    evaluate,
     evaluate_parameters,
     out_of_bounds,
     references,
@@ -243,19 +244,19 @@ def compile_study(path: str, lib_paths=(), objective: str | None = None,
                 raise HessError(problems)
         points, params = design_parameters(study, flat, overrides)
         check_sustained(study, contract, params)
-        # the code is generated from the vehicle and the topology only: combinations that
-        # differ elsewhere (e.g. in the cycle) share it
-        coded = {p: label for p, label in labels.items()
-                 if p.split(".", 1)[0] in (roles["vehicle"], roles["topology"])}
-        k = cache.key(lib.source_digest(), repr(sorted(coded.items())),
-                      repr(sorted(roles.items())))
-        payload = generated.get(k) or cache.load(k)
-        if not _complete(payload):
+        # the code is generated from the structure of the vehicle and the topology only:
+        # combinations that differ elsewhere (the cycle) or in values only (cells that set
+        # other parameters of one model) share it, where the nominal judgements agree
+        k = cache.key(structure_key(flat, roles, contract, topology_objectives(flat, contract)))
+        variants = generated.get(k) or _variants(cache.load(k))
+        payload = _judged_variant(variants, flat, params, contract)
+        if payload is None:
             payload = _generate(flat, roles, contract, params)
-            cache.store(k, payload)
+            variants.append(payload)
+            cache.store(k, {"variants": variants})
         else:
             hits += 1
-        generated[k] = payload
+        generated[k] = variants
         group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"],
                       contract, absent_as_one_string(flat, contract, params, points))
         group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
@@ -285,21 +286,24 @@ def _complete(payload: dict | None) -> bool:
         return all(key in payload["split"] for key in ("source", "array_source", "args",
                                                         "outputs", "constraints", "states",
                                                         "closed_form", "objectives")) \
-            and "contract" in payload \
+            and all(key in payload["judged"] for key in ("source", "args", "outputs",
+                                                          "checks")) \
             and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
     except (KeyError, TypeError):
         return False
 
 
-def nominal_env(flat: FlatModel, system: System, params: dict) -> dict:
-    """Knowns at their start values (inputs 0) over all designs: where roots are chosen."""
-    env = dict(params)
-    for s in system.states:
-        env[s] = evaluate(flat.variables[s].start, env) if flat.variables[s].start else 0.0
-    for i in system.inputs:
-        var = flat.variables[i]
-        env[i] = evaluate(var.start, env) if var.start is not None else 0.0
-    return env
+def _variants(entry: dict | None) -> list[dict]:
+    """The cached code generated for one structure, one variant per set of judgements."""
+    variants = entry.get("variants") if isinstance(entry, dict) else None
+    return [v for v in variants if _complete(v)] if isinstance(variants, list) else []
+
+
+def _judged_variant(variants: list[dict], flat: FlatModel, params: dict,
+                    contract: Contract) -> dict | None:
+    """The variant whose nominal judgements hold for these values (None: compile anew)."""
+    sustained = [s.name for s in contract.sustained(params)]
+    return next((v for v in variants if hold(v["judged"], flat, params, sustained)), None)
 
 
 def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> Contract:
@@ -357,7 +361,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
     """Cache miss: SymPy derives and codegen writes the functions."""
     from hessdsl.compile.codegen import generate_function
     from hessdsl.compile.power_split import compile_power_split, residuals
-    from hessdsl.compile.solve import causalize, prune
+    from hessdsl.compile.solve import Judgements, Nominal, causalize, prune
 
     topo = roles["topology"]
     hess = build_system(flat, (topo,))
@@ -365,10 +369,11 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                           if flat.variables[s].start is None]:
         raise HessError(Diagnostic(span, f"state '{missing}' needs a start value",
                                    ("write e.g. 'Real x(start = 0)'",)))
+    judgements = Judgements()
     split = compile_power_split(flat, hess, contract, topology_objectives(flat, contract),
-                                nominal_env(flat, hess, params))
+                                Nominal(nominal_env(flat, hess, params), judgements))
     car = build_system(flat, (roles["vehicle"],))
-    env = nominal_env(flat, car, params)
+    env = Nominal(nominal_env(flat, car, params), judgements)
     assigns = causalize(residuals(car), [e.span for e in car.equations], list(car.unknowns), env,
                         {}, car.name)
     outs = [contract.vehicle_demand] + [f"{roles['vehicle']}.{o}" for o in VEHICLE_OUTPUTS]
@@ -387,5 +392,5 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
                   "objectives": split.objectives},
-        "contract": contract.as_dict(),
+        "judged": judgements.as_dict(),
     }

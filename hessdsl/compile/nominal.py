@@ -1,0 +1,103 @@
+"""The nominal values the compiler judges forms by, and its judgements re-made without SymPy.
+
+A few forms of the generated code are chosen by numbers, not by the equations alone: which
+root of a quadratic is nearest the unknown's start value, whether a sum with a square root
+cancels (and is rationalised), which stores a charge-sustaining objective holds. The numbers
+are the knowns at their nominal values (parameters over all designs, states and inputs at
+their start values). Generated code is cached by the equations' structure (compile/structure),
+so each judgement is stored with the code: the quantities it was made on, as generated numpy
+over the knowns, and its outcome. Code loaded for other values is used only when every
+judgement comes out the same for them (`hold`); otherwise that combination is recompiled.
+The tests themselves (`nearest`, `cancels`) are the compiler's (compile/solve calls them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hessdsl.model.evaluate import evaluate
+from hessdsl.model.flat import FlatModel
+
+ABSENT = "#absent"  # a name the compiler's environment lacked: judged as NaN
+START = "#start"  # suffix: the start value of an unknown, a known of the judgements
+
+
+def start_name(name: str) -> str:
+    return name + START
+
+
+def start_value(flat: FlatModel, name: str, env: dict):
+    """A state's or an input's nominal value: its start value (0 without one)."""
+    var = flat.variables[name]
+    return evaluate(var.start, env) if var.start is not None else 0.0
+
+
+def nominal_env(flat: FlatModel, system, params: dict) -> dict:
+    """Knowns at their start values (inputs 0) over all designs: where forms are judged."""
+    env = dict(params)
+    for name in [*system.states, *system.inputs]:
+        env[name] = start_value(flat, name, env)
+    return env
+
+
+def nearest(values: list[list], starts: list) -> int:
+    """Index of the candidate solution nearest the start values: per unknown, the median
+    over the designs (where finite) of the distance to its start value, summed; the first
+    candidate on a tie or when no distance is finite."""
+    best, best_score = 0, np.inf
+    for i, candidate in enumerate(values):
+        score = 0.0
+        for value, start in zip(candidate, starts, strict=True):
+            with np.errstate(all="ignore"):
+                dist = np.atleast_1d(np.abs(np.asarray(value, dtype=float) - start))
+            finite = dist[np.isfinite(dist)]
+            score += float(np.median(finite)) if finite.size else np.inf
+        if score < best_score:
+            best, best_score = i, score
+    return best
+
+
+def cancels(rest, root) -> bool:
+    """Whether a + c*sqrt(b) subtracts: its parts have opposite signs at some design. Designs
+    where the terms are not finite (a store that does not exist: Np = 0) or zero say nothing;
+    judging by them made the form depend on which designs compiled the code first."""
+    with np.errstate(all="ignore"):
+        signs = np.atleast_1d(np.sign(np.asarray(rest, dtype=float)) *
+                              np.sign(np.asarray(root, dtype=float)))
+    known = np.isfinite(signs) & (signs != 0)
+    return bool(known.any()) and not bool(np.all(signs[known] > 0))
+
+
+def hold(judged: dict, flat: FlatModel, params: dict, sustained: list[str]) -> bool:
+    """Whether every judgement recorded with cached code comes out the same for ``params``
+    (``sustained``: the stores the contract holds for them)."""
+    from hessdsl.compile.codegen import load_functions
+
+    quantities = {}
+    if judged["source"]:
+        env = dict(params, **{ABSENT: np.nan})
+        for name in judged["args"]:
+            if name.endswith(START):
+                env[name] = start_value(flat, name.removesuffix(START), env)
+            elif name not in env:
+                env[name] = start_value(flat, name, env) if name in flat.variables else np.nan
+        fn = load_functions(judged["source"])["judged"]
+        with np.errstate(all="ignore"):
+            quantities = dict(zip(judged["outputs"], fn(*[env[a] for a in judged["args"]]),
+                                  strict=True))
+    for check in judged["checks"]:
+        kind = check["kind"]
+        if kind == "nearest":
+            found = nearest([[quantities[q] for q in c] for c in check["values"]],
+                            [quantities[q] for q in check["starts"]])
+            if found != check["chosen"]:
+                return False
+        elif kind == "cancels":
+            if cancels(quantities[check["rest"]], quantities[check["root"]]) != check["found"]:
+                return False
+        elif kind == "sustained":
+            if sustained != check["stores"]:
+                return False
+        else:
+            return False  # written by another version: judged by rules this one lacks
+    return True
