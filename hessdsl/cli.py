@@ -265,7 +265,7 @@ def _check(args, sources: SourceCache) -> int:
 def _fmt(args, sources: SourceCache) -> int:
     """Every file is formatted; files with syntax errors are reported and left alone."""
     from hessdsl.lang.format import format_text
-    from hessdsl.lang.parser import read_source
+    from hessdsl.lang.source import read_source
     from hessdsl.results.export import write_atomic
 
     failed = False

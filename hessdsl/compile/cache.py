@@ -14,16 +14,9 @@ import tempfile
 from pathlib import Path
 
 from hessdsl import __version__
+from hessdsl.diskcache import cache_dir
 
 FORMAT = 1
-
-
-def cache_dir() -> Path:
-    root = os.environ.get("HESS_CACHE_DIR")
-    if root:
-        return Path(root)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "hessdsl"
 
 
 @functools.cache

@@ -10,8 +10,6 @@ import heapq
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components, maximum_bipartite_matching
 
 from hessdsl.diagnostics import Diagnostic, HessError, Note, Span
 
@@ -31,6 +29,10 @@ def sort_equations(incidence: list[set[str]], unknowns: list[str], spans: list[S
 
     ``unknown_spans`` (where each unknown is declared) locates an under-determined report at
     the first free variable rather than at the first equation."""
+    # imported here: a run on cached code sorts nothing and need not load scipy (0.25 s)
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components, maximum_bipartite_matching
+
     index = {u: j for j, u in enumerate(unknowns)}
     rows, cols = [], []
     for i, used in enumerate(incidence):

@@ -5,9 +5,14 @@ Generated source is plain text, so it can be cached on disk and loaded without S
 
 from __future__ import annotations
 
+import functools
+import marshal
 import re
+import sys
 
 import numpy
+
+from hessdsl import diskcache
 
 _SAFE = re.compile(r"[^A-Za-z0-9_]")
 
@@ -169,5 +174,21 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
 def load_functions(source: str) -> dict:
     """Execute generated source; returns its namespace (functions by name)."""
     namespace: dict = {"numpy": numpy}
-    exec(compile(source, "<hessdsl generated>", "exec"), namespace)  # noqa: S102 - our own code
+    exec(_bytecode(source), namespace)  # noqa: S102 - our own code
     return namespace
+
+
+@functools.lru_cache(maxsize=32)
+def _bytecode(source: str):
+    """The compiled source, from the cache folder when compiled before: Python compiles the
+    paper study's functions in 20 ms a time, and reads them back in 1 ms."""
+    key = diskcache.digest(sys.implementation.cache_tag, sys.version, source)
+    data = diskcache.load_pickle("bytecode", key)
+    if isinstance(data, bytes):
+        try:
+            return marshal.loads(data)
+        except (EOFError, ValueError, TypeError):
+            pass
+    code = compile(source, "<hessdsl generated>", "exec")
+    diskcache.store_pickle("bytecode", key, marshal.dumps(code))
+    return code

@@ -50,8 +50,11 @@ def nearest(values: list[list], starts: list) -> int:
         for value, start in zip(candidate, starts, strict=True):
             with np.errstate(all="ignore"):
                 dist = np.atleast_1d(np.abs(np.asarray(value, dtype=float) - start))
-            finite = dist[np.isfinite(dist)]
-            score += float(np.median(finite)) if finite.size else np.inf
+            finite = np.sort(dist[np.isfinite(dist)])
+            # the median as np.median computes it, without its NaN checks (a third of a
+            # cached run's time before solving)
+            score += float((finite[(finite.size - 1) // 2] + finite[finite.size // 2]) / 2) \
+                if finite.size else np.inf
         if score < best_score:
             best, best_score = i, score
     return best

@@ -19,19 +19,25 @@ from hessdsl.lang import ast
 from hessdsl.model.evaluate import references
 from hessdsl.model.flat import FlatModel
 
+_FIELDS: dict[type, tuple[str, ...]] = {}  # a node class's fields but its span
+
 
 def _canonical(e) -> str:
     """An expression as text that differs exactly when the expression does (spans and the
     spelling of numbers left out; a number is its SI value)."""
-    if isinstance(e, ast.Num):
+    kind = type(e)
+    if kind is ast.Num:
         return repr(float(e.value))
-    if dataclasses.is_dataclass(e):
-        inner = ",".join(_canonical(getattr(e, f.name)) for f in dataclasses.fields(e)
-                         if f.name != "span")
-        return f"{type(e).__name__}({inner})"
-    if isinstance(e, tuple):
-        return "(" + ",".join(_canonical(x) for x in e) + ")"
-    return repr(e)
+    if kind is tuple:
+        return "(" + ",".join(map(_canonical, e)) + ")"
+    names = _FIELDS.get(kind)
+    if names is None:
+        names = _FIELDS[kind] = tuple(f.name for f in dataclasses.fields(kind)
+                                      if f.name != "span") \
+            if dataclasses.is_dataclass(kind) else ()
+    if not names:
+        return repr(e)
+    return kind.__name__ + "(" + ",".join(_canonical(getattr(e, n)) for n in names) + ")"
 
 
 def _declaration(flat: FlatModel, name: str) -> str:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hessdsl.compile import cache
+from hessdsl.compile import cache, elaborated
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
 from hessdsl.compile.nominal import hold, nominal_env
@@ -191,8 +191,19 @@ def design_parameters(study: StudyDef, flat: FlatModel, overrides: dict[str, lis
 
 def elaborate_study(path: str, lib_paths=(), study_name: str | None = None,
                     lib: Library | None = None):
-    """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`."""
-    lib = lib or Library(library_roots(path, list(lib_paths)))
+    """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`.
+    Without a given library (one that may hold unsaved texts), from the cache folder when
+    nothing it was built from changed (compile/elaborated)."""
+    if lib is None:
+        lib = Library(library_roots(path, list(lib_paths)))
+        result = elaborated.load(path, study_name, lib)
+        if result is None:
+            result = _elaborate(path, study_name, lib)
+        return result
+    return _elaborate(path, study_name, lib, keep=False)
+
+
+def _elaborate(path: str, study_name: str | None, lib: Library, keep: bool = True):
     elab = Elaborator(lib)
     entry = find_study(lib, path, study_name)
     study = read_sweeps(elab, entry)
@@ -209,6 +220,8 @@ def elaborate_study(path: str, lib_paths=(), study_name: str | None = None,
             raise HessError(problems)
         labels = {s.path: s.labels[i] for s, i in zip(class_sweeps, combo, strict=True)}
         flats.append((labels, flat))
+    if keep:
+        elaborated.store(path, study_name, (lib, study, flats), elab.columns_read())
     return lib, study, flats
 
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import difflib
 import functools
 import re
-from pathlib import Path
 
 import lark
 from lark import Token, Transformer, v_args
 from lark.parsers.lalr_analysis import Shift
 
+from hessdsl import diskcache
 from hessdsl.diagnostics import (
     Collector,
     Diagnostic,
@@ -48,12 +48,19 @@ def _readable(terminal: str) -> str:
 
 @functools.cache
 def _lark() -> lark.Lark:
-    return lark.Lark(
-        grammar_path().read_text(encoding="utf-8"),
-        parser="lalr",
-        propagate_positions=True,
-        maybe_placeholders=True,
-    )
+    """The LALR parser; its tables are kept in the cache folder (building them takes 0.2 s,
+    loading them 0.01 s)."""
+    grammar = grammar_path().read_text(encoding="utf-8")
+    options = {"parser": "lalr", "propagate_positions": True, "maybe_placeholders": True}
+    if diskcache.enabled():
+        folder = diskcache.cache_dir()
+        tables = folder / f"lark-{diskcache.digest(lark.__version__, grammar, repr(options))}"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            return lark.Lark(grammar, cache=str(tables), **options)
+        except OSError:
+            pass  # a cache folder that cannot be written: build the tables each time
+    return lark.Lark(grammar, **options)
 
 
 def _span(path: str, meta) -> Span:
@@ -704,48 +711,3 @@ def parse(text: str, path: str = "<string>") -> ast.File:
             raise err.orig_exc from None
         raise
 
-
-MAX_SOURCE_BYTES = 1024 * 1024
-"""Larger .hess files are refused: models are text written by people, not data dumps."""
-
-
-def read_source(path: str | Path) -> str:
-    """Read a .hess file as UTF-8; unreadable or undecodable files are user errors."""
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-        if size > MAX_SOURCE_BYTES:
-            raise HessError(Diagnostic(Span(str(path)), f"file is {size / 2**20:.1f} MiB; .hess "
-                                                        f"files are limited to "
-                                                        f"{MAX_SOURCE_BYTES // 2**20} MiB",
-                                       ("put large tables (cycles) in CSV files",)))
-        with p.open("rb") as f:  # at most the limit: /dev/zero or a pipe has no st_size
-            data = f.read(MAX_SOURCE_BYTES + 1)
-        if len(data) > MAX_SOURCE_BYTES:
-            raise HessError(Diagnostic(Span(str(path)), f"file is larger than "
-                                                        f"{MAX_SOURCE_BYTES // 2**20} MiB, the "
-                                                        "limit for .hess files",
-                                       ("put large tables (cycles) in CSV files",)))
-    except OSError as err:
-        raise HessError(Diagnostic(Span(str(path)), f"cannot read file: {err.strerror}")) from None
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        before = data[: err.start].removeprefix(b"\xef\xbb\xbf")
-        before = before.replace(b"\r\n", b"\n").replace(b"\r", b"\n")  # as parse() counts
-        line = before.count(b"\n") + 1
-        col = len(before[before.rfind(b"\n") + 1:].decode("utf-8", "replace")) + 1
-        raise HessError(Diagnostic(Span(str(path), line, col),
-                                   f"file is not valid UTF-8 (byte 0x{data[err.start]:02x})",
-                                   ("save the file as UTF-8",))) from None
-    if "\x00" in text:
-        lines = source_lines(text)
-        line = next(i for i, t in enumerate(lines, 1) if "\x00" in t)
-        col = lines[line - 1].index("\x00") + 1
-        raise HessError(Diagnostic(Span(str(path), line, col, line, col + 1),
-                                   "file contains NUL bytes; is it a text file?"))
-    return text
-
-
-def parse_file(path: str | Path) -> ast.File:
-    return parse(read_source(path), str(path))

@@ -791,6 +791,10 @@ class Elaborator:
             cache[key] = tables.read_column(path, e.args[1].value, e.args[0].span)
         return cache[key]
 
+    def columns_read(self) -> list[Path]:
+        """The CSV files read so far (what a cached model depends on besides the library)."""
+        return sorted({path for path, _ in self.__dict__.get("_columns", {})})
+
     def function(self, entry: ClassEntry) -> Instance:
         """A function class as an instance: its variables with their types (cached)."""
         cache = self.__dict__.setdefault("_functions", {})

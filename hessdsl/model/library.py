@@ -15,7 +15,7 @@ from pathlib import Path
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
-from hessdsl.lang.parser import keyword_hint, parse, read_source
+from hessdsl.lang.source import parsed, read_source
 from hessdsl.resources import stdlib_root
 
 BUILTIN_TYPES = ("Real", "Integer", "Boolean", "String")
@@ -76,6 +76,14 @@ class Library:
         self.texts: dict[str, str] = {}
         self._top: dict[str, ClassEntry | None] = {}
         self._file_entries: dict[tuple[str, str], ClassEntry] = {}
+        # every file and folder a lookup looked for, and whether it was there: a model built
+        # from this library stays valid while the texts and these answers stay the same
+        self.probes: dict[tuple[str, str], bool] = {}
+
+    def _exists(self, path: Path, kind: str) -> bool:
+        found = path.is_file() if kind == "file" else path.is_dir()
+        self.probes[(str(path), kind)] = found
+        return found
 
     # -- files
     def load_file(self, path: str | Path) -> ast.File:
@@ -87,14 +95,14 @@ class Library:
             self.texts[key] = text
             known = self._parsed.get(key)
             if known is None or known[0] != text:
-                known = self._parsed[key] = (text, parse(text, key))
+                known = self._parsed[key] = (text, parsed(text, key))
             self.files[key] = known[1]
         return self.files[key]
 
     def add_text(self, text: str, path: str) -> ast.File:
         """Register an in-memory file (tests, the TUI editor buffer)."""
         self.texts[path] = text
-        self.files[path] = parse(text, path)
+        self.files[path] = parsed(text, path)
         return self.files[path]
 
     def source_digest(self) -> str:
@@ -128,7 +136,7 @@ class Library:
                 directory = None
                 if parent is not None and parent.directory is not None:
                     d = parent.directory / c.name
-                    directory = d if d.is_dir() else None
+                    directory = d if self._exists(d, "dir") else None
                 elif parent is None and Path(f.path).name == "package.hess":
                     directory = Path(f.path).parent  # a root package: its folder holds the rest
                 entry = ClassEntry(qname, c, f, parent, directory)
@@ -187,19 +195,20 @@ class Library:
     def _entry_in_folder(self, folder: Path, name: str, qname, parent) -> ClassEntry | None:
         file = folder / f"{name}.hess"
         sub = folder / name
-        if file.is_file():
+        if self._exists(file, "file"):
             f = self.load_file(file)
             self._check_within(f, qname[:-1])
             for c in f.classes:
                 if c.name == name:
-                    return ClassEntry(qname, c, f, parent, sub if sub.is_dir() else None)
+                    return ClassEntry(qname, c, f, parent,
+                                      sub if self._exists(sub, "dir") else None)
             raise HessError(Diagnostic(Span(str(file), 1, 1),
                                        f"file {file.name} must define class '{name}'",
                                        (did_you_mean(name, [c.name for c in f.classes]),)))
-        if sub.is_dir():
+        if self._exists(sub, "dir"):
             pkg = sub / "package.hess"
             node, f = None, None
-            if pkg.is_file():
+            if self._exists(pkg, "file"):
                 f = self.load_file(pkg)
                 self._check_within(f, qname[:-1])
                 node = next((c for c in f.classes if c.name == name), None)
@@ -226,7 +235,7 @@ class Library:
                 if c.name == name:
                     d = entry.directory / name if entry.directory else None
                     found = ClassEntry(entry.qname + (name,), c, entry.file, entry,
-                                       d if d and d.is_dir() else None)
+                                       d if d and self._exists(d, "dir") else None)
                     break
         if found is None and entry.directory is not None:
             found = self._entry_in_folder(entry.directory, name, entry.qname + (name,), entry)
@@ -249,6 +258,8 @@ class Library:
         first, candidates = self._resolve_first(scope, name[0], file)
         if first is None:
             # a misspelt section keyword ('equaton') reads as a declaration of that type
+            from hessdsl.lang.parser import keyword_hint  # an error: the parser is loaded
+
             near_keyword = keyword_hint(name[0]) if len(name) == 1 and name[0].islower() else ""
             raise HessError(Diagnostic(span, f"unknown class '{name[0]}'",
                                        (did_you_mean(name[0], candidates + list(BUILTIN_TYPES)),

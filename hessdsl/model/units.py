@@ -13,7 +13,9 @@ import math
 import re
 from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
 
+from hessdsl import diskcache
 from hessdsl.diagnostics import Span, error
 
 Dims = tuple[tuple[str, Fraction], ...]
@@ -66,7 +68,31 @@ _INTEGER_LITERAL = re.compile(r"(?<![\w.])(\d+)(?![\w.])")
 
 @functools.cache
 def _parse(text: str) -> UnitInfo | str:
-    """UnitInfo, or an error message string (cached either way)."""
+    """UnitInfo, or an error message string (cached either way, and on disk: a run whose
+    units were all read before never loads pint, 0.4 s)."""
+    known = _known()
+    if text not in known:
+        known[text] = _parse_with_pint(text)
+        diskcache.store_pickle("units", _known_key(), known)
+    return known[text]
+
+
+@functools.cache
+def _known_key() -> str:
+    """What a unit's reading depends on: pint's version and this module (its definitions)."""
+    from importlib.metadata import version
+
+    return diskcache.digest(version("pint"), diskcache.source_digest(Path(__file__)))
+
+
+@functools.cache
+def _known() -> dict[str, UnitInfo | str]:
+    """Every unit text read before (on disk), filled as new ones are read."""
+    known = diskcache.load_pickle("units", _known_key())
+    return known if isinstance(known, dict) else {}
+
+
+def _parse_with_pint(text: str) -> UnitInfo | str:
     import pint
 
     reg = registry()
