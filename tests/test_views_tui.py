@@ -339,6 +339,34 @@ async def test_reloads_and_reruns_when_the_file_changes(tmp_path):
 
 
 @sync
+async def test_a_value_edit_shows_new_results_at_once(tmp_path):
+    """A cell's resistance edited in an editor (on a copy of the library): the table shows the
+    new results within 1.5 s of the save, without recompiling (issue 12), and they are the
+    API's for the edited file."""
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(SHORT, work / "short_study.hess")
+    shutil.copytree(REPO / "models" / "HESS", work / "HESS")
+    cell = work / "HESS" / "Cells" / "NMC_VTC4.hess"
+    app = HessApp(str(work / "short_study.hess"), out_dir=tmp_path)  # the default polling
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_for(pilot, lambda: app.state == "done", timeout=300)  # may compile
+        first = app.results
+        cell.write_text(cell.read_text().replace("R25 = 0.020 [Ohm]", "R25 = 0.030 [Ohm]"))
+        saved = time.perf_counter()
+        await wait_for(pilot, lambda: app.results is not first and app.state == "done")
+        shown = time.perf_counter() - saved
+        print(f"\nvalue edit -> table refreshed in {shown:.2f} s")
+        edited = hessdsl.load(work / "short_study.hess").run()
+        assert_table_matches(app.query_one(SweepTable), edited)
+        nmc = [p for p in edited.points if "NMC_VTC4" in p.pair and p.feasible]
+        before = {p.gamma: p.metrics["J_E_kWh"] for p in first.points
+                  if "NMC_VTC4" in p.pair and p.feasible}
+        assert nmc and all(p.metrics["J_E_kWh"] > before[p.gamma] for p in nmc if p.gamma in before)
+        assert shown <= 1.5
+
+
+@sync
 async def test_picker_opens_a_study(tmp_path):
     roots = [REPO / "tests" / "data"]
     app = HessApp(None, out_dir=tmp_path, roots=roots)
