@@ -1,6 +1,6 @@
 """Time the paper study (3 pairs × 101 γ × 9000 steps) against a naive baseline, same process.
 
-    python benchmarks/paper_study.py [--designs 3] [--steps 300]
+    python benchmarks/paper_study.py [--designs 3] [--steps 300] [--no-processes]
 
 The product solves all designs at once in the compiled kernel. The naive baseline is what one
 would write first: for each design and each step, scipy's bounded scalar minimiser on the
@@ -8,11 +8,23 @@ objective's rate over the admissible interval, calling the same compiled-from-.h
 as plain Python. It runs on a few designs and steps and is extrapolated per design; the
 admissible interval for the baseline comes from the product's own trace (so only the
 minimisation differs), and the baseline's controls are compared with the product's.
+
+Then `hess run` as a user meets it, each in a fresh process on a copy of the study and the
+library in a temporary folder (the copy is found before the installed library): the first
+run on an empty cache folder, a warm run with its parse/elaborate/compile/vehicle/solve split,
+a run after a value edit (one cell's R25) and one after a structural edit (an equation added
+to that cell), each also as a ratio to the naive baseline's time for the whole study.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,6 +34,7 @@ from scipy.optimize import minimize_scalar
 import hessdsl
 from hessdsl.compile.codegen import load_functions
 from hessdsl.model.evaluate import evaluate
+from hessdsl.resources import stdlib_root
 from hessdsl.solve.pmp import drive_for
 from hessdsl.solve.study import subset
 
@@ -85,11 +98,95 @@ def naive_baseline(study, objective: str, designs: int, steps: int):
     return per_step * study.cycle.intervals.n, worst
 
 
+# One `hess run` in this process, with the time of each stage (the stages' own functions
+# wrapped): imports, parse (files not read from the cache), elaborate, compile (the rest of
+# loading: generated code, design parameters), vehicle (the demand over the cycle), solve (the
+# rest: the kernel, loading it, the results).
+SPLIT = """
+import json, sys, time
+t0 = time.perf_counter()
+import numba, numpy
+import hessdsl.cli, hessdsl.compile.study as cs, hessdsl.model.library as library
+import hessdsl.solve.study as ss
+spent = {"imports": time.perf_counter() - t0, "parse": 0.0, "elaborate": 0.0, "load": 0.0,
+         "vehicle": 0.0}
+
+def timing(module, name, stage):
+    inner = getattr(module, name)
+    def wrapped(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            spent[stage] += time.perf_counter() - t
+    setattr(module, name, wrapped)
+
+timing(library, "parsed", "parse")
+timing(cs, "elaborate_study", "elaborate")
+timing(ss, "compile_study", "load")
+timing(ss, "drive_for", "vehicle")
+code = hessdsl.cli.main(["run", sys.argv[1], "--quiet"])
+spent["total"] = time.perf_counter() - t0
+spent["compile"] = spent["load"] - spent["elaborate"]
+spent["elaborate"] -= spent["parse"]
+spent["solve"] = spent["total"] - spent["imports"] - spent["load"] - spent["vehicle"]
+print(json.dumps({"code": code, "sympy": "sympy" in sys.modules, **spent}))
+"""
+
+
+def hess_run(folder: Path, cache: Path) -> dict:
+    """`hess run` of the copied study in a fresh process: wall seconds and the stage split."""
+    env = dict(os.environ, HESS_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+    env.pop("HESS_NO_CACHE", None)
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", SPLIT, "paper_study.hess"], cwd=folder,
+                          env=env, capture_output=True, text=True, timeout=600)
+    wall = time.perf_counter() - t
+    if proc.returncode != 0:
+        raise SystemExit(proc.stderr)
+    return {"wall": wall, **json.loads(proc.stdout.strip().splitlines()[-1])}
+
+
+def edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text(encoding="utf-8")
+    assert text.count(old) == 1, old
+    path.write_text(text.replace(old, new), encoding="utf-8")
+
+
+def process_runs(study: Path, naive_total: float) -> None:
+    """The runs a user starts, in fresh processes (see the module's docstring)."""
+    with tempfile.TemporaryDirectory(prefix="hess-bench-") as tmp:
+        folder, cache = Path(tmp) / "study", Path(tmp) / "cache"
+        folder.mkdir()
+        shutil.copy(study, folder / "paper_study.hess")
+        shutil.copytree(stdlib_root() / "HESS", folder / "HESS")
+        cell = folder / "HESS" / "Cells" / "NMC_VTC4.hess"
+        runs = [("cold (empty cache folder)", hess_run(folder, cache))]
+        runs.append(("warm", min((hess_run(folder, cache) for _ in range(2)),
+                                 key=lambda r: r["wall"])))
+        edit(cell, "R25 = 0.020 [Ohm],", "R25 = 0.9*0.020 [Ohm],")
+        runs.append(("value edit (NMC_VTC4 R25)", hess_run(folder, cache)))
+        edit(cell, "end NMC_VTC4;", "  Power heat;\nequation\n  heat = 2*P_loss;\nend NMC_VTC4;")
+        runs.append(("structural edit (NMC_VTC4)", hess_run(folder, cache)))
+    print(f"\nhess run in a fresh process (naive baseline for the whole study: "
+          f"{naive_total:,.0f} s)")
+    stages = ("imports", "parse", "elaborate", "compile", "vehicle", "solve")
+    print(f"{'run':<28} {'wall s':>7} {'vs naive':>9} {'sympy':>6}  "
+          + " ".join(f"{s:>9}" for s in stages))
+    for name, r in runs:
+        print(f"{name:<28} {r['wall']:>7.2f} {naive_total / r['wall']:>8,.0f}x "
+              f"{'yes' if r['sympy'] else 'no':>6}  "
+              + " ".join(f"{r.get(s, 0.0):>9.3f}" for s in stages))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--designs", type=int, default=3)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--study", default=str(ROOT / "models" / "paper_study.hess"))
+    ap.add_argument("--no-processes", dest="processes", action="store_false",
+                    help="skip the runs in fresh processes (cold, warm, value and "
+                         "structural edit)")
     opts = ap.parse_args()
 
     t_load, study = timed(lambda: hessdsl.load(opts.study))
@@ -112,11 +209,15 @@ def main() -> None:
     print(f"\nnaive baseline: scipy minimize_scalar(bounded) per step per design, "
           f"{opts.designs} designs x {opts.steps} steps, extrapolated to {study.cycle.intervals.n} "
           "steps")
+    naive = {}
     for objective in ("energy", "tco"):
         per_design, worst = naive_baseline(study, objective, opts.designs, opts.steps)
         ours = times[objective] / n
         print(f"{objective:<10} naive {per_design:8.3f} s/design, product {ours:.2e} s/design:"
               f" ratio {per_design / ours:,.0f}x (max |dP_dc| vs product {worst:.3g} W)")
+        naive[objective] = per_design * n
+    if opts.processes:
+        process_runs(Path(opts.study), naive["energy"])
 
 
 if __name__ == "__main__":
