@@ -8,7 +8,6 @@ standard library shipped with hessdsl.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,14 +103,6 @@ class Library:
         self.texts[path] = text
         self.files[path] = parsed(text, path)
         return self.files[path]
-
-    def source_digest(self) -> str:
-        """Hash of every file read so far: the key for cached compiled code. Only the texts
-        count (generated code does not depend on where a file lies or how its path is spelt)."""
-        h = hashlib.sha256()
-        for digest in sorted(hashlib.sha256(t.encode()).hexdigest() for t in self.texts.values()):
-            h.update(digest.encode())
-        return h.hexdigest()
 
     def entries_of_file(self, f: ast.File) -> list[ClassEntry]:
         """Entries for the top-level classes of a file, placed under its `within` package."""
