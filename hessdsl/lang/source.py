@@ -66,16 +66,18 @@ def _parser_digest() -> str:
         grammar_path(), *(here / f for f in ("ast.py", "habits.py", "parser.py"))))
 
 
-def parsed(text: str, path: str) -> ast.File:
+def parsed(text: str, path: str, keep: bool = True) -> ast.File:
     """``parse(text, path)``, from the cache folder when this text was parsed at this path
     before (the tree's spans name the path). A file with syntax errors is parsed each time:
-    its diagnostics are raised, not cached."""
+    its diagnostics are raised, not cached. ``keep=False``: a text that is not a saved file
+    (an editor's buffer, changing at every key) is parsed without filling the cache."""
     key = diskcache.digest(_parser_digest(), path, text)
-    tree = diskcache.load_pickle("parsed", key)
+    tree = diskcache.load_pickle("parsed", key) if keep else None
     if isinstance(tree, ast.File):
         return tree
     from hessdsl.lang.parser import parse
 
     tree = parse(text, path)
-    diskcache.store_pickle("parsed", key, tree)
+    if keep:
+        diskcache.store_pickle("parsed", key, tree)
     return tree

@@ -89,19 +89,20 @@ class Library:
         key = str(Path(path))
         if key not in self.files:
             text = self.buffers.get(key)
-            if text is None:
+            saved = text is None
+            if saved:
                 text = read_source(key)
             self.texts[key] = text
             known = self._parsed.get(key)
             if known is None or known[0] != text:
-                known = self._parsed[key] = (text, parsed(text, key))
+                known = self._parsed[key] = (text, parsed(text, key, keep=saved))
             self.files[key] = known[1]
         return self.files[key]
 
     def add_text(self, text: str, path: str) -> ast.File:
         """Register an in-memory file (tests, the TUI editor buffer)."""
         self.texts[path] = text
-        self.files[path] = parsed(text, path)
+        self.files[path] = parsed(text, path, keep=False)
         return self.files[path]
 
     def entries_of_file(self, f: ast.File) -> list[ClassEntry]:
