@@ -91,11 +91,12 @@ def test_the_cycles_change_the_answer(sweep):
 
 
 def test_cycles_share_the_compiled_code():
-    """The cycle is not part of the generated functions: 6 combinations, 2 cell pairs' code."""
+    """The cycle is not part of the generated functions: 6 combinations, one code (the two
+    cell pairs are one model, GenericCell, with other values: compile/structure)."""
     study = hessdsl.load(CYCLES, study_name="CycleSweep")
     groups = study.compiled.groups
     assert len(groups) == 6
-    assert len({id(g.split) for g in groups}) == 2
+    assert len({id(g.split) for g in groups}) == 1
     # a batch is one code and one cycle: the two pairs of a cycle are solved together
     batches = study.batches()
     assert [b.cycle for b in batches] == [0, 1, 2]
