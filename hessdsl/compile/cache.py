@@ -1,4 +1,5 @@
-"""On-disk cache of generated code, keyed by a hash of every source file that went into it.
+"""On-disk cache of generated code, keyed by the structure it is generated from
+(compile/structure); the few choices nominal values made are judged again at load.
 
 A hit returns the generated source and its metadata without importing SymPy.
 """
@@ -13,21 +14,14 @@ import tempfile
 from pathlib import Path
 
 from hessdsl import __version__
+from hessdsl.diskcache import cache_dir
 
 FORMAT = 1
 
 
-def cache_dir() -> Path:
-    root = os.environ.get("HESS_CACHE_DIR")
-    if root:
-        return Path(root)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "hessdsl"
-
-
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "power_split.py", "solve.py",
-               "study.py", "symbolic.py", "system.py")
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py", "objectives.py",
+               "power_split.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py")
 _FOLDER = Path(__file__).parent
 
 

@@ -34,19 +34,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import Contract
 from hessdsl.compile.names import BOUND, DT, lam_name
+from hessdsl.compile.nominal import start_name, start_value
 from hessdsl.compile.objectives import Objective, co_state_stores
-from hessdsl.compile.solve import causalize, inline, prune
+from hessdsl.compile.solve import causalize, inline, learn, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
 from hessdsl.diagnostics import HessError
 from hessdsl.lang import ast
-from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
 
 
@@ -161,15 +160,15 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     control = controls[-1] if controls else None  # the inner control with two
     res = residuals(system)
     spans = [e.span for e in system.equations]
-    env = dict(nominal)
-    start = {}
+    env = nominal.copy()
+    start = {}  # each unknown's start value, a known of its own: choices made on it are judged
     for name in system.unknowns:
-        var = flat.variables.get(name)
-        if var is not None and var.start is not None:
-            start[name] = evaluate(var.start, nominal)
-    limits = declared_limits(flat, system, nominal)
+        if name in flat.variables:
+            env[start_name(name)] = start_value(flat, name, env)
+            start[name] = symbol(start_name(name))
+    limits = declared_limits(flat, system)
     assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits)
-    forward_nominal = dict(env)
+    forward_nominal = env.copy()
     inputs = {demand} | set(controls)
     control_dependent = _depends(assignments, inputs)
     pre = [(n, e) for n, e in assignments if n not in control_dependent]
@@ -219,15 +218,14 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests)
 
 
-def declared_limits(flat: FlatModel, system: System, nominal: dict) -> dict:
-    """min and max of every limited unknown at the nominal point (None: not declared): the
-    compiler picks a block's solution within them."""
+def declared_limits(flat: FlatModel, system: System) -> dict:
+    """min and max of every limited unknown as expressions of the knowns (None: not
+    declared): the compiler picks a block's solution within them at the nominal values."""
     out = {}
     for name in system.unknowns:
         var = flat.variables.get(name)
         if var is not None and (var.min is not None or var.max is not None):
-            out[name] = tuple(None if e is None else evaluate(e, nominal)
-                              for e in (var.min, var.max))
+            out[name] = tuple(None if e is None else to_sympy(e) for e in (var.min, var.max))
     return out
 
 
@@ -311,7 +309,7 @@ def _emit_rests(system: System, res, spans, forward_nominal: dict, emit, fname: 
         powers = [stores[j].var("P") for j in group]
         r = [x.xreplace({symbol(p): sp.Integer(0) for p in powers}) for x in res]
         unknowns = [x for x in system.unknowns if x not in powers] + free
-        inv_env = dict(forward_nominal)
+        inv_env = forward_nominal.copy()
         for c in free:
             inv_env.pop(c, None)
         names = " and ".join(stores[j].name for j in group)
@@ -371,9 +369,9 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         outer = len(controls) == 2 and symbol(controls[1]) not in value.free_symbols
         control = controls[0] if outer else controls[-1]
         unknowns.append(control)
-        inv_env = dict(forward_nominal)
-        inv_env[str(bound)] = forward_nominal.get(name, np.nan)
-        inv_env[DT] = 1.0
+        inv_env = forward_nominal.copy()
+        learn(inv_env, str(bound), symbol(name))
+        learn(inv_env, DT, sp.Integer(1))
         inv_env.pop(control, None)
         inv = causalize_for(r, spans + [var.span] * (len(r) - len(spans)), unknowns, inv_env,
                             {control: 0.0}, f"{system.name} (limit on {name})", control)
@@ -418,7 +416,7 @@ def _open_stores(contract: Contract, system: System, res, spans, assignments, co
         if any(terminal in r.free_symbols for r in cut):
             unknowns.append(str(terminal))
         try:
-            assigns = causalize(cut, spans, unknowns, dict(nominal), {},
+            assigns = causalize(cut, spans, unknowns, nominal.copy(), {},
                                 f"{system.name} without store {store.name}", limits)
         except HessError as err:
             first = err.diagnostics[0]

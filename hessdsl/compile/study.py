@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hessdsl.compile import cache
+from hessdsl.compile import cache, elaborated
 from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
+from hessdsl.compile.nominal import hold, nominal_env
 from hessdsl.compile.objectives import (
     Objective,
     co_state_stores,
@@ -28,7 +29,8 @@ from hessdsl.compile.objectives import (
     declared,
     run_objective,
 )
-from hessdsl.compile.system import System, build_system
+from hessdsl.compile.structure import structure_key
+from hessdsl.compile.system import build_system
 from hessdsl.compile.wiring import wiring_problems
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.model import units
@@ -42,7 +44,6 @@ from hessdsl.model.elaborate import (
 from hessdsl.model.evaluate import (
     assertion_violations,
     bound_violations,
-    evaluate,
     evaluate_parameters,
     out_of_bounds,
     references,
@@ -219,8 +220,19 @@ def design_parameters(study: StudyDef, flat: FlatModel, overrides: dict[str, lis
 
 def elaborate_study(path: str, lib_paths=(), study_name: str | None = None,
                     lib: Library | None = None):
-    """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`."""
-    lib = lib or Library(library_roots(path, list(lib_paths)))
+    """(library, study definition, [(labels, flat model)]) — no SymPy, used by `hess check`.
+    Without a given library (one that may hold unsaved texts), from the cache folder when
+    nothing it was built from changed (compile/elaborated)."""
+    if lib is None:
+        lib = Library(library_roots(path, list(lib_paths)))
+        result = elaborated.load(path, study_name, lib)
+        if result is None:
+            result = _elaborate(path, study_name, lib)
+        return result
+    return _elaborate(path, study_name, lib, keep=False)
+
+
+def _elaborate(path: str, study_name: str | None, lib: Library, keep: bool = True):
     elab = Elaborator(lib)
     entry = find_study(lib, path, study_name)
     study = read_sweeps(elab, entry)
@@ -237,6 +249,8 @@ def elaborate_study(path: str, lib_paths=(), study_name: str | None = None,
             raise HessError(problems)
         labels = {s.path: s.labels[i] for s, i in zip(class_sweeps, combo, strict=True)}
         flats.append((labels, flat))
+    if keep:
+        elaborated.store(path, study_name, (lib, study, flats), elab.columns_read())
     return lib, study, flats
 
 
@@ -274,23 +288,23 @@ def compile_study(path: str, lib_paths=(), objective: Objective | str | None = N
         points, params = design_parameters(study, flat, overrides)
         check_sustained(study, contract, params)
         run = run_objective(flat, contract, study, params, objective)
-        # the code is generated from the vehicle and the topology only: combinations that
-        # differ elsewhere (e.g. in the cycle) share it
-        coded = {p: label for p, label in labels.items()
-                 if p.split(".", 1)[0] in (roles["vehicle"], roles["topology"])}
         objectives = compiled(flat, contract, run)
-        k = cache.key(lib.source_digest(), repr(sorted(coded.items())),
-                      repr(sorted(roles.items())), "|".join(o.identity() for o in objectives),
-                      # the stores whose currents carry co-states are baked into the code
-                      repr([[s.name for s in co_state_stores(o, contract, params)]
-                            for o in objectives]))
-        payload = generated.get(k) or cache.load(k)
-        if not _complete(payload):
+        # the code is generated from the structure of the vehicle and the topology only:
+        # combinations that differ elsewhere (the cycle) or in values only (cells that set
+        # other parameters of one model) share it, where the nominal judgements agree; the
+        # stores whose currents carry co-states are baked into the code
+        k = cache.key(structure_key(flat, roles, contract, [
+            f"{o.identity()}@{','.join(s.name for s in co_state_stores(o, contract, params))}"
+            for o in objectives]))
+        variants = generated.get(k) or _variants(cache.load(k))
+        payload = _judged_variant(variants, flat, params)
+        if payload is None:
             payload = _generate(flat, roles, contract, params, objectives)
-            cache.store(k, payload)
+            variants.append(payload)
+            cache.store(k, {"variants": variants})
         else:
             hits += 1
-        generated[k] = payload
+        generated[k] = variants
         group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"],
                       contract, absent_as_one_string(flat, contract, params, points))
         group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
@@ -322,21 +336,22 @@ def _complete(payload: dict | None) -> bool:
                                                         "outputs", "constraints", "states",
                                                         "closed_form", "objectives", "rates",
                                                         "co_states", "open")) \
-            and "contract" in payload \
+            and all(key in payload["judged"] for key in ("source", "args", "outputs",
+                                                          "checks")) \
             and all(key in payload["vehicle"] for key in ("source", "args", "outputs"))
     except (KeyError, TypeError):
         return False
 
 
-def nominal_env(flat: FlatModel, system: System, params: dict) -> dict:
-    """Knowns at their start values (inputs 0) over all designs: where roots are chosen."""
-    env = dict(params)
-    for s in system.states:
-        env[s] = evaluate(flat.variables[s].start, env) if flat.variables[s].start else 0.0
-    for i in system.inputs:
-        var = flat.variables[i]
-        env[i] = evaluate(var.start, env) if var.start is not None else 0.0
-    return env
+def _variants(entry: dict | None) -> list[dict]:
+    """The cached code generated for one structure, one variant per set of judgements."""
+    variants = entry.get("variants") if isinstance(entry, dict) else None
+    return [v for v in variants if _complete(v)] if isinstance(variants, list) else []
+
+
+def _judged_variant(variants: list[dict], flat: FlatModel, params: dict) -> dict | None:
+    """The variant whose nominal judgements hold for these values (None: compile anew)."""
+    return next((v for v in variants if hold(v["judged"], flat, params)), None)
 
 
 def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> Contract:
@@ -379,7 +394,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
     """Cache miss: SymPy derives and codegen writes the functions."""
     from hessdsl.compile.codegen import generate_function
     from hessdsl.compile.power_split import compile_power_split, residuals
-    from hessdsl.compile.solve import causalize, prune
+    from hessdsl.compile.solve import Judgements, Nominal, causalize, prune
 
     topo = roles["topology"]
     hess = build_system(flat, (topo,))
@@ -387,10 +402,11 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                           if flat.variables[s].start is None]:
         raise HessError(Diagnostic(span, f"state '{missing}' needs a start value",
                                    ("write e.g. 'Real x(start = 0)'",)))
+    judgements = Judgements()
     split = compile_power_split(flat, hess, contract, objectives,
-                                nominal_env(flat, hess, params))
+                                Nominal(nominal_env(flat, hess, params), judgements))
     car = build_system(flat, (roles["vehicle"],))
-    env = nominal_env(flat, car, params)
+    env = Nominal(nominal_env(flat, car, params), judgements)
     assigns = causalize(residuals(car), [e.span for e in car.equations], list(car.unknowns), env,
                         {}, car.name)
     outs = [contract.vehicle_demand] + [f"{roles['vehicle']}.{o}" for o in VEHICLE_OUTPUTS]
@@ -410,5 +426,5 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
                   "objectives": split.objectives, "rates": split.rates,
                   "co_states": split.co_states, "open": split.open, "rests": split.rests},
-        "contract": contract.as_dict(),
+        "judged": judgements.as_dict(),
     }
