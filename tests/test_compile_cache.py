@@ -161,25 +161,25 @@ def test_a_structural_edit_recompiles_only_its_pair(two_loads):
     assert probe(work, cache_dir)["misses"] == 0  # the first form is still there
 
 
-def test_values_that_choose_another_root_recompile(two_loads):
-    """A start value that makes the other root of the hp pack's quadratic the nearest: the
-    cached code fails its judgement and the combinations compile anew (a second variant);
-    the first variant still serves the study's own values."""
+def test_a_start_value_the_limits_overrule_is_judged_and_served_from_the_cache(two_loads):
+    """A start value nearer the other root of the hp pack's quadratic (the one where nearly
+    all the power is lost in R): the cells' declared current and voltage limits exclude that
+    root, so the judgement recorded with the cached code still chooses the first and no
+    combination recompiles. (A judgement that fails compiles a second variant:
+    tests/test_compile_nominal.py.)"""
     work, cache_dir = two_loads["work"], two_loads["cache"]
     study = work / "short_study.hess"
     original = edited(study, "P_design = car.motor.P_max)",
                       "P_design = car.motor.P_max, hp.I(start = 1e5 [A]))")
     try:
-        assert probe(work, cache_dir)["misses"] == 1  # both pairs judge alike: one variant
+        assert probe(work, cache_dir)["misses"] == 0
     finally:
         study.write_text(original, encoding="utf-8")
     [entry] = [json.loads(p.read_text(encoding="utf-8")) for p in cache_dir.glob("*.json")
                if p.name in two_loads["entries"]]
-    first, second = entry["variants"]
-    assert first["split"]["source"] != second["split"]["source"]
-    assert [c["chosen"] for c in first["judged"]["checks"] if c["kind"] == "nearest"][0] != \
-        [c["chosen"] for c in second["judged"]["checks"] if c["kind"] == "nearest"][0]
-    assert probe(work, cache_dir)["misses"] == 0
+    [variant] = entry["variants"]
+    assert any(c["kind"] == "nearest" and any(b is not None for pair in c["limits"] for b in pair)
+               for c in variant["judged"]["checks"])
 
 
 def test_cache_key_and_store(tmp_path, monkeypatch):
