@@ -18,11 +18,16 @@ HERE = Path(__file__).parent
 SMOOTH = HERE / "data" / "wirings" / "smooth_converter.hess"
 
 
-def test_a_converter_with_a_smooth_loss_is_minimised_numerically():
+@pytest.fixture(scope="module")
+def smooth():
+    return hessdsl.load(SMOOTH)
+
+
+def test_a_converter_with_a_smooth_loss_is_minimised_numerically(smooth):
     """P_bat = P_bus + k·P_bus²: the stationarity condition is a cubic whose closed roots
     need complex numbers (once compiled into the kernel: an internal error), so the rate is
     minimised numerically, and no grid point of the admissible interval beats it."""
-    study = hessdsl.load(SMOOTH)
+    study = smooth
     assert "energy" not in study.batches()[0].group.split["closed_form"]
     excess, steps = brute_force_excess(study, steps=60, designs_per_group=2)
     assert steps == 2 * 59 and excess <= 1e-9  # 60 samples: 59 steps
@@ -32,10 +37,10 @@ def test_a_converter_with_a_smooth_loss_is_minimised_numerically():
     assert results.points[0].metrics["E_loss_dc_kWh"] > 0
 
 
-def test_a_state_of_the_topology_outside_the_stores_is_integrated():
+def test_a_state_of_the_topology_outside_the_stores_is_integrated(smooth):
     """der(E_bus) = P_em in the topology (once: an internal error): the state is integrated
     with the stores' (explicit Euler), so it ends at the demand's energy."""
-    study = hessdsl.load(SMOOTH)
+    study = smooth
     group = study.batches()[0].group
     drive = drive_for(group, study.cycle.intervals, study.cycle.samples.distance_m)
     sim = simulate(group, drive, study.objective)
