@@ -149,23 +149,29 @@ class Nominal(dict):
     of the root knowns it was computed from (parameters, start values: those without one),
     so that a choice made on them can be recorded as a function of the root knowns."""
 
-    def __init__(self, values: dict, judgements: Judgements, exprs: dict | None = None):
+    def __init__(self, values: dict, judgements: Judgements, exprs: dict | None = None,
+                 popped: set | None = None):
         super().__init__(values)
         self.judgements = judgements
         self.exprs = dict(exprs or {})  # symbol -> expression of the root knowns
+        self.popped = set(popped or ())  # names taken out (a control, made the unknown)
 
     def copy(self) -> Nominal:
-        return Nominal(self, self.judgements, self.exprs)
+        return Nominal(self, self.judgements, self.exprs, self.popped)
 
     def pop(self, name, *default):
         self.exprs.pop(symbol(name), None)
+        self.popped.add(name)
         return super().pop(name, *default)
 
     def over_knowns(self, expr):
         """``expr`` over the root knowns; a name the environment lacks is ABSENT (NaN, as in
-        `_numeric`; a symbol, since SymPy refuses NaN in a comparison)."""
+        `_numeric`; a symbol, since SymPy refuses NaN in a comparison). A name taken out of
+        the environment (a control, then solved for) stays itself: the knowns learned before
+        used its nominal value, its start value, which is what the judgement gets for it."""
         expr = sp.sympify(expr).xreplace(self.exprs)
-        missing = {s: symbol(ABSENT) for s in expr.free_symbols if str(s) not in self}
+        missing = {s: symbol(ABSENT) for s in expr.free_symbols
+                   if str(s) not in self and str(s) not in self.popped}
         return expr.xreplace(missing) if missing else expr
 
 
