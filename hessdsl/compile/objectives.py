@@ -183,25 +183,32 @@ def _with_sustain(objective: Objective, flat: FlatModel, contract: Contract) -> 
     return replace(objective, name=text, key=WRITTEN, held=tuple(held), written=True)
 
 
-def run_objective(flat: FlatModel, contract: Contract, study, params: dict,
-                  name: str | None) -> Objective:
-    """:func:`study_objective`, checked against the designs: a constant co-state is shot per
-    held store and each needs a control of its own to move its store's end SoC, so an
-    objective holding more stores than the topology has controls (e.g. `sustain hess.he;` on
-    energy_cs, which holds hp, with one control) would leave one free, and is refused."""
-    objective = study_objective(flat, contract, study, name)
-    held = objective.stores(contract, params)
+def refuse_more_held_than_controls(contract: Contract, held: list[Store], span: Span,
+                                   holding: str, hint: str) -> None:
+    """A constant co-state is shot per held store, and each needs a control of its own to
+    move its store's end SoC: more held stores than controls cannot all be met (the demand's
+    net energy must come from somewhere), so they are refused rather than missed. Without a
+    control the wiring alone decides (simulated). ``holding`` leads the list of stores;
+    ``hint`` may name the limit as {most}."""
     most = len(contract.controls)
     if most and len(held) > most:
-        span = flat.sustain[0][1] if flat.sustain else \
-            study.objective_span or study.entry.node.span
-        raise HessError(Diagnostic(span, f"charge-sustaining holds at most {most} store"
-                                         f"{'s' if most != 1 else ''} in {contract.cls} (one "
-                                         f"per control); '{objective}' holds "
+        stores = f"{most} store{'s' if most != 1 else ''}"
+        raise HessError(Diagnostic(span, f"charge-sustaining holds at most {stores} in "
+                                         f"{contract.cls} (one per control); {holding} "
                                          + ", ".join(f"'{s.name}'" for s in held),
-                                   (f"hold {most} store{'s' if most != 1 else ''} at most: "
-                                    "sustain fewer, or use an objective without "
-                                    "sustained = true",)))
+                                   (hint.format(most=stores),)))
+
+
+def run_objective(flat: FlatModel, contract: Contract, study, params: dict,
+                  name: str | None) -> Objective:
+    """:func:`study_objective`, checked against the designs: an objective holding more
+    stores than the topology has controls (e.g. `sustain hess.he;` on energy_cs, which holds
+    hp, with one control) would leave one free, and is refused."""
+    objective = study_objective(flat, contract, study, name)
+    span = flat.sustain[0][1] if flat.sustain else study.objective_span or study.entry.node.span
+    refuse_more_held_than_controls(contract, objective.stores(contract, params), span,
+                                   f"'{objective}' holds", "hold {most} at most: sustain fewer, "
+                                   "or use an objective without sustained = true")
     return objective
 
 

@@ -27,6 +27,7 @@ from hessdsl.compile.objectives import (
     co_state_stores,
     compiled,
     declared,
+    refuse_more_held_than_controls,
     run_objective,
 )
 from hessdsl.compile.structure import structure_key
@@ -375,18 +376,12 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
 
 
 def check_sustained(study: StudyDef, contract: Contract, params: dict) -> None:
-    """A constant co-state per sustained store is shot, and each needs a control of its own
-    to move its store's end SoC: more sustained stores than controls cannot all be met (the
-    demand's net energy must come from somewhere), so they are refused rather than missed."""
-    held = contract.sustained(params)
-    most = len(contract.controls)
-    if most and len(held) > most:  # without a control the wiring alone decides (simulated)
-        raise HessError(Diagnostic(
-            declaration_span(study.entry.node, contract.topology, study.entry.node.span),
-            f"charge-sustaining holds at most {most} store{'s' if most != 1 else ''} in "
-            f"{contract.cls} (one per control); sustained = true on "
-            + ", ".join(f"'{s.name}'" for s in held),
-            (f"set sustained = true on {most} store{'s' if most != 1 else ''} at most",)))
+    """The stores flagged sustained = true, whatever the objective, at most one per control
+    (compile/objectives.refuse_more_held_than_controls)."""
+    refuse_more_held_than_controls(
+        contract, contract.sustained(params),
+        declaration_span(study.entry.node, contract.topology, study.entry.node.span),
+        "sustained = true on", "set sustained = true on {most} at most")
 
 
 def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params: dict,
