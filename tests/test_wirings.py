@@ -5,6 +5,7 @@ error or a result that ignores part of the model."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -97,9 +98,22 @@ def test_a_wiring_that_cannot_do_without_a_pack_says_so_at_the_ends():
     path = HERE / "data" / "wirings" / "fixed_split.hess"
     by = {p.gamma: p for p in hessdsl.load(path).run().points}
     assert by[0.5].feasible, by[0.5].reason
-    for gamma, store in ((0.0, "hp"), (1.0, "he")):
+    for gamma, store, line in ((0.0, "hp", 10), (1.0, "he", 11)):
         reason = by[gamma].reason
         assert not by[gamma].feasible
         assert reason.startswith(f"store '{store}' does not exist (strings = 0) and the wiring "
                                  "has no solution without it: "), reason
-        assert f"{path}:" in reason and "over-determined" in reason, reason
+        assert f"{path}:{line}:" in reason and "over-determined" in reason, reason
+
+
+def test_a_reason_from_cached_code_names_the_file_and_line_that_is_run(tmp_path):
+    """The code is cached by structure, so a copy of the wiring elsewhere, two lines lower,
+    runs the code compiled for the original: its reason names the copy and its own line."""
+    here = HERE / "data" / "wirings"
+    hessdsl.load(here / "fixed_split.hess").run()
+    copy = tmp_path / "fixed_split.hess"
+    copy.write_text("\n\n" + (here / "fixed_split.hess").read_text(encoding="utf-8"),
+                    encoding="utf-8")
+    shutil.copy(here / "wltc_low_60.csv", tmp_path)
+    reason = next(p.reason for p in hessdsl.load(copy).run().points if p.gamma == 0.0)
+    assert f"({copy}:12:3)" in reason and str(here) not in reason, reason

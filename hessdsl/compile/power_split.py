@@ -203,8 +203,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
                    _depends(assignments, {control})) if control else {}
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
-    opened = {} if control else _open_stores(contract, system, res, spans, pre + post,
-                                             constraints, nominal, limits, emit)
+    opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
+                                             pre + post, constraints, nominal, limits, emit)
     return PowerSplitCode(
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
@@ -395,14 +395,17 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
     return constraints
 
 
-def _open_stores(contract: Contract, system: System, res, spans, assignments, constraints,
-                 nominal: dict, limits: dict, emit) -> dict[str, str | None]:
+def _open_stores(contract: Contract, system: System, flat_equations: list, res, spans,
+                 assignments, constraints, nominal: dict, limits: dict,
+                 emit) -> dict[str, dict | None]:
     """A wiring without a control, with one store that does not exist: the store is an open
     circuit. Outside the store its power and current are 0 and its terminal voltage is a new
     unknown (whatever the rest of the circuit sets, e.g. the bus voltage of a parallel
     wiring); its own equations still run, at no power. ``open_<j>`` computes the outputs of
     ``pre``, ``forward`` and ``values`` of that circuit; where it has no solution (the wiring
-    cannot do without that store) the reason is kept instead, and such a design is infeasible."""
+    cannot do without that store) the reason is kept instead, and such a design is infeasible:
+    its message and the index of its equation in the flat model, not the equation's place in
+    the file, since the code is cached by structure and serves other files and lines too."""
     computed = [n for n, _ in assignments]
     opened: dict[str, str | None] = {}
     for j, store in enumerate(contract.stores):
@@ -420,7 +423,8 @@ def _open_stores(contract: Contract, system: System, res, spans, assignments, co
                                 f"{system.name} without store {store.name}", limits)
         except HessError as err:
             first = err.diagnostics[0]
-            opened[store.name] = f"{first.message} ({first.span})"
+            opened[store.name] = {"message": first.message, "equation": next(
+                (k for k, e in enumerate(flat_equations) if e.span == first.span), None)}
             continue
         assigns = [(str(p), sp.Integer(0))] + assigns
         values = [(f"value#{k}", c.checked) for k, c in enumerate(constraints)]

@@ -205,8 +205,9 @@ def open_circuit_failure(group, absent: np.ndarray) -> str | None:
     why = group.split["open"].get(missing[0])
     if why is None:
         return None
+    where = "" if why["equation"] is None else f" ({group.flat.equations[why['equation']].span})"
     return (f"store '{missing[0]}' does not exist (strings = 0) and the wiring has no solution "
-            f"without it: {why}")
+            f"without it: {why['message']}{where}")
 
 
 def store_exists(group) -> np.ndarray:
