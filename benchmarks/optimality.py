@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 
 import hessdsl
+from hessdsl.solve.designs import subset
 from hessdsl.solve.dp import solve_dp
 from hessdsl.solve.pmp import drive_for, simulate
-from hessdsl.solve.study import charge_sustaining, subset
+from hessdsl.solve.sustaining import charge_sustaining
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "benchmarks" / "optimality_wltc3b.hess"

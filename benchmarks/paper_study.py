@@ -35,8 +35,8 @@ import hessdsl
 from hessdsl.compile.codegen import load_functions
 from hessdsl.model.evaluate import evaluate
 from hessdsl.resources import stdlib_root
+from hessdsl.solve.designs import subset
 from hessdsl.solve.pmp import drive_for
-from hessdsl.solve.study import subset
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -22,7 +22,7 @@ import hessdsl
 from hessdsl.diagnostics import HessError, render
 from hessdsl.results import export
 from hessdsl.solve.cycle import intervals, read_cycle_csv
-from hessdsl.solve.study import DriveCycle
+from hessdsl.solve.designs import DriveCycle
 
 STUDIES = Path(__file__).resolve().parent / "data" / "fuzz" / "studies.hess"
 STEP_REASON = re.compile(r"at step \d+ \(t = [-+0-9.e]+ s")

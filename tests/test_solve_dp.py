@@ -25,8 +25,9 @@ import hessdsl
 from hessdsl.cli import main
 from hessdsl.results.store import KWH
 from hessdsl.solve import dp
+from hessdsl.solve.designs import subset
 from hessdsl.solve.pmp import Drive, drive_for, simulate
-from hessdsl.solve.study import CS_TOLERANCE, subset
+from hessdsl.solve.sustaining import CS_TOLERANCE
 
 HERE = Path(__file__).parent
 STUDIES = HERE / "data" / "solve" / "studies.hess"

@@ -21,8 +21,9 @@ from balance import assert_energy_balance
 import hessdsl
 from hessdsl.diagnostics import HessError
 from hessdsl.model.evaluate import evaluate
+from hessdsl.solve.designs import subset
 from hessdsl.solve.pmp import drive_for, limit_arrays, simulate
-from hessdsl.solve.study import CS_TOLERANCE, subset
+from hessdsl.solve.sustaining import CS_TOLERANCE
 
 STUDY = Path(__file__).parent / "data" / "threestore" / "three.hess"
 STORES = ("he", "hp", "sc")

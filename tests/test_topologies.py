@@ -310,7 +310,7 @@ def test_dp_charge_sustaining_agrees_with_pmp_on_other_wirings(name):
     candidates only): PMP charge-sustaining is within 0.5 % of it, and both end at the start
     SoC of the sustained store."""
     from hessdsl.solve import dp
-    from hessdsl.solve.study import CS_TOLERANCE
+    from hessdsl.solve.sustaining import CS_TOLERANCE
 
     study = hessdsl.load(STUDIES, study_name=name, gamma=[0.5])
     (p,) = study.run("energy_cs").points

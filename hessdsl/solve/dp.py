@@ -41,6 +41,7 @@ import time
 from collections import ChainMap
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +50,7 @@ from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
 from hessdsl.results.store import KWH, Results
+from hessdsl.solve.designs import Progress, subset
 from hessdsl.solve.kernel import (
     INTERVAL_TOLERANCE,
     STORE_TRACES,
@@ -70,7 +72,10 @@ from hessdsl.solve.pmp import (
     step_reason,
     store_exists,
 )
-from hessdsl.solve.study import CS_TOLERANCE, Progress, Study, subset
+from hessdsl.solve.sustaining import CS_TOLERANCE
+
+if TYPE_CHECKING:  # the Study calls solve_dp for method "dp": only its type is needed here
+    from hessdsl.solve.study import Study
 
 GRID = 201  # grid points of the hp SoC between its limits
 CANDIDATES = 25  # dense P_dc candidates per grid point and step

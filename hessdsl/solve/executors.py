@@ -116,7 +116,7 @@ def solve_chunk(spec: dict, params: dict, kernel_params: dict, value_points: lis
     Returns ``(simulation, lam)``, or ``("error", diagnostics)`` for a user error (a
     HessError does not survive pickling with its diagnostics)."""
     from hessdsl.solve.pmp import drive_for
-    from hessdsl.solve.study import solve_group
+    from hessdsl.solve.sustaining import solve_group
 
     _use_cache_dir(cache_folder)
     os.environ.setdefault("HESS_THREADS", "1")  # the cluster already runs a worker per core
@@ -213,8 +213,8 @@ class DaskExecutor:
         """Submit every chunk ``(part, where, cycle)`` (cut smaller), yield ``(part, where,
         cycle, drive, sim, lam)`` as the futures complete. ``drive`` carries only the cycle's
         arrays and distance (the motor power stays in the workers)."""
+        from hessdsl.solve.designs import subset
         from hessdsl.solve.pmp import Drive
-        from hessdsl.solve.study import subset
 
         distributed = _distributed()
         client = self.start().client

@@ -5,153 +5,55 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
-from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.diagnostics import Diagnostic, HessError
 from hessdsl.lang import ast
 from hessdsl.results.store import KWH, Point, Results, objective_unit
-from hessdsl.solve import cycle as cycles
-from hessdsl.solve.kernel import leaf
-from hessdsl.solve.pmp import (
-    Drive,
-    Simulation,
-    compiled_objective,
-    drive_for,
-    simulate,
-    store_exists,
+from hessdsl.solve.designs import (
+    Batch,
+    DriveCycle,
+    Progress,
+    concatenate,
+    cycle_settings,
+    load_cycle,
+    subset,
 )
+from hessdsl.solve.dp import solve_dp
+from hessdsl.solve.kernel import leaf
+from hessdsl.solve.pmp import Drive, Simulation, compiled_objective, drive_for
+from hessdsl.solve.sustaining import solve_group
 
-CS_TOLERANCE = 1e-4  # |ΔSoC_hp| at the end of a charge-sustaining run
-CS_ITERATIONS = 30
-CS_SWEEPS = 4  # several sustained stores: Gauss-Seidel sweeps where Newton did not converge
 CHUNK_ELEMENTS = 20_000_000  # steps x designs solved at once (each array 160 MB at most)
 TRACE_MEMORY_LIMIT = 8 * 2**30  # bytes of time traces kept for a run
-CS_LAMBDA_PER_CELL = 0.1  # V per series cell: first guess of the co-state's bracket
 # the results contract's totals (results-json.md): the declared objective each reports, and
 # the unit it is reported in; a topology without one reports NaN
 CONTRACT_TOTALS = {"J_E_kWh": ("energy", KWH), "J_TCO_usd": ("tco", 1.0)}
+METHODS = ("pmp", "dp")  # the power splits Study.run solves by
 
 
-@dataclass
-class Progress:
-    done: int
-    total: int
-    elapsed_s: float
+@dataclass(frozen=True)
+class LoadedWith:
+    """What a study was loaded with: its variants are loaded the same way."""
 
-
-CYCLE_SETTINGS = ("file", "time_column", "speed_column", "grade_column", "time_scale",
-                  "grade", "repeat")  # the parameters of HESS.Cycles.Cycle the solver reads
-
-
-@dataclass(frozen=True, eq=False)
-class DriveCycle:
-    """One distinct cycle of a study, as driven (after repeat, time scale and grade)."""
-
-    name: str
-    repeat: int
-    samples: cycles.CycleSamples
-    intervals: cycles.Intervals
-
-    def info(self) -> dict:
-        return {"name": self.name, "repeat": self.repeat,
-                "distance_km": self.samples.distance_m / 1e3,
-                "duration_s": self.samples.duration_s, "steps": self.intervals.n}
-
-
-@dataclass
-class Batch:
-    """Designs solved together: same generated code and same cycle, from one or more groups."""
-
-    group: Group  # the designs, merged into one group
-    members: np.ndarray  # (n, 2): (group index, design index) of every design
-    cycle: int  # index into Study.cycles
-
-
-def cycle_settings(group: Group) -> list[tuple]:
-    """The cycle of every design of a group: (class, folder of the .hess file that names the
-    CSV, where it names it, settings...).
-
-    Settings may be swept (e.g. ``sweep cycle.grade in {0, 0.02};``), so they are read per
-    design; designs with equal settings share one loaded cycle."""
-    c = group.roles["cycle"]
-    var = group.flat.variables[f"{c}.file"]
-    if var.value is None:
-        raise HessError(Diagnostic(var.span, f"cycle '{c}' has no file",
-                                   ("set file = \"my_cycle.csv\" or use a shipped cycle",)))
-    columns = []
-    for name in CYCLE_SETTINGS:
-        value = group.params[f"{c}.{name}"]
-        columns.append([value] * group.n if isinstance(value, str) else
-                       np.broadcast_to(np.asarray(value, dtype=float), (group.n,)).tolist())
-    head = (group.flat.components[c].rsplit(".", 1)[-1], str(Path(var.value_file).parent),
-            getattr(var.value, "span", None) or var.span)
-    return [head + row for row in zip(*columns, strict=True)]
-
-
-def load_cycle(settings: tuple, span: Span) -> DriveCycle:
-    """Read and prepare the cycle one :func:`cycle_settings` row describes."""
-    name, folder, named_at, file, time_col, speed_col, grade_col, scale, grade, n = settings
-    path = Path(folder) / file
-    try:
-        samples = cycles.read_cycle_csv(path, time_col, speed_col, grade_col or None, name=name)
-    except HessError as err:
-        if any(d.span.line for d in err.diagnostics):
-            raise  # a problem inside the CSV: its own line and column say where
-        # the file itself (missing, empty, unreadable): point at where the study names it
-        raise HessError([Diagnostic(named_at, f"{d.message}: {path}", (
-            *d.hints, f"the path is relative to the folder of {Path(named_at.path).name}"))
-            for d in err.diagnostics]) from None
-    if scale != 1:
-        samples = cycles.scale_time(samples, scale, span=span)
-    if grade:
-        samples = cycles.with_grade(samples, grade, span=span)
-    if n != int(n):
-        raise HessError(Diagnostic(span, f"repeat must be a whole number, found {n:g}"))
-    if n != 1:
-        samples = cycles.repeat(samples, int(n), span=span)
-    return DriveCycle(name, int(n), samples, cycles.intervals(samples))
-
-
-def subset(group: Group, idx: np.ndarray) -> Group:
-    """The designs ``idx`` of a group (arrays sliced, everything else shared)."""
-    def part(values: dict) -> dict:
-        return {k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (group.n,) else v)
-                for k, v in values.items()}
-
-    return replace(group, params=part(group.params), kernel_params=part(group.kernel_params),
-                   value_points=[group.value_points[i] for i in idx])
-
-
-def concatenate(parts: list[Group]) -> Group:
-    """Groups with the same generated code as one group over all their designs."""
-    first = parts[0]
-    if len(parts) == 1:
-        return first
-
-    def joined(which) -> dict:
-        out = {}
-        for k, v in which(first).items():
-            if isinstance(v, np.ndarray) and v.shape[:1] == (first.n,):
-                out[k] = np.concatenate([which(p)[k] for p in parts])
-            else:
-                out[k] = v
-        return out
-
-    return replace(first, params=joined(lambda g: g.params),
-                   kernel_params=joined(lambda g: g.kernel_params),
-                   value_points=[pt for p in parts for pt in p.value_points])
+    lib_paths: tuple = ()
+    objective: str | None = None
+    gamma: list[float] | None = None
+    study_name: str | None = None
+    overrides: dict[str, list[float]] | None = None
 
 
 class Study:
     """A compiled study plus its cycles: run it as often as you like, any objective."""
 
-    def __init__(self, compiled: CompiledStudy):
+    def __init__(self, compiled: CompiledStudy, loaded_with: LoadedWith | None = None):
         self.compiled = compiled
+        self.loaded_with = loaded_with or LoadedWith(study_name=compiled.name)
         self.minimiser = "auto"  # or "numeric": every objective minimised numerically
         span = compiled.study.entry.node.span
         self.name = compiled.name
@@ -316,7 +218,25 @@ class Study:
     def run(self, objective: Objective | str | None = None, keep_traces: bool = False,
             chunk: int | None = None,
             on_progress: Callable[[Progress], None] | None = None,
-            on_point: Callable[[Point], None] | None = None, executor=None) -> Results:
+            on_point: Callable[[Point], None] | None = None, executor=None,
+            method: str = "pmp", overrides: dict[str, list[float]] | None = None) -> Results:
+        """Solve every design by ``method`` (one of :data:`METHODS`: PMP streamed a chunk at
+        a time through :meth:`points`, here or on ``executor``; or dynamic programming,
+        :func:`hessdsl.solve.dp.solve_dp`, in process) into a result store. ``overrides``
+        runs the variant :meth:`with_overrides` loads instead."""
+        if overrides:
+            return self.with_overrides(overrides).run(objective, keep_traces, chunk,
+                                                      on_progress, on_point, executor, method)
+        if method not in METHODS:
+            raise ValueError(f"unknown method '{method}': one of {', '.join(METHODS)}")
+        if method == "dp":
+            if executor is not None:
+                raise ValueError("dynamic programming runs in process only: no executor")
+            results = solve_dp(self, None, objective, keep_traces=keep_traces,
+                               on_progress=on_progress)
+            for p in results.points if on_point is not None else ():
+                on_point(p)
+            return results
         objective = self.compiled.objective_named(objective)
         results = self.new_results(objective)
         t0 = time.perf_counter()
@@ -330,6 +250,33 @@ class Study:
             results.points.sort(key=lambda p: rank[(p.group, p.index)])
         results.timings = self.timings(time.perf_counter() - t0)
         return results
+
+    def with_overrides(self, overrides: dict[str, list[float]]) -> Study:
+        """The same study loaded again with ``overrides`` (dotted path -> SI values) on top of
+        those it was loaded with: a variant to compare with (e.g. :meth:`lossless`)."""
+        w = self.loaded_with
+        merged = {**(w.overrides or {}), **overrides}
+        return load(self.compiled.path, w.lib_paths, w.objective, w.gamma, w.study_name,
+                    merged)
+
+    def lossless(self) -> Study:
+        """The variant with every converter lossless, at the parameter bound its own
+        equations say removes its loss (hessdsl.compile.lossless; paper Fig. 5's twin)."""
+        # SymPy expands the converters' equations: only on this cold path, not on every load
+        from hessdsl.compile.lossless import lossless_values
+
+        group = self.compiled.groups[0]
+        values = lossless_values(group.flat, group.contract.converters)
+        return self.with_overrides({name: [v] for name, v in values.items()})
+
+    @property
+    def path(self) -> str:
+        """The study's file."""
+        return self.compiled.path
+
+    def source_files(self) -> list[str]:
+        """The study's file and every library file it was compiled from (to watch)."""
+        return [self.compiled.path, *(getattr(self.compiled.library, "texts", {}) or {})]
 
     def timings(self, solve_s: float) -> dict[str, float]:
         """Seconds of a run that solved for ``solve_s``: parse, compile, solve and total."""
@@ -465,218 +412,6 @@ def store_info(group: Group) -> list[dict]:
     return out
 
 
-def solve_group(group: Group, drive: Drive, objective, keep_traces: bool,
-                minimiser: str = "auto"):
-    """(simulation, co-states or None): an objective that holds stores shoots a co-state per
-    held store, any other is one simulation. ``minimiser`` "numeric" minimises every
-    objective numerically (a check of the closed forms)."""
-    objective = compiled_objective(group, objective)
-    held = objective.stores(group.contract, group.params)
-    if len(held) > 1 and group.contract.controls:
-        return sustain_several(group, drive, objective, keep_traces, minimiser, held)
-    if held and group.contract.controls:
-        return charge_sustaining(group, drive, objective, keep_traces, minimiser, held)
-    sim = simulate(group, drive, objective, keep_traces=keep_traces, minimiser=minimiser)
-    for s in held:  # nothing to shoot: the wiring alone decides where the store ends
-        swing = sim.totals[f"dSoC_{s.name}"]
-        for d in np.flatnonzero(sim.feasible & (np.abs(swing) > CS_TOLERANCE)):
-            sim.feasible[d] = False
-            sim.reasons[d] = (f"charge-sustaining is impossible without a control: store "
-                              f"'{s.name}' ends at dSoC_{s.name} = {swing[d]:.3g}")
-    return sim, None
-
-
-def charge_sustaining(group: Group, drive: Drive, objective, keep_traces: bool,
-                      minimiser: str = "auto", held=None):
-    """Shoot the constant co-state λ on the held store's current so that store ends at its
-    start SoC (``held``: the objective's stores, one here; :func:`shoot_costate` from
-    λ = 0)."""
-    n = group.n
-    objective = compiled_objective(group, objective)
-    held = (held or objective.stores(group.contract, group.params))[0]
-    others = " and ".join(s.name for s in group.contract.stores if s is not held)
-    swing = f"dSoC_{held.name}"
-    both = np.all(store_exists(group), axis=1)
-
-    def dsoc(lam, idx):
-        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
-                       minimiser=minimiser)
-        return np.nan_to_num(sim.totals[swing], nan=1.0)
-
-    first = simulate(group, drive, objective, np.zeros(n), minimiser=minimiser)
-    both &= ~first.design_failures  # the sizing fails whatever λ is: nothing to shoot
-    scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[held.var("series")], dtype=float)
-    lam, unbracketed = shoot_costate(dsoc, np.zeros(n),
-                                     np.nan_to_num(first.totals[swing], nan=1.0), scale, both)
-    sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
-    end = sim.totals[swing]
-    for d in range(n):
-        if not sim.feasible[d]:
-            continue
-        if both[d] and unbracketed[d]:
-            sim.reasons[d] = (f"charge-sustaining is out of reach: the {held.name} pack still "
-                              f"ends at {swing} = {end[d]:.3g} with lam = {lam[d]:.4g} V "
-                              f"(the {others} pack cannot carry the cycle alone)")
-        elif both[d] and abs(end[d]) > CS_TOLERANCE:
-            sim.reasons[d] = (f"charge-sustaining shooting did not reach |{swing}| <= "
-                              f"{CS_TOLERANCE} (got {end[d]:.2e} with lam = {lam[d]:.4g} V)")
-        elif not both[d] and abs(end[d]) > CS_TOLERANCE:
-            sim.reasons[d] = f"charge-sustaining is impossible with the {held.name} pack alone"
-        else:
-            continue
-        sim.feasible[d] = False
-    return sim, lam
-
-
-def shoot_costate(dsoc, start: np.ndarray, f_start: np.ndarray, scale, shoot: np.ndarray,
-                  plateaus: bool = True):
-    """Per design of ``shoot``, the co-state λ (one, the others held) at which its store ends
-    at its start SoC: ``dsoc(lam, idx)`` is the store's ΔSoC for the designs ``idx``, at
-    ``f_start`` from ``start``. ΔSoC grows monotonically with λ: a bracket is grown from the
-    start (steps of ``scale``, times 4 each time), then closed by regula falsi with the
-    Illinois modification; every iteration re-simulates only the designs not converged.
-    Returns λ (``start`` outside ``shoot``) and where no bracket was found (the limits pin
-    the split: the sign change is out of reach). ``plateaus``: a ΔSoC that does not move
-    between two probes ends the search; False keeps growing the bracket (a store that
-    saturates, e.g. a small supercapacitor bank full or empty, moves again further on)."""
-    n = len(start)
-    lo, f_lo = start.copy(), f_start.copy()
-    hi = np.where(f_lo < 0, start + scale, start - scale)
-    f_hi = np.zeros(n)
-    todo = np.flatnonzero(shoot & (np.abs(f_lo) > CS_TOLERANCE))
-    unbracketed = np.zeros(n, dtype=bool)
-    for _ in range(6):  # grow the bracket until ΔSoC changes sign
-        if todo.size == 0:
-            break
-        f_hi[todo] = dsoc(hi, todo)
-        same = todo[np.sign(f_hi[todo]) == np.sign(f_lo[todo])]
-        # ΔSoC no longer moves with λ: the limits pin the split, the sign change is out of reach
-        pinned = (np.abs(f_hi[same] - f_lo[same]) <= CS_TOLERANCE) & plateaus
-        unbracketed[same[pinned]] = True
-        lo[same], f_lo[same] = hi[same], f_hi[same]
-        hi[same] = start[same] + 4 * (hi[same] - start[same])
-        todo = same[~pinned]
-    unbracketed[todo] = True
-    lam = np.where(np.abs(f_lo) <= CS_TOLERANCE, lo, hi)
-    active = np.flatnonzero(shoot & (np.abs(f_lo) > CS_TOLERANCE)
-                            & (np.abs(f_hi) > CS_TOLERANCE) & (np.sign(f_lo) != np.sign(f_hi)))
-    kept = np.zeros(n, dtype=int)  # which end survived last time: Illinois halves a stale end
-    for _ in range(CS_ITERATIONS):
-        if active.size == 0:
-            break
-        a, b, fa, fb = lo[active], hi[active], f_lo[active], f_hi[active]
-        c = b - fb * (b - a) / (fb - fa)
-        lam[active] = c
-        fc = dsoc(lam, active)
-        left = np.sign(fc) == np.sign(fa)  # root lies between c and b
-        lo[active] = np.where(left, c, a)
-        f_lo[active] = np.where(left, fc, np.where(kept[active] == -1, fa / 2, fa))
-        hi[active] = np.where(left, b, c)
-        f_hi[active] = np.where(left, np.where(kept[active] == 1, fb / 2, fb), fc)
-        kept[active] = np.where(left, 1, -1)
-        active = active[np.abs(fc) > CS_TOLERANCE]
-    return np.where(shoot, lam, start), unbracketed
-
-
-def sustain_several(group: Group, drive: Drive, objective, keep_traces: bool,
-                    minimiser: str = "auto", held=None):
-    """Shoot a constant co-state per sustained store (the columns of λ) so that every one of
-    them ends at its start SoC: the ΔSoC vector is driven to 0 by a damped Newton iteration
-    per design, its Jacobian first by finite differences (a simulation per store) and then
-    updated from every trial by Broyden's rank-one rule; a trial that does not reduce the
-    largest |ΔSoC| is refused and the design's step halved (its Jacobian re-measured).
-    A store that does not exist has no current to move: pinv gives its co-state no step.
-    Where Newton does not converge, Gauss-Seidel sweeps shoot each store's co-state in turn
-    with the one-store bracketed regula falsi (:func:`shoot_costate`), the others held.
-    Vectorised over the designs not yet converged, like the one-store shooting."""
-    n = group.n
-    objective = compiled_objective(group, objective)
-    held = held or objective.stores(group.contract, group.params)
-    names = [s.name for s in held]
-    S = len(held)
-    exists = store_exists(group)
-    index = [group.contract.stores.index(s) for s in held]
-    free = np.delete(exists, index, axis=1).any(axis=1)  # a store left to carry the demand
-
-    def swing(lam, idx):
-        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
-                       minimiser=minimiser)
-        return np.column_stack([np.nan_to_num(sim.totals[f"dSoC_{m}"], nan=1.0)
-                                for m in names]), sim
-
-    lam = np.zeros((n, S))
-    r, first = swing(lam, np.arange(n))
-    shoot = free & ~first.design_failures
-    scale = CS_LAMBDA_PER_CELL * np.column_stack(
-        [np.broadcast_to(np.asarray(group.params[s.var("series")], dtype=float), (n,))
-         for s in held])
-    J = np.zeros((n, S, S))
-    damp = np.ones(n)
-    measure = shoot.copy()  # designs whose Jacobian is (re-)measured by finite differences
-    active = np.flatnonzero(shoot & (np.abs(r).max(axis=1) > CS_TOLERANCE))
-    for _ in range(CS_ITERATIONS):
-        fresh = active[measure[active]]
-        for j in range(S):  # a column of the Jacobian per sustained store
-            if fresh.size == 0:
-                break
-            probe = lam.copy()
-            probe[fresh, j] += scale[fresh, j]
-            J[fresh, :, j] = (swing(probe, fresh)[0] - r[fresh]) / scale[fresh, j, None]
-        measure[fresh] = False
-        if active.size == 0:
-            break
-        step = -np.einsum("dij,dj->di", np.linalg.pinv(J[active]), r[active])
-        step = np.clip(step, -16 * scale[active], 16 * scale[active]) * damp[active, None]
-        trial = lam.copy()
-        trial[active] += step
-        r_trial = swing(trial, active)[0]
-        change = r_trial - r[active]
-        J[active] += np.einsum("di,dj->dij", change - np.einsum("dij,dj->di", J[active], step),
-                               step) / np.maximum((step ** 2).sum(axis=1), 1e-300)[:, None, None]
-        better = np.abs(r_trial).max(axis=1) < np.abs(r[active]).max(axis=1)
-        took, refused = active[better], active[~better]
-        lam[took], r[took] = trial[took], r_trial[better]
-        damp[took] = np.minimum(1.0, 2 * damp[took])
-        damp[refused] *= 0.5
-        measure[refused] = True
-        active = active[(np.abs(r[active]).max(axis=1) > CS_TOLERANCE) & (damp[active] > 1e-3)]
-    # the bracketed fallback where Newton did not converge (a ΔSoC that the limits flatten
-    # or steepen over λ): Gauss-Seidel sweeps, each store's co-state shot in turn by the
-    # one-store regula falsi with the others held
-    for _ in range(CS_SWEEPS):
-        rest = shoot & (np.abs(r).max(axis=1) > CS_TOLERANCE)
-        if not rest.any():
-            break
-        for j in range(S):
-            def own(column, idx, j=j):
-                trial = lam.copy()
-                trial[:, j] = column
-                return swing(trial, idx)[0][:, j]
-
-            lam[:, j] = shoot_costate(own, lam[:, j], r[:, j], scale[:, j], rest, False)[0]
-            r[rest] = swing(lam, np.flatnonzero(rest))[0]
-    lam = np.where(shoot[:, None], lam, 0.0)
-    sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
-    for d in np.flatnonzero(sim.feasible):
-        ends = {m: float(sim.totals[f"dSoC_{m}"][d]) for m in names}
-        missed = {m: v for m, v in ends.items() if abs(v) > CS_TOLERANCE}
-        if not missed:
-            continue
-        got = ", ".join(f"dSoC_{m} = {v:.3g}" for m, v in missed.items())
-        sim.reasons[d] = (f"charge-sustaining shooting did not bring {', '.join(missed)} back "
-                          f"to the start SoC (|dSoC| <= {CS_TOLERANCE}): {got} with lam = "
-                          f"{', '.join(f'{x:.4g}' for x in lam[d])} V" if free[d] else
-                          f"charge-sustaining is impossible: no store other than "
-                          f"{', '.join(names)} exists to carry the cycle ({got})")
-        sim.feasible[d] = False
-    return sim, lam
-
-
-def _drive_subset(drive: Drive, idx) -> Drive:
-    return replace(drive, P_em=drive.P_em[:, idx], P_shaft=drive.P_shaft[:, idx],
-                   P_loss_em=drive.P_loss_em[:, idx])
-
-
 def load(path: str | Path, lib_paths=(), objective: str | None = None,
          gamma: list[float] | None = None, study_name: str | None = None,
          overrides: dict[str, list[float]] | None = None) -> Study:
@@ -684,4 +419,5 @@ def load(path: str | Path, lib_paths=(), objective: str | None = None,
 
     ``gamma`` replaces the study's γ grid; ``overrides`` sweeps (or fixes) any other
     parameter by its dotted path, in SI units, e.g. {"hess.dcdc.eta": [1.0]}."""
-    return Study(compile_study(str(path), lib_paths, objective, gamma, study_name, overrides))
+    return Study(compile_study(str(path), lib_paths, objective, gamma, study_name, overrides),
+                 LoadedWith(tuple(lib_paths), objective, gamma, study_name, overrides))

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from hessdsl.model.evaluate import evaluate
+from hessdsl.solve.designs import subset
 from hessdsl.solve.kernel import leaf
 from hessdsl.solve.pmp import drive_for, simulate, store_exists
-from hessdsl.solve.study import subset
 
 
 def balance_residual(point) -> float:
