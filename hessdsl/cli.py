@@ -333,17 +333,13 @@ def _run(args) -> int:
     study.minimiser = args.minimiser
     bar = _ProgressBar()
     try:
-        if args.method == "dp":
-            from hessdsl.solve.dp import solve_dp
-
-            results = solve_dp(study, None, study.objective,
-                               keep_traces=_keep_traces(args), on_progress=bar)
-        elif executor is not None:
+        if executor is not None:
             with executor:
-                results = study.run(keep_traces=_keep_traces(args),
-                                    on_progress=bar, executor=executor)
+                results = study.run(keep_traces=_keep_traces(args), on_progress=bar,
+                                    executor=executor)
         else:
-            results = study.run(keep_traces=_keep_traces(args), on_progress=bar)
+            results = study.run(keep_traces=_keep_traces(args), on_progress=bar,
+                                method=args.method)
     finally:
         bar.close()
     if args.rrd:
@@ -413,10 +409,12 @@ def _replay(args) -> int:
 
 def _figures(args) -> int:
     from hessdsl.solve.study import load
-    from hessdsl.views.figures import study_figures
+    from hessdsl.views.figures import write_figures
 
     study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
-    written, _, _ = study_figures(study, args.out, lib_paths=args.lib)
+    results = study.run()
+    lossless = study.lossless().run(objective=results.objective)  # Fig. 5's ideal converter
+    written = write_figures(results, args.out, lossless)
     for files in written.files.values():
         print("\n".join(str(f) for f in files))
     return 0

@@ -20,7 +20,7 @@ SHORT = Path(__file__).parent / "data" / "short_study.hess"
 def runs():
     study = hessdsl.load(SHORT)
     results = study.run()
-    lossless_study = figures.lossless_study(study)
+    lossless_study = study.lossless()
     return study, results, lossless_study, lossless_study.run()
 
 

@@ -298,30 +298,3 @@ def write_figures(results: Results, out_dir: str | Path, lossless: Results | Non
                 fig.savefig(tmp, format=fmt, dpi=dpi)
             written.files[name].append(target)
     return written
-
-
-def lossless_study(study, lib_paths=(), gamma: list[float] | None = None):
-    """The same study with every converter's efficiency ``eta`` set to 1 (paper Fig. 5
-    triangle).
-
-    ``study`` is a loaded :class:`hessdsl.solve.study.Study`; its γ grid is reused unless
-    ``gamma`` is given."""
-    from hessdsl.solve.study import load
-
-    compiled = study.compiled
-    group = compiled.groups[0]
-    topo = group.roles["topology"]
-    if gamma is None:
-        gamma = sorted({pt[f"{topo}.gamma"] for g in compiled.groups for pt in g.value_points
-                        if f"{topo}.gamma" in pt}) or None
-    return load(compiled.path, lib_paths, compiled.objective, gamma, compiled.name,
-                overrides={f"{c}.eta": [1.0] for c in group.contract.converters
-                           if f"{c}.eta" in group.flat.variables})
-
-
-def study_figures(study, out_dir: str | Path, objective: str | None = None, lib_paths=(),
-                  results: Results | None = None) -> tuple[FigureSet, Results, Results]:
-    """Run ``study`` (unless ``results`` are given) and its lossless twin, write the figures."""
-    results = results or study.run(objective=objective)
-    lossless = lossless_study(study, lib_paths).run(objective=results.objective)
-    return write_figures(results, out_dir, lossless), results, lossless

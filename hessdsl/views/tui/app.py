@@ -173,7 +173,7 @@ class HessApp(App):
             f"{self.sub_title}: does not check — fix the file, it reloads on save")
 
     def _loaded(self, study: Study) -> None:
-        self._watch([study.compiled.path, *(getattr(study.compiled.library, "texts", {}) or {})])
+        self._watch(study.source_files())
         self.main.hide_errors()
         self.error_text = ""
         self.study = study
@@ -219,7 +219,7 @@ class HessApp(App):
             try:
                 sweep(study, objective, results, self.chunk, emit)
             except HessError as err:
-                emit(self._diagnose(study.compiled.path, err))
+                emit(self._diagnose(study.path, err))
 
         try:
             async for item in in_daemon_thread(produce, "hess-sweep"):
@@ -329,13 +329,13 @@ class HessApp(App):
 
     @work(thread=True, group="outputs")
     def _write_figures(self, study, results: Results, folder: Path) -> None:
-        from hessdsl.views.figures import study_figures  # matplotlib: heavy, on demand only
+        from hessdsl.views.figures import write_figures  # matplotlib: heavy, on demand only
 
         self.call_from_thread(self.notify, "drawing the figures (and a run with a lossless "
                                            "DC-DC for Fig. 5) …")
         try:
-            written, _, _ = study_figures(study, folder, lib_paths=self.lib_paths,
-                                          results=results)
+            lossless = study.lossless().run(objective=results.objective)
+            written = write_figures(results, folder, lossless)
         except Exception as err:  # noqa: BLE001 - reported, the app keeps running
             self.call_from_thread(self.notify, f"could not draw the figures: {err}",
                                   severity="error")
