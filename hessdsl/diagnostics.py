@@ -55,6 +55,23 @@ class Diagnostic:
         object.__setattr__(self, "hints", tuple(h for h in self.hints if h))
 
 
+class Located(str):
+    """A design's reason that cites the model line it comes from: as text (the results
+    contract, tables) it is ``message (path:line:col)``; ``diagnostic`` keeps the message and
+    its span apart for the one renderer (the TUI shows it without reading the text back)."""
+
+    diagnostic: Diagnostic
+
+    def __new__(cls, message: str, span: Span, severity: str = "infeasible") -> Located:
+        text = super().__new__(cls, f"{message} ({span})")
+        text.diagnostic = Diagnostic(span, message, severity=severity)
+        return text
+
+    def __reduce__(self):  # pickled to and from executors' workers with its diagnostic
+        d = self.diagnostic
+        return Located, (d.message, d.span, d.severity)
+
+
 class HessError(Exception):
     """Raised for user errors; carries every diagnostic found, not just the first."""
 

@@ -22,14 +22,16 @@ EXPANSIONS = 8  # substitutions through the converter's equations before giving 
 
 def lossless_values(flat: FlatModel, converters: list[str]) -> dict[str, float]:
     """The parameter value (flat name -> SI value) that makes each converter lossless; a
-    converter whose loss no single bound removes is an error at its loss declaration."""
+    converter whose loss no single bound removes is an error at the equation of its loss."""
     out: dict[str, float] = {}
     for converter in converters:
         found = _lossless_bound(flat, converter)
         if found is None:
-            var = flat.variables[f"{converter}.{LOSS}"]
+            loss = f"{converter}.{LOSS}"
+            where = next((eq.span for eq in flat.equations if isinstance(eq.lhs, ast.Ref)
+                          and eq.lhs.name[0] == loss), flat.variables[loss].span)
             raise HessError(Diagnostic(
-                var.span, f"converter '{converter}' has no parameter whose declared bound "
+                where, f"converter '{converter}' has no parameter whose declared bound "
                           f"makes its {LOSS} zero: its lossless twin is undefined",
                 ("declare the bounds of its efficiency parameter, e.g. (min = 0, max = 1)",)))
         out[found[0]] = found[1]

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hessdsl.diagnostics import Span
+from hessdsl.diagnostics import Diagnostic, Span
 from hessdsl.model import units
 
 KWH = 3.6e6  # J per kWh
@@ -51,6 +51,9 @@ class Point:
     column: int = 0  # column of this design in the time traces of its cycle
     topology: str = ""  # the topology's class
     stores: tuple[dict, ...] = ()  # name, class, cell, chemistry of every store
+    # the reason as a Diagnostic where it cites a line of the model (None: it cites none, or
+    # the point was read back from JSON, whose reason is text only)
+    why: Diagnostic | None = field(default=None, compare=False)
 
     @property
     def store_names(self) -> list[str]:

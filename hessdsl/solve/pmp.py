@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
 from hessdsl.solve.kernel import (
@@ -83,13 +84,14 @@ def design_constraint_failures(group) -> list[str | None]:
             violated = breaks(value, which, limit)
             for d in np.flatnonzero(np.broadcast_to(violated, (group.n,))):
                 if reasons[d] is None:
-                    reasons[d] = (f"design constraint: {var.name} = {_fmt(value, d, var)} "
-                                  f"{'<' if which == 'min' else '>'} {which} "
-                                  f"{_fmt(limit, d, var)} ({var.span})")
+                    reasons[d] = Located(f"design constraint: {var.name} = "
+                                         f"{_fmt(value, d, var)} "
+                                         f"{'<' if which == 'min' else '>'} {which} "
+                                         f"{_fmt(limit, d, var)}", var.span)
     for rule, broken in broken_assertions(group.flat, env, group.n):
         for d in np.flatnonzero(broken):
             if reasons[d] is None:
-                reasons[d] = f"design constraint: {rule.message} ({rule.span})"
+                reasons[d] = Located(f"design constraint: {rule.message}", rule.span)
     return reasons
 
 
@@ -110,10 +112,10 @@ def vehicle_limit_failures(group, drive: Drive, reasons: list[str | None]) -> No
                 if reasons[d] is None:
                     k = int(np.argmax(bad[:, d]))
                     what = var.limit_notes.get(which, f"{which} of {var.name}")
-                    reasons[d] = (f"{what}: {var.name} = {_fmt(values[k], d, var)} "
-                                  f"{'<' if which == 'min' else '>'} {which} "
-                                  f"{_fmt(limit, d, var)} at step {k} "
-                                  f"(t = {float(drive.t0[k]):.6g} s) ({var.span})")
+                    reasons[d] = Located(f"{what}: {var.name} = {_fmt(values[k], d, var)} "
+                                         f"{'<' if which == 'min' else '>'} {which} "
+                                         f"{_fmt(limit, d, var)} at step {k} "
+                                         f"(t = {float(drive.t0[k]):.6g} s)", var.span)
 
 
 def _fmt(arr, d, var) -> str:

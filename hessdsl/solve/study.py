@@ -12,7 +12,7 @@ import numpy as np
 
 from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
-from hessdsl.diagnostics import Diagnostic, HessError
+from hessdsl.diagnostics import Diagnostic, HessError, Located
 from hessdsl.lang import ast
 from hessdsl.results.store import KWH, Point, Results, objective_unit
 from hessdsl.solve.designs import (
@@ -384,7 +384,8 @@ class Study:
         gamma = param(f"{contract.topology}.gamma", None)
         return Point(pair, tuple(s["chemistry"] for s in info), gamma, values, feasible, reason,
                      metrics, extra, gi, d, int(self.design_cycle[gi][d]),
-                     int(self.design_column[gi][d]), contract.cls, tuple(info))
+                     int(self.design_column[gi][d]), contract.cls, tuple(info),
+                     reason.diagnostic if isinstance(reason, Located) else None)
 
 
 def design_power(group: Group) -> str | None:

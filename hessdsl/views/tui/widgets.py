@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import re
 
 import numpy as np
 from rich.text import Text
@@ -11,10 +10,10 @@ from textual.containers import VerticalScroll
 from textual.widgets import DataTable, Static
 from textual_plotext import PlotextPlot
 
+from hessdsl.diagnostics import render
 from hessdsl.lang.highlight import rich_text
 from hessdsl.results.store import Point, Results, efficiencies
 
-LOCATION = re.compile(r"\s*\(([^()]*?)([^/\\()]+):(\d+):(\d+)\)\s*$")
 PLOT_COLORS = ("cyan", "orange", "green", "magenta", "red", "blue")
 BREAKDOWN = (("E_shaft_kWh", "E_shaft", "blue"), ("E_loss_em_kWh", "E_loss_em", "dark_orange"),
              ("E_loss_dc_kWh", "E_loss_dc", "green"))
@@ -29,14 +28,15 @@ def breakdown(point: Point) -> tuple[tuple[str, str, str], ...]:
                              for k, s in enumerate(stores))
 
 
-def short_reason(reason: str | None) -> str:
-    """A reason without the trailing '(/abs/path/File.hess:20:19)' of the model it cites."""
-    return LOCATION.sub("", reason or "")
+def short_reason(point: Point) -> str:
+    """A design's reason without the model line it cites (the detail panel shows that)."""
+    return point.why.message if point.why is not None else point.reason or ""
 
 
-def reason_with_file(reason: str | None) -> str:
-    """A reason citing the model by file name only: '... (SemiActiveHESS.hess:20:19)'."""
-    return LOCATION.sub(lambda m: f" ({m.group(2)}:{m.group(3)}:{m.group(4)})", reason or "")
+def reason_text(point: Point) -> str:
+    """Why a design is infeasible: a reason that cites a line of the model rendered as every
+    diagnostic is (path:line:col, the line, a caret), any other as it is."""
+    return render(point.why) if point.why is not None else f"infeasible: {point.reason}"
 
 
 def pair_names(results: Results | None, pairs) -> dict:
@@ -113,7 +113,7 @@ def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
             Cell(m["mass_cells_kg"], _num(m["mass_cells_kg"], ".1f"), style),
             *[metric(f"dSoC_{s}", ".4f") for s in stores], *[ratio(f"eff_{s}") for s in stores],
             ratio("eff_dc"), ratio("eff_em"),
-            Cell(short_reason(point.reason), short_reason(point.reason), style)]
+            Cell(short_reason(point), short_reason(point), style)]
 
 
 def row_key(point: Point) -> str:
@@ -370,7 +370,7 @@ class PointInfo(Static):
             lines.append("T peak " + "  ".join(f"{s} {_num(m[f'T_peak_{s}_K'], '.2f')} K"
                                                 for s in stores))
         else:
-            lines.append(f"infeasible: {reason_with_file(point.reason)}")
+            lines.append(reason_text(point))
         self.text = "\n".join(lines)
         self.update(Text(self.text, style="" if point.feasible else "dim"))
 

@@ -1,0 +1,91 @@
+"""The one Study API: Study.run by method and with overrides, its variants (with_overrides,
+lossless, read from the converters' equations), and reasons that cite the model as
+Diagnostics (Point.why)."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hessdsl
+from hessdsl.compile.contract import CONVERTER
+from hessdsl.compile.lossless import lossless_values
+from hessdsl.diagnostics import HessError
+from hessdsl.model.elaborate import Elaborator
+from hessdsl.model.library import Library, library_roots
+from hessdsl.resources import stdlib_root
+from hessdsl.solve.dp import solve_dp
+
+HERE = Path(__file__).parent
+SHORT = HERE / "data" / "short_study.hess"
+SMOOTH = HERE / "data" / "wirings" / "smooth_converter.hess"
+
+
+def _flat(path: Path, qname: str):
+    lib = Library(library_roots(str(path), []))
+    return Elaborator(lib).flatten(lib.find(tuple(qname.split("."))), check_values=False)
+
+
+def _converters(flat) -> list[str]:
+    return [p for p, bases in flat.component_bases.items() if CONVERTER in bases]
+
+
+@pytest.fixture(scope="module")
+def short():
+    return hessdsl.load(SHORT, gamma=[0.25, 0.5])
+
+
+def test_every_converter_of_a_topology_is_lossless_at_its_efficiency_bound():
+    flat = _flat(SHORT, "HESS.Topologies.FullyActiveHESS")
+    converters = _converters(flat)
+    assert len(converters) == 2
+    # P_bat = P_bus/eta or P_bus*eta: the loss P_bat - P_bus vanishes at eta = 1 (its max)
+    assert lossless_values(flat, converters) == {f"{c}.eta": 1.0 for c in converters}
+
+
+def test_a_converter_no_bound_makes_lossless_is_refused_at_its_loss():
+    with pytest.raises(HessError) as err:
+        hessdsl.load(SMOOTH).lossless()  # its loss k*P_bus^2, with k unbounded
+    (d,) = err.value.diagnostics
+    assert "converter 'hess.dcdc'" in d.message and "P_loss" in d.message
+    # at the user's equation of the loss
+    assert (Path(d.span.path).name, d.span.line) == (SMOOTH.name, 14)
+
+
+def test_with_overrides_keeps_what_the_study_was_loaded_with(short):
+    variant = short.with_overrides({"hess.dcdc.eta": [0.9]})
+    assert variant.gamma_grid == short.gamma_grid == [0.25, 0.5]
+    assert all(np.all(np.asarray(g.params["hess.dcdc.eta"]) == 0.9)
+               for g in variant.compiled.groups)
+    lossless = short.lossless()
+    assert all(np.all(np.asarray(g.params["hess.dcdc.eta"]) == 1.0)
+               for g in lossless.compiled.groups)
+    ran = short.run(overrides={"hess.dcdc.eta": [0.9]})
+    assert [p.metrics["J_E_kWh"] for p in ran.points] == \
+        [p.metrics["J_E_kWh"] for p in variant.run().points]
+
+
+def test_run_by_dp_is_the_dynamic_programme(short):
+    dp = short.run(method="dp")
+    direct = solve_dp(short)
+    assert dp.method == "dp" and len(dp.points) == short.total_points
+    for p, q in zip(dp.points, direct.points, strict=True):
+        assert (p.feasible, p.reason) == (q.feasible, q.reason)
+        assert p.metrics["J"] == q.metrics["J"] or not p.feasible
+    with pytest.raises(ValueError, match="unknown method 'lp'"):
+        short.run(method="lp")
+
+
+def test_a_reason_that_cites_the_model_is_a_diagnostic():
+    bad = [p for p in hessdsl.load(SHORT).run().points if p.why is not None]
+    assert bad, "the short study has designs below the power constraint (at gamma = 0)"
+    line = next(n for n, text in enumerate(
+        (stdlib_root() / "HESS" / "Topologies" / "SemiActiveHESS.hess").read_text().splitlines(),
+        start=1) if "P_avail(min" in text)
+    for p in bad:
+        assert not p.feasible and p.why.span.line == line
+        assert p.reason == f"{p.why.message} ({p.why.span})"  # the contract's text unchanged
+        assert pickle.loads(pickle.dumps(p.reason)).diagnostic == p.why  # to executors
