@@ -24,8 +24,8 @@ from pygments.token import (
     Whitespace,
 )
 
+from hessdsl.lang.builtins import FUNCTIONS
 from hessdsl.lang.parser import _lark
-from hessdsl.model.elaborate import FUNCTIONS
 from hessdsl.model.library import BUILTIN_TYPES
 
 
