@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 from hessdsl import cli
 from hessdsl.diagnostics import source_lines
-from hessdsl.lang.parser import KEYWORDS
+from hessdsl.lang.builtins import KEYWORDS
 
 REPO = Path(__file__).resolve().parents[1]
 MODELS = REPO / "models"

@@ -32,7 +32,8 @@ from hessdsl.lang.ast import (
     Str,
     Unary,
 )
-from hessdsl.lang.parser import KEYWORDS, parse
+from hessdsl.lang.builtins import KEYWORDS
+from hessdsl.lang.parser import parse
 from hessdsl.lang.printer import quote, unparse
 
 MODELS = Path(__file__).resolve().parents[1] / "models"

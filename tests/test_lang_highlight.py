@@ -14,8 +14,8 @@ import pytest
 from pygments.token import Comment, Error, Keyword, Name, Number, Operator, Punctuation, String
 
 from hessdsl import cli
+from hessdsl.lang.grammar import lark_parser
 from hessdsl.lang.highlight import HessLexer, grammar_keywords
-from hessdsl.lang.parser import _lark
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "models").rglob("*.hess")) + sorted((REPO / "examples").rglob("*.hess"))
@@ -35,7 +35,7 @@ def test_every_shipped_file_lexes_without_errors_and_round_trips(path):
 
 
 def test_every_keyword_of_the_grammar_is_highlighted_as_one():
-    literal = {t.pattern.value for t in _lark().terminals
+    literal = {t.pattern.value for t in lark_parser().terminals
                if t.pattern.type == "str" and t.pattern.value.isidentifier()}
     assert set(grammar_keywords()) == literal
     for word in literal:

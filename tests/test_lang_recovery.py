@@ -10,7 +10,8 @@ import pytest
 
 from hessdsl import cli
 from hessdsl.diagnostics import HessError
-from hessdsl.lang.parser import MAX_SYNTAX_ERRORS, parse
+from hessdsl.lang.parser import parse
+from hessdsl.lang.syntax_errors import MAX_SYNTAX_ERRORS
 
 DATA = Path(__file__).resolve().parent / "data" / "editor"
 

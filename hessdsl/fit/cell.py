@@ -43,7 +43,7 @@ from hessdsl.fit.writer import (
     to_si,
 )
 from hessdsl.lang import ast
-from hessdsl.lang.parser import KEYWORDS
+from hessdsl.lang.builtins import KEYWORDS
 from hessdsl.lang.printer import expr as print_expr
 from hessdsl.model import units
 from hessdsl.model.elaborate import Elaborator

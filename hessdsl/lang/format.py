@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 from hessdsl.diagnostics import Span, source_lines
 from hessdsl.lang import ast, printer
-from hessdsl.lang.parser import _lark, parse
+from hessdsl.lang.grammar import lark_parser
+from hessdsl.lang.parser import parse
 
 WIDTH = 100
 _WITHIN = re.compile(r"^\s*within\b")
@@ -54,7 +55,7 @@ class _Line:
 def _comment_scanner() -> re.Pattern:
     """Comments, and the tokens that may contain comment markers (strings, units), from the
     grammar's own terminals: a `//` inside a string is no comment."""
-    terminals = {t.name: t.pattern.to_regexp() for t in _lark().terminals}
+    terminals = {t.name: t.pattern.to_regexp() for t in lark_parser().terminals}
     return re.compile("|".join(f"(?P<{n}>{terminals[n]})"
                                for n in ("STRING", "UNIT", "COMMENT", "BLOCK_COMMENT")))
 

@@ -25,14 +25,14 @@ from pygments.token import (
 )
 
 from hessdsl.lang.builtins import FUNCTIONS
-from hessdsl.lang.parser import _lark
+from hessdsl.lang.grammar import lark_parser
 from hessdsl.model.library import BUILTIN_TYPES
 
 
 @functools.cache
 def grammar_keywords() -> dict[str, object]:
     """Every keyword of the grammar with its Pygments token type."""
-    parser = _lark()
+    parser = lark_parser()
     keywords = {t.name: t.pattern.value for t in parser.terminals
                 if t.pattern.type == "str" and t.pattern.value.isidentifier()}
     kinds: dict[str, object] = {}
@@ -52,7 +52,7 @@ def grammar_keywords() -> dict[str, object]:
 
 
 def _tokens() -> dict:
-    terminal = {t.name: t.pattern.to_regexp() for t in _lark().terminals}
+    terminal = {t.name: t.pattern.to_regexp() for t in lark_parser().terminals}
     by_kind: dict[object, list[str]] = {}
     for word, kind in grammar_keywords().items():
         by_kind.setdefault(kind, []).append(word)

@@ -62,8 +62,9 @@ def read_source(path: str | Path) -> str:
 @functools.cache
 def _parser_digest() -> str:
     here = Path(__file__).parent
+    parser_code = ("ast.py", "builtins.py", "grammar.py", "habits.py", "parser.py", "to_ast.py")
     return diskcache.digest(__version__, version("lark"), diskcache.source_digest(
-        grammar_path(), *(here / f for f in ("ast.py", "habits.py", "parser.py"))))
+        grammar_path(), *(here / f for f in parser_code)))
 
 
 def parsed(text: str, path: str, keep: bool = True) -> ast.File:

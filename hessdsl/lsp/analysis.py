@@ -22,8 +22,7 @@ import numpy as np
 from hessdsl.compile.check import Checked, check_file
 from hessdsl.diagnostics import Diagnostic, HessError, Span, source_lines
 from hessdsl.lang import ast
-from hessdsl.lang.builtins import ATTRIBUTES, FUNCTIONS
-from hessdsl.lang.parser import KEYWORDS
+from hessdsl.lang.builtins import ATTRIBUTES, FUNCTIONS, KEYWORDS
 from hessdsl.lang.printer import modifiers
 from hessdsl.model import units
 from hessdsl.model.evaluate import evaluate_parameters

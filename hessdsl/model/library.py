@@ -14,6 +14,7 @@ from pathlib import Path
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
+from hessdsl.lang.builtins import keyword_hint
 from hessdsl.lang.source import parsed, read_source
 from hessdsl.resources import stdlib_root
 
@@ -250,8 +251,6 @@ class Library:
         first, candidates = self._resolve_first(scope, name[0], file)
         if first is None:
             # a misspelt section keyword ('equaton') reads as a declaration of that type
-            from hessdsl.lang.parser import keyword_hint  # an error: the parser is loaded
-
             near_keyword = keyword_hint(name[0]) if len(name) == 1 and name[0].islower() else ""
             raise HessError(Diagnostic(span, f"unknown class '{name[0]}'",
                                        (did_you_mean(name[0], candidates + list(BUILTIN_TYPES)),
