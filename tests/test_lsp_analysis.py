@@ -10,7 +10,10 @@ from pathlib import Path
 import pytest
 
 from hessdsl.diagnostics import Span
-from hessdsl.lsp.analysis import Workspace, complete, definition, fixes, hover, symbols
+from hessdsl.lsp.analysis import Workspace
+from hessdsl.lsp.completion import complete
+from hessdsl.lsp.lookup import definition, hover
+from hessdsl.lsp.outline import fixes, symbols
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "models").rglob("*.hess")) + sorted((REPO / "examples").rglob("*.hess"))

@@ -191,7 +191,8 @@ def test_objectives_round_trip_through_the_printer_and_fmt(run_cli):
 
 
 def test_the_editor_hovers_the_names_of_an_objective_and_a_terminal_constraint():
-    from hessdsl.lsp.analysis import Workspace, hover
+    from hessdsl.lsp.analysis import Workspace
+    from hessdsl.lsp.lookup import hover
 
     workspace = Workspace()
     key = str(STUDIES.resolve())

@@ -21,6 +21,8 @@ from pygls.uris import from_fs_path, to_fs_path
 from hessdsl import __version__
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.lsp import analysis as an
+from hessdsl.lsp import lookup, outline
+from hessdsl.lsp.completion import complete
 
 DEBOUNCE_S = 0.05
 """Pause after the last change before checking; a check of a study takes ~0.1 s."""
@@ -182,7 +184,7 @@ def build(lib_paths=()) -> HessLanguageServer:
     def hover(ls: HessLanguageServer, params: types.HoverParams):
         result = analysed(ls, params.text_document.uri)
         others = [a for p, a in ls.hess.analyses.items() if result and p != result.path]
-        found = an.hover(result, _pos(params.position), others) if result else None
+        found = lookup.hover(result, _pos(params.position), others) if result else None
         if found is None:
             return None
         return types.Hover(contents=types.MarkupContent(kind=types.MarkupKind.Markdown,
@@ -192,7 +194,7 @@ def build(lib_paths=()) -> HessLanguageServer:
     @server.feature(types.TEXT_DOCUMENT_DEFINITION)
     def definition(ls: HessLanguageServer, params: types.DefinitionParams):
         result = analysed(ls, params.text_document.uri)
-        found = an.definition(result, _pos(params.position)) if result else None
+        found = lookup.definition(result, _pos(params.position)) if result else None
         if found is None:
             return None
         return types.Location(uri=from_fs_path(str(Path(found.path).resolve())),
@@ -202,7 +204,7 @@ def build(lib_paths=()) -> HessLanguageServer:
                     types.CompletionOptions(trigger_characters=[".", "["]))
     def completion(ls: HessLanguageServer, params: types.CompletionParams):
         result = analysed(ls, params.text_document.uri)
-        items = an.complete(result, _pos(params.position)) if result else []
+        items = complete(result, _pos(params.position)) if result else []
         return types.CompletionList(is_incomplete=False, items=[
             types.CompletionItem(label=c.label, detail=c.detail or None,
                                  kind=COMPLETION_KINDS.get(c.kind)) for c in items])
@@ -210,7 +212,7 @@ def build(lib_paths=()) -> HessLanguageServer:
     @server.feature(types.TEXT_DOCUMENT_DOCUMENT_SYMBOL)
     def document_symbol(ls: HessLanguageServer, params: types.DocumentSymbolParams):
         result = analysed(ls, params.text_document.uri)
-        return [_symbol(s) for s in an.symbols(result)] if result else []
+        return [_symbol(s) for s in outline.symbols(result)] if result else []
 
     @server.feature(types.TEXT_DOCUMENT_CODE_ACTION,
                     types.CodeActionOptions(code_action_kinds=[types.CodeActionKind.QuickFix]))
@@ -226,7 +228,7 @@ def build(lib_paths=()) -> HessLanguageServer:
             diagnostics=[lsp_diagnostic(f.diagnostic)],
             edit=types.WorkspaceEdit(changes={params.text_document.uri: [
                 types.TextEdit(range=_range(f.span), new_text=f.new_text)]}))
-            for f in an.fixes(result, span)]
+            for f in outline.fixes(result, span)]
 
     @server.feature(types.TEXT_DOCUMENT_FORMATTING)
     def formatting(ls: HessLanguageServer, params: types.DocumentFormattingParams):
