@@ -2,7 +2,8 @@
 
 data.py reads the data sets (the strict reader of hessdsl/csvtable.py), law.py compiles the
 cell's own equations and simulates them, lsq.py is the least-squares core with its
-diagnostics, cell.py runs a fit and judges it, writer.py writes the fitted cell through the
+diagnostics, cell.py runs a fit, residuals.py compares it with the data and judgement.py
+says whether it is a model, writer.py writes the fitted cell through the
 syntax tree and the printer, report.py and plot.py show the result.
 """
 

@@ -4,8 +4,9 @@ The steps: the cell class (``--base``) with the user's settings and the ``--like
 modifiers is elaborated; the data sets are read against its variables (data.py); its
 equations are compiled and simulated on each data set (law.py); the chosen parameters are
 fitted by bounded least squares (lsq.py), each data set weighing the same; the result is
-judged (conditioning, standard errors, bounds, fixed parameters that limit the fit) and
-refused when the data do not determine it; else a `.hess` class extending the base with the
+compared with each data set (residuals.py) and judged (judgement.py: conditioning, standard
+errors, bounds, fixed parameters that limit the fit) and refused when the data do not
+determine it; else a `.hess` class extending the base with the
 fitted values is written (writer.py).
 """
 
@@ -23,7 +24,9 @@ from hessdsl.compile.symbolic import symbol
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean, error
 from hessdsl.fit import lsq
 from hessdsl.fit.data import FitData, read_fit_data
+from hessdsl.fit.judgement import limiting, refusals
 from hessdsl.fit.law import CellLaw, compile_law
+from hessdsl.fit.residuals import DataFit, data_fit, residual_text, table_text
 from hessdsl.fit.table import (
     PointTable,
     check_companions,
@@ -41,42 +44,19 @@ from hessdsl.fit.writer import (
     setting_value,
     to_display,
     to_si,
+    value_text,
 )
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import KEYWORDS
 from hessdsl.lang.printer import expr as print_expr
-from hessdsl.model import units
 from hessdsl.model.elaborate import Elaborator
-from hessdsl.model.evaluate import constant_bounds, evaluate_parameters, references
+from hessdsl.model.evaluate import constant_bounds, evaluate_parameters
 from hessdsl.model.library import Library, library_roots
 from hessdsl.results.export import write_atomic
 
-CONDITION_LIMIT = 1e7
-"""Above this condition number of the column-scaled Jacobian the parameters are not
-determined by the data (a relative error of 1e-7 in the data moves them by 100 %)."""
-RELATIVE_ERROR_LIMIT = 0.2
-"""A standard error above a fifth of the value: the data do not say what the parameter is
-(V0 = 2.5 V ± 0.57 V is a trade-off with another parameter, not a measurement)."""
-LIMITING = 0.8
-"""A fixed parameter whose freeing would bring the RMS below this fraction is named."""
-MAX_NOTES = 3
 ABSURD = 100.0
 """A residual above this multiple of the largest measured value is no answer: the trial
 parameters are rejected like a non-finite result (e.g. a law evaluated past its pole)."""
-
-
-@dataclass
-class DataFit:
-    """The fitted model on one data set: per target the model, residual RMS, max and where,
-    and the energy error when the data has a time, a voltage and a current."""
-
-    data: FitData
-    targets: tuple[str, ...]
-    model: np.ndarray  # (targets, n), SI
-    rms: list[float]
-    max_error: list[float]
-    max_line: list[int]
-    energy_error: float | None  # relative, model vs data
 
 
 @dataclass
@@ -106,24 +86,6 @@ class CellFit:
 
     def display(self, name: str) -> float:
         return to_display(self.values[name], self.units[name])
-
-
-def _energy(data: FitData, law: CellLaw, model: np.ndarray) -> float | None:
-    """(model - data)/data of the energy ∫ v·i dt, for a measured voltage and a current
-    column (found by their dimensions, not names); None without a time."""
-    if data.time is None:
-        return None
-    volt = units.unit("V", Span("V")).dims
-    amp = units.unit("A", Span("A")).dims
-    v_at = [j for j, t in enumerate(law.targets) if law.flat.variables[t].dims == volt]
-    currents = [c for c in data.columns if law.flat.variables[c].dims == amp]
-    if not v_at or len(currents) != 1:
-        return None
-    dt = np.diff(data.time)
-    i = data.columns[currents[0]][:-1]
-    measured = float(np.sum(data.columns[law.targets[v_at[0]]][:-1] * i * dt))
-    simulated = float(np.sum(model[v_at[0], :-1] * i * dt))
-    return (simulated - measured) / abs(measured) if measured else None
 
 
 def _linear(law: CellLaw, fitted: tuple[str, ...]) -> list[int]:
@@ -253,13 +215,13 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
     results = []
     if law is not None:
         env = evaluate_parameters(flat, {p: np.array([v]) for p, v in written.items()}, 1)
-        results = [_data_fit(d, law, law.simulate(d, env)[0]) for d in sets + checks]
+        results = [data_fit(d, law, law.simulate(d, env)[0]) for d in sets + checks]
     if ls is not None:
         with np.errstate(all="ignore"):
             env1 = evaluate_parameters(flat, {}, 1)
-        notes += _limiting(flat, law, fitted, sol, ls.residuals, env1)
+        notes += limiting(flat, law, fitted, sol, ls.residuals, env1)
     plots = _plots(plot, name, results, law) if plot is not None and results else []
-    problems = _refusals(fitted, sol, variables, ls.lower, ls.upper) if ls is not None else []
+    problems = refusals(fitted, sol, variables, ls.lower, ls.upper) if ls is not None else []
     if problems:
         last = problems[-1]
         problems[-1] = Diagnostic(last.span, last.message,
@@ -271,7 +233,7 @@ def fit_cell(data: list[str | os.PathLike[str]], name: str, *, base: str,
                            f"{like_entry.node.description or like_entry.name}, refitted"
                            if fitted else f"tables from points, the rest as {like_entry.name}")
     summary = "; ".join(f"{r.data.name}{' (check)' if r.data in checks else ''}: "
-                        f"{_residual_text(r, law)}" for r in results)
+                        f"{residual_text(r, law)}" for r in results)
     desc = "; ".join([f"{lead}", *(table_text(t) for t in made),
                       *([f"hess fit of {', '.join(fitted)}: {summary}"] if fitted else []),
                       *([f"compared with {summary}"] if summary and not fitted else [])])
@@ -400,7 +362,7 @@ def _refuse_a_broken_start(start: np.ndarray, sets, law: CellLaw, fitted, x0, ce
                      "finer data")
     raise error(Span(d.path, int(d.lines[at]), 1),
                 f"the model of '{cell}' is not finite (or absurd) at this sample with the "
-                "start values " + ", ".join(f"{p} = {_show(x0[j], variables[p].unit)}"
+                "start values " + ", ".join(f"{p} = {value_text(x0[j], variables[p].unit)}"
                                             for j, p in enumerate(fitted)), *hints)
 
 
@@ -412,130 +374,6 @@ def _sample_of(sets: list[FitData], law: CellLaw, k: int) -> tuple[FitData, int]
             return d, k % len(d)
         k -= size
     return sets[-1], len(sets[-1]) - 1
-
-
-def _show(value: float, unit: str) -> str:
-    return f"{to_display(value, unit):.{DIGITS}g}" + (f" {unit}" if unit else "")
-
-
-def _data_fit(d: FitData, law: CellLaw, model: np.ndarray) -> DataFit:
-    r = model - np.stack([d.columns[t] for t in law.targets])
-    rms = [float(np.sqrt(np.mean(x**2))) for x in r]
-    worst = [int(np.argmax(np.abs(x))) for x in r]
-    return DataFit(d, law.targets, model, rms, [float(abs(x[i])) for x, i in zip(r, worst,
-                                                                                 strict=True)],
-                   [int(d.lines[i]) for i in worst], _energy(d, law, model))
-
-
-def residual_unit(unit: str) -> tuple[float, str]:
-    """(factor, text) residuals are shown in: a thousandth of a plain unit (mV for V)."""
-    if unit and unit.isalpha():
-        return 1e-3 * units.unit(unit, Span(unit)).factor, f"m{unit}"
-    return (units.unit(unit, Span(unit)).factor if unit else 1.0), unit
-
-
-def _residual_text(r: DataFit, law: CellLaw) -> str:
-    parts = []
-    for j, t in enumerate(r.targets):
-        factor, unit = residual_unit(law.flat.variables[t].unit)
-        parts.append(f"{t} RMS {r.rms[j] / factor:.3g} {unit}, max {r.max_error[j] / factor:.3g}"
-                     f" {unit}")
-    if r.energy_error is not None:
-        parts.append(f"energy {100 * r.energy_error:+.2f} %")
-    return ", ".join(parts)
-
-
-def table_text(t: PointTable) -> str:
-    """How a table was made from points, and how closely it follows them."""
-    factor, unit = residual_unit(t.unit)
-    axes = " × ".join(f"{a} = {print_expr(m.value)}" for a, m in zip(t.call.axes, t.modifiers,
-                                                                      strict=False))
-    single = [a for a, g in zip(t.call.arguments, t.grid, strict=True) if len(g) == 1]
-    return (f"{t.call.values} from {t.points} points of {t.data.name} on {axes}, "
-            f"{' × '.join(str(len(g)) for g in t.grid)} values (RMS {t.rms / factor:.3g} "
-            f"{unit}, max {t.max_error / factor:.3g} {unit} off the points)"
-            + "".join(f"; one {a} only: the table is the same at every {a}" for a in single))
-
-
-def _refusals(fitted, sol: lsq.Solution, variables, lower, upper) -> list[Diagnostic]:
-    """Why the result is not a model: the data do not determine it, or a value ran off."""
-    out = []
-    if not np.isfinite(sol.condition) or sol.condition > CONDITION_LIMIT:
-        weak = [p for p, w in zip(fitted, sol.weak, strict=True) if w > 0.3] or list(fitted)
-        why = (f"the scaled Jacobian has condition number {sol.condition:.3g} (above "
-               f"{CONDITION_LIMIT:.0e})")
-        if len(weak) == 1:
-            out.append(Diagnostic(variables[weak[0]].span,
-                                  f"the data do not determine {weak[0]}: {why}",
-                                  ("the data barely change with it; fix it with --set, or add "
-                                   "data it changes",)))
-        else:
-            out.append(Diagnostic(
-                variables[weak[0]].span,
-                f"the data do not determine {', '.join(weak)} together: {why}",
-                ("their effects on the data are (nearly) the same; fix one with --set, or add "
-                 "data that tells them apart (other rates, pulses and rests)",)))
-    else:
-        for j, p in enumerate(fitted):
-            se, v = sol.stderr[j], sol.values[j]
-            if not math.isfinite(se) or se > RELATIVE_ERROR_LIMIT * abs(v):
-                unit = variables[p].unit
-                out.append(Diagnostic(
-                    variables[p].span,
-                    f"the data do not determine {p}: {_show(v, unit)} ± "
-                    + (f"{to_display(se, unit) if unit else se:.2g} {unit}".strip()
-                       if math.isfinite(se) else "?"),
-                    ("fix it with --set, or add data it changes",)))
-    for j in sol.at_bound:
-        p = fitted[j]
-        which, limit = ("min", lower[j]) if sol.values[j] - lower[j] <= upper[j] - \
-            sol.values[j] else ("max", upper[j])
-        out.append(Diagnostic(
-            variables[p].span,
-            f"{p} ran to its {which} {_show(limit, variables[p].unit)}: the law cannot follow "
-            "the data with a plausible value of it",
-            ("check the data and the fixed parameters (see the notes)",)))
-    return out
-
-
-def _limiting(flat, law: CellLaw, fitted, sol: lsq.Solution, residuals, env1) -> list[str]:
-    """Fixed parameters with a literal value whose freeing would lower the RMS markedly
-    (first order, the fitted ones re-optimised): the fit is limited by them."""
-    fixed = [p for p in law.parameters if p not in fitted
-             and flat.variables[p].value is not None
-             and not references(flat.variables[p].value)
-             and float(env1[p][0]) != 0.0]
-    if not fixed:
-        return []
-    base = sol.values[None, :].repeat(len(fixed), axis=0)
-    h = np.array([lsq.STEP * abs(float(env1[p][0])) for p in fixed])
-    extra = {p: np.where(np.arange(len(fixed)) == i, float(env1[p][0]) + h[i],
-                         float(env1[p][0])) for i, p in enumerate(fixed)}
-    columns = ((residuals(base, extra) - sol.residuals[None, :]) / h[:, None]).T
-    gain = lsq.freeing_gain(sol.jacobian, sol.residuals, columns)
-    sse = float(sol.residuals @ sol.residuals)
-    n = sol.residuals.size
-    factor, unit = residual_unit(flat.variables[law.targets[0]].unit)
-    rms = math.sqrt(sse / n)
-    groups: list[tuple[float, list[str]]] = []  # parameters that act alike: one note
-    for p, g in sorted(zip(fixed, gain, strict=True), key=lambda x: -x[1]):
-        freed = math.sqrt(max(sse - g, 0.0) / n)
-        if freed >= LIMITING * rms:
-            break
-        if groups and math.isclose(freed, groups[-1][0], rel_tol=0.01):
-            groups[-1][1].append(p)
-        else:
-            groups.append((freed, [p]))
-    out = []
-    for freed, names in groups[:MAX_NOTES]:
-        shown = ", ".join(f"{p} = {_show(float(env1[p][0]), flat.variables[p].unit)}"
-                          for p in names)
-        which = "it" if len(names) == 1 else "one of them"
-        out.append(f"the fixed {shown} limit{'s' if len(names) == 1 else ''} the fit: fitting "
-                   f"{which} too would lower the RMS residual (data sets weighed alike) from "
-                   f"{rms / factor:.3g} to about {freed / factor:.3g} {unit} (first order); "
-                   "add it to --fit or give a better value")
-    return out
 
 
 def _plots(folder: str, name: str, results: list[DataFit], law: CellLaw) -> list[Path]:

@@ -9,8 +9,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402 - after choosing the backend
 
-from hessdsl.fit.cell import DataFit, residual_unit  # noqa: E402
 from hessdsl.fit.law import CellLaw  # noqa: E402
+from hessdsl.fit.residuals import DataFit, residual_unit  # noqa: E402
 from hessdsl.fit.writer import to_display  # noqa: E402
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import math
 
-from hessdsl.fit.cell import CellFit, residual_unit, table_text
+from hessdsl.fit.cell import CellFit
+from hessdsl.fit.residuals import residual_unit, table_text
 from hessdsl.fit.writer import DIGITS, to_display
 
 

@@ -39,6 +39,11 @@ def to_display(value: float, unit: str) -> float:
     return (value - info.offset) / info.factor
 
 
+def value_text(value: float, unit: str) -> str:
+    """A value as written in the cell, in its unit."""
+    return f"{to_display(value, unit):.{DIGITS}g}" + (f" {unit}" if unit else "")
+
+
 def to_si(value: float, unit: str) -> float:
     if not unit:
         return value
