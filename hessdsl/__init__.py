@@ -17,6 +17,7 @@ __version__ = "0.1.0"
 
 def load(path, lib_paths=(), objective=None, gamma=None, study_name=None, overrides=None):
     """Load a study file; see :func:`hessdsl.solve.study.load`."""
+    # the solver (numba, SciPy) loads here, not whenever a hessdsl module is imported
     from hessdsl.solve.study import load as _load
 
     return _load(path, lib_paths, objective, gamma, study_name, overrides)

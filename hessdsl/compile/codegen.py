@@ -13,6 +13,7 @@ import sys
 import numpy
 
 from hessdsl import diskcache
+from hessdsl.model.tables import uniform_step
 
 _SAFE = re.compile(r"[^A-Za-z0-9_]")
 
@@ -29,6 +30,7 @@ class _Identifiers(dict):
 def _printer(scalar: bool):
     """numpy code over arrays (maximum/minimum, nested where for Piecewise), or scalar code
     for the compiled kernel (max/min builtins, conditional expressions)."""
+    # SymPy (~0.5 s to import): only when code is generated, never on cached code
     import sympy as sp
     from sympy.printing.numpy import NumPyPrinter
 
@@ -69,8 +71,6 @@ def _printer(scalar: bool):
 def _table_source(fn, scalar: bool) -> list[str]:
     """Constants and a function for one table lookup (compile/symbolic.TableLookupBase): the
     arithmetic of model/tables.lookup, O(1) per lookup on evenly spaced points."""
-    from hessdsl.model.tables import uniform_step
-
     table, name = fn.table, type(fn).__name__
     base = name.rsplit("_", 1)[0]
     n_dims = len(table.grid)
@@ -142,7 +142,10 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     """Source of `def fname(args...)` computing ``assignments`` [(name, expr)] in order and
     returning the ``outputs`` as a tuple. Common subexpressions are shared. ``scalar``
     writes code for one design point (for the compiled kernel) instead of numpy arrays."""
+    # SymPy and compile/symbolic (built on it): only when code is generated
     import sympy as sp
+
+    from hessdsl.compile.symbolic import TableLookupBase
 
     printer = _printer(scalar)
     identifier = _Identifiers()
@@ -151,8 +154,6 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     exprs = [sp.sympify(e).xreplace(rename) for _, e in assignments]
     local = {sp.Symbol(n, real=True): sp.Symbol(identifier[n], real=True) for n in names}
     exprs = [e.xreplace(local) for e in exprs]
-    from hessdsl.compile.symbolic import TableLookupBase
-
     lookups = sorted({f for e in exprs for f in e.atoms(TableLookupBase)}, key=lambda f: type(
         f).__name__)
     lines = []

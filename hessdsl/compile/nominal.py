@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hessdsl.compile.codegen import load_functions
 from hessdsl.model.evaluate import evaluate
 from hessdsl.model.flat import FlatModel
 
@@ -94,8 +95,6 @@ def cancels(rest, root) -> bool:
 
 def hold(judged: dict, flat: FlatModel, params: dict) -> bool:
     """Whether every judgement recorded with cached code comes out the same for ``params``."""
-    from hessdsl.compile.codegen import load_functions
-
     quantities = {}
     if judged["source"]:
         env = dict(params, **{ABSENT: np.nan})

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
+from hessdsl.compile.causal import sort_equations
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import Contract
 from hessdsl.compile.names import BOUND, DT, lam_name
@@ -435,8 +436,6 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
 
 def causalize_for(res, spans, unknowns, env, start, model, target):
     """Like causalize, but only the blocks that ``target`` needs are solved."""
-    from hessdsl.compile.causal import sort_equations
-
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in res]
     blocks = sort_equations(incidence, unknowns, spans, model)

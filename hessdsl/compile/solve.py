@@ -15,6 +15,7 @@ import numpy as np
 import sympy as sp
 
 from hessdsl.compile.causal import sort_equations
+from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.nominal import ABSENT, cancels, nearest
 from hessdsl.compile.symbolic import symbol
 from hessdsl.diagnostics import Diagnostic, HessError, Span
@@ -135,8 +136,6 @@ class Judgements:
 
     def as_dict(self) -> dict:
         """Generated numpy source of every quantity (one function, `judged`) and the checks."""
-        from hessdsl.compile.codegen import generate_function
-
         outputs = [n for n, _ in self.quantities]
         args = sorted({str(s) for _, e in self.quantities for s in e.free_symbols})
         source = generate_function("judged", args, self.quantities, outputs) \

@@ -387,6 +387,7 @@ def check_sustained(study: StudyDef, contract: Contract, params: dict) -> None:
 def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params: dict,
               objectives: list[Objective]) -> dict:
     """Cache miss: SymPy derives and codegen writes the functions."""
+    # cold path: these load SymPy, which a run on cached code never needs
     from hessdsl.compile.codegen import generate_function
     from hessdsl.compile.power_split import compile_power_split, residuals
     from hessdsl.compile.solve import Judgements, Nominal, causalize, prune

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import sympy as sp
 
 from hessdsl.lang import ast
@@ -47,8 +49,6 @@ _TABLE_CLASSES: dict[tuple, type] = {}
 
 def table_key(table: ast.Table) -> str:
     """A name for the table's points, the same in every process (code is cached by text)."""
-    import hashlib
-
     text = repr((table.grid, table.values, table.extrapolation))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

@@ -1,6 +1,6 @@
-"""The language's built-in vocabulary: its keywords, the attributes of a declaration and the
-built-in functions with their arities (the parser refuses keywords as names, the elaborator
-checks calls against these; the highlighter and the language server list them)."""
+"""The language's built-in vocabulary: its keywords, types, declaration attributes and
+functions with their arities (the parser refuses keywords as names, the elaborator checks
+calls against these; the highlighter and the language server list them)."""
 
 import difflib
 
@@ -12,6 +12,7 @@ KEYWORDS = (
 ).split()
 
 
+BUILTIN_TYPES = ("Real", "Integer", "Boolean", "String")
 ATTRIBUTES = ("start", "min", "max", "unit", "fixed", "nominal")
 FUNCTIONS_SAME_DIMS = ("abs", "min", "max", "ceil", "floor")
 FUNCTIONS_DIMENSIONLESS = ("exp", "log", "log10", "sin", "cos", "tan", "asin", "acos", "atan",

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import functools
 
+from pygments import highlight
+from pygments.formatters import TerminalFormatter
 from pygments.lexer import RegexLexer, words
 from pygments.token import (
     Comment,
@@ -23,10 +25,10 @@ from pygments.token import (
     String,
     Whitespace,
 )
+from rich.syntax import Syntax
 
-from hessdsl.lang.builtins import FUNCTIONS
+from hessdsl.lang.builtins import BUILTIN_TYPES, FUNCTIONS
 from hessdsl.lang.grammar import lark_parser
-from hessdsl.model.library import BUILTIN_TYPES
 
 
 @functools.cache
@@ -84,15 +86,10 @@ class HessLexer(RegexLexer):
 
 def terminal_highlighter():
     """A function colouring one line of .hess for an ANSI terminal."""
-    from pygments import highlight
-    from pygments.formatters import TerminalFormatter
-
     lexer, formatter = HessLexer(stripnl=False, ensurenl=False), TerminalFormatter()
     return lambda line: highlight(line, lexer, formatter)
 
 
 def rich_text(source: str):
     """A `rich.text.Text` of .hess source, highlighted (for Textual widgets)."""
-    from rich.syntax import Syntax
-
     return Syntax(source, HessLexer(), theme="ansi_dark").highlight(source)

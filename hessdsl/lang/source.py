@@ -76,7 +76,7 @@ def parsed(text: str, path: str, keep: bool = True) -> ast.File:
     tree = diskcache.load_pickle("parsed", key) if keep else None
     if isinstance(tree, ast.File):
         return tree
-    from hessdsl.lang.parser import parse
+    from hessdsl.lang.parser import parse  # lark: only for a text not in the cache
 
     tree = parse(text, path)
     if keep:

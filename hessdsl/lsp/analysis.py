@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from hessdsl.compile.check import Checked, check_file
 from hessdsl.diagnostics import Diagnostic, HessError, Span, source_lines
 from hessdsl.lang import ast
+from hessdsl.lang.builtins import BUILTIN_TYPES
 from hessdsl.model.flat import FlatModel
-from hessdsl.model.library import BUILTIN_TYPES, ClassEntry, Library, library_roots
+from hessdsl.model.library import ClassEntry, Library, library_roots
 
 Pos = tuple[int, int]  # (line, column), 1-based
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from hessdsl.diagnostics import HessError, source_lines
 from hessdsl.lang import ast
-from hessdsl.lang.builtins import ATTRIBUTES, FUNCTIONS
+from hessdsl.lang.builtins import ATTRIBUTES, BUILTIN_TYPES, FUNCTIONS
 from hessdsl.lsp.analysis import (
     Analysis,
     Completion,
@@ -18,7 +18,7 @@ from hessdsl.lsp.analysis import (
     node_chain,
 )
 from hessdsl.model import units
-from hessdsl.model.library import BUILTIN_TYPES, ClassEntry, Library
+from hessdsl.model.library import ClassEntry, Library
 
 _TYPED = re.compile(r"((?:[A-Za-z_][A-Za-z_0-9]*\.)*)([A-Za-z_][A-Za-z_0-9]*)?$")
 _CLASS_BEFORE = re.compile(r"(?:^|\W)(?:extends|import|redeclare|within)\s*$")

@@ -20,6 +20,7 @@ from pygls.uris import from_fs_path, to_fs_path
 
 from hessdsl import __version__
 from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.lang.format import format_text
 from hessdsl.lsp import analysis as an
 from hessdsl.lsp import lookup, outline
 from hessdsl.lsp.completion import complete
@@ -232,8 +233,6 @@ def build(lib_paths=()) -> HessLanguageServer:
 
     @server.feature(types.TEXT_DOCUMENT_FORMATTING)
     def formatting(ls: HessLanguageServer, params: types.DocumentFormattingParams):
-        from hessdsl.lang.format import format_text
-
         doc = ls.workspace.get_text_document(params.text_document.uri)
         try:
             formatted = format_text(doc.source, _path(params.text_document.uri))

@@ -14,11 +14,9 @@ from pathlib import Path
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
-from hessdsl.lang.builtins import keyword_hint
+from hessdsl.lang.builtins import BUILTIN_TYPES, keyword_hint
 from hessdsl.lang.source import parsed, read_source
 from hessdsl.resources import stdlib_root
-
-BUILTIN_TYPES = ("Real", "Integer", "Boolean", "String")
 
 
 @dataclass(eq=False)

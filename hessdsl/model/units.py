@@ -13,7 +13,9 @@ import math
 import re
 from dataclasses import dataclass
 from fractions import Fraction
+from importlib.metadata import version
 from pathlib import Path
+from tokenize import TokenError  # pint's tokenizer raises it on some garbage
 
 from hessdsl import diskcache
 from hessdsl.diagnostics import Span, error
@@ -40,7 +42,7 @@ _NAMED = {
 
 @functools.cache
 def registry():
-    import pint
+    import pint  # heavy: only for a unit not read before (see the cache folder)
 
     reg = pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
     for definition in _EXTRA_DEFINITIONS:
@@ -80,8 +82,6 @@ def _parse(text: str) -> UnitInfo | str:
 @functools.cache
 def _known_key() -> str:
     """What a unit's reading depends on: pint's version and this module (its definitions)."""
-    from importlib.metadata import version
-
     return diskcache.digest(version("pint"), diskcache.source_digest(Path(__file__)))
 
 
@@ -93,7 +93,7 @@ def _known() -> dict[str, UnitInfo | str]:
 
 
 def _parse_with_pint(text: str) -> UnitInfo | str:
-    import pint
+    import pint  # heavy: only for a unit not read before (see the cache folder)
 
     reg = registry()
     # pint evaluates integer literals exactly: '10^10^10' would compute a 10-billion-digit
@@ -112,18 +112,13 @@ def _parse_with_pint(text: str) -> UnitInfo | str:
     except pint.errors.UndefinedUnitError as err:
         return f"unknown unit {err.unit_names[0] if err.unit_names else text!r}"
     except (pint.errors.PintError, AttributeError, TypeError, ValueError, SyntaxError,
-            TokenizeErrorType, ZeroDivisionError, KeyError, IndexError, AssertionError,
+            TokenError, ZeroDivisionError, KeyError, IndexError, AssertionError,
             OverflowError, RecursionError) as err:  # pint on garbage like 'm^-' or 'm^1e999'
         return f"cannot read unit {text!r} ({type(err).__name__})"
     if not (math.isfinite(factor) and math.isfinite(offset)):
         return f"cannot read unit {text!r} (its scale {factor:g} is not a finite number)"
     return UnitInfo(text, factor, offset, dims)
 
-
-try:  # pint's tokenizer raises tokenize.TokenError on some garbage
-    from tokenize import TokenError as TokenizeErrorType
-except ImportError:  # pragma: no cover
-    TokenizeErrorType = SyntaxError
 
 
 COMMON_UNITS = ("V", "mV", "kV", "MV", "A", "mA", "kA", "A*h", "mA*h", "Ohm", "mOhm", "kOhm",

@@ -16,7 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
+from hessdsl import __version__
+from hessdsl.diagnostics import Diagnostic, HessError, Span
+from hessdsl.results.export import atomic_path, trace_file_name
 from hessdsl.results.store import Point, Results, efficiencies
 
 _NESTED = ("points", "optimum", "no_feasible_design")  # pair fields that are not per point
@@ -24,8 +28,6 @@ _NESTED = ("points", "optimum", "no_feasible_design")  # pair fields that are no
 
 def design_rows(results: Results) -> list[dict]:
     """One dict per design point, in the order of the results (and of the JSON file)."""
-    from hessdsl import __version__
-
     doc = results.to_json(__version__)
     rows = []
     for entry, pair in zip(doc["pairs"], results.pairs(), strict=True):
@@ -87,9 +89,6 @@ def traces_frame(results: Results, point: Point, long: bool = False):
 
 
 def write_parquet(results: Results, path: str | Path) -> None:
-    import pyarrow.parquet as pq
-
-    from hessdsl.results.export import atomic_path
 
     with atomic_path(path) as tmp:
         pq.write_table(to_arrow(results), tmp)
@@ -97,9 +96,6 @@ def write_parquet(results: Results, path: str | Path) -> None:
 
 def write_traces_parquet(results: Results, folder: str | Path) -> list[Path]:
     """A Parquet file of wide traces per design point, named as the CSV traces are."""
-    import pyarrow.parquet as pq
-
-    from hessdsl.results.export import atomic_path, trace_file_name
 
     written = []
     for p in results.points:
@@ -112,10 +108,8 @@ def write_traces_parquet(results: Results, folder: str | Path) -> list[Path]:
 
 def _pandas():
     try:
-        import pandas
+        import pandas  # the optional `frames` extra, heavy: only for data frames
     except ImportError:
-        from hessdsl.diagnostics import Diagnostic, HessError, Span
-
         raise HessError(Diagnostic(Span("pandas"), "data frames need pandas, which is not "
                                                    "installed",
                                    ("pip install 'hessdsl[frames]'; Results.to_arrow() works "

@@ -200,23 +200,24 @@ class Results:
             raise KeyError("this run kept no traces; run with keep_traces=True")
         return {k: np.asarray(v[:, point.column], dtype=float) for k, v in block.items()}
 
-    # -- as data (hessdsl.results.frames): columns from the JSON contract, not fixed here
+    # -- as data (hessdsl.results.frames): columns from the JSON contract, not fixed here;
+    # frames is imported on use: it loads pyarrow (heavy) and builds on this module
     def to_pandas(self):
         """One row per design point as a pandas DataFrame (the `frames` extra)."""
-        from hessdsl.results import frames
+        from hessdsl.results import frames  # pyarrow: heavy, on use only (see above)
 
         return frames.to_pandas(self)
 
     def to_arrow(self):
         """One row per design point as a pyarrow Table."""
-        from hessdsl.results import frames
+        from hessdsl.results import frames  # pyarrow: heavy, on use only (see above)
 
         return frames.to_arrow(self)
 
     def traces_frame(self, point: Point, long: bool = False):
         """Time traces of one design as a DataFrame: wide (t_s and a column per quantity) or
         long (t_s, quantity, value)."""
-        from hessdsl.results import frames
+        from hessdsl.results import frames  # pyarrow: heavy, on use only (see above)
 
         return frames.traces_frame(self, point, long)
 

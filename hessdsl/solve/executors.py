@@ -43,6 +43,8 @@ from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.study import Group
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.flat import FlatModel
+from hessdsl.solve.pmp import Drive, drive_for
+from hessdsl.solve.study import solve_group, subset
 
 CONNECT_TIMEOUT_S = 10.0  # waiting for an existing scheduler
 TASKS_PER_WORKER = 4  # at least this many chunks per worker: balance the load
@@ -53,7 +55,7 @@ INSTALL_HINT = "install the optional extra: pip install 'hessdsl[dask]'"
 def _distributed():
     """The ``distributed`` package, imported only when a Dask executor is asked for."""
     try:
-        import distributed
+        import distributed  # the optional `dask` extra, heavy: only for --executor dask
     except ImportError as err:
         raise HessError(Diagnostic(
             Span("--executor dask"),
@@ -115,9 +117,6 @@ def solve_chunk(spec: dict, params: dict, kernel_params: dict, value_points: lis
 
     Returns ``(simulation, lam)``, or ``("error", diagnostics)`` for a user error (a
     HessError does not survive pickling with its diagnostics)."""
-    from hessdsl.solve.pmp import drive_for
-    from hessdsl.solve.study import solve_group
-
     _use_cache_dir(cache_folder)
     os.environ.setdefault("HESS_THREADS", "1")  # the cluster already runs a worker per core
     group = Group(spec["labels"], spec["flat"], params, value_points, spec["roles"],
@@ -213,9 +212,6 @@ class DaskExecutor:
         """Submit every chunk ``(part, where, cycle)`` (cut smaller), yield ``(part, where,
         cycle, drive, sim, lam)`` as the futures complete. ``drive`` carries only the cycle's
         arrays and distance (the motor power stays in the workers)."""
-        from hessdsl.solve.pmp import Drive
-        from hessdsl.solve.study import subset
-
         distributed = _distributed()
         client = self.start().client
         per_task = math.ceil(study.total_points / (TASKS_PER_WORKER * self.workers()))

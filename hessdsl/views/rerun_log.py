@@ -38,6 +38,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.results.export import atomic_path
@@ -228,7 +231,6 @@ def write_recording(results: Results, path: str | Path, points: Iterable[Point] 
 
     Requires a run with ``keep_traces=True``. The file is written under a temporary name and
     renamed when complete."""
-    import rerun as rr
 
     path = Path(path)
     chosen = list(results.points if points is None else points)
@@ -274,14 +276,12 @@ def summary_metrics(results: Results) -> list[tuple[str, str, str]]:
 
 
 def _gamma_index(gammas) -> list:
-    import rerun as rr
 
     return [rr.TimeColumn(GAMMA_TIMELINE, sequence=np.array([round(g * 1000) for g in gammas],
                                                             dtype=np.int64))]
 
 
 def _log_summary(rec, results: Results) -> None:
-    import rerun as rr
 
     feasible_je = [p.metrics["J_E_kWh"] for p in results.points
                    if p.feasible and _finite(p.metrics["J_E_kWh"])]
@@ -336,8 +336,6 @@ def compact(values: np.ndarray) -> np.ndarray:
 def _scalars(values: np.ndarray):
     """A Scalars column of one row per time step, in the dtype of ``values`` (Rerun's own
     ``Scalars.columns`` would widen float32 to float64)."""
-    import pyarrow as pa
-    import rerun as rr
 
     descriptor = rr.Scalars.descriptor_scalars()
     rows, width = values.shape
@@ -346,7 +344,6 @@ def _scalars(values: np.ndarray):
 
 
 def _log_design(rec, results: Results, point: Point, entity: str, groups) -> None:
-    import rerun as rr
 
     time = np.asarray(results.time_of(point), dtype=float)
     indexes = [rr.TimeColumn("time", duration=time)]
@@ -368,22 +365,18 @@ def _log_design(rec, results: Results, point: Point, entity: str, groups) -> Non
 def _whole_timeline():
     """A time axis that spans the whole timeline (the viewer's default is a window of about a
     minute around the cursor)."""
-    import rerun as rr
-    import rerun.blueprint as rrb
 
     return rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                 end=rrb.TimeRangeBoundary.infinite()))
 
 
 def _plot(origin: str, name: str):
-    import rerun.blueprint as rrb
 
     return rrb.TimeSeriesView(origin=origin, name=name, axis_x=_whole_timeline(),
                               plot_legend=rrb.PlotLegend("LeftTop"))
 
 
 def _document(origin: str, name: str):
-    import rerun.blueprint as rrb
 
     return rrb.TextDocumentView(origin=origin, name=name,
                                 format_options=rrb.archetypes.TextDocumentFormat(
@@ -392,7 +385,6 @@ def _document(origin: str, name: str):
 
 def _panels(timeline: str) -> tuple:
     """The side panels collapsed (the views get the room), the time panel on ``timeline``."""
-    import rerun.blueprint as rrb
 
     return (rrb.TimePanel(timeline=timeline, state="collapsed"),
             rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
@@ -415,7 +407,6 @@ def blueprint(results: Results, chosen: Sequence[Point], focus: Point | None, de
     ``gamma_permille`` timeline), then the other designs of ``design_tabs`` in the same views.
     A design tab has the traces and the design's facts; an infeasible one says why above its
     traces."""
-    import rerun.blueprint as rrb
 
     sweep_views = [_plot(f"/summary/{entity}", title) for entity, _, title in
                    summary_metrics(results)]
@@ -439,7 +430,6 @@ def blueprint(results: Results, chosen: Sequence[Point], focus: Point | None, de
 def _design_tab(results: Results, point: Point, entity: str, short: str):
     """One design over the whole cycle: power, SoC, temperature (left), its facts, speed,
     current, voltage (right); the tab is named by the pair's legend name and γ."""
-    import rerun.blueprint as rrb
 
     traced = {sub for sub, _, _ in quantities(results)}
 
@@ -479,18 +469,9 @@ def replay(path: str | Path) -> int:
         return 1
     cmd = replay_command(path)
     if cmd is None:
-        print(f"no Rerun viewer found. Install it with `pip install rerun-sdk=={_sdk_version()}` "
+        print(f"no Rerun viewer found. Install it with `pip install rerun-sdk=={rr.__version__}` "
               f"and run:\n  rerun {path}\nor open the file from the viewer's menu (File > Open).",
               file=sys.stderr)
         return 1
     print(" ".join(cmd))
     return subprocess.call(cmd)
-
-
-def _sdk_version() -> str:
-    try:
-        import rerun
-
-        return rerun.__version__
-    except ImportError:
-        return "0.46.1"
