@@ -80,3 +80,16 @@ def test_time_in_the_storage_is_refused(run_cli):
     assert code == 1
     assert (f"study.hess:{line_of(study, 't_h = time')}:3: error: 'time' is known to the "
             "vehicle's equations only") in err
+
+
+@pytest.mark.parametrize("marker, column, message", [
+    ("y := v[4]", 10, "index 4 is out of range 1..3 of 'v'"),
+    ("y := v[1.5]", 10, "an index must be a whole number, found 1.5"),
+    ("y := v[1, 2]", 8, "'v' has 1 dimension, found 2 subscripts"),
+])
+def test_subscripts_in_a_function_are_checked_as_in_a_model(run_cli, marker, column, message):
+    """The messages of tests/test_lang_arrays.py for a model's arrays, here on an input."""
+    path = DATA / "functions" / "subscripts.hess"
+    code, _, err = run_cli("check", path)
+    assert code == 1
+    assert f"subscripts.hess:{line_of(path, marker)}:{column}: error: {message}" in err, err

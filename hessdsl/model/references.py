@@ -59,20 +59,8 @@ class ReferencesMixin:
         subs = e.subscripts[0] if e.subscripts else ()
         if not subs:
             return value, dims
-        rank = len(value.shape) if isinstance(value, Arr) else 0
-        if rank != len(subs):
-            raise HessError(Diagnostic(e.span, f"'{name}' has {rank} dimensions, found "
-                                               f"{len(subs)} subscripts"))
-        picks: list[int | None] = []
-        for sub, n in zip(subs, value.shape, strict=True):
-            if isinstance(sub, ast.Colon):
-                picks.append(None)
-                continue
-            k = self.elab.structural_value(sub, inst, scope, self.loop, "an index")
-            if k != int(k) or not 1 <= k <= n:
-                raise HessError(Diagnostic(sub.span, f"index {k:g} is out of range 1..{n} of "
-                                                     f"'{name}'"))
-            picks.append(int(k) - 1)
+        shape = value.shape if isinstance(value, Arr) else ()
+        picks = self.elab.picks(shape, name, subs, e, inst, scope, self.loop)
         items, shape = arrays.select(value.items, value.shape, picks)
         return (Arr(items, shape) if shape else items[0]), dims
 
@@ -200,8 +188,8 @@ class ReferencesMixin:
                 (did_you_mean(part, list(cur.elements)),)))
         subs = e.subscripts[i] if e.subscripts else ()
         if isinstance(el, ArraySlot):
-            picks = (self.elab.picks(el, subs, e, inst, scope, self.loop) if subs
-                     else [None] * len(el.shape))
+            picks = (self.elab.picks(el.shape, el.decl.name, subs, e, inst, scope, self.loop)
+                     if subs else [None] * len(el.shape))
             items, shape = arrays.select(el.items, el.shape, picks)
         elif subs:
             raise HessError(Diagnostic(e.span, f"'{part}' is not an array, it has no subscripts"))

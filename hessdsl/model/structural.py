@@ -83,7 +83,7 @@ class StructuralMixin:
             if subs[i]:
                 if not isinstance(el, ArraySlot):
                     raise HessError(Diagnostic(e.span, f"'{part}' is not an array"))
-                picks = self.picks(el, subs[i], e, inst, scope, loop)
+                picks = self.picks(el.shape, el.decl.name, subs[i], e, inst, scope, loop)
                 if None in picks:
                     raise HessError(Diagnostic(e.span, "':' selects several elements; one "
                                                        "is needed here"))
@@ -91,14 +91,16 @@ class StructuralMixin:
             cur = el
         return el
 
-    def picks(self, el: ArraySlot, subs, e: ast.Ref, inst, scope, loop) -> list[int | None]:
-        """0-based indices (None for `:`) of subscripts, each checked against its size."""
-        if len(subs) != len(el.shape):
-            raise HessError(Diagnostic(e.span, f"'{el.decl.name}' has {len(el.shape)} "
-                                               f"dimension{'s' if len(el.shape) != 1 else ''}, "
+    def picks(self, shape: tuple[int, ...], name: str, subs, e: ast.Ref, inst, scope,
+              loop) -> list[int | None]:
+        """0-based indices (None for `:`) of the subscripts of array ``name`` of ``shape``,
+        each checked against its size (arrays of the model and of a function body alike)."""
+        if len(subs) != len(shape):
+            raise HessError(Diagnostic(e.span, f"'{name}' has {len(shape)} "
+                                               f"dimension{'s' if len(shape) != 1 else ''}, "
                                                f"found {len(subs)} subscripts"))
         out: list[int | None] = []
-        for sub, n in zip(subs, el.shape, strict=True):
+        for sub, n in zip(subs, shape, strict=True):
             if isinstance(sub, ast.Colon):
                 out.append(None)
                 continue
@@ -108,7 +110,7 @@ class StructuralMixin:
                                                      f"found {k:g}"))
             if not 1 <= k <= n:
                 raise HessError(Diagnostic(sub.span, f"index {int(k)} is out of range 1..{n} "
-                                                     f"of '{el.decl.name}'"))
+                                                     f"of '{name}'"))
             out.append(int(k) - 1)
         return out
 
