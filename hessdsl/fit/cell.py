@@ -27,13 +27,7 @@ from hessdsl.fit.data import FitData, read_fit_data
 from hessdsl.fit.judgement import limiting, refusals
 from hessdsl.fit.law import CellLaw, compile_law
 from hessdsl.fit.residuals import DataFit, data_fit, residual_text, table_text
-from hessdsl.fit.table import (
-    PointTable,
-    check_companions,
-    find_table,
-    placeholder,
-    point_tables,
-)
+from hessdsl.fit.table import PointTable, check_companions, find_table, placeholder, point_tables
 from hessdsl.fit.writer import (
     DIGITS,
     class_entry,

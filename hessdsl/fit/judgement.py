@@ -11,10 +11,7 @@ from hessdsl.diagnostics import Diagnostic
 from hessdsl.fit import lsq
 from hessdsl.fit.law import CellLaw
 from hessdsl.fit.residuals import residual_unit
-from hessdsl.fit.writer import (
-    to_display,
-    value_text,
-)
+from hessdsl.fit.writer import to_display, value_text
 from hessdsl.model.evaluate import references
 
 CONDITION_LIMIT = 1e7

@@ -10,9 +10,7 @@ import numpy as np
 from hessdsl.diagnostics import Span
 from hessdsl.fit.data import FitData
 from hessdsl.fit.law import CellLaw
-from hessdsl.fit.table import (
-    PointTable,
-)
+from hessdsl.fit.table import PointTable
 from hessdsl.lang.printer import expr as print_expr
 from hessdsl.model import units
 

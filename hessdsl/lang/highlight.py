@@ -15,16 +15,7 @@ import functools
 from pygments import highlight
 from pygments.formatters import TerminalFormatter
 from pygments.lexer import RegexLexer, words
-from pygments.token import (
-    Comment,
-    Keyword,
-    Name,
-    Number,
-    Operator,
-    Punctuation,
-    String,
-    Whitespace,
-)
+from pygments.token import Comment, Keyword, Name, Number, Operator, Punctuation, String, Whitespace
 from rich.syntax import Syntax
 
 from hessdsl.lang.builtins import BUILTIN_TYPES, FUNCTIONS

@@ -9,14 +9,7 @@ from pathlib import Path
 from hessdsl.diagnostics import HessError, source_lines
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import ATTRIBUTES, BUILTIN_TYPES, FUNCTIONS
-from hessdsl.lsp.analysis import (
-    Analysis,
-    Completion,
-    Model,
-    Pos,
-    Resolver,
-    node_chain,
-)
+from hessdsl.lsp.analysis import Analysis, Completion, Model, Pos, Resolver, node_chain
 from hessdsl.model import units
 from hessdsl.model.library import ClassEntry, Library
 

@@ -13,16 +13,7 @@ from hessdsl.diagnostics import HessError, Span
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import FUNCTIONS
 from hessdsl.lang.printer import modifiers
-from hessdsl.lsp.analysis import (
-    Analysis,
-    Hover,
-    Location,
-    Model,
-    Pos,
-    Resolver,
-    Target,
-    target_at,
-)
+from hessdsl.lsp.analysis import Analysis, Hover, Location, Model, Pos, Resolver, Target, target_at
 from hessdsl.model import units
 from hessdsl.model.evaluate import evaluate_parameters
 from hessdsl.model.flat import FlatVar

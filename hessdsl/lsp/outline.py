@@ -10,13 +10,7 @@ from pathlib import Path
 from hessdsl.diagnostics import HessError, Span, source_lines
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import KEYWORDS
-from hessdsl.lsp.analysis import (
-    IDENT,
-    Analysis,
-    Fix,
-    Resolver,
-    Symbol,
-)
+from hessdsl.lsp.analysis import IDENT, Analysis, Fix, Resolver, Symbol
 from hessdsl.model.library import ClassEntry
 
 

@@ -16,14 +16,7 @@ from hessdsl.model import connections, objectives, units
 from hessdsl.model.evaluate import out_of_bounds, references
 from hessdsl.model.expressions import constant_value
 from hessdsl.model.flat import FlatEquation, FlatModel, FlatVar, Sweep
-from hessdsl.model.instances import (
-    ArraySlot,
-    Instance,
-    ModNode,
-    ModTree,
-    VarSlot,
-    merge,
-)
+from hessdsl.model.instances import ArraySlot, Instance, ModNode, ModTree, VarSlot, merge
 from hessdsl.model.instantiate import InstantiateMixin
 from hessdsl.model.library import ClassEntry, Library
 from hessdsl.model.resolve import Resolver

@@ -10,19 +10,11 @@ import numpy as np
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
-from hessdsl.lang.builtins import (
-    ARITY,
-    FUNCTIONS,
-    FUNCTIONS_DIMENSIONLESS,
-)
+from hessdsl.lang.builtins import ARITY, FUNCTIONS, FUNCTIONS_DIMENSIONLESS
 from hessdsl.model import arrays, tables, units
 from hessdsl.model.arrays import Arr
 from hessdsl.model.evaluate import evaluate, references
-from hessdsl.model.instances import (
-    ANY,
-    BOOLEAN,
-    STRING,
-)
+from hessdsl.model.instances import ANY, BOOLEAN, STRING
 from hessdsl.model.library import ClassEntry
 
 

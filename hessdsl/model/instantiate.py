@@ -5,9 +5,7 @@ from __future__ import annotations
 
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
-from hessdsl.lang.builtins import (
-    ATTRIBUTES,
-)
+from hessdsl.lang.builtins import ATTRIBUTES
 from hessdsl.model import arrays, connections, units
 from hessdsl.model.arrays import ElementOf
 from hessdsl.model.instances import (

@@ -8,14 +8,7 @@ from hessdsl.lang import ast, printer
 from hessdsl.model import arrays, units
 from hessdsl.model.arrays import Arr
 from hessdsl.model.flat import FlatVar
-from hessdsl.model.instances import (
-    ANY,
-    BOOLEAN,
-    STRING,
-    ArraySlot,
-    Instance,
-    VarSlot,
-)
+from hessdsl.model.instances import ANY, BOOLEAN, STRING, ArraySlot, Instance, VarSlot
 from hessdsl.model.library import ClassEntry
 
 

@@ -12,14 +12,7 @@ from hessdsl.model.arrays import Arr, ElementOf
 from hessdsl.model.evaluate import references
 from hessdsl.model.expressions import OperatorsMixin
 from hessdsl.model.flat import FlatAssert, FlatEquation, FlatModel, FlatVar
-from hessdsl.model.instances import (
-    ANY,
-    BOOLEAN,
-    STRING,
-    Bound,
-    Instance,
-    VarSlot,
-)
+from hessdsl.model.instances import ANY, BOOLEAN, STRING, Bound, Instance, VarSlot
 from hessdsl.model.library import ClassEntry
 from hessdsl.model.references import ReferencesMixin
 

@@ -11,11 +11,7 @@ from hessdsl.lang import ast, printer
 from hessdsl.model import arrays, tables, units
 from hessdsl.model.arrays import ElementOf
 from hessdsl.model.flat import FlatModel, FlatVar
-from hessdsl.model.instances import (
-    ArraySlot,
-    Instance,
-    VarSlot,
-)
+from hessdsl.model.instances import ArraySlot, Instance, VarSlot
 from hessdsl.model.library import ClassEntry
 from hessdsl.model.resolve import Resolver
 
