@@ -54,6 +54,9 @@ def _printer(scalar: bool):
                     out = f"numpy.where({c}, {v}, {out})"
             return out
 
+        def _print_ImplicitBase(self, expr):  # a block solved by Newton (compile/implicit)
+            return f"{type(expr).__name__}({', '.join(self._print(a) for a in expr.args)})"
+
         def _print_TableLookupBase(self, expr):
             return f"{type(expr).__name__}({', '.join(self._print(a) for a in expr.args)})"
 
@@ -151,6 +154,7 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     exprs = [sp.sympify(e).xreplace(rename) for _, e in assignments]
     local = {sp.Symbol(n, real=True): sp.Symbol(identifier[n], real=True) for n in names}
     exprs = [e.xreplace(local) for e in exprs]
+    from hessdsl.compile.implicit import ImplicitBase
     from hessdsl.compile.symbolic import TableLookupBase
 
     lookups = sorted({f for e in exprs for f in e.atoms(TableLookupBase)}, key=lambda f: type(
@@ -158,6 +162,9 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     lines = []
     for fn in {type(f).__name__: f for f in lookups}.values():
         lines += _table_source(fn, scalar)
+    implicit = {f.block.name: f.block for e in exprs for f in e.atoms(ImplicitBase)}
+    for name in sorted(implicit):
+        lines += implicit[name].source(scalar)
     lines.append(f"def {fname}({', '.join(identifier[a] for a in args)}):")
     temporaries = sp.numbered_symbols("c_")
     for name, expr in zip(names, exprs, strict=True):

@@ -38,6 +38,7 @@ import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import Contract
+from hessdsl.compile.implicit import algebraic_in
 from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.nominal import start_name, start_value
 from hessdsl.compile.objectives import Objective, co_state_stores
@@ -133,19 +134,6 @@ def _strip_dirac(expr):
 def _abs_as_piecewise(expr):
     """|z| as a Piecewise, so derivatives stay real for expressions SymPy cannot prove real."""
     return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
-
-
-def _algebraic_in(expr, var) -> bool:
-    """No function of ``var`` (exp, log, abs, a further kink: Piecewise) and no power with
-    ``var`` in its exponent: sp.solve may find closed roots; otherwise the kernel minimises
-    numerically."""
-    for f in expr.atoms(sp.Function, sp.Pow, sp.Piecewise):
-        if isinstance(f, sp.Pow):
-            if var in f.exp.free_symbols:
-                return False
-        elif var in f.free_symbols:
-            return False
-    return True
 
 
 def compile_power_split(flat: FlatModel, system: System, contract: Contract,
@@ -256,7 +244,7 @@ def _objectives(contract: Contract, objectives: list[Objective], co_states: dict
         for side, sign in (("pos", 1), ("neg", -1)):
             d_side = sp.diff(rate.subs(c, sign * u), u)
             roots = []
-            if _algebraic_in(d_side, u):
+            if algebraic_in(d_side, {u}):
                 d_side, coefficients = _abstract(d_side, u)
                 try:
                     # no checking: a spurious root of the squared equation is only one more

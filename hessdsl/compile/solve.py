@@ -15,8 +15,9 @@ import numpy as np
 import sympy as sp
 
 from hessdsl.compile.causal import sort_equations
+from hessdsl.compile.implicit import MAX_TEARS, Implicit, register, tear
 from hessdsl.compile.nominal import ABSENT, cancels, nearest
-from hessdsl.compile.symbolic import symbol
+from hessdsl.compile.symbolic import TableLookupBase, symbol
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 
 
@@ -34,7 +35,7 @@ def _merge_piecewise(solutions):
     return solutions
 
 
-def _linear_solution(residual, u):
+def linear_solution(residual, u):
     """u when the residual is linear in u (keeps the expression as the user wrote it)."""
     slope = sp.diff(residual, u)
     if u in slope.free_symbols or slope == 0 or slope.has(sp.Piecewise, sp.Derivative):
@@ -183,45 +184,129 @@ def learn(env: dict, name: str, expr) -> None:
 
 
 def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict,
-              start: dict, model: str, limits: dict | None = None) -> list[tuple[str, sp.Expr]]:
+              start: dict, model: str, limits: dict | None = None,
+              guesses: dict | None = None) -> list[tuple[str, sp.Expr]]:
     """Explicit assignments [(name, expr)] solving residual = 0 for the unknowns, in order.
 
     ``env`` holds nominal numeric values of the knowns and is extended with the nominal
     value of each solved unknown (used to pick among several solutions, with ``limits``:
-    name -> (min, max) at the nominal point, None where not declared)."""
+    name -> (min, max) at the nominal point, None where not declared). A block without a
+    closed form is solved numerically in the generated code (compile/implicit), started
+    from ``guesses`` (name -> declared start value, an expression of the knowns)."""
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in residuals]
     blocks = sort_equations(incidence, unknowns, spans, model)
     assignments: list[tuple[str, sp.Expr]] = []
+    pending = {symbol(u) for u in unknowns}
     for block in blocks:
         eqs = [residuals[i] for i in block.equations]
         syms = [symbol(u) for u in block.unknowns]
-        try:
-            explicit = _linear_solution(eqs[0], syms[0]) if len(eqs) == 1 else None
-            if explicit is not None:
-                candidates = [{syms[0]: explicit}]
-            elif len(eqs) == 1:
-                sols = _merge_piecewise(sp.solve(eqs[0], syms[0]))
-                candidates = [{syms[0]: s} for s in sols]
-            else:
-                candidates = sp.solve(eqs, syms, dict=True)
-        except (NotImplementedError, ValueError, TypeError) as err:
-            raise HessError(Diagnostic(spans[block.equations[0]],
-                                       f"cannot solve for {', '.join(block.unknowns)} in closed "
-                                       f"form ({type(err).__name__})",
-                                       ("rewrite the equation so the unknown can be isolated",))
-                           ) from None
-        candidates = [c for c in candidates if all(u in c for u in syms)]
-        if not candidates:
-            raise HessError(Diagnostic(spans[block.equations[0]],
-                                       f"no solution for {', '.join(block.unknowns)}",
-                                       ("check the equation: it may be contradictory",)))
+        span = spans[block.equations[0]]
+        _refuse_table_arguments(eqs, syms, span)
+        explicit = linear_solution(eqs[0], syms[0]) if len(eqs) == 1 else None
+        candidates = [{syms[0]: explicit}] if explicit is not None else \
+            _closed_forms(eqs, syms, span)
+        if candidates is None:  # no closed form: the generated code iterates
+            solved = _numeric_block(eqs, syms, span, pending, limits or {}, guesses or {})
+            for name, expr in solved:
+                assignments.append((name, expr))
+                learn(env, name, expr)
+            pending -= set(syms)
+            continue
         chosen = _choose(candidates, syms, env, start, limits or {})
         for u in syms:
             expr = chosen[u] if explicit is not None else _without_cancellation(chosen[u], env)
             assignments.append((str(u), expr))
             learn(env, str(u), expr)
+        pending -= set(syms)
     return assignments
+
+
+_NOT_PRINTABLE = (sp.LambertW, sp.CRootOf, sp.ConditionSet, sp.Integral)
+
+
+def _closed_forms(eqs, syms, span):
+    """SymPy's solutions of a block, or None where it has no closed form (it raises, finds
+    none for a transcendental block, or writes one the generated code cannot evaluate). An
+    algebraic loop of several equations is tried as a whole; a transcendental one is not
+    (SymPy spends a minute failing on a loop of ten): it is torn and iterated."""
+    algebraic = not any(_transcendental_in(e, syms) for e in eqs)
+    if len(eqs) > 1 and not algebraic:
+        return None
+    try:
+        if len(eqs) == 1:
+            sols = _merge_piecewise(sp.solve(eqs[0], syms[0]))
+            candidates = [{syms[0]: s} for s in sols]
+        else:
+            candidates = sp.solve(eqs, syms, dict=True)
+    except (NotImplementedError, ValueError, TypeError):
+        return None
+    candidates = [c for c in candidates if all(u in c for u in syms)]
+    if any(v.has(*_NOT_PRINTABLE) for c in candidates for v in c.values()):
+        return None
+    if not candidates and algebraic:
+        raise HessError(Diagnostic(span, f"no solution for {', '.join(map(str, syms))}",
+                                   ("check the equation: it may be contradictory",)))
+    return candidates or None
+
+
+_PIECEWISE = (sp.Piecewise, sp.Abs, sp.Min, sp.Max, sp.sign)
+
+
+def _transcendental_in(expr, syms) -> bool:
+    """An exp, log, trigonometric or table function of the unknowns, or a power with one in
+    its exponent (kinks, abs, min and max are algebraic pieces: SymPy solves those)."""
+    syms = set(syms)
+    for f in expr.atoms(sp.Function, sp.Pow):
+        if isinstance(f, sp.Pow):
+            if f.exp.free_symbols & syms:
+                return True
+        elif not isinstance(f, _PIECEWISE) and f.free_symbols & syms:
+            return True
+    return False
+
+
+def _refuse_table_arguments(eqs, syms, span) -> None:
+    """An unknown inside a table lookup: its piecewise-linear inverse is not unique."""
+    inside = {s for e in eqs for f in e.atoms(TableLookupBase) for a in f.args
+              for s in a.free_symbols} & set(syms)
+    if inside:
+        raise HessError(Diagnostic(span, f"cannot solve for {', '.join(sorted(map(str, inside)))}"
+                                         " in closed form (an argument of a table lookup)",
+                                   ("rewrite the equation so the unknown can be isolated",)))
+
+
+def _numeric_block(eqs, syms, span, pending: set, limits: dict, guesses: dict):
+    """[(name, expr)]: the block torn, its tears solved by the generated Newton iteration
+    (compile/implicit), the other unknowns from them in closed form."""
+    eliminated, rest, tears = tear(eqs, syms)
+    if len(tears) > MAX_TEARS:
+        raise HessError(Diagnostic(span, f"cannot solve for {', '.join(map(str, syms))}: no "
+                                         f"closed form, and {len(tears)} unknowns remain "
+                                         f"after tearing ({', '.join(map(str, tears))})",
+                                   (f"the numeric solver iterates on at most {MAX_TEARS} "
+                                    "unknowns of a loop; write more of its equations so "
+                                    "that an unknown can be isolated",)))
+    out = []
+    if tears:
+        known = set().union(*(r.free_symbols for r in rest)) - set(tears)
+
+        def usable(expr):
+            return expr is not None and not (sp.sympify(expr).free_symbols & pending)
+
+        bounds = [limits.get(str(t), (None, None)) for t in tears]
+        lows = [sp.sympify(lo) if usable(lo) else None for lo, _ in bounds]
+        highs = [sp.sympify(hi) if usable(hi) else None for _, hi in bounds]
+        starts = [guesses.get(str(t)) for t in tears]
+        starts = [sp.sympify(g) if usable(g) else None for g in starts]
+        for e in (*lows, *highs, *starts):
+            if e is not None:
+                known |= e.free_symbols
+        block = register(Implicit(rest, tears, sorted(known, key=str), lows, highs, starts))
+        block.spans.append(span)
+        out += [(str(t), call) for t, call in zip(tears, block.calls(), strict=True)]
+    out += [(str(u), e) for u, e in reversed(eliminated)]
+    return out
 
 
 def prune(assignments: list[tuple[str, sp.Expr]], outputs: list[str]):

@@ -25,7 +25,7 @@ from hessdsl.model.library import ClassEntry, Library
 ATTRIBUTES = ("start", "min", "max", "unit", "fixed", "nominal")
 FUNCTIONS_SAME_DIMS = ("abs", "min", "max", "ceil", "floor")
 FUNCTIONS_DIMENSIONLESS = ("exp", "log", "log10", "sin", "cos", "tan", "asin", "acos", "atan",
-                           "sinh", "cosh", "tanh")
+                           "sinh", "cosh", "tanh", "asinh")
 FUNCTIONS_ARRAY = ("sum", "size", "zeros", "ones", "fill")
 FUNCTIONS = ("der", "sqrt", "sign", *FUNCTIONS_SAME_DIMS, *FUNCTIONS_DIMENSIONLESS,
              *FUNCTIONS_ARRAY)
