@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check", help="parse, elaborate, unit-check and sort .hess files")
     c.add_argument("files", nargs="+")
+    c.add_argument("--compile", action="store_true",
+                   help="also run each study's compile stage, as `hess run` does (SymPy, or "
+                        "the code cache): its refusals are reported at the user's line")
     common(c)
 
     ls = sub.add_parser("lsp", help="the language server for editors (stdio; docs/editors.md)")
@@ -258,7 +261,7 @@ def _check(args, sources: SourceCache) -> int:
 
     failed = False
     for path in args.files:
-        checked, problems, lib = check_file(path, args.lib)
+        checked, problems, lib = check_file(path, args.lib, compile=args.compile)
         sources.texts.update(lib.texts)
         for c in checked:
             print(f"{path}: {c.kind} {c.name}: {c.text}")

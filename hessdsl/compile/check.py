@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from hessdsl.compile.objectives import run_objective
 from hessdsl.compile.study import (
     check_sustained,
+    compile_study,
     design_parameters,
     elaborate_study,
     find_roles,
@@ -37,10 +38,13 @@ class Checked:
     sweeps: list[Sweep] = field(default_factory=list)  # of a study
 
 
-def check_file(path: str, lib_paths=(), lib: Library | None = None,
+def check_file(path: str, lib_paths=(), lib: Library | None = None, compile: bool = False,
                ) -> tuple[list[Checked], list[Diagnostic], Library]:
     """Summaries of the clean classes and the diagnostics of the broken ones. ``lib``: a
-    library to read through (the language server's, with the editor's unsaved texts)."""
+    library to read through (the language server's, with the editor's unsaved texts).
+    ``compile`` (`hess check --compile`) also runs each study's compile stage, as `hess run`
+    does (SymPy, or the code cache): what it refuses (a loop that no closed form and no
+    Newton iteration solves, an unknown inside a table lookup) is refused here too."""
     lib = lib or Library(library_roots(path, list(lib_paths)))
     out: list[Checked] = []
     problems: list[Diagnostic] = []
@@ -54,6 +58,8 @@ def check_file(path: str, lib_paths=(), lib: Library | None = None,
         try:
             if entry.kind == "study":
                 out.extend(_check_study(path, lib_paths, entry.qname[-1], lib))
+                if compile:
+                    compile_study(path, lib_paths, study_name=entry.qname[-1])
             elif entry.kind in ("model", "record", "connector"):
                 out.append(_check_model(lib, entry))
             elif entry.kind == "function":

@@ -198,8 +198,9 @@ def _array_iteration(name: str, n: int, n_args: int) -> list[str]:
            "    B = lambda a: numpy.array(numpy.broadcast_to(a, shape), dtype=numpy.float64)"]
     for i in range(n):
         out += [f"    lo{i}, hi{i}, g{i} = B(lo{i}), B(hi{i}), B(g{i})",
-                f"    mid{i} = numpy.where(numpy.isfinite(lo{i} + hi{i}), (lo{i} + hi{i})/2, "
-                f"numpy.clip(0.0, lo{i}, hi{i}))",
+                f"    f{i} = numpy.isfinite(lo{i}) & numpy.isfinite(hi{i})",
+                f"    mid{i} = numpy.where(f{i}, (numpy.where(f{i}, lo{i}, 0.0) + "
+                f"numpy.where(f{i}, hi{i}, 0.0))/2, numpy.clip(0.0, lo{i}, hi{i}))",
                 f"    x{i} = numpy.where(numpy.isnan(g{i}), numpy.where((lo{i} <= 0.0) & "
                 f"(0.0 <= hi{i}), 0.0, mid{i}), g{i})",
                 f"    x{i} = numpy.clip(x{i}, lo{i}, hi{i})"]
@@ -214,7 +215,7 @@ def _array_iteration(name: str, n: int, n_args: int) -> list[str]:
             "        t = numpy.ones(shape)",
             "        pending = live.copy()",
             f"        {_names('y', n)}, {q}, {e}, {w} = {x}, {r}, {d}, {s}"
-            if n > 1 else f"        y0, q0, e0, w0 = x0, r0, d0, s0",
+            if n > 1 else "        y0, q0, e0, w0 = x0, r0, d0, s0",
             f"        for _ in range({HALVINGS}):",
             "            if not pending.any():",
             "                break"]

@@ -38,7 +38,7 @@ import sympy as sp
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import Contract
-from hessdsl.compile.implicit import algebraic_in
+from hessdsl.compile.implicit import ImplicitBase, algebraic_in
 from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.nominal import start_name, start_value
 from hessdsl.compile.objectives import Objective, co_state_stores
@@ -83,6 +83,9 @@ class PowerSplitCode:
     # which stores each rest function covers: {"rest": [j…]}, with two controls also
     # "rest_outer" (store indices) and "rest_pairs" ([j, k] pairs)
     rests: dict[str, list] = field(default_factory=dict)
+    # the blocks ``forward`` solves by Newton (compile/implicit): their unknowns and the index
+    # of their first equation in the flat model (cached by structure: not a file's line)
+    implicit: list[dict] = field(default_factory=list)
 
 
 def _abstract(expr, var):
@@ -203,7 +206,16 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         states=list(system.states), closed_form=closed, objectives=[o.key for o in objectives],
         rates={o.key: o.variable for o in objectives},
         co_states={k: [s.name for s in held] for k, held in co_states.items()},
-        derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests)
+        derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests,
+        implicit=_implicit_blocks(post, flat.equations))
+
+
+def _implicit_blocks(assignments, flat_equations) -> list[dict]:
+    """The Newton blocks among ``assignments``, for the reasons of a design they fail."""
+    blocks = {f.block.name: f.block for _, e in assignments for f in e.atoms(ImplicitBase)}
+    return [{"unknowns": [str(t) for t in b.tears], "equation": next(
+        (k for k, e in enumerate(flat_equations) if b.spans and e.span == b.spans[0]), None)}
+        for _, b in sorted(blocks.items())]
 
 
 def declared_limits(flat: FlatModel, system: System) -> dict:

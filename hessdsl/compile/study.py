@@ -420,6 +420,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
                   "constraints": split.constraints, "states": split.states,
                   "derivatives": split.derivatives, "closed_form": split.closed_form,
                   "objectives": split.objectives, "rates": split.rates,
-                  "co_states": split.co_states, "open": split.open, "rests": split.rests},
+                  "co_states": split.co_states, "open": split.open, "rests": split.rests,
+                  "implicit": split.implicit},
         "judged": judgements.as_dict(),
     }

@@ -10,7 +10,8 @@ from hessdsl.model import tables
 _FUNCS = {
     "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt, "sin": sp.sin, "cos": sp.cos,
     "tan": sp.tan, "asin": sp.asin, "acos": sp.acos, "atan": sp.atan, "sinh": sp.sinh,
-    "cosh": sp.cosh, "tanh": sp.tanh, "asinh": sp.asinh, "abs": sp.Abs, "sign": sp.sign, "ceil": sp.ceiling,
+    "cosh": sp.cosh, "tanh": sp.tanh, "asinh": sp.asinh, "abs": sp.Abs, "sign": sp.sign,
+    "ceil": sp.ceiling,
     "floor": sp.floor, "min": sp.Min, "max": sp.Max,
     "log10": lambda x: sp.log(x, 10),
 }

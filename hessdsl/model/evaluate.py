@@ -29,7 +29,8 @@ def _snap(x):
 _FUNCS = {
     "exp": np.exp, "log": np.log, "log10": np.log10, "sqrt": np.sqrt, "sin": np.sin,
     "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos, "atan": np.arctan,
-    "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh, "asinh": np.arcsinh, "abs": np.abs, "sign": np.sign,
+    "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh, "asinh": np.arcsinh, "abs": np.abs,
+    "sign": np.sign,
     "ceil": lambda x: np.ceil(_snap(x)), "floor": lambda x: np.floor(_snap(x)),
     "min": np.minimum, "max": np.maximum,
 }

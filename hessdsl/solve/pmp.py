@@ -270,10 +270,21 @@ def limits_reason(k, d, drive, row, group, demand: str) -> str:
         broken.append(f"{c['variable']} {value}, limits [{lim[0]:.6g}, {lim[1]:.6g}] "
                       f"({var.span})")
     what = "; ".join(broken)
+    if any(np.isinf(row[len(FAIL):])):
+        what += "".join(_unsolved(group, block) for block in group.split.get("implicit", ()))
     count = int(row[1])
     return (f"limits broken at step {k} (t = {drive.t0[k]:g} s, {demand} = "
             f"{drive.P_em[k, d] / 1e3:.4g} kW): {what}; {count} step"
             f"{'s' if count != 1 else ''} break limits (the topology has no control)")
+
+
+def _unsolved(group, block: dict) -> str:
+    """Where a value has none: the Newton iteration of a loop found no root within its
+    limits (compile/implicit)."""
+    where = "" if block["equation"] is None else \
+        f" ({group.flat.equations[block['equation']].span})"
+    return (f"; no solution of {', '.join(block['unknowns'])} within their limits: the "
+            f"Newton iteration of the loop did not converge{where}")
 
 
 def step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by, control: str,
