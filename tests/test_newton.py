@@ -64,7 +64,7 @@ def passive():
 def test_check_accepts_the_wirings_and_their_compile_stage(run_cli):
     code, out, err = run_cli("check", "--compile", STUDIES)
     assert code == 0, err
-    for study in ("Passive", "Active", "Overloaded"):
+    for study in ("Passive", "Active", "Overloaded", "FromZero", "FromStart"):
         assert f"study {study}: " in out
 
 
@@ -166,6 +166,27 @@ def test_a_loop_without_a_root_within_its_limits_is_an_infeasible_step(run_cli, 
     packs = {"Ns_bulk": 96, "Np_bulk": alone["Np_bulk"], "Ns_boost": 96, "Np_boost": 0}
     _, i_bulk = _parallel_bus(drive.P_em[36, 0], soc, 0.5, packs)
     assert i_bulk / packs["Np_bulk"] < -4.2
+
+
+def test_the_declared_start_value_chooses_the_root_and_is_part_of_the_cached_code():
+    """Echem.WideCell (I_max = 400 A) has two roots at every power: from 0 the iteration
+    finds the low current (the same as brentq's, as BVCell); from `I(start = 150 [A])` the
+    high one, where the cell's voltage is 0 (brentq: the other root), below V_min at the first
+    step. The start value is baked into the generated code, so the code compiled for one
+    (cached by structure, the same for both) does not serve the other."""
+    low = hessdsl.load(STUDIES, study_name="FromZero").run().points[0]
+    assert low.feasible, low.reason
+    passive = hessdsl.load(STUDIES, study_name="Passive").run().points[0]
+    assert low.metrics["J_E_kWh"] == pytest.approx(passive.metrics["J_E_kWh"], rel=1e-12)
+    high = hessdsl.load(STUDIES, study_name="FromStart").run().points[0]
+    assert not high.feasible
+    head = "limits broken at step 0 (t = 0 s, P_em = 0 kW): hess.bulk.cell.V = "
+    assert high.reason.startswith(head), high.reason
+    assert abs(float(high.reason[len(head):].split(",")[0])) <= 1e-9
+    assert "limits [2.5, 4.2]" in high.reason and "119 steps break limits" in high.reason
+    voc = BV["V0"] + BV["k_soc"] * 0.4  # SoC 0.9 at the start
+    other = _bv_current(voc, 0.0)
+    assert 150 < other < 400  # the root the start value leads to: within the limits
 
 
 def _solve(residual, x, p, values, low=None, high=None, start=None) -> np.ndarray:

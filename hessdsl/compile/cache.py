@@ -20,8 +20,9 @@ FORMAT = 1
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py", "objectives.py",
-               "power_split.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py")
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "implicit.py", "names.py", "nominal.py",
+               "objectives.py", "power_split.py", "solve.py", "structure.py", "study.py",
+               "symbolic.py", "system.py")
 _FOLDER = Path(__file__).parent
 
 

@@ -16,11 +16,12 @@ In the generated code (compile/codegen) each implicit block is three functions: 
 iteration itself: started from the declared start value (else 0, or the middle of the limits
 where 0 lies outside them), damped (the step is halved until the residual's norm decreases,
 at most HALVINGS times), every iterate clipped to the declared limits (so the root is the one
-within them), converged at |r| ≤ TOLERANCE·scale for every residual (LOOSE where rounding
-stops the decrease), at most ITERATIONS steps. A block that does not converge gives NaN: the
-design is infeasible at that step (solve/pmp names the block's equation). The scalar form is
-compiled with numba for the kernel; the array form is vectorised over designs (and serves
-the nominal values the compiler judges forms by).
+within them), converged where every residual is |r| ≤ TOLERANCE·scale or its Newton step
+|dx| ≤ TOLERANCE·|x| (a root where the terms vanish together, e.g. a cell at V = 0 and no
+power, has scale 0) (LOOSE where rounding stops the decrease), at most ITERATIONS steps. A
+block that does not converge gives NaN: the design is infeasible at that step (solve/pmp
+names the block's equation). The scalar form is compiled with numba for the kernel; the array
+form is vectorised over designs (and serves the nominal values the compiler judges forms by).
 """
 
 from __future__ import annotations
@@ -141,7 +142,8 @@ def _scalar_iteration(name: str, n: int, n_args: int) -> list[str]:
     y, q, e, w = (_names(c, n) for c in "yqew")
     norm = " + ".join(f"r{i}*r{i}" for i in range(n))
     trial = " + ".join(f"q{i}*q{i}" for i in range(n))
-    small = " and ".join(f"abs(r{i}) <= {{tol}}*s{i}" for i in range(n))
+    small = " and ".join(f"(abs(r{i}) <= {{tol}}*s{i} or abs(d{i}) <= {{tol}}*abs(x{i}))"
+                         for i in range(n))
     finite = " and ".join(f"numpy.isfinite(d{i})" for i in range(n))
     out = [f"def {name}({p}):", f"    ({_names('lo', n)}, {_names('hi', n)}, {_names('g', n)},) "
            f"= {name}_box({p})"]
@@ -189,7 +191,8 @@ def _array_iteration(name: str, n: int, n_args: int) -> list[str]:
     q, e, w = (_names(c, n) for c in "qew")
     norm = " + ".join(f"r{i}*r{i}" for i in range(n))
     trial = " + ".join(f"q{i}*q{i}" for i in range(n))
-    small = " & ".join(f"(numpy.abs(r{i}) <= {{tol}}*s{i})" for i in range(n))
+    small = " & ".join(f"((numpy.abs(r{i}) <= {{tol}}*s{i}) | "
+                       f"(numpy.abs(d{i}) <= {{tol}}*numpy.abs(x{i})))" for i in range(n))
     finite = " & ".join(f"numpy.isfinite(d{i})" for i in range(n))
     out = [f"def {name}({p}):",
            f"    ({_names('lo', n)}, {_names('hi', n)}, {_names('g', n)},) = {name}_box({p})",

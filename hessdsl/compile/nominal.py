@@ -2,9 +2,11 @@
 
 A few forms of the generated code are chosen by numbers, not by the equations alone: which
 root of a quadratic is nearest the unknown's start value within its declared limits, whether
-a sum with a square root cancels (and is rationalised). (The stores whose currents carry a
-co-state are part of the cache key: compile/study.) The numbers are the knowns at their
-nominal values (parameters over all designs, states and inputs at their start values).
+a sum with a square root cancels (and is rationalised); and the start values and limits a
+Newton iteration of a loop without closed form has in its code (`declared`). (The stores
+whose currents carry a co-state are part of the cache key: compile/study.) The numbers are
+the knowns at their nominal values (parameters over all designs, states and inputs at their
+start values).
 Generated code is cached by the equations' structure (compile/structure), so each judgement
 is stored with the code: the quantities it was made on, as generated numpy over the knowns,
 and its outcome. Code loaded for other values is used only when every judgement comes out the
@@ -92,13 +94,31 @@ def cancels(rest, root) -> bool:
     return bool(known.any()) and not bool(np.all(signs[known] > 0))
 
 
+def _declares(flat: FlatModel, check: dict, env: dict, quantities: dict) -> bool:
+    """Whether the model declares the start value or limit a Newton iteration was generated
+    with (compile/solve): the same presence, and the same value at every design."""
+    var = flat.variables.get(check["variable"])
+    expr = None if var is None else getattr(var, check["attribute"])
+    if (expr is not None) != check["given"]:
+        return False
+    if check["value"] is None:
+        return True
+    try:
+        with np.errstate(all="ignore"):
+            now = np.asarray(evaluate(expr, env), dtype=float)
+    except KeyError:  # an expression of variables: not judged by parameters, so compile anew
+        return False
+    return bool(np.allclose(now, quantities[check["value"]], rtol=1e-12, atol=0,
+                            equal_nan=True))
+
+
 def hold(judged: dict, flat: FlatModel, params: dict) -> bool:
     """Whether every judgement recorded with cached code comes out the same for ``params``."""
     from hessdsl.compile.codegen import load_functions
 
     quantities = {}
+    env = dict(params, **{ABSENT: np.nan})
     if judged["source"]:
-        env = dict(params, **{ABSENT: np.nan})
         for name in judged["args"]:
             if name.endswith(START):
                 env[name] = start_value(flat, name.removesuffix(START), env)
@@ -119,6 +139,9 @@ def hold(judged: dict, flat: FlatModel, params: dict) -> bool:
                 return False
         elif kind == "cancels":
             if cancels(quantities[check["rest"]], quantities[check["root"]]) != check["found"]:
+                return False
+        elif kind == "declared":
+            if not _declares(flat, check, env, quantities):
                 return False
         else:
             return False  # written by another version: judged by rules this one lacks

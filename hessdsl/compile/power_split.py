@@ -157,8 +157,9 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         if name in flat.variables:
             env[start_name(name)] = start_value(flat, name, env)
             start[name] = symbol(start_name(name))
-    limits = declared_limits(flat, system)
-    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits)
+    limits, starts = declared_limits(flat, system), declared_starts(flat, system)
+    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits,
+                            starts)
     forward_nominal = env.copy()
     inputs = {demand} | set(controls)
     control_dependent = _depends(assignments, inputs)
@@ -195,7 +196,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
     opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
-                                             pre + post, constraints, nominal, limits, emit)
+                                             pre + post, constraints, nominal, limits, starts,
+                                             emit)
     return PowerSplitCode(
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
@@ -227,6 +229,13 @@ def declared_limits(flat: FlatModel, system: System) -> dict:
         if var is not None and (var.min is not None or var.max is not None):
             out[name] = tuple(None if e is None else to_sympy(e) for e in (var.min, var.max))
     return out
+
+
+def declared_starts(flat: FlatModel, system: System) -> dict:
+    """The start value of every unknown that declares one, an expression of the knowns:
+    where the Newton iteration of a loop without a closed form starts (compile/implicit)."""
+    return {name: to_sympy(flat.variables[name].start) for name in system.unknowns
+            if name in flat.variables and flat.variables[name].start is not None}
 
 
 def _objectives(contract: Contract, objectives: list[Objective], co_states: dict, post,
@@ -396,7 +405,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
 
 
 def _open_stores(contract: Contract, system: System, flat_equations: list, res, spans,
-                 assignments, constraints, nominal: dict, limits: dict,
+                 assignments, constraints, nominal: dict, limits: dict, starts: dict,
                  emit) -> dict[str, dict | None]:
     """A wiring without a control, with one store that does not exist: the store is an open
     circuit. Outside the store its power and current are 0 and its terminal voltage is a new
@@ -420,7 +429,7 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
             unknowns.append(str(terminal))
         try:
             assigns = causalize(cut, spans, unknowns, nominal.copy(), {},
-                                f"{system.name} without store {store.name}", limits)
+                                f"{system.name} without store {store.name}", limits, starts)
         except HessError as err:
             first = err.diagnostics[0]
             opened[store.name] = {"message": first.message, "equation": next(

@@ -130,6 +130,13 @@ class Judgements:
                             "limits": [[None if b is None else self._quantity(b) for b in pair]
                                        for pair in limits]})
 
+    def declared(self, name: str, attribute: str, given: bool, baked) -> None:
+        """A Newton tear's start value or limit as its generated code has it (None: not
+        given, or not usable there)."""
+        self.checks.append({"kind": "declared", "variable": name, "attribute": attribute,
+                            "given": given,
+                            "value": None if baked is None else self._quantity(baked)})
+
     def cancels(self, rest, root, found: bool) -> None:
         self.checks.append({"kind": "cancels", "found": found, "rest": self._quantity(rest),
                             "root": self._quantity(root)})
@@ -207,7 +214,7 @@ def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict
         candidates = [{syms[0]: explicit}] if explicit is not None else \
             _closed_forms(eqs, syms, span)
         if candidates is None:  # no closed form: the generated code iterates
-            solved = _numeric_block(eqs, syms, span, pending, limits or {}, guesses or {})
+            solved = _numeric_block(eqs, syms, span, pending, limits or {}, guesses or {}, env)
             for name, expr in solved:
                 assignments.append((name, expr))
                 learn(env, name, expr)
@@ -276,9 +283,11 @@ def _refuse_table_arguments(eqs, syms, span) -> None:
                                    ("rewrite the equation so the unknown can be isolated",)))
 
 
-def _numeric_block(eqs, syms, span, pending: set, limits: dict, guesses: dict):
+def _numeric_block(eqs, syms, span, pending: set, limits: dict, guesses: dict, env: dict):
     """[(name, expr)]: the block torn, its tears solved by the generated Newton iteration
-    (compile/implicit), the other unknowns from them in closed form."""
+    (compile/implicit), the other unknowns from them in closed form. The tears' start values
+    and limits are baked into that code: with a `Nominal` environment each is recorded as a
+    judgement, so cached code serves only models that declare the same."""
     eliminated, rest, tears = tear(eqs, syms)
     if len(tears) > MAX_TEARS:
         raise HessError(Diagnostic(span, f"cannot solve for {', '.join(map(str, syms))}: no "
@@ -297,8 +306,15 @@ def _numeric_block(eqs, syms, span, pending: set, limits: dict, guesses: dict):
         bounds = [limits.get(str(t), (None, None)) for t in tears]
         lows = [sp.sympify(lo) if usable(lo) else None for lo, _ in bounds]
         highs = [sp.sympify(hi) if usable(hi) else None for _, hi in bounds]
-        starts = [guesses.get(str(t)) for t in tears]
-        starts = [sp.sympify(g) if usable(g) else None for g in starts]
+        given = [guesses.get(str(t)) for t in tears]
+        starts = [sp.sympify(g) if usable(g) else None for g in given]
+        if isinstance(env, Nominal):  # baked into the code: what cached code must match
+            for j, t in enumerate(tears):
+                for attribute, raw, value in (("min", bounds[j][0], lows[j]),
+                                              ("max", bounds[j][1], highs[j]),
+                                              ("start", given[j], starts[j])):
+                    env.judgements.declared(str(t), attribute, raw is not None,
+                                            None if value is None else env.over_knowns(value))
         for e in (*lows, *highs, *starts):
             if e is not None:
                 known |= e.free_symbols
