@@ -6,7 +6,7 @@
 - a store that does not exist carries no power: with the third store empty (beta = 0) it is
   the SemiActiveHESS it reduces to, and with hp empty too (gamma = 0) the he pack alone;
 - energy_cs brings both hp and sc back to their start SoC (a co-state each, shot together);
-- the DP refuses two controls at the topology's declaration.
+- the DP refuses two controls at the topology's declaration (`hess run --method dp` too).
 """
 
 from __future__ import annotations
@@ -310,3 +310,11 @@ def test_the_tui_shows_three_stores_and_two_controls(three, runs, tmp_path):
                                        atol=1e-12)
 
     drive()
+
+
+def test_hess_run_method_dp_refuses_two_controls_before_solving(run_cli):
+    """At run start, with the topology's declaration in the study and the two controls."""
+    code, _, err = run_cli("run", STUDY, "--name", "Three", "--method", "dp", "--quiet")
+    assert code == 1 and f"{STUDY}:10:29: " in err, err
+    assert "dynamic programming handles one control: topology 'hess'" in err, err
+    assert "has 2 (P_he_bus, P_sc_bus)" in err and "hess run without --method dp" in err, err
