@@ -64,7 +64,7 @@ def passive():
 def test_check_accepts_the_wirings_and_their_compile_stage(run_cli):
     code, out, err = run_cli("check", "--compile", STUDIES)
     assert code == 0, err
-    for study in ("Passive", "Active", "Overloaded", "FromZero", "FromStart"):
+    for study in ("Passive", "Active", "Overloaded", "FromZero", "FromStart", "OnTheBus"):
         assert f"study {study}: " in out
 
 
@@ -132,6 +132,28 @@ def test_newton_inside_the_minimiser_of_one_control():
         i = tr["I_bulk"][:, d] / np_
         residual = voc - BV["R0"] * i - BV["a"] * np.arcsinh(i / BV["I0"]) - tr["V_bulk"][:, d] / ns
         assert np.abs(residual).max() <= 1e-9
+    results = study.run()
+    assert all(p.feasible for p in results.points)
+    assert max(balance_residual(p) for p in results.points) <= 1e-9
+
+
+def test_a_limit_whose_other_bound_lies_beyond_the_loops_limits_closes_the_right_side():
+    """The hp pack of Butler-Volmer cells on the bus of the paper's wiring: its voltage at
+    V_min needs a current beyond I_max, where the Newton loop has no value, so the slope
+    between the two probes of the voltage limit is unknown; the side the V_max bound closes
+    follows from the bounds (once: `no admissible P_dc at step 0 …: the limits of
+    hess.hp.cell.V need P_dc >= 63.19 kW`, with P_dc = 0 admissible at rest). Every point is
+    feasible, its interval at rest holds 0, no grid point beats the minimiser, and the energy
+    balance closes."""
+    study = hessdsl.load(STUDIES, study_name="OnTheBus")
+    excess, steps = brute_force_excess(study, steps=60, designs_per_group=2)
+    assert steps == 2 * 60 and excess <= 1e-9
+    group = study.batches()[0].group
+    drive = drive_for(group, study.cycle.intervals, study.cycle.samples.distance_m)
+    sim = simulate(group, drive, study.objective, keep_traces=True)
+    assert sim.feasible.all()
+    assert drive.P_em[0, 0] == 0
+    assert (sim.traces["P_dc_min"][0] <= 0).all() and (sim.traces["P_dc_max"][0] >= 0).all()
     results = study.run()
     assert all(p.feasible for p in results.points)
     assert max(balance_residual(p) for p in results.points) <= 1e-9

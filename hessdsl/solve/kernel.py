@@ -638,7 +638,12 @@ def _admissible_source(split: dict, L, call, inputs: list[str], interval_args: l
         for j in (0, 1):
             add(f"    v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
                 f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
-        add(f"    up = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i}) >= 0.0")
+        # the slope between the probes; where the variable has no value at one (beyond a
+        # Newton loop's limits, compile/implicit), between the bounds the inverses reach
+        add(f"    if numpy.isfinite(y0_{i}) and numpy.isfinite(y1_{i}):")
+        add(f"        up = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i}) >= 0.0")
+        add("    else:")
+        add(f"        up = (a1_{i} - a0_{i}) * (p1_{i} - p0_{i}) >= 0.0")
         add("    lower = -numpy.inf")
         add("    upper = numpy.inf")
         add("    if v0:")
