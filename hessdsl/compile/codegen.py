@@ -56,6 +56,9 @@ def _printer(scalar: bool):
                     out = f"numpy.where({c}, {v}, {out})"
             return out
 
+        def _print_ImplicitBase(self, expr):  # a block solved by Newton (compile/implicit)
+            return f"{type(expr).__name__}({', '.join(self._print(a) for a in expr.args)})"
+
         def _print_TableLookupBase(self, expr):
             return f"{type(expr).__name__}({', '.join(self._print(a) for a in expr.args)})"
 
@@ -145,6 +148,7 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     # SymPy and compile/symbolic (built on it): only when code is generated
     import sympy as sp
 
+    from hessdsl.compile.implicit import ImplicitBase
     from hessdsl.compile.symbolic import TableLookupBase
 
     printer = _printer(scalar)
@@ -159,6 +163,9 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
     lines = []
     for fn in {type(f).__name__: f for f in lookups}.values():
         lines += _table_source(fn, scalar)
+    implicit = {f.block.name: f.block for e in exprs for f in e.atoms(ImplicitBase)}
+    for name in sorted(implicit):
+        lines += implicit[name].source(scalar)
     lines.append(f"def {fname}({', '.join(identifier[a] for a in args)}):")
     temporaries = sp.numbered_symbols("c_")
     for name, expr in zip(names, exprs, strict=True):
