@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import sympy as sp
 
 from hessdsl.lang import ast
@@ -10,7 +12,8 @@ from hessdsl.model import tables
 _FUNCS = {
     "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt, "sin": sp.sin, "cos": sp.cos,
     "tan": sp.tan, "asin": sp.asin, "acos": sp.acos, "atan": sp.atan, "sinh": sp.sinh,
-    "cosh": sp.cosh, "tanh": sp.tanh, "abs": sp.Abs, "sign": sp.sign, "ceil": sp.ceiling,
+    "cosh": sp.cosh, "tanh": sp.tanh, "asinh": sp.asinh, "abs": sp.Abs, "sign": sp.sign,
+    "ceil": sp.ceiling,
     "floor": sp.floor, "min": sp.Min, "max": sp.Max,
     "log10": lambda x: sp.log(x, 10),
 }
@@ -47,8 +50,6 @@ _TABLE_CLASSES: dict[tuple, type] = {}
 
 def table_key(table: ast.Table) -> str:
     """A name for the table's points, the same in every process (code is cached by text)."""
-    import hashlib
-
     text = repr((table.grid, table.values, table.extrapolation))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -97,3 +98,12 @@ def to_sympy(e: ast.Expr):
             return der_symbol(e.args[0].name[0])
         return _FUNCS[name](*[to_sympy(a) for a in e.args])
     raise TypeError(f"cannot convert {type(e).__name__} to SymPy")
+
+
+def linear_solution(residual, u):
+    """u when the residual is linear in u (keeps the expression as the user wrote it)."""
+    slope = sp.diff(residual, u)
+    if u in slope.free_symbols or slope == 0 or slope.has(sp.Piecewise, sp.Derivative):
+        return None
+    rest = residual.subs(u, 0)
+    return -rest if slope == 1 else (rest if slope == -1 else -rest / slope)

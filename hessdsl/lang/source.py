@@ -62,8 +62,9 @@ def read_source(path: str | Path) -> str:
 @functools.cache
 def _parser_digest() -> str:
     here = Path(__file__).parent
+    parser_code = ("ast.py", "builtins.py", "grammar.py", "habits.py", "parser.py", "to_ast.py")
     return diskcache.digest(__version__, version("lark"), diskcache.source_digest(
-        grammar_path(), *(here / f for f in ("ast.py", "habits.py", "parser.py"))))
+        grammar_path(), *(here / f for f in parser_code)))
 
 
 def parsed(text: str, path: str, keep: bool = True) -> ast.File:
@@ -75,7 +76,7 @@ def parsed(text: str, path: str, keep: bool = True) -> ast.File:
     tree = diskcache.load_pickle("parsed", key) if keep else None
     if isinstance(tree, ast.File):
         return tree
-    from hessdsl.lang.parser import parse
+    from hessdsl.lang.parser import parse  # lark: only for a text not in the cache
 
     tree = parse(text, path)
     if keep:
