@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "check":
             return _check(args, sources)
         if args.command == "lsp":
-            from hessdsl.lsp.server import serve
+            from hessdsl.lsp.server import serve  # pygls: only the language server loads it
 
             return serve(args.lib)
         if args.command == "fmt":
@@ -250,13 +250,14 @@ def _rendered(diagnostics, sources: SourceCache) -> str:
     highlight = None
     if sys.stderr.isatty() and not os.environ.get("NO_COLOR") and \
             os.environ.get("TERM") != "dumb":
-        from hessdsl.lang.highlight import terminal_highlighter
+        from hessdsl.lang.highlight import terminal_highlighter  # Pygments: colour only
 
         highlight = terminal_highlighter()
     return render_all(diagnostics, sources, highlight)
 
 
 def _check(args, sources: SourceCache) -> int:
+    # each command loads only its own rooms: numpy and numba stay out of fmt, lsp, --version
     from hessdsl.compile.check import check_file
 
     failed = False
@@ -273,6 +274,7 @@ def _check(args, sources: SourceCache) -> int:
 
 def _fmt(args, sources: SourceCache) -> int:
     """Every file is formatted; files with syntax errors are reported and left alone."""
+    # the formatter runs on every save in an editor: it loads the parser, not the solver
     from hessdsl.lang.format import format_text
     from hessdsl.lang.source import read_source
     from hessdsl.results.export import write_atomic
@@ -325,6 +327,7 @@ class _ProgressBar:
 
 
 def _run(args) -> int:
+    # the solver and the writers (numba, numpy, pyarrow) load only for the commands that solve
     from hessdsl.results import export, frames
     from hessdsl.solve.study import load
     from hessdsl.views.tables import pair_table, point_table
@@ -346,7 +349,7 @@ def _run(args) -> int:
     finally:
         bar.close()
     if args.rrd:
-        from hessdsl.views.rerun_log import select_designs
+        from hessdsl.views.rerun_log import select_designs  # rerun: only with --rrd
 
         try:  # before any output is written: a γ the sweep does not have stops here
             recorded = select_designs(results, args.rrd_designs or "all")
@@ -367,7 +370,7 @@ def _run(args) -> int:
     if args.traces_parquet:
         frames.write_traces_parquet(results, args.traces_parquet)
     if args.rrd:
-        from hessdsl.views.rerun_log import write_recording
+        from hessdsl.views.rerun_log import write_recording  # rerun: only with --rrd
 
         write_recording(results, args.rrd, recorded)
     return 0
@@ -379,8 +382,6 @@ def _keep_traces(args) -> bool:
 
 def _executor(args):
     """None (in process), or a Dask executor, not started yet (dask is an optional extra)."""
-    from hessdsl.diagnostics import Diagnostic, Span
-
     name = args.executor or ("dask" if args.scheduler else "local")
     if name == "local":
         if args.scheduler:
@@ -391,26 +392,27 @@ def _executor(args):
         if given:
             raise HessError(Diagnostic(Span("--executor"), f"{name} runs in process only",
                                        ("leave out --executor dask",)))
-    from hessdsl.solve.executors import DaskExecutor, _distributed
+    from hessdsl.solve.executors import DaskExecutor, _distributed  # dask: optional extra
 
     _distributed()  # a clear message now if dask is missing, before compiling
     return DaskExecutor(args.scheduler)
 
 
 def _tui(args) -> int:
-    from hessdsl.views.tui import run_tui
+    from hessdsl.views.tui import run_tui  # textual: only the TUI loads it
 
     return run_tui(args.study, gamma=args.gamma, objective=args.objective, lib_paths=args.lib,
                    out_dir=args.out, study_name=args.study_name)
 
 
 def _replay(args) -> int:
-    from hessdsl.views.rerun_log import replay
+    from hessdsl.views.rerun_log import replay  # rerun: only recordings load it
 
     return replay(args.recording)
 
 
 def _figures(args) -> int:
+    # matplotlib and the solver: only this command loads them
     from hessdsl.solve.study import load
     from hessdsl.views.figures import write_figures
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl.compile.check import check_file
 from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Located
@@ -422,3 +423,10 @@ def load(path: str | Path, lib_paths=(), objective: str | None = None,
     parameter by its dotted path, in SI units, e.g. {"hess.dcdc.eta": [1.0]}."""
     return Study(compile_study(str(path), lib_paths, objective, gamma, study_name, overrides),
                  LoadedWith(tuple(lib_paths), objective, gamma, study_name, overrides))
+
+
+def problems(path: str | Path, lib_paths=()) -> tuple[list[Diagnostic], dict[str, str]]:
+    """What `hess check` finds in a study file, and the library texts it read (path -> text):
+    why a study does not load, with every file to watch for the fix."""
+    _, found, lib = check_file(str(path), lib_paths)
+    return found, lib.texts

@@ -18,11 +18,10 @@ from textual.binding import Binding
 from textual.reactive import reactive
 
 from hessdsl import __version__
-from hessdsl.compile.check import check_file
 from hessdsl.diagnostics import HessError, SourceCache, render_all
 from hessdsl.results import export
 from hessdsl.results.store import Point, Results, pair_label
-from hessdsl.solve.study import Objective, Progress, Study, load
+from hessdsl.solve.study import Objective, Progress, Study, load, problems
 from hessdsl.views.tui.runner import Finished, in_daemon_thread, sweep
 from hessdsl.views.tui.screens import (
     GammaDialog,
@@ -152,11 +151,11 @@ class HessApp(App):
         diags = list(err.diagnostics)
         watched = [path]
         try:
-            _, problems, lib = check_file(path, self.lib_paths)
-            sources.texts.update(lib.texts)
-            watched += list(lib.texts)
-            if problems:
-                diags = problems + [d for d in diags if d not in problems]
+            found, texts = problems(path, self.lib_paths)
+            sources.texts.update(texts)
+            watched += list(texts)
+            if found:
+                diags = found + [d for d in diags if d not in found]
         except Exception:  # noqa: BLE001 - fall back to the load error alone
             pass
         n = len(diags)
