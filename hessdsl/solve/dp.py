@@ -883,8 +883,5 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective=None,
                 on_progress(Progress(done, total, time.perf_counter() - t0))
     points.sort(key=lambda x: (x[1], x[2]))
     results.points = [p for *_, p in points]
-    solve = time.perf_counter() - t0
-    tm = study.compiled.timings
-    results.timings = {"parse": tm["parse"], "compile": tm["compile"], "solve": solve,
-                       "total": tm["parse"] + tm["compile"] + solve}
+    results.timings = study.timings(time.perf_counter() - t0)
     return results
