@@ -37,13 +37,9 @@ SHARED = {
 NOT_YET = {
     "solve/kernel.py": "over 500 lines and imports in functions: moving into compile/kernel_* "
                        "(branch kernel)",
-    "solve/study.py": "over 500 lines and imports in functions: split into designs/sustaining "
-                      "and the one Study API (branch api)",
     "solve/dp.py": "over 500 lines and imports in functions: shares the kernel's per-step "
                    "routine instead of a numpy twin (branch kernel)",
     "cli.py": "imports in functions: the subcommands are thinned onto the Study API (branch api)",
-    "views/figures.py": "loads and runs the lossless twin itself (solve.study.load in a "
-                        "function): the caller passes its Results (branch api)",
     "views/tui/app.py": "imports compile.check to check a study: the TUI calls the Study API "
                         "(branch api)",
 }
