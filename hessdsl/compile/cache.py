@@ -20,7 +20,8 @@ FORMAT = 1
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py", "objectives.py",
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "kernel_admissible.py", "kernel_parts.py",
+               "kernel_source.py", "kernel_steps.py", "names.py", "nominal.py", "objectives.py",
                "power_split.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py")
 _FOLDER = Path(__file__).parent
 

@@ -45,19 +45,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from hessdsl.compile.contract import declaration_span
+from hessdsl.compile.kernel_parts import (
+    INTERVAL_TOLERANCE,
+    STORE_TRACES,
+    absent_value,
+    leaf,
+    parameter_names,
+)
+from hessdsl.compile.kernel_source import kernel_source
 from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
 from hessdsl.results.store import KWH, Results
-from hessdsl.solve.kernel import (
-    INTERVAL_TOLERANCE,
-    STORE_TRACES,
-    absent_value,
-    kernel_source,
-    leaf,
-    load_kernel,
-    parameter_names,
-)
+from hessdsl.solve.kernel import load_kernel
 from hessdsl.solve.pmp import (
     Drive,
     Simulation,

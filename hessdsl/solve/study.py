@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl.compile.kernel_parts import leaf
 from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.lang import ast
 from hessdsl.results.store import KWH, Point, Results, objective_unit
 from hessdsl.solve import cycle as cycles
-from hessdsl.solve.kernel import leaf
 from hessdsl.solve.pmp import (
     Drive,
     Simulation,

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hessdsl.compile.kernel_parts import leaf
 from hessdsl.model.evaluate import evaluate
-from hessdsl.solve.kernel import leaf
 from hessdsl.solve.pmp import drive_for, simulate, store_exists
 from hessdsl.solve.study import subset
 

@@ -1,0 +1,78 @@
+"""The generated admissible interval of the control: every limit inverted and checked."""
+
+from __future__ import annotations
+
+
+def admissible_source(split: dict, L, call, inputs: list[str], interval_args: list[str],
+                       jit: str, outer: bool = False) -> list[str]:
+    """``admissible``: [lo, hi] of the control at one point and the limits that set them,
+    from every limit of the topology. Each limit's two bounds are inverted (``bounds``) and
+    checked against the variable itself (``values``); a bound the branch never reaches
+    leaves that side open, or closes it when the whole branch violates it. ``admissible_array``
+    runs it over flat arrays (the DP's grid of states). ``outer``: ``admissible_outer``, the
+    outer control's interval from the limits that do not depend on the inner one."""
+    suffix = "_outer" if outer else ""
+    constraints = {i: c for i, c in enumerate(split["constraints"])
+                   if bool(c.get("outer")) == outer}
+    out = [f"@{jit}", f"def admissible{suffix}({', '.join(interval_args)}):"]
+    add = out.append
+    for i in constraints:
+        for j in (0, 1):
+            add(f"    f{j}_{i} = numpy.isfinite(b{j}_{i})")
+            add(f"    a{j}_{i} = b{j}_{i} if f{j}_{i} else 0.0")
+            add(f"    t{j}_{i} = 1e-6 * (1.0 + abs(a{j}_{i}))")
+    for j in (0, 1):
+        add("    " + call("bounds" + suffix,
+                          {c["bound"]: f"a{j}_{i}" for i, c in constraints.items()},
+                          [f"e{j}_{i}" for i in constraints]))
+    for i in constraints:
+        for j in (0, 1):
+            add(f"    p{j}_{i} = e{j}_{i} if numpy.isfinite(e{j}_{i}) else 0.0")
+    for j in (0, 1):
+        add("    " + call("values" + suffix, {c["control"]: f"p{j}_{i}"
+                                              for i, c in constraints.items()},
+                          [f"y{j}_{i}" for i in constraints]))
+    add("    lo = -numpy.inf")
+    add("    hi = numpy.inf")
+    add("    lo_by = -1")
+    add("    hi_by = -1")
+    for i in constraints:
+        for j in (0, 1):
+            add(f"    v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
+                f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
+        add(f"    up = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i}) >= 0.0")
+        add("    lower = -numpy.inf")
+        add("    upper = numpy.inf")
+        add("    if v0:")
+        add(f"        if up:\n            lower = e0_{i}\n"
+            f"        else:\n            upper = e0_{i}")
+        add("    if v1:")
+        add(f"        if up:\n            upper = min(upper, e1_{i})\n"
+            f"        else:\n            lower = max(lower, e1_{i})")
+        add(f"    if ((not v0) and f0_{i} and y0_{i} < b0_{i} - t0_{i}) or "
+            f"((not v1) and f1_{i} and y1_{i} > b1_{i} + t1_{i}):")
+        add("        lower = numpy.inf")
+        add(f"    if c_on_{i}:")
+        add(f"        if lower > lo:\n            lo = lower\n            lo_by = {i}")
+        add(f"        if upper < hi:\n            hi = upper\n            hi_by = {i}")
+    add("    return lo, hi, lo_by, hi_by")
+    add("")
+    if outer:
+        return out
+    items = [f"X[{k}, j]" for k in range(len(inputs))] + \
+        [x for i in constraints for x in (f"LIM[{i}, 0, j]", f"LIM[{i}, 1, j]", f"ON[{i}, j]")]
+    out += [
+        "",
+        f"@{jit}",
+        "def admissible_array(X, LIM, ON):",
+        "    m = LIM.shape[2]",
+        "    lo = numpy.empty(m)",
+        "    hi = numpy.empty(m)",
+        "    lo_by = numpy.empty(m, numpy.int64)",
+        "    hi_by = numpy.empty(m, numpy.int64)",
+        "    for j in range(m):",
+        f"        lo[j], hi[j], lo_by[j], hi_by[j] = admissible({', '.join(items)})",
+        "    return lo, hi, lo_by, hi_by",
+        "",
+    ]
+    return out
