@@ -14,7 +14,9 @@ steps. Per step, with the states frozen at the step's start (explicit Euler):
    with two controls, steps 1 and 2 are nested: the inner control's interval and minimiser
    for a value of the outer one, and a scan plus Brent's method over the outer control's
    own interval (``nested_step``);
-3. the forward model at that control, bookkeeping, and the state update.
+3. the forward model at that control, the bookkeeping and the state update (``_advance``):
+   the one step routine of every solver, in the kernel's time loop and in ``advance_array``,
+   which the DP's forward pass runs with the controls it chose.
 
 hessdsl.solve.kernel writes the module source to the cache folder and imports it from there,
 so numba's own cache makes a second run start without recompiling.
@@ -38,6 +40,58 @@ from hessdsl.compile.kernel_parts import (
 from hessdsl.compile.kernel_steps import circuit_step, nested_step, split_step
 from hessdsl.compile.names import DT
 
+JIT = "numba.njit(cache=True, error_model='numpy', nogil=True)"
+# the arrays of the kernel and of its step routine (hessdsl.solve.pmp.kernel_arrays fills them)
+KERNEL_ARRAYS = ("PAR", "S", "EX", "LIM", "PEM", "DT", "LAM", "KEEP", "TOT", "TR", "FAIL")
+ARRAYS = ", ".join(KERNEL_ARRAYS)
+
+
+class _Source:
+    """What every generated function of one kernel shares: the names of the knowns and how
+    to call a compiled function with them."""
+
+    def __init__(self, split: dict, contract):
+        self.split, self.contract = split, contract
+        self.states = split["states"]
+        self.params = [p for p in parameter_names(split, self.states)
+                       if p not in (*contract.controls, contract.demand)]
+        self.L = Names()
+        self.totals = total_names(split, contract)
+        self.index = {s.name: j for j, s in enumerate(contract.stores)}
+        # pre is recomputed at a step's start only where it reads the step's inputs
+        self.pre_reads_step = bool({DT, contract.demand} & set(split["args"]["pre"]))
+
+    def call(self, fname, subs=None, out=None):
+        L, split = self.L, self.split
+        subs = subs or {}
+        args = ", ".join(subs.get(a, L[a]) for a in split["args"][fname])
+        outs = out if out is not None else [L[o] for o in split["outputs"][fname]]
+        return f"({', '.join(outs)},) = {fname}({args})"
+
+    def tot(self, name):
+        return f"TOT[d, {self.totals.index(name)}]"
+
+    def load(self, add, indent: str) -> None:
+        """The design's parameters, states, stores, co-states and limits as locals."""
+        L, split = self.L, self.split
+        for j, p in enumerate(self.params):
+            add(f"{indent}{L[p]} = PAR[d, {j}]")
+        for j, s in enumerate(self.states):
+            add(f"{indent}{L[s]} = S[d, {j}]")
+        for j in range(len(self.contract.stores)):
+            add(f"{indent}on_{j} = EX[d, {j}]")
+        for j, lam in enumerate(costates(split)):
+            add(f"{indent}{L[lam]} = LAM[d, {j}]")
+        for i, c in enumerate(split["constraints"]):
+            add(f"{indent}b0_{i} = LIM[{i}, 0, d]")
+            add(f"{indent}b1_{i} = LIM[{i}, 1, d]")
+            gate = f"on_{self.index[c['store']]}" if c["store"] else "True"
+            add(f"{indent}c_on_{i} = {gate}")
+
+    def step_inputs(self, add, indent: str, k: str) -> None:
+        add(f"{indent}{self.L[self.contract.demand]} = PEM[{k}, d]")
+        add(f"{indent}{self.L[DT]} = DT[{k}]")
+
 
 def kernel_source(split: dict, contract, objective, numeric: bool = False) -> str:
     """Python source of the kernel module (numba-compiled on import) minimising the rate of
@@ -45,72 +99,84 @@ def kernel_source(split: dict, contract, objective, numeric: bool = False) -> st
     code it runs. ``numeric`` uses the
     numeric minimiser even where a closed form exists, started from the middle of each side
     (a check of the closed forms)."""
-    controls, demand = contract.controls, contract.demand
-    states = split["states"]
-    params = parameter_names(split, states)
-    params = [p for p in params if p not in (*controls, demand)]
-    L = Names()
-    stores = contract.stores
-    index = {s.name: j for j, s in enumerate(stores)}
-    totals = total_names(split, contract)
-    traces = trace_names(contract)
-    constraints = split["constraints"]
-
-    def call(fname, subs=None, out=None):
-        subs = subs or {}
-        args = ", ".join(subs.get(a, L[a]) for a in split["args"][fname])
-        outs = out if out is not None else [L[o] for o in split["outputs"][fname]]
-        return f"({', '.join(outs)},) = {fname}({args})"
-
-    def tot(name):
-        return f"TOT[d, {totals.index(name)}]"
-
+    src = _Source(split, contract)
+    L, call, controls = src.L, src.call, contract.controls
     inputs = {outer: interval_inputs(split, outer) for outer in (False, True)}
     interval_args = {outer: [L[a] for a in inputs[outer]] +
-                     [f"{x}_{i}" for i, c in enumerate(constraints) if bool(c.get("outer")) == outer
+                     [f"{x}_{i}" for i, c in enumerate(split["constraints"])
+                      if bool(c.get("outer")) == outer
                       for x in ("b0", "b1", "c_on")] for outer in (False, True)}
     body: list[str] = []
     add = body.append
     add("    D = PAR.shape[0]")
     add("    N = PEM.shape[0]")
     add("    for d in range(D):")
-    for j, p in enumerate(params):
-        add(f"        {L[p]} = PAR[d, {j}]")
-    for j, s in enumerate(states):
-        add(f"        {L[s]} = S0[d, {j}]")
-    for j in range(len(stores)):
-        add(f"        on_{j} = EX[d, {j}]")
-    for j, lam in enumerate(costates(split)):
-        add(f"        {L[lam]} = LAM[d, {j}]")
+    src.load(add, "        ")
     if len(controls) == 2:
         add(f"        SU = numpy.empty({2 * OUTER_SCAN})")
-    for i, c in enumerate(constraints):
-        add(f"        b0_{i} = LIM[{i}, 0, d]")
-        add(f"        b1_{i} = LIM[{i}, 1, d]")
-        gate = f"on_{index[c['store']]}" if c["store"] else "True"
-        add(f"        c_on_{i} = {gate}")
-    add(f"        {L[demand]} = PEM[0, d]")
-    add(f"        {L[DT]} = DT[0]")
+    src.step_inputs(add, "        ", "0")
     add("        " + call("pre"))
-    for j, st in enumerate(stores):
-        add(f"        {tot('SoC0_' + st.name)} = {L[st.var('SoC')]} if on_{j} else 0.0")
-        add(f"        peak_{j} = {L[st.var('T')]} if on_{j} else 0.0")
     add("        failed = False")
     add("        for k in range(N):")
-    add(f"            {L[demand]} = PEM[k, d]")
-    add(f"            {L[DT]} = DT[k]")
+    src.step_inputs(add, "            ", "k")
     add("            dt = DT[k]")
-    add("            " + call("pre"))
-    if not controls:
-        circuit_step(add, call, L, split, contract)
-    else:
-        if len(controls) == 1:
-            split_step(add, call, L, split, contract, objective.key, interval_args[False],
-                        numeric)
-        else:
-            nested_step(add, call, L, split, contract, objective.key, interval_args, numeric)
+    if src.pre_reads_step:
+        add("            " + call("pre"))
+    if len(controls) == 1:
+        split_step(add, call, L, split, contract, objective.key, interval_args[False], numeric)
+    elif len(controls) == 2:
+        nested_step(add, call, L, split, contract, objective.key, interval_args, numeric)
+    ends = (("lo1", "hi1"), ("lo", "hi"))[-len(controls):] if controls else ()
+    _advance(src, add, [x for c, (lo, hi) in zip(controls, ends, strict=True)
+                        for x in (L[c], lo, hi)])
+    header = [
+        '"""Generated by hessdsl: the power-split kernel of one topology. Do not edit."""',
+        "import numba",
+        "import numpy",
+        "",
+        split["source"],
+    ]
+    for fname in split["args"]:
+        header.append(f"{fname} = {JIT}({fname})")
+    header.append("")
+    header.append(f"PARAMETERS = {src.params!r}")
+    header.append(f"STATES = {src.states!r}")
+    header.append(f"INTERVAL_INPUTS = {inputs[False]!r}")
+    header.append(f"TOTALS = {src.totals!r}")
+    header.append(f"TRACES = {trace_names(contract)!r}")
+    header.append("")
+    if controls:
+        header += admissible_source(split, L, call, inputs[False], interval_args[False], JIT)
+    if len(controls) == 2:
+        header += admissible_source(split, L, call, inputs[True], interval_args[True], JIT,
+                                    outer=True)
+    header += _advance_array_source(src)
+    # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
+    header.append(f"@{JIT}")
+    header.append(f"def kernel({ARRAYS}):")
+    return "\n".join(header + body) + "\n"
+
+
+def _advance(src: _Source, add, chosen: list[str]) -> None:
+    """Step k of design d at the chosen controls (each with its admissible interval, for the
+    traces), from the pre outputs at the step's start: the forward model (a topology without
+    a control: its circuit, checked against its limits), the totals, the traces, the
+    explicit Euler update of the states (also into S), and the pre outputs at the new states.
+    The one step routine: written into the kernel's time loop and into ``advance_array``,
+    the DP's forward pass (a call instead costs a third of the kernel's time)."""
+    L, call, split, contract, tot = src.L, src.call, src.split, src.contract, src.tot
+    stores, controls = contract.stores, contract.controls
+    for c, u in zip(controls, chosen[::3], strict=True):
+        if L[c] != u:
+            add(f"            {L[c]} = {u}")
+    add("            if k == 0:")
+    for j, st in enumerate(stores):
+        add(f"                {tot('SoC0_' + st.name)} = {L[st.var('SoC')]} if on_{j} else 0.0")
+        add(f"                {tot('T_peak_' + st.name)} = {L[st.var('T')]} if on_{j} else 0.0")
+    if controls:
         add("            " + call("forward"))
-    # 3. bookkeeping, update
+    else:
+        circuit_step(add, call, L, split, contract)
     for o in split["objectives"]:
         add(f"            {tot('J_' + o)} += {L[split['rates'][o]]} * dt")
     for j, st in enumerate(stores):
@@ -125,57 +191,52 @@ def kernel_source(split: dict, contract, objective, numeric: bool = False) -> st
         add(f"            {tot('E_abs_' + leaf(cv))} += abs({L[cv + '.P_bat']}) * dt")
     add("            if KEEP:")
     trace_src = {}
-    ends = (("lo1", "hi1"), ("lo", "hi"))[-len(controls):] if controls else ()
-    for c, (lo, hi) in zip(controls, ends, strict=True):
-        trace_src.update({leaf(c): L[c], f"{leaf(c)}_min": lo, f"{leaf(c)}_max": hi})
+    for j, c in enumerate(controls):
+        trace_src.update({leaf(c): L[c], f"{leaf(c)}_min": chosen[3 * j + 1],
+                          f"{leaf(c)}_max": chosen[3 * j + 2]})
     for j, st in enumerate(stores):
         for t, member in STORE_TRACES.items():
             absent = "0.0" if absent_value(f"{t}_") == 0.0 else "numpy.nan"
             trace_src[f"{t}_{st.name}"] = f"{L[st.var(member)]} if on_{j} else {absent}"
-    for t, name in enumerate(traces):
+    for t, name in enumerate(trace_names(contract)):
         add(f"                TR[{t}, k, d] = {trace_src[name]}")
-    for j, s in enumerate(states):
+    for j, s in enumerate(src.states):
         owner = contract.store_of(s)
-        gate = f"on_{index[owner.name]}" if owner else "True"
+        gate = f"on_{src.index[owner.name]}" if owner else "True"
         add(f"            if {gate}:")
         add(f"                {L[s]} = {L[s]} + dt * {L['der(' + s + ')']}")
         add(f"                if FAIL[d, 5] < 0 and not numpy.isfinite({L[s]}):")
         add("                    FAIL[d, 5] = k")
         add(f"                    FAIL[d, 6] = {j}")
+        add(f"            S[d, {j}] = {L[s]}")
     add("            " + call("pre"))
     for j, st in enumerate(stores):
-        add(f"            if on_{j} and {L[st.var('T')]} > peak_{j}:")
-        add(f"                peak_{j} = {L[st.var('T')]}")
-    for j, s in enumerate(states):
-        add(f"        S0[d, {j}] = {L[s]}")
+        peak = tot("T_peak_" + st.name)
+        add(f"            if on_{j} and {L[st.var('T')]} > {peak}:")
+        add(f"                {peak} = {L[st.var('T')]}")
+    add("            if k == N - 1:")
     for j, st in enumerate(stores):
-        add(f"        if on_{j}:")
-        add(f"            {tot('SoC_' + st.name)} = {L[st.var('SoC')]}")
-        add(f"            {tot('delta_' + st.name)} = {L[st.var('ageing')]}")
-        add(f"        {tot('T_peak_' + st.name)} = peak_{j}")
-    header = [
-        '"""Generated by hessdsl: the power-split kernel of one topology. Do not edit."""',
-        "import numba",
-        "import numpy",
-        "",
-        split["source"],
-    ]
-    jit = "numba.njit(cache=True, error_model='numpy', nogil=True)"
-    for fname in split["args"]:
-        header.append(f"{fname} = {jit}({fname})")
-    header.append("")
-    header.append(f"PARAMETERS = {params!r}")
-    header.append(f"STATES = {states!r}")
-    header.append(f"INTERVAL_INPUTS = {inputs[False]!r}")
-    header.append(f"TOTALS = {totals!r}")
-    header.append(f"TRACES = {traces!r}")
-    header.append("")
-    if controls:
-        header += admissible_source(split, L, call, inputs[False], interval_args[False], jit)
-    if len(controls) == 2:
-        header += admissible_source(split, L, call, inputs[True], interval_args[True], jit,
-                                     outer=True)
-    # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
-    header.append(f"@{jit}")
-    header.append("def kernel(PAR, S0, EX, LIM, PEM, DT, LAM, KEEP, TOT, TR, FAIL):")
-    return "\n".join(header + body) + "\n"
+        add(f"                if on_{j}:")
+        add(f"                    {tot('SoC_' + st.name)} = {L[st.var('SoC')]}")
+        add(f"                    {tot('delta_' + st.name)} = {L[st.var('ageing')]}")
+
+
+def _advance_array_source(src: _Source) -> list[str]:
+    """``advance_array``: step k of every design at the controls U (controls, designs) with
+    intervals LO, HI, as the DP's forward pass runs it."""
+    out = [f"@{JIT}", f"def advance_array(k, U, LO, HI, {ARRAYS}):",
+           "    N = PEM.shape[0]",
+           "    dt = DT[k]",
+           "    for d in range(PAR.shape[0]):"]
+    add = out.append
+
+    def shifted(line: str) -> None:  # the step as the kernel's time loop holds it
+        add(line[4:])
+
+    src.load(add, "        ")
+    src.step_inputs(add, "        ", "k")
+    add("        " + src.call("pre"))
+    _advance(src, shifted, [f"{a}[{j}, d]" for j in range(len(src.contract.controls))
+                            for a in ("U", "LO", "HI")])
+    add("")
+    return out

@@ -12,7 +12,8 @@ Approximation (documented in docs/optimality.md): the DP state is the hp pack's 
 other states (he SoC, both temperatures, both degradations) are frozen, for the cost-to-go, to
 the PMP λ = 0 trajectory of the same design. The final forward pass is a true simulation: every
 state evolves with the forward model from the controls the DP picks, the admissible set is
-re-evaluated at the true state, and the totals are booked exactly like the PMP kernel's.
+re-evaluated at the true state, and each step is the PMP kernel's own generated step
+(``advance_array``: the forward model, the totals, the state update), not a copy of it.
 
 Per step and grid state, the candidates are a dense set of P_dc in the admissible interval
 (the solver's: the same inverses of every limited variable, checked against the forward model,
@@ -47,12 +48,10 @@ import numpy as np
 from hessdsl.compile.contract import declaration_span
 from hessdsl.compile.kernel_parts import (
     INTERVAL_TOLERANCE,
-    STORE_TRACES,
-    absent_value,
     leaf,
     parameter_names,
 )
-from hessdsl.compile.kernel_source import kernel_source
+from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_source
 from hessdsl.compile.names import LAM
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
@@ -64,6 +63,7 @@ from hessdsl.solve.pmp import (
     compiled_objective,
     complete_totals,
     design_constraint_failures,
+    kernel_arrays,
     limit_arrays,
     mark_numerical_failures,
     simulate,
@@ -483,86 +483,42 @@ def _pick(U, F, S):
 
 # -- trajectories
 def rollout(model: Model, policy: Callable, keep_traces: bool = True, replay: bool = False):
-    """Simulate every design from its start states with control = policy(k, env, lo, hi), the
-    forward model advancing all states (explicit Euler) and the totals booked like the kernel's
-    (``replay``: given controls, no admissible interval). Returns (totals, states (N+1, D) per
-    state, traces, first failure per design)."""
-    N, D, contract = len(model.drive.dt), model.n, model.contract
-    st = {s: model.start[s].copy() for s in model.states}
-    traj = {s: np.empty((N + 1, D)) for s in model.states}
-    tot = {k: np.zeros(D) for k in model.kernel.TOTALS}
-    tr = {k: np.zeros((N, D)) for k in model.kernel.TRACES} if keep_traces else {}
+    """Simulate every design from its start states with control = policy(k, env, lo, hi)
+    (``replay``: given controls, no admissible interval): each step is the kernel's own step
+    routine (``advance_array``: the forward model, the totals, the traces, the explicit Euler
+    update). Returns (totals, states (N+1, D) per state, traces, first failure per design)."""
+    N, D, kernel = len(model.drive.dt), model.n, model.kernel
+    arrays = kernel_arrays(model.group, kernel, model.drive, keep_traces=keep_traces)
+    arrays["PEM"] = np.ascontiguousarray(arrays["PEM"])  # one compiled layout for all
+    states = arrays["S"]
+    traj = {s: np.empty((N + 1, D)) for s in kernel.STATES}
     fail: list = [None] * D
-    on = model.exists
-    stores = contract.stores
-    control = leaf(model.control)
-    for s in model.states:
-        traj[s][0] = st[s]
-    env = model.env(0, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
-    for b in stores:
-        tot[f"SoC0_{b.name}"] = np.where(on[b.name], env[b.var("SoC")].ravel(), 0.0)
-        tot[f"T_peak_{b.name}"] = np.where(on[b.name], env[b.var("T")].ravel(), 0.0)
+    for j, s in enumerate(kernel.STATES):
+        traj[s][0] = states[:, j]
     for k in range(N):
-        env = model.env(k, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
-        _peak(tot, env, stores, on)  # of the states after the step before (the kernel's rule)
+        env = model.env(k, {s: states[:, j].reshape(-1, 1, 1)
+                            for j, s in enumerate(kernel.STATES)})
         if replay:
             u = np.asarray(policy(k, env, None, None), dtype=float).reshape(D, 1, 1)
             lo = hi = u
         else:
-            u = None
             lo, hi, lo_by, hi_by = model.interval(env)
-        tol = INTERVAL_TOLERANCE * (1.0 + np.abs(env[model.demand]))
-        empty = (lo > hi + tol).ravel()
-        for d in np.flatnonzero(empty):
-            if fail[d] is None:
-                fail[d] = (k, float(lo.ravel()[d]), float(hi.ravel()[d]),
-                           int(lo_by.ravel()[d]), int(hi_by.ravel()[d]))
-        hi = np.maximum(hi, lo)
-        if u is None:
+            tol = INTERVAL_TOLERANCE * (1.0 + np.abs(env[model.demand]))
+            for d in np.flatnonzero((lo > hi + tol).ravel()):
+                if fail[d] is None:
+                    fail[d] = (k, float(lo.ravel()[d]), float(hi.ravel()[d]),
+                               int(lo_by.ravel()[d]), int(hi_by.ravel()[d]))
+            hi = np.maximum(hi, lo)
             u = np.asarray(policy(k, env, lo, hi), dtype=float).reshape(D, 1, 1)
-        out = model.call("forward", env, **{model.control: u})
-        step = ChainMap(out, env)
-        dt = float(model.drive.dt[k])
-        for o in model.group.split["objectives"]:
-            tot[f"J_{o}"] += np.ravel(step[model.group.split["rates"][o]]) * dt
-        for b in stores:
-            cur = np.ravel(step[b.var("I")])
-            volt, voc = np.ravel(step[b.var("V")]), np.ravel(step[b.var("Voc")])
-            present = on[b.name]
-            tot[f"E_ec_{b.name}"] += np.where(present, voc * cur * dt, 0.0)
-            tot[f"E_t_{b.name}"] += np.where(present, volt * cur * dt, 0.0)
-            tot[f"E_loss_{b.name}"] += np.where(present, (voc - volt) * cur * dt, 0.0)
-            tot[f"E_abs_{b.name}"] += np.where(present, np.abs(voc * cur) * dt, 0.0)
-        for cv in contract.converters:
-            tot[f"E_loss_{leaf(cv)}"] += np.ravel(step[f"{cv}.P_loss"]) * dt
-            tot[f"E_abs_{leaf(cv)}"] += np.abs(np.ravel(step[f"{cv}.P_bat"])) * dt
-        if keep_traces:
-            tr[control][k] = u.ravel()
-            tr[f"{control}_min"][k], tr[f"{control}_max"][k] = lo.ravel(), hi.ravel()
-            for b in stores:
-                for t, member in STORE_TRACES.items():
-                    name = f"{t}_{b.name}"
-                    tr[name][k] = np.where(on[b.name],
-                                           np.broadcast_to(np.ravel(step[b.var(member)]), (D,)),
-                                           absent_value(name))
-        for s in model.states:
-            owner = contract.store_of(s)
-            moves = on[owner.name] if owner else True
-            st[s] = np.where(moves, st[s] + dt * np.ravel(out[model.ders[s]]), st[s])
-            traj[s][k + 1] = st[s]
-    env = model.env(N - 1, {s: v.reshape(-1, 1, 1) for s, v in st.items()})
-    _peak(tot, env, stores, on)
-    for b in stores:
-        tot[f"SoC_{b.name}"] = np.where(on[b.name], env[b.var("SoC")].ravel(), 0.0)
-        tot[f"delta_{b.name}"] = np.where(on[b.name], np.ravel(env[b.var("ageing")]), 0.0)
+        step = [np.ascontiguousarray(np.broadcast_to(x, (D, 1, 1)).reshape(1, D))
+                for x in (u, lo, hi)]
+        with np.errstate(all="ignore"):
+            kernel.advance_array(k, *step, *(arrays[a] for a in KERNEL_ARRAYS))
+        for j, s in enumerate(kernel.STATES):
+            traj[s][k + 1] = states[:, j]
+    tot = {name: arrays["TOT"][:, i] for i, name in enumerate(kernel.TOTALS)}
+    tr = {name: arrays["TR"][i] for i, name in enumerate(kernel.TRACES)} if keep_traces else {}
     return tot, traj, tr, fail
-
-
-def _peak(tot: dict, env, stores, on: dict) -> None:
-    for b in stores:
-        T = np.ravel(env[b.var("T")])
-        peak = f"T_peak_{b.name}"
-        tot[peak] = np.where(on[b.name] & (T > tot[peak]), T, tot[peak])
 
 
 def tube(model: Model, aux: dict, soc0: np.ndarray):

@@ -32,7 +32,7 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
     def part(a, b):
         sl = slice(a, b)
         tr = np.zeros((traces.shape[0], traces.shape[1], b - a)) if keep else traces.copy()
-        s0 = np.ascontiguousarray(arrays["S0"][sl])
+        s0 = np.ascontiguousarray(arrays["S"][sl])
         tot = np.ascontiguousarray(arrays["TOT"][sl])
         fail = np.ascontiguousarray(arrays["FAIL"][sl])
         module.kernel(np.ascontiguousarray(arrays["PAR"][sl]), s0,
@@ -40,7 +40,7 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
                       np.ascontiguousarray(arrays["LIM"][:, :, sl]),
                       np.ascontiguousarray(arrays["PEM"][:, sl]), arrays["DT"],
                       np.ascontiguousarray(arrays["LAM"][sl]), keep, tot, tr, fail)
-        arrays["S0"][sl] = s0
+        arrays["S"][sl] = s0
         arrays["TOT"][sl] = tot
         arrays["FAIL"][sl] = fail
         if keep:

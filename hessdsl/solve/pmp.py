@@ -137,29 +137,11 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     module = load_kernel(kernel_source(group.split, contract,
                                        compiled_objective(group, objective),
                                        numeric=minimiser == "numeric"))
-    n, steps = group.n, len(drive.dt)
-    env = group.kernel_params
-    with np.errstate(all="ignore"):
-        par = np.ascontiguousarray(np.column_stack(
-            [np.broadcast_to(np.asarray(env[p], dtype=float), (n,)) for p in module.PARAMETERS]
-        )) if module.PARAMETERS else np.zeros((n, 0))
-        s0 = np.ascontiguousarray(np.column_stack([
-            np.broadcast_to(np.asarray(evaluate(group.flat.variables[s].start, env),
-                                       dtype=float), (n,)) for s in module.STATES]))
-    exists = store_exists(group)
-    limits = limit_arrays(group, env, group.split["constraints"], n)
-    tot = np.zeros((n, len(module.TOTALS)))
-    tr = np.zeros((len(module.TRACES), steps, n) if keep_traces else (len(module.TRACES), 1, 1))
-    constraints = group.split["constraints"]
-    fail = np.zeros((n, len(FAIL) + len(constraints)))  # + each limit's value (no control)
-    fail[:, 0] = fail[:, 5] = -1
-    # a column per co-state (one per sustained store)
-    lam = np.zeros((n, len(costates(group.split)))) if lam is None else \
-        np.ascontiguousarray(np.asarray(lam, dtype=float).reshape(n, -1))
-    run_kernel(module, {"PAR": par, "S0": s0, "EX": exists, "LIM": limits, "PEM": drive.P_em,
-                        "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam,
-                        "KEEP": keep_traces, "TOT": tot,
-                        "TR": tr, "FAIL": fail}, n)
+    arrays = kernel_arrays(group, module, drive, lam, keep_traces)
+    n, steps, constraints = group.n, len(drive.dt), group.split["constraints"]
+    run_kernel(module, arrays, n)
+    fail = arrays["FAIL"]
+    tot = arrays["TOT"]
     totals = complete_totals(group, {k: tot[:, i] for i, k in enumerate(module.TOTALS)},
                              drive)
     reasons = design_constraint_failures(group)
@@ -181,13 +163,42 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
         (int(fail[d, 5]), module.STATES[int(fail[d, 6])]) if fail[d, 5] >= 0 else None
         for d in range(n)])
     feasible = np.array([r is None for r in reasons])
-    final = {s: s0[:, j] for j, s in enumerate(module.STATES)}
+    final = {s: arrays["S"][:, j] for j, s in enumerate(module.STATES)}
     traces = {}
     if keep_traces:
-        traces = {k: tr[i] for i, k in enumerate(module.TRACES)}
+        traces = {k: arrays["TR"][i] for i, k in enumerate(module.TRACES)}
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces[leaf(contract.demand)] = drive.P_em
     return Simulation(totals, feasible, reasons, final, traces, design_failures)
+
+
+def kernel_arrays(group, module, drive: Drive, lam: np.ndarray | None = None,
+                  keep_traces: bool = False) -> dict[str, np.ndarray]:
+    """The generated kernel's arrays (KERNEL_ARRAYS) for every design of ``group``: inputs
+    (parameters, start states, which stores exist, limits, the drive, co-states ``lam``) and
+    the outputs it fills (states, totals, traces, the first failure)."""
+    n, steps = group.n, len(drive.dt)
+    env = group.kernel_params
+    with np.errstate(all="ignore"):
+        par = np.ascontiguousarray(np.column_stack(
+            [np.broadcast_to(np.asarray(env[p], dtype=float), (n,)) for p in module.PARAMETERS]
+        )) if module.PARAMETERS else np.zeros((n, 0))
+        s0 = np.ascontiguousarray(np.column_stack([
+            np.broadcast_to(np.asarray(evaluate(group.flat.variables[s].start, env),
+                                       dtype=float), (n,)) for s in module.STATES]))
+    constraints = group.split["constraints"]
+    fail = np.zeros((n, len(FAIL) + len(constraints)))  # + each limit's value (no control)
+    fail[:, 0] = fail[:, 5] = -1
+    # a column per co-state (one per sustained store)
+    lam = np.zeros((n, len(costates(group.split)))) if lam is None else \
+        np.ascontiguousarray(np.asarray(lam, dtype=float).reshape(n, -1))
+    return {"PAR": par, "S": s0, "EX": store_exists(group),
+            "LIM": limit_arrays(group, env, constraints, n),
+            "PEM": drive.P_em,
+            "DT": np.ascontiguousarray(drive.dt, dtype=float), "LAM": lam, "KEEP": keep_traces,
+            "TOT": np.zeros((n, len(module.TOTALS))),
+            "TR": np.zeros((len(module.TRACES), steps, n) if keep_traces else
+                           (len(module.TRACES), 1, 1)), "FAIL": fail}
 
 
 def open_circuit_failure(group, absent: np.ndarray) -> str | None:
