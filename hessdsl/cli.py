@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check", help="parse, elaborate, unit-check and sort .hess files")
     c.add_argument("files", nargs="+")
+    c.add_argument("--compile", action="store_true",
+                   help="also run each study's compile stage, as `hess run` does (SymPy, or "
+                        "the code cache): its refusals are reported at the user's line")
     common(c)
 
     ls = sub.add_parser("lsp", help="the language server for editors (stdio; docs/editors.md)")
@@ -258,7 +261,7 @@ def _check(args, sources: SourceCache) -> int:
 
     failed = False
     for path in args.files:
-        checked, problems, lib = check_file(path, args.lib)
+        checked, problems, lib = check_file(path, args.lib, compile=args.compile)
         sources.texts.update(lib.texts)
         for c in checked:
             print(f"{path}: {c.kind} {c.name}: {c.text}")
@@ -333,17 +336,13 @@ def _run(args) -> int:
     study.minimiser = args.minimiser
     bar = _ProgressBar()
     try:
-        if args.method == "dp":
-            from hessdsl.solve.dp import solve_dp
-
-            results = solve_dp(study, None, study.objective,
-                               keep_traces=_keep_traces(args), on_progress=bar)
-        elif executor is not None:
+        if executor is not None:
             with executor:
-                results = study.run(keep_traces=_keep_traces(args),
-                                    on_progress=bar, executor=executor)
+                results = study.run(keep_traces=_keep_traces(args), on_progress=bar,
+                                    executor=executor)
         else:
-            results = study.run(keep_traces=_keep_traces(args), on_progress=bar)
+            results = study.run(keep_traces=_keep_traces(args), on_progress=bar,
+                                method=args.method)
     finally:
         bar.close()
     if args.rrd:
@@ -413,10 +412,12 @@ def _replay(args) -> int:
 
 def _figures(args) -> int:
     from hessdsl.solve.study import load
-    from hessdsl.views.figures import study_figures
+    from hessdsl.views.figures import write_figures
 
     study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
-    written, _, _ = study_figures(study, args.out, lib_paths=args.lib)
+    results = study.run()
+    lossless = study.lossless().run(objective=results.objective)  # Fig. 5's ideal converter
+    written = write_figures(results, args.out, lossless)
     for files in written.files.values():
         print("\n".join(str(f) for f in files))
     return 0

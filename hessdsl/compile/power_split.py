@@ -36,8 +36,10 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
+from hessdsl.compile.causal import sort_equations
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import Contract
+from hessdsl.compile.implicit import ImplicitBase, algebraic_in
 from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.nominal import start_name, start_value
 from hessdsl.compile.objectives import Objective, co_state_stores
@@ -82,6 +84,9 @@ class PowerSplitCode:
     # which stores each rest function covers: {"rest": [j…]}, with two controls also
     # "rest_outer" (store indices) and "rest_pairs" ([j, k] pairs)
     rests: dict[str, list] = field(default_factory=dict)
+    # the blocks ``forward`` solves by Newton (compile/implicit): their unknowns and the index
+    # of their first equation in the flat model (cached by structure: not a file's line)
+    implicit: list[dict] = field(default_factory=list)
 
 
 def _abstract(expr, var):
@@ -135,19 +140,6 @@ def _abs_as_piecewise(expr):
     return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
 
 
-def _algebraic_in(expr, var) -> bool:
-    """No function of ``var`` (exp, log, abs, a further kink: Piecewise) and no power with
-    ``var`` in its exponent: sp.solve may find closed roots; otherwise the kernel minimises
-    numerically."""
-    for f in expr.atoms(sp.Function, sp.Pow, sp.Piecewise):
-        if isinstance(f, sp.Pow):
-            if var in f.exp.free_symbols:
-                return False
-        elif var in f.free_symbols:
-            return False
-    return True
-
-
 def compile_power_split(flat: FlatModel, system: System, contract: Contract,
                         objectives: list[Objective], nominal: dict) -> PowerSplitCode:
     """``objectives``: what the study can minimise (hessdsl.compile.objectives); one that
@@ -166,8 +158,9 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         if name in flat.variables:
             env[start_name(name)] = start_value(flat, name, env)
             start[name] = symbol(start_name(name))
-    limits = declared_limits(flat, system)
-    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits)
+    limits, starts = declared_limits(flat, system), declared_starts(flat, system)
+    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits,
+                            starts)
     forward_nominal = env.copy()
     inputs = {demand} | set(controls)
     control_dependent = _depends(assignments, inputs)
@@ -204,7 +197,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
     opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
-                                             pre + post, constraints, nominal, limits, emit)
+                                             pre + post, constraints, nominal, limits, starts,
+                                             emit)
     return PowerSplitCode(
         source="\n".join(sources), array_source="\n".join(array_sources), args=args,
         outputs=outputs,
@@ -215,7 +209,16 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         states=list(system.states), closed_form=closed, objectives=[o.key for o in objectives],
         rates={o.key: o.variable for o in objectives},
         co_states={k: [s.name for s in held] for k, held in co_states.items()},
-        derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests)
+        derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests,
+        implicit=_implicit_blocks(post, flat.equations))
+
+
+def _implicit_blocks(assignments, flat_equations) -> list[dict]:
+    """The Newton blocks among ``assignments``, for the reasons of a design they fail."""
+    blocks = {f.block.name: f.block for _, e in assignments for f in e.atoms(ImplicitBase)}
+    return [{"unknowns": [str(t) for t in b.tears], "equation": next(
+        (k for k, e in enumerate(flat_equations) if b.spans and e.span == b.spans[0]), None)}
+        for _, b in sorted(blocks.items())]
 
 
 def declared_limits(flat: FlatModel, system: System) -> dict:
@@ -227,6 +230,13 @@ def declared_limits(flat: FlatModel, system: System) -> dict:
         if var is not None and (var.min is not None or var.max is not None):
             out[name] = tuple(None if e is None else to_sympy(e) for e in (var.min, var.max))
     return out
+
+
+def declared_starts(flat: FlatModel, system: System) -> dict:
+    """The start value of every unknown that declares one, an expression of the knowns:
+    where the Newton iteration of a loop without a closed form starts (compile/implicit)."""
+    return {name: to_sympy(flat.variables[name].start) for name in system.unknowns
+            if name in flat.variables and flat.variables[name].start is not None}
 
 
 def _objectives(contract: Contract, objectives: list[Objective], co_states: dict, post,
@@ -256,7 +266,7 @@ def _objectives(contract: Contract, objectives: list[Objective], co_states: dict
         for side, sign in (("pos", 1), ("neg", -1)):
             d_side = sp.diff(rate.subs(c, sign * u), u)
             roots = []
-            if _algebraic_in(d_side, u):
+            if algebraic_in(d_side, {u}):
                 d_side, coefficients = _abstract(d_side, u)
                 try:
                     # no checking: a spurious root of the squared equation is only one more
@@ -396,7 +406,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
 
 
 def _open_stores(contract: Contract, system: System, flat_equations: list, res, spans,
-                 assignments, constraints, nominal: dict, limits: dict,
+                 assignments, constraints, nominal: dict, limits: dict, starts: dict,
                  emit) -> dict[str, dict | None]:
     """A wiring without a control, with one store that does not exist: the store is an open
     circuit. Outside the store its power and current are 0 and its terminal voltage is a new
@@ -420,7 +430,7 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
             unknowns.append(str(terminal))
         try:
             assigns = causalize(cut, spans, unknowns, nominal.copy(), {},
-                                f"{system.name} without store {store.name}", limits)
+                                f"{system.name} without store {store.name}", limits, starts)
         except HessError as err:
             first = err.diagnostics[0]
             opened[store.name] = {"message": first.message, "equation": next(
@@ -435,8 +445,6 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
 
 def causalize_for(res, spans, unknowns, env, start, model, target):
     """Like causalize, but only the blocks that ``target`` needs are solved."""
-    from hessdsl.compile.causal import sort_equations
-
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in res]
     blocks = sort_equations(incidence, unknowns, spans, model)

@@ -12,27 +12,20 @@ from __future__ import annotations
 
 import functools
 
+from pygments import highlight
+from pygments.formatters import TerminalFormatter
 from pygments.lexer import RegexLexer, words
-from pygments.token import (
-    Comment,
-    Keyword,
-    Name,
-    Number,
-    Operator,
-    Punctuation,
-    String,
-    Whitespace,
-)
+from pygments.token import Comment, Keyword, Name, Number, Operator, Punctuation, String, Whitespace
+from rich.syntax import Syntax
 
-from hessdsl.lang.parser import _lark
-from hessdsl.model.elaborate import FUNCTIONS
-from hessdsl.model.library import BUILTIN_TYPES
+from hessdsl.lang.builtins import BUILTIN_TYPES, FUNCTIONS
+from hessdsl.lang.grammar import lark_parser
 
 
 @functools.cache
 def grammar_keywords() -> dict[str, object]:
     """Every keyword of the grammar with its Pygments token type."""
-    parser = _lark()
+    parser = lark_parser()
     keywords = {t.name: t.pattern.value for t in parser.terminals
                 if t.pattern.type == "str" and t.pattern.value.isidentifier()}
     kinds: dict[str, object] = {}
@@ -52,7 +45,7 @@ def grammar_keywords() -> dict[str, object]:
 
 
 def _tokens() -> dict:
-    terminal = {t.name: t.pattern.to_regexp() for t in _lark().terminals}
+    terminal = {t.name: t.pattern.to_regexp() for t in lark_parser().terminals}
     by_kind: dict[object, list[str]] = {}
     for word, kind in grammar_keywords().items():
         by_kind.setdefault(kind, []).append(word)
@@ -84,15 +77,10 @@ class HessLexer(RegexLexer):
 
 def terminal_highlighter():
     """A function colouring one line of .hess for an ANSI terminal."""
-    from pygments import highlight
-    from pygments.formatters import TerminalFormatter
-
     lexer, formatter = HessLexer(stripnl=False, ensurenl=False), TerminalFormatter()
     return lambda line: highlight(line, lexer, formatter)
 
 
 def rich_text(source: str):
     """A `rich.text.Text` of .hess source, highlighted (for Textual widgets)."""
-    from rich.syntax import Syntax
-
     return Syntax(source, HessLexer(), theme="ansi_dark").highlight(source)

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hessdsl.diagnostics import Span
+from hessdsl.diagnostics import Diagnostic, Span
 from hessdsl.model import units
 
 KWH = 3.6e6  # J per kWh
@@ -51,6 +51,9 @@ class Point:
     column: int = 0  # column of this design in the time traces of its cycle
     topology: str = ""  # the topology's class
     stores: tuple[dict, ...] = ()  # name, class, cell, chemistry of every store
+    # the reason as a Diagnostic where it cites a line of the model (None: it cites none, or
+    # the point was read back from JSON, whose reason is text only)
+    why: Diagnostic | None = field(default=None, compare=False)
 
     @property
     def store_names(self) -> list[str]:
@@ -200,23 +203,24 @@ class Results:
             raise KeyError("this run kept no traces; run with keep_traces=True")
         return {k: np.asarray(v[:, point.column], dtype=float) for k, v in block.items()}
 
-    # -- as data (hessdsl.results.frames): columns from the JSON contract, not fixed here
+    # -- as data (hessdsl.results.frames): columns from the JSON contract, not fixed here;
+    # frames is imported on use: it loads pyarrow (heavy) and builds on this module
     def to_pandas(self):
         """One row per design point as a pandas DataFrame (the `frames` extra)."""
-        from hessdsl.results import frames
+        from hessdsl.results import frames  # pyarrow: heavy, on use only (see above)
 
         return frames.to_pandas(self)
 
     def to_arrow(self):
         """One row per design point as a pyarrow Table."""
-        from hessdsl.results import frames
+        from hessdsl.results import frames  # pyarrow: heavy, on use only (see above)
 
         return frames.to_arrow(self)
 
     def traces_frame(self, point: Point, long: bool = False):
         """Time traces of one design as a DataFrame: wide (t_s and a column per quantity) or
         long (t_s, quantity, value)."""
-        from hessdsl.results import frames
+        from hessdsl.results import frames  # pyarrow: heavy, on use only (see above)
 
         return frames.traces_frame(self, point, long)
 

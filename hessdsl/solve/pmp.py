@@ -17,6 +17,7 @@ import numpy as np
 
 from hessdsl.compile.kernel_parts import FAIL, costates, leaf
 from hessdsl.compile.kernel_source import kernel_source
+from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
 from hessdsl.solve.kernel import load_kernel, run_kernel
@@ -79,13 +80,14 @@ def design_constraint_failures(group) -> list[str | None]:
             violated = breaks(value, which, limit)
             for d in np.flatnonzero(np.broadcast_to(violated, (group.n,))):
                 if reasons[d] is None:
-                    reasons[d] = (f"design constraint: {var.name} = {_fmt(value, d, var)} "
-                                  f"{'<' if which == 'min' else '>'} {which} "
-                                  f"{_fmt(limit, d, var)} ({var.span})")
+                    reasons[d] = Located(f"design constraint: {var.name} = "
+                                         f"{_fmt(value, d, var)} "
+                                         f"{'<' if which == 'min' else '>'} {which} "
+                                         f"{_fmt(limit, d, var)}", var.span)
     for rule, broken in broken_assertions(group.flat, env, group.n):
         for d in np.flatnonzero(broken):
             if reasons[d] is None:
-                reasons[d] = f"design constraint: {rule.message} ({rule.span})"
+                reasons[d] = Located(f"design constraint: {rule.message}", rule.span)
     return reasons
 
 
@@ -106,10 +108,10 @@ def vehicle_limit_failures(group, drive: Drive, reasons: list[str | None]) -> No
                 if reasons[d] is None:
                     k = int(np.argmax(bad[:, d]))
                     what = var.limit_notes.get(which, f"{which} of {var.name}")
-                    reasons[d] = (f"{what}: {var.name} = {_fmt(values[k], d, var)} "
-                                  f"{'<' if which == 'min' else '>'} {which} "
-                                  f"{_fmt(limit, d, var)} at step {k} "
-                                  f"(t = {float(drive.t0[k]):.6g} s) ({var.span})")
+                    reasons[d] = Located(f"{what}: {var.name} = {_fmt(values[k], d, var)} "
+                                         f"{'<' if which == 'min' else '>'} {which} "
+                                         f"{_fmt(limit, d, var)} at step {k} "
+                                         f"(t = {float(drive.t0[k]):.6g} s)", var.span)
 
 
 def _fmt(arr, d, var) -> str:
@@ -277,10 +279,21 @@ def limits_reason(k, d, drive, row, group, demand: str) -> str:
         broken.append(f"{c['variable']} {value}, limits [{lim[0]:.6g}, {lim[1]:.6g}] "
                       f"({var.span})")
     what = "; ".join(broken)
+    if any(np.isinf(row[len(FAIL):])):
+        what += "".join(_unsolved(group, block) for block in group.split.get("implicit", ()))
     count = int(row[1])
     return (f"limits broken at step {k} (t = {drive.t0[k]:g} s, {demand} = "
             f"{drive.P_em[k, d] / 1e3:.4g} kW): {what}; {count} step"
             f"{'s' if count != 1 else ''} break limits (the topology has no control)")
+
+
+def _unsolved(group, block: dict) -> str:
+    """Where a value has none: the Newton iteration of a loop found no root within its
+    limits (compile/implicit)."""
+    where = "" if block["equation"] is None else \
+        f" ({group.flat.equations[block['equation']].span})"
+    return (f"; no solution of {', '.join(block['unknowns'])} within their limits: the "
+            f"Newton iteration of the loop did not converge{where}")
 
 
 def step_reason(k, d, drive, lo, hi, constraints, lo_by, hi_by, control: str,

@@ -13,8 +13,8 @@ import numpy as np
 
 from hessdsl.compile.kernel_parts import leaf
 from hessdsl.model.evaluate import evaluate
+from hessdsl.solve.designs import subset
 from hessdsl.solve.pmp import drive_for, simulate, store_exists
-from hessdsl.solve.study import subset
 
 
 def balance_residual(point) -> float:
