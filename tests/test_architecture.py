@@ -35,10 +35,8 @@ SHARED = {
 
 # Modules other branches are rewriting; the lead empties this set after merging them.
 NOT_YET = {
-    "solve/kernel.py": "over 500 lines and imports in functions: moving into compile/kernel_* "
-                       "(branch kernel)",
-    "solve/dp.py": "over 500 lines and imports in functions: shares the kernel's per-step "
-                   "routine instead of a numpy twin (branch kernel)",
+    "solve/dp.py": "over 500 lines (840; the kernel's step routine replaced its numpy twin, "
+                   "branch kernel)",
 }
 
 

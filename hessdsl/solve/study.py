@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hessdsl.compile.check import check_file
+from hessdsl.compile.kernel_parts import leaf
 from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Located
@@ -26,7 +27,6 @@ from hessdsl.solve.designs import (
     subset,
 )
 from hessdsl.solve.dp import solve_dp
-from hessdsl.solve.kernel import leaf
 from hessdsl.solve.pmp import Drive, Simulation, compiled_objective, drive_for
 from hessdsl.solve.sustaining import solve_group
 
