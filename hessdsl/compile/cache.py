@@ -20,7 +20,8 @@ FORMAT = 1
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py", "objectives.py",
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py",
+               "objective_code.py", "objectives.py",
                "power_split.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py")
 _FOLDER = Path(__file__).parent
 
@@ -52,24 +53,26 @@ def key(*parts: str) -> str:
     return h.hexdigest()[:40]
 
 
-def load(k: str) -> dict | None:
+def load(k: str, kind: str = "") -> dict | None:
+    """The entry ``k`` (of the subfolder ``kind``: e.g. each objective's functions apart from
+    the topologies' code), or None."""
     if os.environ.get("HESS_NO_CACHE"):
         return None
-    path = cache_dir() / f"{k}.json"
+    path = cache_dir() / kind / f"{k}.json"
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
 
 
-def store(k: str, payload: dict) -> None:
+def store(k: str, payload: dict, kind: str = "") -> None:
     """Write atomically (temp file + rename); a read-only cache folder is not an error.
 
     Nothing is written once the generator's files differ from what this process read: the
     modules imported only on a miss (SymPy's) may then run code the key does not describe."""
     if os.environ.get("HESS_NO_CACHE") or _generator_sources() != _LOADED:
         return
-    folder = cache_dir()
+    folder = cache_dir() / kind
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")

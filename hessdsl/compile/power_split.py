@@ -5,13 +5,10 @@ controls, its demand and its stores: hessdsl.compile.contract), SymPy derives:
 
 - ``pre``: everything that depends on the states only (OCV, resistance, SoC…), once per step;
 - ``forward``: everything else, given the motor power and the controls;
-- ``rate``/``drate``/``newton`` (slope and curvature) per objective, closed expressions of the
-  control;
-- ``stationary_<objective>_pos``/``_neg``: the minimisers of an objective's rate (a
-  charge-sustaining one with a constant co-state ``lam``, ``lam_1``… on the current of each
-  sustained store) on each side of the kink at control = 0, where SymPy solves the
-  stationarity condition in closed form (objectives without one are minimised numerically by
-  the kernel);
+- per objective, its rate as a closed expression of the control (a charge-sustaining one
+  with a constant co-state ``lam``, ``lam_1``… on the current of each sustained store), from
+  which compile/objective_code derives that objective's functions (``rate``/``drate``/
+  ``newton``, the closed-form ``stationary`` minimisers) when a run first minimises it;
 - ``rest``: per store, the control at which it carries no power (a store that does not
   exist holds the control there);
 - ``open_<j>`` (no control): the wiring with store j open, i.e. not there (no power, no
@@ -36,10 +33,10 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
-from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.contract import Contract
 from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.nominal import start_name, start_value
+from hessdsl.compile.objective_code import Functions, abs_as_piecewise, rate_text
 from hessdsl.compile.objectives import Objective, co_state_stores
 from hessdsl.compile.solve import causalize, inline, learn, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
@@ -72,7 +69,6 @@ class PowerSplitCode:
     constraints: list[dict] = field(default_factory=list)
     states: list[str] = field(default_factory=list)
     derivatives: dict[str, str] = field(default_factory=dict)  # state -> der name
-    closed_form: list[str] = field(default_factory=list)  # objectives with closed minimisers
     objectives: list[str] = field(default_factory=list)  # every objective's key
     rates: dict[str, str] = field(default_factory=dict)  # key -> the variable integrated
     # key -> the stores whose currents carry the co-states lam, lam_1… (in that order)
@@ -82,31 +78,9 @@ class PowerSplitCode:
     # which stores each rest function covers: {"rest": [j…]}, with two controls also
     # "rest_outer" (store indices) and "rest_pairs" ([j, k] pairs)
     rests: dict[str, list] = field(default_factory=dict)
-
-
-def _abstract(expr, var):
-    """Replace every maximal sub-expression free of ``var`` by a symbol (and the table to undo
-    it): the solver then sees a small equation in ``var``, e.g. k1/sqrt(k2 - k3*u) = k4."""
-    table: dict = {}
-    memo: dict = {}
-
-    def walk(e):
-        if e.is_Atom:
-            return e
-        if var not in e.free_symbols:
-            if e not in memo:
-                k = sp.Symbol(f"k_{len(memo)}", real=True)
-                memo[e] = k
-                table[k] = e
-            return memo[e]
-        if e.is_Add or e.is_Mul:
-            free = [a for a in e.args if var not in a.free_symbols]
-            dep = [walk(a) for a in e.args if var in a.free_symbols]
-            head = [walk(e.func(*free))] if free else []
-            return e.func(*head, *dep)
-        return e.func(*[walk(a) for a in e.args])
-
-    return walk(expr), table
+    # key -> {"rate": the rate as text, "co_states": [lam…]}: each objective's own functions
+    # are generated from it on its first run (compile/objective_code)
+    objective_rates: dict[str, dict] = field(default_factory=dict)
 
 
 def residuals(system: System) -> list:
@@ -124,28 +98,6 @@ def _depends(assignments, roots: set[str]) -> set[str]:
         if {str(s) for s in expr.free_symbols} & dep:
             dep.add(name)
     return dep - roots
-
-
-def _strip_dirac(expr):
-    return expr.replace(sp.DiracDelta, lambda *a: sp.Integer(0))
-
-
-def _abs_as_piecewise(expr):
-    """|z| as a Piecewise, so derivatives stay real for expressions SymPy cannot prove real."""
-    return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
-
-
-def _algebraic_in(expr, var) -> bool:
-    """No function of ``var`` (exp, log, abs, a further kink: Piecewise) and no power with
-    ``var`` in its exponent: sp.solve may find closed roots; otherwise the kernel minimises
-    numerically."""
-    for f in expr.atoms(sp.Function, sp.Pow, sp.Piecewise):
-        if isinstance(f, sp.Pow):
-            if var in f.exp.free_symbols:
-                return False
-        elif var in f.free_symbols:
-            return False
-    return True
 
 
 def compile_power_split(flat: FlatModel, system: System, contract: Contract,
@@ -177,28 +129,14 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
              if not isinstance(o.rate, ast.Ref) and o.variable not in {n for n, _ in post}]
     pre_names = [n for n, _ in pre]
 
-    sources: list[str] = []  # scalar code for the compiled kernel
-    array_sources: list[str] = []  # the same functions over numpy arrays (DP, tests, tools)
-    args: dict[str, list[str]] = {}
-    outputs: dict[str, list[str]] = {}
-
-    def emit(fname: str, assigns, outs: list[str], extra_args: list[str] = ()):
-        computed = {n for n, _ in assigns}
-        needed = set()
-        for _, e in assigns:
-            needed |= {str(s) for s in e.free_symbols}
-        fargs = sorted((needed - computed) | set(extra_args))
-        sources.append(generate_function(fname, fargs, assigns, outs, scalar=True))
-        array_sources.append(generate_function(fname, fargs, assigns, outs))
-        args[fname] = fargs
-        outputs[fname] = outs
-
+    functions = Functions()
+    emit = functions.emit
     emit("pre", pre, pre_names)
     emit("forward", post, [n for n, _ in post])
 
     keep = set(pre_names)
     co_states = {o.key: co_state_stores(o, contract, nominal) for o in objectives}
-    closed = _objectives(contract, objectives, co_states, post, keep, emit) if control else []
+    rates = _rates(contract, objectives, co_states, post, keep) if control else {}
     rests = _rests(contract, system, res, spans, forward_nominal, emit,
                    _depends(assignments, {control})) if control else {}
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
@@ -206,16 +144,17 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
                                              pre + post, constraints, nominal, limits, emit)
     return PowerSplitCode(
-        source="\n".join(sources), array_source="\n".join(array_sources), args=args,
-        outputs=outputs,
+        source="\n".join(functions.sources), array_source="\n".join(functions.array_sources),
+        args=functions.args, outputs=functions.outputs,
         constraints=[{"variable": k.variable, "after_step": k.after_step,
                       "control": k.control, "bound": f"{BOUND}_{i}", "store": k.store,
                       "outer": k.outer}
                      for i, k in enumerate(constraints)],
-        states=list(system.states), closed_form=closed, objectives=[o.key for o in objectives],
+        states=list(system.states), objectives=[o.key for o in objectives],
         rates={o.key: o.variable for o in objectives},
         co_states={k: [s.name for s in held] for k, held in co_states.items()},
-        derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests)
+        derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests,
+        objective_rates=rates)
 
 
 def declared_limits(flat: FlatModel, system: System) -> dict:
@@ -229,50 +168,20 @@ def declared_limits(flat: FlatModel, system: System) -> dict:
     return out
 
 
-def _objectives(contract: Contract, objectives: list[Objective], co_states: dict, post,
-                keep: set, emit) -> list[str]:
-    """rate/drate/newton of every objective, and its closed-form minimisers on each side of
-    0 where SymPy finds them; returns the keys of the objectives that have them."""
-    control = contract.controls[-1]
-    c, u = symbol(control), sp.Symbol("u_side", positive=True)
-    closed: list[str] = []
+def _rates(contract: Contract, objectives: list[Objective], co_states: dict, post,
+           keep: set) -> dict[str, dict]:
+    """Per objective, its rate in the control (with a constant co-state times the current of
+    each held store) as text, and its co-states: what compile/objective_code derives the
+    objective's functions from, when a run first minimises it."""
+    out = {}
     for o in objectives:
-        objective = o.key
-        rate = _abs_as_piecewise(inline(symbol(o.variable), post, keep))
-        extra = []
-        if co_states[objective]:
-            # a constant co-state per held store, on its current
-            extra = [lam_name(j) for j in range(len(co_states[objective]))]
+        rate = abs_as_piecewise(inline(symbol(o.variable), post, keep))
+        extra = [lam_name(j) for j in range(len(co_states[o.key]))]
+        if extra:
             rate = rate + sum(symbol(lam) * inline(symbol(s.var("I")), post, keep)
-                              for lam, s in zip(extra, co_states[objective], strict=True))
-        d1 = _strip_dirac(sp.diff(rate, c))
-        d2 = _strip_dirac(sp.diff(d1, c))
-        emit(f"rate_{objective}", [("value", rate)], ["value"], extra)
-        emit(f"drate_{objective}", [("value", d1)], ["value"], extra)
-        # slope and curvature together (shared subexpressions) for Newton's method
-        emit(f"newton_{objective}", [("slope", d1), ("curvature", d2)], ["slope", "curvature"],
-             extra)
-        sides = []
-        for side, sign in (("pos", 1), ("neg", -1)):
-            d_side = sp.diff(rate.subs(c, sign * u), u)
-            roots = []
-            if _algebraic_in(d_side, u):
-                d_side, coefficients = _abstract(d_side, u)
-                try:
-                    # no checking: a spurious root of the squared equation is only one more
-                    # admissible candidate; the solver keeps the candidate with the least rate
-                    roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
-                except NotImplementedError:
-                    roots = []
-                if any(r.has(sp.I) for r in roots):
-                    roots = []  # Cardano's complex form of a cubic's real roots: numeric
-            sides.append((side, [sign * r.xreplace(coefficients) for r in roots]))
-        if all(roots for _, roots in sides):
-            closed.append(objective)
-            for side, roots in sides:
-                cands = [(f"value_{i}", r) for i, r in enumerate(roots)]
-                emit(f"stationary_{objective}_{side}", cands, [n for n, _ in cands], extra)
-    return closed
+                              for lam, s in zip(extra, co_states[o.key], strict=True))
+        out[o.key] = {"rate": rate_text(rate), "co_states": extra}
+    return out
 
 
 def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict, emit,

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hessdsl.compile import cache, elaborated
-from hessdsl.compile.codegen import load_functions
 from hessdsl.compile.contract import TOPOLOGY, Contract, declaration_span, read_contract
 from hessdsl.compile.nominal import hold, nominal_env
+from hessdsl.compile.objective_cache import ObjectiveCode
 from hessdsl.compile.objectives import (
     Objective,
     co_state_stores,
@@ -79,6 +79,8 @@ class Group:
     kernel_params: dict = field(default_factory=dict)
     functions: dict = field(default_factory=dict)  # vehicle and topology, over numpy arrays
     objectives: dict[str, Objective] = field(default_factory=dict)  # compiled, by key
+    # each objective's functions, made on first use (split and functions: the run objective's)
+    code: ObjectiveCode | None = None
 
     @property
     def n(self) -> int:
@@ -267,6 +269,7 @@ def compile_study(path: str, lib_paths=(), objective: Objective | str | None = N
     groups: list[Group] = []
     hits = 0
     generated: dict[str, dict] = {}  # cache key -> payload, within this compilation
+    codes: dict[int, ObjectiveCode] = {}  # per payload: its objectives' functions
     overrides = dict(value_overrides or {})
     for labels, flat in flats:
         roles = find_roles(flat, study.entry.node.span)
@@ -308,8 +311,12 @@ def compile_study(path: str, lib_paths=(), objective: Objective | str | None = N
         generated[k] = variants
         group = Group(labels, flat, params, points, roles, payload["vehicle"], payload["split"],
                       contract, absent_as_one_string(flat, contract, params, points))
-        group.functions = load_functions(payload["vehicle"]["source"] + "\n" +
-                                         payload["split"]["array_source"])
+        if id(payload) not in codes:
+            codes[id(payload)] = ObjectiveCode(
+                flat, contract.controls[-1] if contract.controls else None, payload["split"],
+                payload["vehicle"]["source"])
+        group.code = codes[id(payload)]
+        group.split, group.functions = group.code.view(run.key)
         group.objectives = {o.key: o for o in objectives}
         groups.append(group)
     t_total = time.perf_counter() - t0
@@ -335,7 +342,8 @@ def _complete(payload: dict | None) -> bool:
     try:
         return all(key in payload["split"] for key in ("source", "array_source", "args",
                                                         "outputs", "constraints", "states",
-                                                        "closed_form", "objectives", "rates",
+                                                        "objective_rates", "objectives",
+                                                        "rates",
                                                         "co_states", "open")) \
             and all(key in payload["judged"] for key in ("source", "args", "outputs",
                                                           "checks")) \
@@ -418,7 +426,8 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
         "split": {"source": split.source, "array_source": split.array_source,
                   "args": split.args, "outputs": split.outputs,
                   "constraints": split.constraints, "states": split.states,
-                  "derivatives": split.derivatives, "closed_form": split.closed_form,
+                  "derivatives": split.derivatives,
+                  "objective_rates": split.objective_rates,
                   "objectives": split.objectives, "rates": split.rates,
                   "co_states": split.co_states, "open": split.open, "rests": split.rests},
         "judged": judgements.as_dict(),

@@ -46,6 +46,7 @@ import numpy as np
 
 from hessdsl.compile.contract import declaration_span
 from hessdsl.compile.names import LAM
+from hessdsl.compile.objective_cache import with_objective
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model.evaluate import evaluate
 from hessdsl.results.store import KWH, Results
@@ -120,12 +121,8 @@ class Model:
     (D, 1, 1), the state of each point (D, M, 1), controls (D, M, C)."""
 
     def __init__(self, group, drive: Drive, objective):
-        self.group = group
         self.objective = objective = compiled_objective(group, objective)
         self.drive = drive
-        self.fn = group.functions
-        self.args = group.split["args"]
-        self.outs = group.split["outputs"]
         contract = self.contract = group.contract
         if not contract.controls:
             raise HessError(Diagnostic(group.flat.span or Span(group.flat.name),
@@ -133,6 +130,13 @@ class Model:
                                        "has none (hess run simulates it)"))
         self.control, self.demand = contract.controls[0], contract.demand
         self.held = grid_store(group, objective)
+        self.soc_name = self.held.var("SoC")
+        where = group.flat.variables[self.soc_name].span
+        self.rate = co_state_rate(group.split, objective, self.held, where)
+        self.group = group = with_objective(group, self.rate)  # the functions it runs on
+        self.fn = group.functions
+        self.args = group.split["args"]
+        self.outs = group.split["outputs"]
         self.sustaining = bool(objective.stores(contract, group.params))
         self.states = list(group.split["states"])
         self.ders = group.split["derivatives"]
@@ -150,9 +154,6 @@ class Model:
                 evaluate(group.flat.variables[s].start, env), dtype=float), (self.n,)).copy()
                 for s in self.states}
         self.lim = limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
-        self.soc_name = self.held.var("SoC")
-        where = group.flat.variables[self.soc_name].span
-        self.rate = co_state_rate(group.split, objective, self.held, where)
         self.kernel = load_kernel(kernel_source(group.split, contract,
                                                 group.objectives[self.rate]))
         exists = store_exists(group)
@@ -825,7 +826,7 @@ def solve_dp(study: Study, gammas: list[float] | None = None, objective=None,
     points = []
     total = done = 0
     plan = []
-    for b in study.batches():
+    for b in study.batches(objective):
         batch, members = b.group, b.members
         topo = batch.roles["topology"]
         g = np.asarray(batch.params[f"{topo}.gamma"], dtype=float)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hessdsl.compile.objective_cache import with_objective
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
 from hessdsl.solve.kernel import (
@@ -138,8 +139,9 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     """Run the power split over the whole drive for every design of ``group``, minimising
     ``objective`` (an Objective, or a key of ``group.objectives``) with co-states ``lam``."""
     contract = group.contract
-    module = load_kernel(kernel_source(group.split, contract,
-                                       compiled_objective(group, objective),
+    objective = compiled_objective(group, objective)
+    group = with_objective(group, objective)
+    module = load_kernel(kernel_source(group.split, contract, objective,
                                        numeric=minimiser == "numeric"))
     n, steps = group.n, len(drive.dt)
     env = group.kernel_params

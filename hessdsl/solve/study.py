@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl.compile.objective_cache import with_objective
 from hessdsl.compile.objectives import Objective, parameter_value
 from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Span
@@ -211,12 +212,15 @@ class Study:
                 keyed.setdefault((kind, c), []).append((gi, np.flatnonzero(ids == c)))
         return [(c, parts) for (_, c), parts in keyed.items()]
 
-    def batches(self) -> list[Batch]:
+    def batches(self, objective: Objective | str | None = None) -> list[Batch]:
         """The designs in solving order: groups with the same compiled code (e.g. the three
-        chemistry pairs) and the same cycle are solved together."""
+        chemistry pairs) and the same cycle are solved together, with the generated functions
+        of ``objective`` (None: the study's)."""
         groups = self.compiled.groups
-        return [Batch(concatenate([groups[gi] if len(idx) == groups[gi].n
-                                   else subset(groups[gi], idx) for gi, idx in parts]),
+        objective = self.compiled.objective_named(objective)
+        return [Batch(with_objective(concatenate([groups[gi] if len(idx) == groups[gi].n
+                                                  else subset(groups[gi], idx)
+                                                  for gi, idx in parts]), objective),
                       np.concatenate([np.column_stack([np.full(len(idx), gi), idx])
                                       for gi, idx in parts]), c)
                 for c, parts in self._batch_plan()]
@@ -241,7 +245,7 @@ class Study:
             self._check_trace_memory()
 
         def chunks():  # (designs, their (group, design) indices, cycle index), in order
-            for batch in self.batches():
+            for batch in self.batches(objective):
                 # bounded memory: the motor-power arrays are steps x designs per chunk
                 steps = self.cycles[batch.cycle].intervals.n
                 most = chunk or min(batch.group.n, max(1, CHUNK_ELEMENTS // steps))

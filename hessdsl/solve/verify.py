@@ -37,7 +37,7 @@ def brute_force_excess(study, objective: str = "energy", steps: int = 100,
     step. Returns the worst excess of the kernel's rate over the grid's least rate (relative
     to 1 + |least rate|; 0 where the kernel is never beaten) and how many steps were checked."""
     worst, checked = 0.0, 0
-    for batch in study.batches():
+    for batch in study.batches(objective):
         group, cycle = batch.group, study.cycles[batch.cycle]
         drive = drive_for(group, cycle.intervals, cycle.samples.distance_m)
         feasible = simulate(group, drive, objective).feasible

@@ -1,0 +1,171 @@
+"""The generated functions of one objective, apart from the topology's: a run compiles (and
+caches) only the objectives it minimises (compile/study.with_objective).
+
+The topology's compilation (compile/power_split) leaves, per objective, its rate inlined down
+to the control, the states' quantities and the co-states, as SymPy's ``srepr`` text; from it
+SymPy derives here, for that objective alone:
+
+- ``rate_<key>``, ``drate_<key>``, ``newton_<key>`` (slope and curvature together);
+- ``stationary_<key>_pos``/``_neg``: the rate's minimisers on each side of the kink at
+  control = 0, where SymPy solves the stationarity condition in closed form (an objective
+  without them is minimised numerically by the kernel).
+
+Imported only on a miss (SymPy).
+"""
+
+from __future__ import annotations
+
+import re
+
+import sympy as sp
+from sympy.functions.elementary.piecewise import ExprCondPair
+
+from hessdsl.compile.codegen import generate_function
+from hessdsl.compile.symbolic import symbol, table_function, table_key
+from hessdsl.lang import ast
+from hessdsl.model.flat import FlatModel
+
+
+class Functions:
+    """Generated functions, each as scalar source (the compiled kernel) and over numpy arrays
+    (DP, tests, tools), with their argument and output names; ``emit`` adds one."""
+
+    def __init__(self):
+        self.sources: list[str] = []
+        self.array_sources: list[str] = []
+        self.args: dict[str, list[str]] = {}
+        self.outputs: dict[str, list[str]] = {}
+
+    def emit(self, fname: str, assigns, outs: list[str], extra_args: list[str] = ()) -> None:
+        computed = {n for n, _ in assigns}
+        needed = set()
+        for _, e in assigns:
+            needed |= {str(s) for s in e.free_symbols}
+        fargs = sorted((needed - computed) | set(extra_args))
+        self.sources.append(generate_function(fname, fargs, assigns, outs, scalar=True))
+        self.array_sources.append(generate_function(fname, fargs, assigns, outs))
+        self.args[fname] = fargs
+        self.outputs[fname] = outs
+
+
+def rate_text(rate) -> str:
+    """The rate as text that :func:`objective_code` reads back exactly (SymPy's srepr)."""
+    return sp.srepr(rate)
+
+
+_TABLE_NAME = re.compile(r"\btbl_([0-9a-f]{12})_(\w+?)\(")
+
+
+def _tables(e, out: dict) -> None:
+    """Every table of a flat expression, by its key (compile/symbolic.table_key)."""
+    if isinstance(e, ast.Table):
+        out[table_key(e)] = e
+    if isinstance(e, (tuple, list)):
+        for x in e:
+            _tables(x, out)
+    elif isinstance(e, ast.Expr):
+        for f in e.__dataclass_fields__:
+            if f != "span":
+                _tables(getattr(e, f), out)
+
+
+def read_rate(text: str, flat: FlatModel):
+    """The SymPy expression :func:`rate_text` wrote; its table lookups are the flat model's."""
+    names: dict = {}
+    exec("from sympy import *", names)  # noqa: S102 - SymPy's own names, for its srepr
+    names["ExprCondPair"] = ExprCondPair
+    used = set(_TABLE_NAME.findall(text))
+    if used:
+        tables: dict = {}
+        for eq in flat.equations:
+            _tables((eq.lhs, eq.rhs), tables)
+        for o in flat.objectives:
+            _tables(o.rate, tables)
+        for key, kind in used:
+            fn = table_function(tables[key], kind)
+            names[fn.__name__] = fn
+    return eval(text, names)  # noqa: S307 - srepr text this compiler wrote
+
+
+def _abstract(expr, var):
+    """Replace every maximal sub-expression free of ``var`` by a symbol (and the table to undo
+    it): the solver then sees a small equation in ``var``, e.g. k1/sqrt(k2 - k3*u) = k4."""
+    table: dict = {}
+    memo: dict = {}
+
+    def walk(e):
+        if e.is_Atom:
+            return e
+        if var not in e.free_symbols:
+            if e not in memo:
+                k = sp.Symbol(f"k_{len(memo)}", real=True)
+                memo[e] = k
+                table[k] = e
+            return memo[e]
+        if e.is_Add or e.is_Mul:
+            free = [a for a in e.args if var not in a.free_symbols]
+            dep = [walk(a) for a in e.args if var in a.free_symbols]
+            head = [walk(e.func(*free))] if free else []
+            return e.func(*head, *dep)
+        return e.func(*[walk(a) for a in e.args])
+
+    return walk(expr), table
+
+
+def _strip_dirac(expr):
+    return expr.replace(sp.DiracDelta, lambda *a: sp.Integer(0))
+
+
+def abs_as_piecewise(expr):
+    """|z| as a Piecewise, so derivatives stay real for expressions SymPy cannot prove real."""
+    return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
+
+
+def _algebraic_in(expr, var) -> bool:
+    """No function of ``var`` (exp, log, abs, a further kink: Piecewise) and no power with
+    ``var`` in its exponent: sp.solve may find closed roots; otherwise the kernel minimises
+    numerically."""
+    for f in expr.atoms(sp.Function, sp.Pow, sp.Piecewise):
+        if isinstance(f, sp.Pow):
+            if var in f.exp.free_symbols:
+                return False
+        elif var in f.free_symbols:
+            return False
+    return True
+
+
+def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
+    """rate/drate/newton of the objective ``key`` (``rate``: a SymPy expression of the
+    control ``control``; ``extra``: its co-states), and its closed-form minimisers on each
+    side of 0 where SymPy finds them: a JSON-serialisable payload."""
+    c, u = symbol(control), sp.Symbol("u_side", positive=True)
+    out = Functions()
+    d1 = _strip_dirac(sp.diff(rate, c))
+    d2 = _strip_dirac(sp.diff(d1, c))
+    out.emit(f"rate_{key}", [("value", rate)], ["value"], extra)
+    out.emit(f"drate_{key}", [("value", d1)], ["value"], extra)
+    # slope and curvature together (shared subexpressions) for Newton's method
+    out.emit(f"newton_{key}", [("slope", d1), ("curvature", d2)], ["slope", "curvature"],
+             extra)
+    sides = []
+    for side, sign in (("pos", 1), ("neg", -1)):
+        d_side = sp.diff(rate.subs(c, sign * u), u)
+        roots = []
+        if _algebraic_in(d_side, u):
+            d_side, coefficients = _abstract(d_side, u)
+            try:
+                # no checking: a spurious root of the squared equation is only one more
+                # admissible candidate; the solver keeps the candidate with the least rate
+                roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
+            except NotImplementedError:
+                roots = []
+            if any(r.has(sp.I) for r in roots):
+                roots = []  # Cardano's complex form of a cubic's real roots: numeric
+        sides.append((side, [sign * r.xreplace(coefficients) for r in roots]))
+    closed = all(roots for _, roots in sides)
+    if closed:
+        for side, roots in sides:
+            cands = [(f"value_{i}", r) for i, r in enumerate(roots)]
+            out.emit(f"stationary_{key}_{side}", cands, [n for n, _ in cands], extra)
+    return {"source": "\n".join(out.sources), "array_source": "\n".join(out.array_sources),
+            "args": out.args, "outputs": out.outputs, "closed": closed}
