@@ -22,7 +22,8 @@ FORMAT = 1
 # The modules whose code decides what is generated.
 _GENERATORS = ("causal.py", "codegen.py", "contract.py", "names.py", "nominal.py",
                "objective_code.py", "objectives.py",
-               "power_split.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py")
+               "power_split.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py",
+               "wiring.py")
 _FOLDER = Path(__file__).parent
 
 

@@ -376,8 +376,16 @@ def study_contract(study: StudyDef, flat: FlatModel, roles: dict[str, str]) -> C
                                          "controls (a nested minimiser per step)",
                                    ("a control is an input of the topology that no equation "
                                     "sets; the demand is bound to the vehicle",)))
-    problems = unenforced_limits(flat, roles, contract) + \
-        wiring_problems(flat, contract, list(declared(flat, contract).values()))
+    problems = unenforced_limits(flat, roles, contract)
+    objectives = list(declared(flat, contract).values())
+    # the wiring's check sorts every equation: done once per structure (its verdict is the
+    # structure's; only a pass is kept, a refusal is found again with its lines)
+    passed = cache.key("wiring", structure_key(flat, roles, contract,
+                                               [o.identity() for o in objectives]))
+    if problems or cache.load(passed, "wiring") is None:
+        problems += wiring_problems(flat, contract, objectives)
+        if not problems:
+            cache.store(passed, {}, "wiring")
     if problems:
         raise HessError(problems)
     return contract
