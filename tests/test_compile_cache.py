@@ -51,6 +51,23 @@ code = main(['run', 'short_study.hess', '--quiet', '--json', 'out.json'])
 print(json.dumps({'code': code, 'sympy': 'sympy' in sys.modules}))
 """
 
+# Another objective than the loaded one, run: which objectives' functions the cache holds
+# before and after, and its totals.
+OTHER_OBJECTIVE = """
+import json, sys
+from pathlib import Path
+import hessdsl
+folder = Path(sys.argv[1]) / 'objectives'
+def entries():
+    return sorted(p.name for p in folder.glob('*.json'))
+study = hessdsl.load('short_study.hess')
+loaded, sympy = entries(), 'sympy' in sys.modules
+tco = study.run(objective='tco')
+print(json.dumps({'loaded': loaded, 'sympy_at_load': sympy, 'after': entries(),
+                  'sympy': 'sympy' in sys.modules,
+                  'J': [repr(p.metrics['J']) for p in tco.points]}))
+"""
+
 
 def run(code: str, cwd: Path, cache_dir: Path, *args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, HESS_CACHE_DIR=str(cache_dir))
@@ -146,6 +163,23 @@ def test_a_value_edit_runs_without_sympy_or_numba_compiling(two_loads):
     nmc_after, lto_after = optimum(after, "NMC_VTC4"), optimum(after, "LTO32140")
     assert nmc_after < nmc  # less loss in the hp cells
     assert lto_after == lto  # the other pair untouched
+
+
+def test_an_objective_is_derived_when_first_run_and_then_cached(two_loads):
+    """The study minimises energy: its load derived energy's functions alone; running tco
+    derives tco's (SymPy) into one more entry, and a later process runs it from the cache
+    without SymPy, to the same totals."""
+    work, cache_dir = two_loads["work"], two_loads["cache"]
+    first = run(OTHER_OBJECTIVE, work, cache_dir, str(cache_dir))
+    assert first.returncode == 0, first.stderr
+    first = json.loads(first.stdout.strip().splitlines()[-1])
+    again = run(OTHER_OBJECTIVE, work, cache_dir, str(cache_dir))
+    assert again.returncode == 0, again.stderr
+    again = json.loads(again.stdout.strip().splitlines()[-1])
+    assert len(first["loaded"]) == 1 and not first["sympy_at_load"]
+    assert len(first["after"]) == 2 and first["sympy"]
+    assert again["loaded"] == again["after"] == first["after"] and not again["sympy"]
+    assert again["J"] == first["J"] and len(first["J"]) == 10
 
 
 def test_a_structural_edit_recompiles_only_its_pair(two_loads):
