@@ -37,6 +37,9 @@ class ObjectiveCode:
         """The functions of objective ``key``: cached, or derived now (SymPy)."""
         if key not in self._payloads:
             rate = self.topology["objective_rates"][key]
+            if "code" in rate:  # derived with the topology's code (compile/power_split._rates)
+                self._payloads[key] = rate["code"]
+                return rate["code"]
             k = cache.key("objective", key, self.control, rate["rate"],
                           json.dumps(rate["co_states"]))
             payload = cache.load(k, "objectives")

@@ -21,6 +21,7 @@ import sympy as sp
 from sympy.functions.elementary.piecewise import ExprCondPair
 
 from hessdsl.compile.codegen import generate_function
+from hessdsl.compile.implicit import algebraic_in
 from hessdsl.compile.symbolic import symbol, table_function, table_key
 from hessdsl.lang import ast
 from hessdsl.model.flat import FlatModel
@@ -121,19 +122,6 @@ def abs_as_piecewise(expr):
     return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
 
 
-def _algebraic_in(expr, var) -> bool:
-    """No function of ``var`` (exp, log, abs, a further kink: Piecewise) and no power with
-    ``var`` in its exponent: sp.solve may find closed roots; otherwise the kernel minimises
-    numerically."""
-    for f in expr.atoms(sp.Function, sp.Pow, sp.Piecewise):
-        if isinstance(f, sp.Pow):
-            if var in f.exp.free_symbols:
-                return False
-        elif var in f.free_symbols:
-            return False
-    return True
-
-
 def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
     """rate/drate/newton of the objective ``key`` (``rate``: a SymPy expression of the
     control ``control``; ``extra``: its co-states), and its closed-form minimisers on each
@@ -151,7 +139,7 @@ def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
     for side, sign in (("pos", 1), ("neg", -1)):
         d_side = sp.diff(rate.subs(c, sign * u), u)
         roots = []
-        if _algebraic_in(d_side, u):
+        if algebraic_in(d_side, {u}):
             d_side, coefficients = _abstract(d_side, u)
             try:
                 # no checking: a spurious root of the squared equation is only one more

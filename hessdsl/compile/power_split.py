@@ -33,10 +33,12 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
+from hessdsl.compile.causal import sort_equations
 from hessdsl.compile.contract import Contract
+from hessdsl.compile.implicit import ImplicitBase
 from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.nominal import start_name, start_value
-from hessdsl.compile.objective_code import Functions, abs_as_piecewise, rate_text
+from hessdsl.compile.objective_code import Functions, abs_as_piecewise, objective_code, rate_text
 from hessdsl.compile.objectives import Objective, co_state_stores
 from hessdsl.compile.solve import causalize, inline, learn, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
@@ -81,6 +83,9 @@ class PowerSplitCode:
     # key -> {"rate": the rate as text, "co_states": [lam…]}: each objective's own functions
     # are generated from it on its first run (compile/objective_code)
     objective_rates: dict[str, dict] = field(default_factory=dict)
+    # the blocks ``forward`` solves by Newton (compile/implicit): their unknowns and the index
+    # of their first equation in the flat model (cached by structure: not a file's line)
+    implicit: list[dict] = field(default_factory=list)
 
 
 def residuals(system: System) -> list:
@@ -118,8 +123,9 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         if name in flat.variables:
             env[start_name(name)] = start_value(flat, name, env)
             start[name] = symbol(start_name(name))
-    limits = declared_limits(flat, system)
-    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits)
+    limits, starts = declared_limits(flat, system), declared_starts(flat, system)
+    assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits,
+                            starts)
     forward_nominal = env.copy()
     inputs = {demand} | set(controls)
     control_dependent = _depends(assignments, inputs)
@@ -142,7 +148,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
                                control_dependent, forward_nominal, emit)
     opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
-                                             pre + post, constraints, nominal, limits, emit)
+                                             pre + post, constraints, nominal, limits, starts,
+                                             emit)
     return PowerSplitCode(
         source="\n".join(functions.sources), array_source="\n".join(functions.array_sources),
         args=functions.args, outputs=functions.outputs,
@@ -154,7 +161,15 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
         rates={o.key: o.variable for o in objectives},
         co_states={k: [s.name for s in held] for k, held in co_states.items()},
         derivatives={s: der_name(s) for s in system.states}, open=opened, rests=rests,
-        objective_rates=rates)
+        objective_rates=rates, implicit=_implicit_blocks(post, flat.equations))
+
+
+def _implicit_blocks(assignments, flat_equations) -> list[dict]:
+    """The Newton blocks among ``assignments``, for the reasons of a design they fail."""
+    blocks = {f.block.name: f.block for _, e in assignments for f in e.atoms(ImplicitBase)}
+    return [{"unknowns": [str(t) for t in b.tears], "equation": next(
+        (k for k, e in enumerate(flat_equations) if b.spans and e.span == b.spans[0]), None)}
+        for _, b in sorted(blocks.items())]
 
 
 def declared_limits(flat: FlatModel, system: System) -> dict:
@@ -168,11 +183,19 @@ def declared_limits(flat: FlatModel, system: System) -> dict:
     return out
 
 
+def declared_starts(flat: FlatModel, system: System) -> dict:
+    """The start value of every unknown that declares one, an expression of the knowns:
+    where the Newton iteration of a loop without a closed form starts (compile/implicit)."""
+    return {name: to_sympy(flat.variables[name].start) for name in system.unknowns
+            if name in flat.variables and flat.variables[name].start is not None}
+
+
 def _rates(contract: Contract, objectives: list[Objective], co_states: dict, post,
            keep: set) -> dict[str, dict]:
     """Per objective, its rate in the control (with a constant co-state times the current of
     each held store) as text, and its co-states: what compile/objective_code derives the
-    objective's functions from, when a run first minimises it."""
+    objective's functions from, when a run first minimises it (a rate through a Newton
+    block: its functions themselves, ``code``)."""
     out = {}
     for o in objectives:
         rate = abs_as_piecewise(inline(symbol(o.variable), post, keep))
@@ -180,7 +203,10 @@ def _rates(contract: Contract, objectives: list[Objective], co_states: dict, pos
         if extra:
             rate = rate + sum(symbol(lam) * inline(symbol(s.var("I")), post, keep)
                               for lam, s in zip(extra, co_states[o.key], strict=True))
-        out[o.key] = {"rate": rate_text(rate), "co_states": extra}
+        if rate.atoms(ImplicitBase):  # a Newton block has no text form: derived now
+            out[o.key] = {"code": objective_code(o.key, contract.controls[-1], rate, extra)}
+        else:
+            out[o.key] = {"rate": rate_text(rate), "co_states": extra}
     return out
 
 
@@ -305,7 +331,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
 
 
 def _open_stores(contract: Contract, system: System, flat_equations: list, res, spans,
-                 assignments, constraints, nominal: dict, limits: dict,
+                 assignments, constraints, nominal: dict, limits: dict, starts: dict,
                  emit) -> dict[str, dict | None]:
     """A wiring without a control, with one store that does not exist: the store is an open
     circuit. Outside the store its power and current are 0 and its terminal voltage is a new
@@ -329,7 +355,7 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
             unknowns.append(str(terminal))
         try:
             assigns = causalize(cut, spans, unknowns, nominal.copy(), {},
-                                f"{system.name} without store {store.name}", limits)
+                                f"{system.name} without store {store.name}", limits, starts)
         except HessError as err:
             first = err.diagnostics[0]
             opened[store.name] = {"message": first.message, "equation": next(
@@ -344,8 +370,6 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
 
 def causalize_for(res, spans, unknowns, env, start, model, target):
     """Like causalize, but only the blocks that ``target`` needs are solved."""
-    from hessdsl.compile.causal import sort_equations
-
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in res]
     blocks = sort_equations(incidence, unknowns, spans, model)
