@@ -17,6 +17,7 @@ import numpy as np
 
 from hessdsl.compile.kernel_parts import FAIL, costates, leaf
 from hessdsl.compile.kernel_source import kernel_source
+from hessdsl.compile.objective_cache import with_objective
 from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
@@ -136,8 +137,9 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     """Run the power split over the whole drive for every design of ``group``, minimising
     ``objective`` (an Objective, or a key of ``group.objectives``) with co-states ``lam``."""
     contract = group.contract
-    module = load_kernel(kernel_source(group.split, contract,
-                                       compiled_objective(group, objective),
+    objective = compiled_objective(group, objective)
+    group = with_objective(group, objective)
+    module = load_kernel(kernel_source(group.split, contract, objective,
                                        numeric=minimiser == "numeric"))
     arrays = kernel_arrays(group, module, drive, lam, keep_traces)
     n, steps, constraints = group.n, len(drive.dt), group.split["constraints"]
