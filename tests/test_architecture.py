@@ -34,10 +34,7 @@ SHARED = {
 }
 
 # Modules other branches are rewriting; the lead empties this set after merging them.
-NOT_YET = {
-    "solve/dp.py": "over 500 lines (840; the kernel's step routine replaced its numpy twin, "
-                   "branch kernel)",
-}
+NOT_YET: dict[str, str] = {}
 
 
 def _modules() -> list[tuple[str, ast.Module, list[str]]]:

@@ -26,6 +26,8 @@ from hessdsl.cli import main
 from hessdsl.results.store import KWH
 from hessdsl.solve import dp
 from hessdsl.solve.designs import subset
+from hessdsl.solve.dp_model import Model
+from hessdsl.solve.dp_passes import Options, backward, rollout
 from hessdsl.solve.pmp import Drive, drive_for, simulate
 from hessdsl.solve.sustaining import CS_TOLERANCE
 
@@ -190,10 +192,10 @@ def _tiny_problem(steps=4, k0=30):
     sl = slice(k0, k0 + steps)
     drive = Drive(full.dt[sl], full.t0[sl], full.v_mean[sl], full.P_em[sl], full.P_shaft[sl],
                   full.P_loss_em[sl], full.distance_m)
-    model = dp.Model(part, drive, "energy")
+    model = Model(part, drive, "energy")
     pmp = simulate(part, drive, "energy", keep_traces=True)
-    _, aux, _, _ = dp.rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k],
-                              keep_traces=False, replay=True)
+    _, aux, _, _ = rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k],
+                           keep_traces=False, replay=True)
     return part, drive, model, aux
 
 
@@ -203,7 +205,7 @@ def test_dp_equals_exhaustive_enumeration_on_a_tiny_case():
     soc0 = float(np.ravel(model.env(0, model.states_at(aux, 0))[model.soc_name])[0])
     a = np.full((N + 1, 1), soc0 - h * (G // 2))
     b = np.full((N + 1, 1), soc0 + h * (G // 2))
-    V, flo, fhi = dp.backward(model, aux, a, b, dp.Options(grid=G, landing_only=True))
+    V, flo, fhi = backward(model, aux, a, b, Options(grid=G, landing_only=True))
     nodes = a[0, 0] + h * np.arange(G)
     start = G // 2
 
@@ -272,8 +274,8 @@ def test_rollout_books_like_the_pmp_kernel():
     batch = study.batches()[0].group
     drive = drive_for(batch, study.cycle.intervals, study.cycle.samples.distance_m)
     pmp = simulate(batch, drive, "energy", keep_traces=True)
-    model = dp.Model(batch, drive, "energy")
-    tot, _, tr, fail = dp.rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k])
+    model = Model(batch, drive, "energy")
+    tot, _, tr, fail = rollout(model, lambda k, env, lo, hi: pmp.traces["P_dc"][k])
     assert fail == [None] * batch.n
     for key in ("J_energy", "E_ec_hp", "E_ec_he", "E_t_hp", "E_t_he", "E_loss_dcdc", "SoC_hp",
                 "SoC_he", "delta_hp", "T_peak_he"):
