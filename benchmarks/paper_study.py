@@ -33,6 +33,7 @@ from scipy.optimize import minimize_scalar
 
 import hessdsl
 from hessdsl.compile.codegen import load_functions
+from hessdsl.compile.objective_cache import with_objective
 from hessdsl.model.evaluate import evaluate
 from hessdsl.resources import stdlib_root
 from hessdsl.solve.designs import subset
@@ -57,7 +58,7 @@ def naive_baseline(study, objective: str, designs: int, steps: int):
     batch = study.batches()[0].group
     feasible_gamma = np.asarray(batch.params[f"{batch.roles['topology']}.gamma"])
     pick = np.flatnonzero((feasible_gamma > 0.3) & (feasible_gamma < 0.9))[:: 17][:designs]
-    part = subset(batch, pick)
+    part = with_objective(subset(batch, pick), objective)  # its functions, not the loaded one's
     drive = drive_for(part, study.cycle.intervals, study.cycle.samples.distance_m)
     sim = hessdsl.solve.pmp.simulate(part, drive, objective, keep_traces=True)
     fns = load_functions(part.split["source"])  # the same generated code, plain Python
