@@ -16,6 +16,14 @@ from hessdsl import diskcache
 from hessdsl.model.tables import uniform_step
 
 _SAFE = re.compile(r"[^A-Za-z0-9_]")
+# SymPy's functions that the math module has too, with the same meaning on one float (in
+# numba: nan, not an exception, outside the domain)
+_SCALAR_MATH = {"acos": "acos", "acosh": "acosh", "asin": "asin", "asinh": "asinh",
+                "atan": "atan", "atan2": "atan2", "atanh": "atanh", "cos": "cos", "cosh": "cosh",
+                "exp": "exp", "expm1": "expm1", "hypot": "hypot", "isinf": "isinf",
+                "isnan": "isnan", "log": "log", "ln": "log", "log10": "log10",
+                "log1p": "log1p", "log2": "log2", "sin": "sin", "sinh": "sinh", "tan": "tan",
+                "tanh": "tanh"}
 
 
 class _Identifiers(dict):
@@ -35,8 +43,23 @@ def _printer(scalar: bool):
     from sympy.printing.numpy import NumPyPrinter
 
     maximum, minimum = ("max", "min") if scalar else ("numpy.maximum", "numpy.minimum")
+    # scalar code calls the math module and writes comparisons as operators: numba types a
+    # numpy ufunc on a scalar far more slowly than math's function, for the same machine code
+    # (the paper study's kernel compiled in 7.3 s instead of 10.2 s)
+    math_names = {k: f"math.{v}" for k, v in _SCALAR_MATH.items()}
 
     class Printer(NumPyPrinter):
+        if scalar:
+            _kf = {**NumPyPrinter._kf, **math_names}
+
+            def _print_Pow(self, expr, rational=False):
+                if expr.exp.is_integer and expr.exp.is_negative:
+                    expr = sp.Pow(expr.base, expr.exp.evalf(), evaluate=False)
+                return self._hprint_Pow(expr, rational=rational, sqrt="math.sqrt")
+
+            def _print_Relational(self, expr):
+                return f"({self._print(expr.lhs)} {expr.rel_op} {self._print(expr.rhs)})"
+
         def _print_Max(self, expr):
             return self._nested(maximum, expr.args)
 

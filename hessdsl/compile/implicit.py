@@ -143,14 +143,14 @@ def _scalar_iteration(name: str, n: int, n_args: int) -> list[str]:
     trial = " + ".join(f"q{i}*q{i}" for i in range(n))
     small = " and ".join(f"(abs(r{i}) <= {{tol}}*s{i} or abs(d{i}) <= {{tol}}*abs(x{i}))"
                          for i in range(n))
-    finite = " and ".join(f"numpy.isfinite(d{i})" for i in range(n))
+    finite = " and ".join(f"math.isfinite(d{i})" for i in range(n))
     out = [f"def {name}({p}):", f"    ({_names('lo', n)}, {_names('hi', n)}, {_names('g', n)},) "
            f"= {name}_box({p})"]
     for i in range(n):
         out += [f"    x{i} = g{i}",
-                f"    if numpy.isnan(x{i}):",
+                f"    if math.isnan(x{i}):",
                 f"        x{i} = 0.0 if lo{i} <= 0.0 <= hi{i} else ((lo{i} + hi{i})/2 if "
-                f"numpy.isfinite(lo{i} + hi{i}) else min(max(0.0, lo{i}), hi{i}))",
+                f"math.isfinite(lo{i} + hi{i}) else min(max(0.0, lo{i}), hi{i}))",
                 f"    x{i} = min(max(x{i}, lo{i}), hi{i})"]
     out += [f"    ({r}, {d}, {s},) = {name}_sys({x}, {p})",
             f"    ok = {small.format(tol=TOLERANCE)}",

@@ -18,7 +18,7 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
     add = out.append
     for i in constraints:
         for j in (0, 1):
-            add(f"    f{j}_{i} = numpy.isfinite(b{j}_{i})")
+            add(f"    f{j}_{i} = math.isfinite(b{j}_{i})")
             add(f"    a{j}_{i} = b{j}_{i} if f{j}_{i} else 0.0")
             add(f"    t{j}_{i} = 1e-6 * (1.0 + abs(a{j}_{i}))")
     for j in (0, 1):
@@ -27,7 +27,7 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
                           [f"e{j}_{i}" for i in constraints]))
     for i in constraints:
         for j in (0, 1):
-            add(f"    p{j}_{i} = e{j}_{i} if numpy.isfinite(e{j}_{i}) else 0.0")
+            add(f"    p{j}_{i} = e{j}_{i} if math.isfinite(e{j}_{i}) else 0.0")
     for j in (0, 1):
         add("    " + call("values" + suffix, {c["control"]: f"p{j}_{i}"
                                               for i, c in constraints.items()},
@@ -38,11 +38,11 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
     add("    hi_by = -1")
     for i in constraints:
         for j in (0, 1):
-            add(f"    v{j} = f{j}_{i} and numpy.isfinite(e{j}_{i}) and "
+            add(f"    v{j} = f{j}_{i} and math.isfinite(e{j}_{i}) and "
                 f"abs(y{j}_{i} - b{j}_{i}) <= t{j}_{i}")
         # the slope between the probes; where the variable has no value at one (beyond a
         # Newton loop's limits, compile/implicit), between the bounds the inverses reach
-        add(f"    if numpy.isfinite(y0_{i}) and numpy.isfinite(y1_{i}):")
+        add(f"    if math.isfinite(y0_{i}) and math.isfinite(y1_{i}):")
         add(f"        up = (y1_{i} - y0_{i}) * (p1_{i} - p0_{i}) >= 0.0")
         add("    else:")
         add(f"        up = (a1_{i} - a0_{i}) * (p1_{i} - p0_{i}) >= 0.0")

@@ -155,9 +155,9 @@ def minimise(add, call, L, split: dict, control: str, objective: str, numeric: b
         cands = [f"min(max(sp{i}, pos_lo), pos_hi)" for i in range(n_pos)] + \
                 [f"min(max(sn{i}, neg_lo), neg_hi)" for i in range(n_neg)] + \
                 ["lo", "hi", "min(max(0.0, lo), hi)"]
-        for c in cands:
-            add(f"            cand = {c}")
-            _rate_check(add, call, f"rate_{objective}", L, control, "            ")
+        add("            last = numpy.nan")
+        add(f"            for cand in ({', '.join(cands)},):")
+        _rate_check(add, call, f"rate_{objective}", L, control, "                ", True)
     else:
         _newton_minimiser(add, call, L, control, objective, n_pos, n_neg)
     add(f"            {L[control]} = best")
@@ -220,11 +220,18 @@ def interval_inputs(split: dict, outer: bool = False) -> list[str]:
     return [a for a in dict.fromkeys(names) if a not in own]
 
 
-def _rate_check(add, call, rate_fn, L, control, indent):
-    add(f"{indent}if not numpy.isfinite(cand):")
+def _rate_check(add, call, rate_fn, L, control, indent, in_loop: bool = False):
+    """Compare the rate at ``cand`` (clipped to [lo, hi]) with the best so far. In a loop
+    over candidates, one equal to the last compared or to the best has the same rate and is
+    skipped (the clipped roots are often the interval's ends)."""
+    add(f"{indent}if not math.isfinite(cand):")
     add(f"{indent}    cand = lo")
     add(f"{indent}cand = min(max(cand, lo), hi)")
+    if in_loop:
+        add(f"{indent}if cand == last or (cand == best and best_rate < numpy.inf):")
+        add(f"{indent}    continue")
+        add(f"{indent}last = cand")
     add(indent + call(rate_fn, {control: "cand"}, ["r"]))
-    add(f"{indent}if numpy.isfinite(r) and r < best_rate:")
+    add(f"{indent}if math.isfinite(r) and r < best_rate:")
     add(f"{indent}    best_rate = r")
     add(f"{indent}    best = cand")

@@ -111,7 +111,7 @@ def nested_step(add, call, L, split: dict, contract, objective: str,
     add("                        q = abs(q)")
     add("                        last = be")
     add("                        be = bd")
-    add("                        if numpy.isfinite(p) and numpy.isfinite(q) and "
+    add("                        if math.isfinite(p) and math.isfinite(q) and "
         "abs(p) < abs(0.5 * q * last) and p > q * (xa - u1_best) and p < q * (xb - u1_best):")
     add("                            parabola = True")
     add("                            bd = p / q")
@@ -226,4 +226,4 @@ def circuit_step(add, call, L, split: dict, contract) -> None:
     add("                    FAIL[d, 0] = k")
     for i in range(n):
         add(f"                    FAIL[d, {len(FAIL) + i}] = numpy.nan if ok_{i} else "
-            f"(y{i} if numpy.isfinite(y{i}) else numpy.inf)")
+            f"(y{i} if math.isfinite(y{i}) else numpy.inf)")

@@ -278,7 +278,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         if name in control_dependent:
             # inverse problem: `name` known (= bound), control unknown
             r = [x.xreplace({symbol(name): bound}) for x in res]
-            unknowns = [x for x in system.unknowns if x != name]
+            unknowns = [x for x in system.unknowns if x != name and x not in keep]
             after = False
             checked = symbol(name)
             value = inline(checked, post, keep)
@@ -289,7 +289,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
             shifted = expr.xreplace({symbol(s): symbol(s) + symbol(DT) * symbol(der_name(s))
                                      for s in system.states})
             r = res + [shifted - bound]
-            unknowns = list(system.unknowns)
+            unknowns = [x for x in system.unknowns if x not in keep]
             after = True
             checked = shifted
             ders = {symbol(der_name(s)): inline(symbol(der_name(s)), post, keep)
@@ -304,11 +304,17 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         outer = len(controls) == 2 and symbol(controls[1]) not in value.free_symbols
         control = controls[0] if outer else controls[-1]
         unknowns.append(control)
+        # what ``pre`` computes (the states' OCV, resistance…) is known here: its equations
+        # drop out, so an inverse costs a few operations instead of the cells' laws again
+        r_spans = spans + [var.span] * (len(r) - len(spans))
+        solving = set(unknowns)
+        kept = [i for i, x in enumerate(r) if {str(s) for s in x.free_symbols} & solving]
+        r, r_spans = [r[i] for i in kept], [r_spans[i] for i in kept]
         inv_env = forward_nominal.copy()
         learn(inv_env, str(bound), symbol(name))
         learn(inv_env, DT, sp.Integer(1))
         inv_env.pop(control, None)
-        inv = causalize_for(r, spans + [var.span] * (len(r) - len(spans)), unknowns, inv_env,
+        inv = causalize_for(r, r_spans, unknowns, inv_env,
                             {control: 0.0}, f"{system.name} (limit on {name})", control)
         # rename this inverse's intermediate names so all inverses share one function
         rename = {symbol(n): symbol(f"{n}#{i}") for n, _ in inv}
