@@ -58,7 +58,7 @@ def main() -> None:
     designs = sum(g.n for g, _, _ in batches)
     print(f"{designs} designs x {cells // designs} steps, objective {opts.objective}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"vehicle demand (numpy, once): {vehicle * 1e3:8.1f} ms")
+    print(f"vehicle demand (compiled loop, once): {vehicle * 1e3:8.1f} ms")
     for workers in sorted({1, os.cpu_count() or 1}):
         t, cpu = min(run(workers) for _ in range(opts.repeat))
         print(f"kernel, {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "

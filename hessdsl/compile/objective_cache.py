@@ -25,11 +25,10 @@ _PARTS = ("source", "array_source", "args", "outputs", "closed")
 class ObjectiveCode:
     """The objective functions of one group's code (shared by its subsets and views)."""
 
-    def __init__(self, flat: FlatModel, control: str | None, topology: dict, vehicle: str):
+    def __init__(self, flat: FlatModel, control: str | None, topology: dict):
         self.flat = flat
         self.control = control
         self.topology = topology  # the split without objective functions
-        self.vehicle = vehicle  # the vehicle's source (loaded with every view's functions)
         self._payloads: dict[str, dict] = {}
         self._views: dict[str, tuple[dict, dict]] = {}
 
@@ -76,7 +75,7 @@ class ObjectiveCode:
                 split["outputs"].update(part["outputs"])
                 if part["closed"]:
                     split["closed_form"].append(k)
-            self._views[key] = split, load_functions(self.vehicle + "\n" + split["array_source"])
+            self._views[key] = split, load_functions(split["array_source"])
         return self._views[key]
 
 

@@ -71,13 +71,13 @@ class Group:
     params: dict  # parameter arrays over the designs of this group
     value_points: list[dict[str, float]]  # the swept values of each design
     roles: dict[str, str]
-    vehicle: dict  # {"source", "args", "outputs"}
+    vehicle: dict  # {"source" (scalar: compile/vehicle_source loops it), "args", "outputs"}
     split: dict  # PowerSplitCode as a dict
     contract: Contract = None  # what the solver reads from the topology
     # the parameters the kernel runs on: a store that does not exist (strings = 0) as one
     # string, so that at rest (P = 0) every rate it contributes to is exactly 0, not 0/0
     kernel_params: dict = field(default_factory=dict)
-    functions: dict = field(default_factory=dict)  # vehicle and topology, over numpy arrays
+    functions: dict = field(default_factory=dict)  # the topology's, over numpy arrays
     objectives: dict[str, Objective] = field(default_factory=dict)  # compiled, by key
     # each objective's functions, made on first use (split and functions: the run objective's)
     code: ObjectiveCode | None = None
@@ -313,8 +313,7 @@ def compile_study(path: str, lib_paths=(), objective: Objective | str | None = N
                       contract, absent_as_one_string(flat, contract, params, points))
         if id(payload) not in codes:
             codes[id(payload)] = ObjectiveCode(
-                flat, contract.controls[-1] if contract.controls else None, payload["split"],
-                payload["vehicle"]["source"])
+                flat, contract.controls[-1] if contract.controls else None, payload["split"])
         group.code = codes[id(payload)]
         group.split, group.functions = group.code.view(run.key)
         group.objectives = {o.key: o for o in objectives}
@@ -429,7 +428,7 @@ def _generate(flat: FlatModel, roles: dict[str, str], contract: Contract, params
     assigns = prune(assigns, outs)
     computed = {n for n, _ in assigns}
     needed = sorted({str(s) for _, e in assigns for s in e.free_symbols} - computed)
-    vehicle_src = generate_function("vehicle", needed, assigns, outs)
+    vehicle_src = generate_function("vehicle", needed, assigns, outs, scalar=True)
     return {
         "vehicle": {"source": vehicle_src, "args": needed, "outputs": outs},
         "split": {"source": split.source, "array_source": split.array_source,

@@ -91,7 +91,7 @@ _FUNCTIONS: dict[str, dict] = {}  # per worker process: generated functions by s
 
 
 def _functions(spec: dict) -> dict:
-    source = spec["vehicle"]["source"] + "\n" + spec["split"]["array_source"]
+    source = spec["split"]["array_source"]
     digest = hashlib.sha256(source.encode()).hexdigest()
     if digest not in _FUNCTIONS:
         _FUNCTIONS[digest] = load_functions(source)

@@ -18,6 +18,7 @@ import numpy as np
 from hessdsl.compile.kernel_parts import FAIL, costates, leaf
 from hessdsl.compile.kernel_source import kernel_source
 from hessdsl.compile.objective_cache import with_objective
+from hessdsl.compile.vehicle_source import vehicle_grid_source
 from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
@@ -48,20 +49,27 @@ class Simulation:
 
 
 def drive_for(group, intervals, distance_m: float) -> Drive:
-    """Motor power of every interval for every design (vehicle mass depends on the design)."""
-    car, contract = group.roles["vehicle"], group.contract
-    env = dict(group.params)
-    env[f"{car}.v"] = intervals.v_mean[:, None]
-    env[f"{car}.a"] = intervals.accel[:, None]
-    env[f"{car}.grade"] = intervals.grade[:, None]
+    """Motor power of every interval for every design (vehicle mass depends on the design),
+    by the vehicle's compiled loop (compile/vehicle_source)."""
+    car, contract, n = group.roles["vehicle"], group.contract, group.n
+    step = {f"{car}.v": intervals.v_mean, f"{car}.a": intervals.accel,
+            f"{car}.grade": intervals.grade,
+            "time": intervals.t0 + intervals.dt / 2}  # the built-in, mid-interval
+    design = dict(group.params)
     if contract.mass is not None:  # the topology's mass, fed back to the vehicle
         topology_mass, vehicle_mass = contract.mass
-        env[vehicle_mass] = np.asarray(group.params[topology_mass])[None, :]
-    env["time"] = (intervals.t0 + intervals.dt / 2)[:, None]  # the built-in, mid-interval
-    with np.errstate(all="ignore"):
-        outs = group.functions["vehicle"](*[env[a] for a in group.vehicle["args"]])
-    shape = (intervals.n, group.n)
-    P_em, P_shaft, P_loss = (np.broadcast_to(np.asarray(o, dtype=float), shape) for o in outs)
+        design[vehicle_mass] = group.params[topology_mass]
+    args = group.vehicle["args"]
+    module = load_kernel(vehicle_grid_source(group.vehicle, list(step)))
+    rows = np.empty((sum(a in step for a in args), intervals.n))
+    columns = np.empty((len(args) - len(rows), n))
+    for i, a in enumerate(a for a in args if a in step):
+        rows[i] = step[a]
+    for i, a in enumerate(a for a in args if a not in step):
+        columns[i] = np.broadcast_to(np.asarray(design[a], dtype=float), (n,))
+    out = np.empty((len(group.vehicle["outputs"]), intervals.n, n))
+    module.vehicle_grid(rows, columns, out)
+    P_em, P_shaft, P_loss = out
     return Drive(intervals.dt, intervals.t0, intervals.v_mean, P_em, P_shaft, P_loss,
                  distance_m)
 
