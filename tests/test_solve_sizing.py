@@ -75,7 +75,7 @@ def test_every_point_is_sized_by_hand(results):
         mass = sizes["hp"]["mass"] + sizes["he"]["mass"]
         assert p.metrics["mass_cells_kg"] == pytest.approx(mass, rel=1e-12), where
         avail = 0.98 * sizes["he"]["P_max"] + sizes["hp"]["P_max"]
-        assert p.extra["P_avail_kW"] == pytest.approx(avail / 1e3, rel=1e-12), where
+        assert p.extra["P_deliverable_kW"] == pytest.approx(avail / 1e3, rel=1e-12), where
         assert p.extra["E_hp_kWh"] == pytest.approx(sizes["hp"]["E_Wh"] / 1e3, rel=1e-12)
         assert p.extra["E_he_kWh"] == pytest.approx(sizes["he"]["E_Wh"] / 1e3, rel=1e-12)
         # and the independent reference agrees with the hand computation

@@ -83,7 +83,7 @@ def test_fig5_densities_and_optima(runs):
         d = data[pair]
         mass = np.array([p.metrics["mass_cells_kg"] for p in pts])
         energy = np.array([p.extra["E_hp_kWh"] + p.extra["E_he_kWh"] for p in pts]) * 1000
-        power = np.array([p.extra["P_avail_kW"] for p in pts]) * 1000
+        power = np.array([p.extra["P_deliverable_kW"] for p in pts]) * 1000
         np.testing.assert_allclose(d["energy_density_Wh_per_kg"], energy / mass, rtol=1e-12)
         np.testing.assert_allclose(d["power_density_W_per_kg"], power / mass, rtol=1e-12)
         opt = results.optimum(pair)

@@ -367,9 +367,9 @@ class Study:
                  **per_store("E_{}_kWh", lambda s: param(s.var("E_store")) / KWH),
                  "P_design_kW": param(f"{contract.topology}.P_design") / 1e3,
                  "design_constraints_ok": float(not sim.design_failures[j])}
-        covered = design_power(group)
+        covered = deliverable_power(group)
         if covered is not None:
-            extra["P_avail_kW"] = param(covered) / 1e3
+            extra["P_deliverable_kW"] = param(covered) / 1e3
         if lam is not None:  # the shot co-states: lam_V, and per store where several
             row = np.ravel(lam[j])
             extra["lam_V"] = float(row[0])
@@ -393,7 +393,7 @@ class Study:
                      reason.diagnostic if isinstance(reason, Located) else None)
 
 
-def design_power(group: Group) -> str | None:
+def deliverable_power(group: Group) -> str | None:
     """The design-constraint parameter of the topology bounded below by its P_design (the
     power the stores can deliver on the bus), if it declares one."""
     demand = f"{group.contract.topology}.P_design"

@@ -174,7 +174,7 @@ def densities(p: Point) -> tuple[float, float]:
     mass."""
     mass = p.metrics["mass_cells_kg"]
     energy = sum(p.extra[f"E_{s}_kWh"] for s in p.store_names) * 1000.0
-    return p.extra["P_avail_kW"] * 1000.0 / mass, energy / mass
+    return p.extra["P_deliverable_kW"] * 1000.0 / mass, energy / mass
 
 
 def fig5_data(results: Results, lossless: Results | None = None) -> dict:

@@ -157,7 +157,7 @@ def design_markdown(point: Point, stores: Sequence[str]) -> str:
     lines = [f"### {pair_name(point.pair)}, γ = {point.gamma:g}", "",
              f"{verdict}  ", f"chemistry {' + '.join(point.chemistry)}, cell mass "
              f"{_fmt(m.get('mass_cells_kg'), '.1f')} kg, bus power "
-             f"{_fmt(e.get('P_avail_kW'), '.1f')} kW", ""]
+             f"{_fmt(e.get('P_deliverable_kW'), '.1f')} kW", ""]
     if point.feasible:
         lines += [f"J_E = **{_fmt(m['J_E_kWh'], '.5f')} kWh**, J_TCO = "
                   f"**{_fmt(m['J_TCO_usd'], '.1f')} USD**  ",

@@ -360,7 +360,7 @@ class PointInfo(Static):
                  "  ".join(f"{s} {int(m[f'Ns_{s}'])}s×{int(m[f'Np_{s}'])}p "
                            f"{_num(e.get(f'E_{s}_kWh'), '.1f')} kWh" for s in stores),
                  f"cells {_num(m['mass_cells_kg'], '.1f')} kg  bus power "
-                 f"{_num(e.get('P_avail_kW'), '.0f')} kW"]
+                 f"{_num(e.get('P_deliverable_kW'), '.0f')} kW"]
         if cycle is not None:
             lines.append(f"cycle {cycle['name']} ×{cycle['repeat']} "
                          f"({_num(cycle['distance_km'], '.1f')} km, {cycle['steps']} steps)")
