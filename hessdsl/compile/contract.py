@@ -74,13 +74,6 @@ class Contract:
     def as_dict(self) -> dict:
         return asdict(self)
 
-    @staticmethod
-    def from_dict(d: dict) -> Contract:
-        d = dict(d)
-        d["stores"] = [Store(**s) for s in d["stores"]]
-        d["mass"] = tuple(d["mass"]) if d["mass"] else None
-        return Contract(**d)
-
 
 def declaration_span(study_node, component: str, default: Span) -> Span:
     """Where the study declares ``component`` (its first path segment)."""

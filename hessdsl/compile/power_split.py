@@ -92,10 +92,6 @@ def residuals(system: System) -> list:
     return [to_sympy(e.lhs) - to_sympy(e.rhs) for e in system.equations]
 
 
-def _free(expr) -> list[str]:
-    return sorted(str(s) for s in expr.free_symbols)
-
-
 def _depends(assignments, roots: set[str]) -> set[str]:
     """Names whose value depends (transitively) on any of ``roots``."""
     dep = set(roots)

@@ -139,10 +139,4 @@ def summary(system: System) -> str:
             f"{len(system.states)} states, {len(system.inputs)} inputs")
 
 
-def start_values_needed(flat: FlatModel, system: System) -> list[tuple[str, Span]]:
-    """States without a start value (the solver cannot begin without one)."""
-    return [(s, flat.variables[s].span) for s in system.states
-            if flat.variables[s].start is None]
-
-
 __all__ = ["System", "build_system", "summary", "der_name", "references"]

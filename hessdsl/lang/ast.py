@@ -14,10 +14,6 @@ Name = tuple[str, ...]
 NO_SPAN = Span("<none>")
 
 
-def dotted(name: Name) -> str:
-    return ".".join(name)
-
-
 # ---- expressions -------------------------------------------------------------------------
 
 
