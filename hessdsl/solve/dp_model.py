@@ -1,5 +1,6 @@
 """The DP's model of a batch of designs: the compiled functions over numpy arrays on the grid
-of one store's SoC (``Model``), and the cost-to-go between grid points (``_Next``, ``interp``).
+of one store's SoC (``Model``), and the cost-to-go between grid points (``CostToGo``,
+``interp``).
 
 Which store is gridded (``grid_store``) and which compiled objective the DP runs on
 (``co_state_rate``) are decided here, from the model; nothing of the cell or the vehicle is
@@ -31,7 +32,7 @@ SNAP = 1e-7  # a next state within SNAP grid cells of a grid point is on it
 PENALTY = 1e12  # J per unit SoC outside the feasible tube (forward pass only)
 
 
-class _Next:
+class CostToGo:
     """The cost-to-go of step k+1: values V (D, G) on the grid [a, b] (D,), feasible on
     [lo, hi] (D,) (default: the finite grid points). Between the last feasible grid point and
     the feasibility edge inside the next cell, V is extrapolated linearly (``ext``)."""
@@ -295,10 +296,11 @@ class Model:
 BIG = 1e300  # an infeasible grid point inside the interpolation (anything above 1e200 is +inf)
 
 
-def interp(nxt: _Next, s: np.ndarray, penalty: bool = False) -> np.ndarray:
-    """Cost-to-go at hp SoC s (D, M, C): linear between grid points (extrapolated from the
-    feasible side up to the feasibility edge), +inf outside the feasible range; with
-    ``penalty`` (forward pass), finite everywhere: PENALTY per unit SoC outside that range."""
+def interp(nxt: CostToGo, s: np.ndarray, penalty: bool = False) -> np.ndarray:
+    """Cost-to-go at the gridded store's SoC s (D, M, C): linear between grid points
+    (extrapolated from the feasible side up to the feasibility edge), +inf outside the
+    feasible range; with ``penalty`` (forward pass), finite everywhere: PENALTY per unit SoC
+    outside that range."""
     a = nxt.a
     D, G = nxt.V.shape
     sh = (D,) + (1,) * (s.ndim - 1)

@@ -22,7 +22,7 @@ import numpy as np
 
 from hessdsl.compile.kernel_parts import INTERVAL_TOLERANCE, leaf
 from hessdsl.compile.kernel_source import KERNEL_ARRAYS
-from hessdsl.solve.dp_model import SNAP, Model, _Next, interp
+from hessdsl.solve.dp_model import SNAP, CostToGo, Model, interp
 from hessdsl.solve.pmp import (
     Drive,
     Simulation,
@@ -48,7 +48,7 @@ class Options:
     landing_only: bool = False  # candidates: land exactly on every next grid point (tests)
 
 
-def choose(model: Model, env, lo, hi, nxt: _Next, opt: Options, penalty: bool = False):
+def choose(model: Model, env, lo, hi, nxt: CostToGo, opt: Options, penalty: bool = False):
     """Best control per point (D, M, 1), its cost dt·rate + V_{k+1}, its next hp SoC, and the
     hp SoC after the step at the two ends of [lo, hi] (D, M, 2).
 
@@ -226,7 +226,7 @@ def backward(model: Model, aux: dict, a: np.ndarray, b: np.ndarray, opt: Options
         nodes = a[k][:, None] + (b[k] - a[k])[:, None] * t[None, :]
         env = model.env(k, model.states_at(aux, k, nodes))
         lo, hi, _, _ = model.interval(env)
-        nxt = _Next(V[k + 1], a[k + 1], b[k + 1], flo[k + 1], fhi[k + 1])
+        nxt = CostToGo(V[k + 1], a[k + 1], b[k + 1], flo[k + 1], fhi[k + 1])
         _, f, _, s_end = choose(model, env, lo, np.maximum(hi, lo), nxt, opt)
         V[k] = np.where((b[k] >= a[k])[:, None], f[..., 0], np.inf)
         # margins of every grid point (>= 0 where it holds): (D, G) each
@@ -289,10 +289,10 @@ def solve_batch(group, drive: Drive, objective, opt: Options | None = None,
     soc0 = np.ravel(model.env(0, model.states_at(aux, 0))[model.soc_name])
     a, b = tube(model, aux, soc0)
     V, flo, fhi = backward(model, aux, a, b, opt)
-    value0 = interp(_Next(V[0], a[0], b[0], flo[0], fhi[0]), soc0.reshape(D, 1, 1))[:, 0, 0]
+    value0 = interp(CostToGo(V[0], a[0], b[0], flo[0], fhi[0]), soc0.reshape(D, 1, 1))[:, 0, 0]
 
     def policy(k, env, lo, hi):
-        nxt = _Next(V[k + 1], a[k + 1], b[k + 1], flo[k + 1], fhi[k + 1])
+        nxt = CostToGo(V[k + 1], a[k + 1], b[k + 1], flo[k + 1], fhi[k + 1])
         return choose(model, env, lo, hi, nxt, opt, penalty=True)[0]
 
     tot, traj, tr, fail = rollout(model, policy, keep_traces)
