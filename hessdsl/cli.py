@@ -334,6 +334,10 @@ def _run(args) -> int:
 
     if args.rrd_designs is not None and not args.rrd:
         raise HessError(Diagnostic(Span("--rrd-designs"), "--rrd-designs needs --rrd FILE"))
+    if args.method == "dp" and args.minimiser != "auto":
+        raise HessError(Diagnostic(Span("--minimiser"), "--minimiser numeric chooses PMP's "
+                                   "per-step minimiser: --method dp has none",
+                                   ("leave out --minimiser numeric",)))
     executor = _executor(args)
     study = load(args.study, args.lib, args.objective, args.gamma, args.study_name)
     study.minimiser = args.minimiser

@@ -79,6 +79,19 @@ def test_run_by_dp_is_the_dynamic_programme(short):
         short.run(method="lp")
 
 
+def test_run_by_dp_refuses_what_only_pmp_has(short, run_cli):
+    with pytest.raises(ValueError, match="no chunk"):
+        short.run(method="dp", chunk=4)
+    short.minimiser = "numeric"
+    try:
+        with pytest.raises(ValueError, match="minimiser 'numeric' is PMP's"):
+            short.run(method="dp")
+    finally:
+        short.minimiser = "auto"
+    code, _, err = run_cli("run", SHORT, "--method", "dp", "--minimiser", "numeric")
+    assert code == 1 and "--method dp has none" in err and "Traceback" not in err, err
+
+
 def test_a_reason_that_cites_the_model_is_a_diagnostic():
     bad = [p for p in hessdsl.load(SHORT).run().points if p.why is not None]
     assert bad, "the short study has designs below the power constraint (at gamma = 0)"

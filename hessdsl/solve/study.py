@@ -227,8 +227,9 @@ class Study:
             method: str = "pmp", overrides: dict[str, list[float]] | None = None) -> Results:
         """Solve every design by ``method`` (one of :data:`METHODS`: PMP streamed a chunk at
         a time through :meth:`points`, here or on ``executor``; or dynamic programming,
-        :func:`hessdsl.solve.dp.solve_dp`, in process) into a result store. ``overrides``
-        runs the variant :meth:`with_overrides` loads instead."""
+        :func:`hessdsl.solve.dp.solve_dp` at its default grid, in process: no executor, chunk
+        or numeric minimiser, which only PMP has) into a result store. ``overrides`` runs the
+        variant :meth:`with_overrides` loads instead."""
         if overrides:
             return self.with_overrides(overrides).run(objective, keep_traces, chunk,
                                                       on_progress, on_point, executor, method)
@@ -237,6 +238,11 @@ class Study:
         if method == "dp":
             if executor is not None:
                 raise ValueError("dynamic programming runs in process only: no executor")
+            if chunk is not None:
+                raise ValueError("dynamic programming solves in its own batches: no chunk")
+            if self.minimiser != "auto":
+                raise ValueError(f"dynamic programming has no per-step minimiser: "
+                                 f"minimiser '{self.minimiser}' is PMP's")
             results = solve_dp(self, None, objective, keep_traces=keep_traces,
                                on_progress=on_progress)
             for p in results.points if on_point is not None else ():
