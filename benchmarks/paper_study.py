@@ -139,6 +139,9 @@ def hess_run(folder: Path, cache: Path) -> dict:
     """`hess run` of the copied study in a fresh process: wall seconds and the stage split."""
     env = dict(os.environ, HESS_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
     env.pop("HESS_NO_CACHE", None)
+    # a user's installed package has its bytecode cached; without it every run compiles
+    # hessdsl's modules again (0.14 s)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", SPLIT, "paper_study.hess"], cwd=folder,
                           env=env, capture_output=True, text=True, timeout=600)

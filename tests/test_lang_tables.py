@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import importlib
 import json
+import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +143,23 @@ def test_a_bad_csv_cell_is_reported_in_the_csv_file(run_cli):
 def test_a_table_point_cannot_be_swept(run_cli):
     code, _, err = run_cli("check", DATA / "sweep.hess")
     assert code == 1 and "sweep: 'sh.top' is fixed when the model is built" in err
+
+
+def test_a_row_of_a_large_table_that_is_short_is_one_error_found_at_once(run_cli, tmp_path):
+    """Fuzzing found it: a line of points deleted from the shipped 2-D table cell (1,600
+    points) made `hess check` read the whole literal again for each point (13 s)."""
+    lib = tmp_path / "models"
+    shutil.copytree(REPO / "models" / "HESS", lib / "HESS")
+    cell = lib / "HESS" / "Cells" / "NCA_M35A_Table.hess"
+    lines = cell.read_text(encoding="utf-8").split("\n")
+    row = next(i for i, line in enumerate(lines) if line.strip() == "{") + 1
+    cell.write_text("\n".join(lines[:row] + lines[row + 1:]), encoding="utf-8")
+    t = time.process_time()
+    code, _, err = run_cli("check", cell, f"--lib={lib}")
+    seconds = time.process_time() - t
+    assert code == 1
+    assert err.count("the rows of an array literal differ in size") == 1, err
+    assert seconds < 4.0, f"{seconds:.1f} s CPU"
 
 
 # ---- the stdlib table classes ------------------------------------------------------------

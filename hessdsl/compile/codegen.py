@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import marshal
+import math
 import re
 import sys
 
@@ -204,7 +205,7 @@ def generate_function(fname: str, args: list[str], assignments, outputs: list[st
 
 def load_functions(source: str) -> dict:
     """Execute generated source; returns its namespace (functions by name)."""
-    namespace: dict = {"numpy": numpy}
+    namespace: dict = {"numpy": numpy, "math": math}  # scalar code calls math
     exec(_bytecode(source), namespace)  # noqa: S102 - our own code
     return namespace
 

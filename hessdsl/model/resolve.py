@@ -263,7 +263,14 @@ class Resolver(ReferencesMixin, OperatorsMixin):
     def _elementof(self, e: ElementOf, inst, scope):
         key = (id(e.array), id(inst), id(scope))
         if key not in self._arrays:  # resolved once for all the elements of the array
-            self._arrays[key] = self.expr(e.array, inst, scope)
+            try:
+                self._arrays[key] = self.expr(e.array, inst, scope)
+            except HessError as err:
+                # and its error once: a table of 1600 points whose rows differ in size was
+                # read again for each of them (13 s, fuzzing found it)
+                self._arrays[key] = err
+        if isinstance(self._arrays[key], HessError):
+            raise self._arrays[key]
         value, dims = self._arrays[key]
         if isinstance(value, Arr):
             if value.shape != e.shape:
