@@ -13,7 +13,6 @@ import pytest
 import hessdsl
 from hessdsl.compile.contract import CONVERTER
 from hessdsl.compile.lossless import lossless_values
-from hessdsl.diagnostics import HessError
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.library import Library, library_roots
 from hessdsl.resources import stdlib_root
@@ -21,7 +20,6 @@ from hessdsl.solve.dp import solve_dp
 
 HERE = Path(__file__).parent
 SHORT = HERE / "data" / "short_study.hess"
-SMOOTH = HERE / "data" / "wirings" / "smooth_converter.hess"
 
 
 def _flat(path: Path, qname: str):
@@ -44,15 +42,6 @@ def test_every_converter_of_a_topology_is_lossless_at_its_efficiency_bound():
     assert len(converters) == 2
     # P_bat = P_bus/eta or P_bus*eta: the loss P_bat - P_bus vanishes at eta = 1 (its max)
     assert lossless_values(flat, converters) == {f"{c}.eta": 1.0 for c in converters}
-
-
-def test_a_converter_no_bound_makes_lossless_is_refused_at_its_loss():
-    with pytest.raises(HessError) as err:
-        hessdsl.load(SMOOTH).lossless()  # its loss k*P_bus^2, with k unbounded
-    (d,) = err.value.diagnostics
-    assert "converter 'hess.dcdc'" in d.message and "P_loss" in d.message
-    # at the user's equation of the loss
-    assert (Path(d.span.path).name, d.span.line) == (SMOOTH.name, 14)
 
 
 def test_with_overrides_keeps_what_the_study_was_loaded_with(short):

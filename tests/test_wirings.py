@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import hessdsl
+from hessdsl.diagnostics import HessError
 from hessdsl.solve.pmp import drive_for, simulate
 from hessdsl.solve.verify import balance_residual, brute_force_excess
 
@@ -46,6 +47,15 @@ def test_a_state_of_the_topology_outside_the_stores_is_integrated(smooth):
     drive = drive_for(group, study.cycle.intervals, study.cycle.samples.distance_m)
     sim = simulate(group, drive, study.objective)
     np.testing.assert_allclose(sim.final["hess.E_bus"], sim.totals["E_em"], rtol=1e-12)
+
+
+def test_a_converter_no_bound_makes_lossless_is_refused_at_its_loss(smooth):
+    with pytest.raises(HessError) as err:
+        smooth.lossless()  # its loss k*P_bus^2, with k unbounded
+    (d,) = err.value.diagnostics
+    assert "converter 'hess.dcdc'" in d.message and "P_loss" in d.message
+    # at the user's equation of the loss
+    assert (Path(d.span.path).name, d.span.line) == (SMOOTH.name, 14)
 
 
 HEAD = "import HESS.*;\nimport HESS.Units.*;\n\n"
