@@ -1,6 +1,6 @@
 """The compiled kernel alone on a study (default the paper study: 303 designs x 9000 steps):
 its time in ms and in ns per step and design, on one thread and on every core, next to the
-time of the vehicle's demand over the cycle (computed before the kernel runs).
+time of the vehicle's demand over the cycle (computed before the kernel runs, best of --repeat).
 
     python benchmarks/kernel.py [--study FILE] [--objective energy] [--repeat 5]
 
@@ -31,14 +31,19 @@ def main() -> None:
     opts = ap.parse_args()
     study = hessdsl.load(opts.study)
     batches = []
-    vehicle = 0.0
     for b in study.batches():
-        t = time.perf_counter()
-        drive = study.drive(b.group, b.cycle)
-        vehicle += time.perf_counter() - t
+        drive = study.drive(b.group, b.cycle)  # loads (or compiles) the vehicle's loop
         module = load_kernel(kernel_source(b.group.split, b.group.contract,
                                            b.group.objectives[opts.objective]))
         batches.append((b.group, drive, module))
+
+    def demand() -> float:
+        t = time.perf_counter()
+        for b in study.batches():
+            study.drive(b.group, b.cycle)
+        return time.perf_counter() - t
+
+    vehicle = min(demand() for _ in range(opts.repeat))
     cells = sum(g.n * len(d.dt) for g, d, _ in batches)
 
     def run(workers: int) -> tuple[float, float]:
@@ -58,7 +63,7 @@ def main() -> None:
     designs = sum(g.n for g, _, _ in batches)
     print(f"{designs} designs x {cells // designs} steps, objective {opts.objective}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"vehicle demand (compiled loop, once): {vehicle * 1e3:8.1f} ms")
+    print(f"vehicle demand (compiled loop): {vehicle * 1e3:8.1f} ms")
     for workers in sorted({1, os.cpu_count() or 1}):
         t, cpu = min(run(workers) for _ in range(opts.repeat))
         print(f"kernel, {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "
