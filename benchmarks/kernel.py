@@ -11,8 +11,10 @@ Each figure is the best of ``--repeat`` runs in this process, after a first run 
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import time
+from collections import Counter
 from pathlib import Path
 
 import hessdsl
@@ -21,6 +23,82 @@ from hessdsl.solve.kernel import load_kernel, run_kernel
 from hessdsl.solve.pmp import kernel_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+TRANSCENDENTAL = ("exp", "log", "sqrt", "pow")
+
+
+def operations(source: str) -> tuple[dict[str, Counter], Counter]:
+    """What the generated source writes: per function its exp, log, sqrt, pow (a power with a
+    non-integer exponent) and divisions, and how often the kernel's time loop may call each
+    function per step (a call site once, in the minimiser's loop once per candidate)."""
+    tree = ast.parse(source)
+    defs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
+    ops: dict[str, Counter] = {}
+    for name, f in defs.items():
+        c = Counter()
+        for node in ast.walk(f):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and \
+                    node.func.attr in TRANSCENDENTAL:
+                c[node.func.attr] += 1
+            elif isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div):
+                c["div"] += 1
+            elif isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow) and \
+                    not _integer(node.right):
+                c["pow"] += 1
+        ops[name] = c
+    loop = next(n for n in ast.walk(defs["kernel"]) if isinstance(n, ast.For) and
+                getattr(n.target, "id", None) == "k")
+    sites: Counter = Counter()
+
+    def visit(node, times: int) -> None:
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and \
+                node.func.id in defs:
+            sites[node.func.id] += times
+        if isinstance(node, ast.For) and node is not loop and isinstance(node.iter, ast.Tuple):
+            times *= len(node.iter.elts)  # the minimiser's loop over its candidates
+        for child in ast.iter_child_nodes(node):
+            visit(child, times)
+
+    visit(loop, 1)
+    return ops, sites
+
+
+def _integer(node) -> bool:
+    """A literal integer exponent (numba multiplies: no pow call), e.g. 2, -1.0."""
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        node = node.operand
+    return isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and \
+        float(node.value).is_integer()
+
+
+def print_operations(source: str) -> None:
+    ops, sites = operations(source)
+    print("written in the kernel's source (a function's operations per call; calls: how often "
+          "the time loop may call it per step, at most):")
+    print(f"  {'function':<28} {'calls':>5} " + " ".join(f"{o:>5}" for o in
+                                                      (*TRANSCENDENTAL, "div")))
+    total = Counter()
+    for name, n in sorted(sites.items()):
+        inner = Counter(ops[name])
+        for callee, k in operations_called(source, name).items():
+            for o, m in ops[callee].items():
+                inner[o] += k * m
+        for o, m in inner.items():
+            total[o] += n * m
+        print(f"  {name:<28} {n:>5} " + " ".join(f"{inner[o]:>5}" for o in
+                                                (*TRANSCENDENTAL, "div")))
+    print(f"  {'per step and design, at most':<28} {'':>5} " + " ".join(f"{total[o]:>5}" for o in
+                                                            (*TRANSCENDENTAL, "div")))
+
+
+def operations_called(source: str, name: str) -> Counter:
+    """The generated functions ``name`` calls, with their call sites (one level down)."""
+    tree = ast.parse(source)
+    defs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
+    return Counter(n.func.id for n in ast.walk(defs[name])
+                   if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and
+                   n.func.id in defs and n.func.id != name)
 
 
 def main() -> None:
@@ -33,9 +111,9 @@ def main() -> None:
     batches = []
     for b in study.batches():
         drive = study.drive(b.group, b.cycle)  # loads (or compiles) the vehicle's loop
-        module = load_kernel(kernel_source(b.group.split, b.group.contract,
-                                           b.group.objectives[opts.objective]))
-        batches.append((b.group, drive, module))
+        source = kernel_source(b.group.split, b.group.contract,
+                               b.group.objectives[opts.objective])
+        batches.append((b.group, drive, load_kernel(source)))
 
     def demand() -> float:
         t = time.perf_counter()
@@ -64,6 +142,7 @@ def main() -> None:
     print(f"{designs} designs x {cells // designs} steps, objective {opts.objective}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"vehicle demand (compiled loop): {vehicle * 1e3:8.1f} ms")
+    print_operations(source)
     for workers in sorted({1, os.cpu_count() or 1}):
         t, cpu = min(run(workers) for _ in range(opts.repeat))
         print(f"kernel, {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "
