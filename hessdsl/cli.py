@@ -327,8 +327,8 @@ class _ProgressBar:
 
 
 def _run(args) -> int:
-    # the solver and the writers (numba, numpy, pyarrow) load only for the commands that solve
-    from hessdsl.results import export, frames
+    # the solver and the writers (numba, numpy) load only for the commands that solve
+    from hessdsl.results import export
     from hessdsl.solve.study import load
     from hessdsl.views.tables import pair_table, point_table
 
@@ -369,10 +369,13 @@ def _run(args) -> int:
         export.write_atomic(args.csv, export.csv_text(results))
     if args.traces:
         export.write_traces(results, args.traces)
-    if args.parquet:
-        frames.write_parquet(results, args.parquet)
-    if args.traces_parquet:
-        frames.write_traces_parquet(results, args.traces_parquet)
+    if args.parquet or args.traces_parquet:
+        from hessdsl.results import frames  # pyarrow (60 ms to import): only for Parquet
+
+        if args.parquet:
+            frames.write_parquet(results, args.parquet)
+        if args.traces_parquet:
+            frames.write_traces_parquet(results, args.traces_parquet)
     if args.rrd:
         from hessdsl.views.rerun_log import write_recording  # rerun: only with --rrd
 

@@ -10,6 +10,7 @@ error. HESS_NO_CACHE turns every cache off.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
 import pickle
 import tempfile
@@ -40,6 +41,20 @@ def digest(*parts: str | bytes) -> str:
 def source_digest(*files: Path) -> str:
     """A digest of the files' bytes: the code an entry was made by."""
     return digest(*(f.read_bytes() for f in files))
+
+
+def installed(package: str) -> str:
+    """What identifies an installed package's code, cheaply: its top module's path, size and
+    modification time (importlib.metadata searches the installed distributions for a
+    version: 8 ms for pint's and lark's on every warm start). Another version installed is
+    another stamp: a stale entry is never found."""
+    spec = importlib.util.find_spec(package)
+    origin = spec.origin if spec is not None and spec.origin else ""
+    try:
+        stat = os.stat(origin)
+    except OSError:
+        return f"{package}: not found"
+    return f"{origin}:{stat.st_size}:{stat.st_mtime_ns}"
 
 
 def load_pickle(kind: str, key: str):

@@ -8,7 +8,6 @@ instead, and Lark itself is not even imported.
 from __future__ import annotations
 
 import functools
-from importlib.metadata import version
 from pathlib import Path
 
 from hessdsl import __version__, diskcache
@@ -63,7 +62,7 @@ def read_source(path: str | Path) -> str:
 def _parser_digest() -> str:
     here = Path(__file__).parent
     parser_code = ("ast.py", "builtins.py", "grammar.py", "habits.py", "parser.py", "to_ast.py")
-    return diskcache.digest(__version__, version("lark"), diskcache.source_digest(
+    return diskcache.digest(__version__, diskcache.installed("lark"), diskcache.source_digest(
         grammar_path(), *(here / f for f in parser_code)))
 
 

@@ -13,7 +13,6 @@ import math
 import re
 from dataclasses import dataclass
 from fractions import Fraction
-from importlib.metadata import version
 from pathlib import Path
 from tokenize import TokenError  # pint's tokenizer raises it on some garbage
 
@@ -81,8 +80,8 @@ def _parse(text: str) -> UnitInfo | str:
 
 @functools.cache
 def _known_key() -> str:
-    """What a unit's reading depends on: pint's version and this module (its definitions)."""
-    return diskcache.digest(version("pint"), diskcache.source_digest(Path(__file__)))
+    """What a unit's reading depends on: pint's code and this module (its definitions)."""
+    return diskcache.digest(diskcache.installed("pint"), diskcache.source_digest(Path(__file__)))
 
 
 @functools.cache
