@@ -57,6 +57,8 @@ class Study:
         self.compiled = compiled
         self.loaded_with = loaded_with or LoadedWith(study_name=compiled.name)
         self.minimiser = "auto"  # or "numeric": every objective minimised numerically
+        # per group index: what every point of the group reports alike (_point)
+        self._group_facts: dict[int, tuple] = {}
         span = compiled.study.entry.node.span
         self.name = compiled.name
         self.cycles: list[DriveCycle] = []
@@ -373,7 +375,9 @@ class Study:
                  **per_store("E_{}_kWh", lambda s: param(s.var("E_store")) / KWH),
                  "P_design_kW": param(f"{contract.topology}.P_design") / 1e3,
                  "design_constraints_ok": float(not sim.design_failures[j])}
-        covered = deliverable_power(group)
+        if gi not in self._group_facts:
+            self._group_facts[gi] = deliverable_power(group), store_info(group)
+        covered, info = self._group_facts[gi]
         if covered is not None:
             extra["P_deliverable_kW"] = param(covered) / 1e3
         if lam is not None:  # the shot co-states: lam_V, and per store where several
@@ -383,7 +387,6 @@ class Study:
                 held = compiled_objective(group, objective).stores(contract, group.params)
                 extra.update({f"lam_{s.name}_V": float(x) for s, x in zip(held, row,
                                                                            strict=True)})
-        info = store_info(group)
         values = dict(part.value_points[j])
         pair = (*[s["cell"] for s in info], *self._sweep_labels(group, values))
         feasible, reason = bool(sim.feasible[j]), sim.reasons[j]
