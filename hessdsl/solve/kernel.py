@@ -11,10 +11,27 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from numba.core.registry import cpu_target
 
 from hessdsl.compile import cache
 
 _LOADED: dict[str, object] = {}
+
+
+def _start_numba() -> None:
+    """Build numba's target context before the first generated module is used. Building it
+    imports numba's numpy registries, which import scipy.linalg only to learn whether
+    np.correlate may use BLAS (0.2 s of every warm run); the generated code never calls it,
+    so that import is refused meanwhile: np.correlate then uses numba's own inner product,
+    and np.dot and numba's linear algebra still import scipy.linalg when they are used."""
+    if "scipy.linalg" in sys.modules:
+        cpu_target.target_context.refresh()
+        return
+    sys.modules["scipy.linalg"] = None  # an import of it raises ImportError meanwhile
+    try:
+        cpu_target.target_context.refresh()
+    finally:
+        del sys.modules["scipy.linalg"]
 
 
 def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None:
@@ -58,6 +75,8 @@ def load_kernel(source: str):
     digest = hashlib.sha256(source.encode()).hexdigest()[:24]
     if digest in _LOADED:
         return _LOADED[digest]
+    if not _LOADED:
+        _start_numba()
     folder = cache.cache_dir() / "kernels"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"hess_kernel_{digest}.py"
