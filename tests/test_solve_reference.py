@@ -239,3 +239,27 @@ def test_optimum_per_pair_matches_reference(runs, name):
         # the optimum is a reference argmin (ties: identical sizings, e.g. LFP 0.08/0.09)
         assert ref[best.gamma] <= j_min + 1e-9 * abs(j_min), (pair, best.gamma, ref)
         assert best.gamma == min(g for g, j in ref.items() if j <= j_min + 1e-9 * abs(j_min))
+
+
+@pytest.mark.parametrize("name", ["PairsStudy", "HarshStudy"])
+def test_the_compiled_vehicle_loop_is_the_reference_vehicle_at_every_step(runs, name):
+    """The motor power, shaft power and motor loss the compiled vehicle loop computes
+    (compile/vehicle_source) for every design and interval, against the reference's vehicle
+    model with each design's cell mass (the grade of the harsh study included)."""
+    study = runs.get(name)[0]
+    samples = study.cycle.samples
+    t, v = np.asarray(samples.t, dtype=float), np.asarray(samples.v, dtype=float)
+    grade = np.asarray(samples.grade, dtype=float)
+    checked = 0
+    for batch in study.batches():
+        group = batch.group
+        drive = study.drive(group, batch.cycle)
+        masses = np.broadcast_to(group.params[group.contract.mass[0]], (group.n,))
+        for d in range(group.n):
+            ref = pr.vehicle_power(t, v, float(masses[d]), grade)
+            for ours, theirs in ((drive.P_em, "P_em"), (drive.P_shaft, "P_shaft"),
+                                 (drive.P_loss_em, "P_loss_em")):
+                np.testing.assert_allclose(ours[:, d], ref[theirs], rtol=1e-12, atol=1e-6,
+                                           err_msg=f"{theirs} of design {d}")
+            checked += 1
+    assert checked == study.total_points
