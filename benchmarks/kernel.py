@@ -18,7 +18,7 @@ from collections import Counter
 from pathlib import Path
 
 import hessdsl
-from hessdsl.compile.kernel_source import kernel_source
+from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.kernel import load_kernel, run_kernel
 from hessdsl.solve.pmp import kernel_arrays
 
@@ -111,9 +111,9 @@ def main() -> None:
     batches = []
     for b in study.batches():
         drive = study.drive(b.group, b.cycle)  # loads (or compiles) the vehicle's loop
-        source = kernel_source(b.group.split, b.group.contract,
-                               b.group.objectives[opts.objective])
-        batches.append((b.group, drive, load_kernel(source)))
+        sources = kernel_sources(b.group.split, b.group.contract,
+                                 b.group.objectives[opts.objective])
+        batches.append((b.group, drive, load_kernel(*sources)))
 
     def demand() -> float:
         t = time.perf_counter()
@@ -142,7 +142,7 @@ def main() -> None:
     print(f"{designs} designs x {cells // designs} steps, objective {opts.objective}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"vehicle demand (compiled loop): {vehicle * 1e3:8.1f} ms")
-    print_operations(source)
+    print_operations("\n".join(sources))
     for workers in sorted({1, os.cpu_count() or 1}):
         t, cpu = min(run(workers) for _ in range(opts.repeat))
         print(f"kernel, {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "

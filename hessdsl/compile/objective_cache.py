@@ -66,10 +66,14 @@ class ObjectiveCode:
         """(split, functions over numpy arrays) of the objective ``key``."""
         if key not in self._views:
             split = dict(self.topology, objective=key, args=dict(self.topology["args"]),
-                         outputs=dict(self.topology["outputs"]), closed_form=[])
+                         outputs=dict(self.topology["outputs"]), closed_form=[],
+                         topology_source=self.topology["source"], objective_source="",
+                         objective_functions=[])
             for k in self._covering(key):
                 part = self._payload(k)
                 split["source"] += "\n" + part["source"]
+                split["objective_source"] += "\n" + part["source"]
+                split["objective_functions"] += list(part["args"])
                 split["array_source"] += "\n" + part["array_source"]
                 split["args"].update(part["args"])
                 split["outputs"].update(part["outputs"])

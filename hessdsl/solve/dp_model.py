@@ -14,7 +14,7 @@ from collections import ChainMap
 import numpy as np
 
 from hessdsl.compile.kernel_parts import INTERVAL_TOLERANCE, parameter_names
-from hessdsl.compile.kernel_source import kernel_source
+from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.compile.names import LAM
 from hessdsl.compile.objective_cache import with_objective
 from hessdsl.diagnostics import Diagnostic, HessError, Span
@@ -105,8 +105,8 @@ class Model:
                 evaluate(group.flat.variables[s].start, env), dtype=float), (self.n,)).copy()
                 for s in self.states}
         self.lim = limit_arrays(group, env, self.constraints, self.n)  # (limits, 2, D)
-        self.kernel = load_kernel(kernel_source(group.split, contract,
-                                                group.objectives[self.rate]))
+        self.kernel = load_kernel(*kernel_sources(group.split, contract,
+                                                  group.objectives[self.rate]))
         exists = store_exists(group)
         self.exists = {st.name: exists[:, j] for j, st in enumerate(contract.stores)}
         self.on = [c["store"] for c in self.constraints]

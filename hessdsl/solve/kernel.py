@@ -1,9 +1,8 @@
-"""Running the generated kernel (hessdsl.compile.kernel_source): the module imported from
+"""Running the generated kernel (hessdsl.compile.kernel_source): its modules imported from
 the cache folder (numba caches its machine code there), the designs in chunks on threads."""
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import sys
@@ -14,6 +13,7 @@ import numpy as np
 from numba.core.registry import cpu_target
 
 from hessdsl.compile import cache
+from hessdsl.compile.kernel_source import module_name
 
 _LOADED: dict[str, object] = {}
 
@@ -70,16 +70,25 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
         list(pool.map(lambda ab: part(*ab), zip(edges[:-1], edges[1:], strict=True)))
 
 
-def load_kernel(source: str):
-    """Import the kernel module from the cache folder (numba caches its machine code there)."""
-    digest = hashlib.sha256(source.encode()).hexdigest()[:24]
-    if digest in _LOADED:
-        return _LOADED[digest]
+def load_kernel(*sources: str):
+    """Import generated modules from the cache folder (numba caches their machine code
+    there), in order (a kernel's topology module before the kernel that imports it); returns
+    the last."""
+    module = None
+    for source in sources:
+        module = _load(source)
+    return module
+
+
+def _load(source: str):
+    name = module_name(source)
+    if name in _LOADED:
+        return _LOADED[name]
     if not _LOADED:
         _start_numba()
     folder = cache.cache_dir() / "kernels"
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"hess_kernel_{digest}.py"
+    path = folder / f"{name}.py"
     if not path.exists() or path.read_text(encoding="utf-8") != source:
         # a unique temporary name: two processes (Dask workers, test workers) may write the
         # same kernel at once, and each rename is atomic
@@ -87,10 +96,9 @@ def load_kernel(source: str):
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(source)
         os.replace(tmp, path)
-    name = f"hess_kernel_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
-    _LOADED[digest] = module
+    _LOADED[name] = module
     return module

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hessdsl.compile.kernel_parts import FAIL, costates, leaf
-from hessdsl.compile.kernel_source import kernel_source
+from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.compile.objective_cache import with_objective
 from hessdsl.compile.vehicle_source import vehicle_grid_source
 from hessdsl.diagnostics import Located
@@ -147,8 +147,8 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     contract = group.contract
     objective = compiled_objective(group, objective)
     group = with_objective(group, objective)
-    module = load_kernel(kernel_source(group.split, contract, objective,
-                                       numeric=minimiser == "numeric"))
+    module = load_kernel(*kernel_sources(group.split, contract, objective,
+                                         numeric=minimiser == "numeric"))
     arrays = kernel_arrays(group, module, drive, lam, keep_traces)
     n, steps, constraints = group.n, len(drive.dt), group.split["constraints"]
     run_kernel(module, arrays, n)
