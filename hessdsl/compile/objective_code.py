@@ -19,6 +19,7 @@ import re
 
 import sympy as sp
 from sympy.functions.elementary.piecewise import ExprCondPair
+from sympy.solvers.solvers import unrad
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.implicit import algebraic_in
@@ -122,6 +123,21 @@ def abs_as_piecewise(expr):
     return expr.replace(sp.Abs, lambda z: sp.Piecewise((z, z >= 0), (-z, True)))
 
 
+def _quintic_or_more(expr, u) -> bool:
+    """Whether ``expr`` = 0, its square roots squared away, is a polynomial of degree 5 or
+    more in ``u``: it has no roots in radicals in general, and SymPy spent over a minute
+    factoring one (a smooth converter's loss, degree 6) to return none the kernel could use.
+    Such an objective is minimised numerically at once. (The paper's energy rate gives a
+    cubic, whose roots SymPy writes in real form.) Where the roots cannot be squared away,
+    SymPy is asked as before."""
+    try:
+        free = unrad(expr, u)
+        poly = sp.Poly(sp.numer(sp.together(free[0] if free else expr)), u)
+    except (NotImplementedError, ValueError, sp.PolynomialError):
+        return False
+    return poly.degree() >= 5
+
+
 def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
     """rate/drate/newton of the objective ``key`` (``rate``: a SymPy expression of the
     control ``control``; ``extra``: its co-states), and its closed-form minimisers on each
@@ -141,14 +157,15 @@ def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
         roots = []
         if algebraic_in(d_side, {u}):
             d_side, coefficients = _abstract(d_side, u)
-            try:
-                # no checking: a spurious root of the squared equation is only one more
-                # admissible candidate; the solver keeps the candidate with the least rate
-                roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
-            except NotImplementedError:
-                roots = []
-            if any(r.has(sp.I) for r in roots):
-                roots = []  # Cardano's complex form of a cubic's real roots: numeric
+            if not _quintic_or_more(d_side, u):
+                try:
+                    # no checking: a spurious root of the squared equation is only one more
+                    # admissible candidate; the solver keeps the candidate with the least rate
+                    roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
+                except NotImplementedError:
+                    roots = []
+                if any(r.has(sp.I) for r in roots):
+                    roots = []  # Cardano's complex form of a cubic's real roots: numeric
         sides.append((side, [sign * r.xreplace(coefficients) for r in roots]))
     closed = all(roots for _, roots in sides)
     if closed:
