@@ -2,14 +2,15 @@
 
 The scalar function generated from the vehicle's equations (compile/study) runs at every
 step and design: what depends on the step (speed, acceleration, grade, the clock) is read
-once per step, what depends on the design (the mass fed back from the storage) once per
-design, and nothing is held as a temporary array of steps x designs (numpy needed a dozen
-of them for the road load: the demand cost more than the power split's kernel).
+once per step, the design's parameters (the mass fed back from the storage among them) in
+the loop over designs inside it, and nothing is held as a temporary array of steps x
+designs (numpy needed a dozen of them for the road load: the demand cost more than the power
+split's kernel).
 """
 
 from __future__ import annotations
 
-JIT = "numba.njit(cache=True, error_model='numpy', nogil=True)"
+from hessdsl.compile.kernel_source import JIT
 
 
 def vehicle_grid_source(vehicle: dict, step_inputs: list[str]) -> str:
