@@ -18,7 +18,7 @@ import numpy as np
 from hessdsl.compile.kernel_parts import FAIL, costates, leaf
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.compile.objective_cache import with_objective
-from hessdsl.compile.vehicle_source import vehicle_grid_source
+from hessdsl.compile.vehicle_source import split_arguments, vehicle_grid_source
 from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
@@ -59,13 +59,13 @@ def drive_for(group, intervals, distance_m: float) -> Drive:
     if contract.mass is not None:  # the topology's mass, fed back to the vehicle
         topology_mass, vehicle_mass = contract.mass
         design[vehicle_mass] = group.params[topology_mass]
-    args = group.vehicle["args"]
     module = load_kernel(vehicle_grid_source(group.vehicle, list(step)))
-    rows = np.empty((sum(a in step for a in args), intervals.n))
-    columns = np.empty((len(args) - len(rows), n))
-    for i, a in enumerate(a for a in args if a in step):
+    by_step, by_design = split_arguments(group.vehicle, list(step))
+    rows = np.empty((len(by_step), intervals.n))
+    columns = np.empty((len(by_design), n))
+    for i, a in enumerate(by_step):
         rows[i] = step[a]
-    for i, a in enumerate(a for a in args if a not in step):
+    for i, a in enumerate(by_design):
         columns[i] = np.broadcast_to(np.asarray(design[a], dtype=float), (n,))
     out = np.empty((len(group.vehicle["outputs"]), intervals.n, n))
     module.vehicle_grid(rows, columns, out)
