@@ -571,6 +571,12 @@ REGRESSION_CASES = [
     # the depth limit); and the same growth through distinct classes
     Regression("contains_itself.hess", 2, 5, "'b1' is a 'B' inside a 'B': a model cannot"),
     Regression("component_bomb.hess", 2, 1, "'C0' has more than 5000 component instances"),
+    # 28 such classes: each one built up to the budget before it was refused (13 s)
+    Regression("component_bomb_deep.hess", 3, 1, "'D0' has more than 5000 component "
+                                                 "instances"),
+    # OverflowError (exit 70): int() of an infinite array size
+    Regression("infinite_array_size.hess", 3, 10, "the size of 'x' must be a whole number >= "
+                                                  "0, found inf"),
     # ValueError (exit 70): units.describe() of the 'dims' of a string in an if branch
     Regression("if_string_branch.hess", 3, 27, "found 1 (dimensionless) and a string"),
     # a chain of 40 type definitions is not a cycle

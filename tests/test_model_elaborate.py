@@ -248,6 +248,41 @@ def test_extends_cycle_is_reported_with_the_cycle(tmp_path):
     assert d.message == "extends cycle: S -> S"
 
 
+def _doubling_classes(levels: int) -> str:
+    """L0 holds two L1, each two L2, …: 2**levels - 1 instances below L0, plus a leaf."""
+    text = "".join(f"model L{k}\n  L{k + 1} a, b;\nend L{k};\n" for k in range(levels))
+    return text + f"model L{levels}\n  Real x;\nequation\n  x = 1;\nend L{levels};\n"
+
+
+def test_too_many_instances_is_refused_before_any_is_built(tmp_path, monkeypatch):
+    # L0 of 20 levels has 2**21 - 1 instances: refused from its declarations alone, the
+    # same message as the budget gives while building
+    built = []
+    real = Elaborator._instantiate
+    monkeypatch.setattr(Elaborator, "_instantiate",
+                        lambda self, *a: built.append(a[0].name) or real(self, *a))
+    (d,) = errors_of(tmp_path, _doubling_classes(20), "L0")
+    assert d.message == "'L0' has more than 5000 component instances"
+    assert built == []
+    # through extends and a literal array size, too
+    holder = _doubling_classes(20) + "model H\n  extends L1;\n  L2 more[3];\nend H;\n"
+    (d,) = errors_of(tmp_path, holder, "H")
+    assert d.message == "'H' has more than 5000 component instances"
+
+
+def test_what_a_modifier_can_shrink_is_not_counted_ahead(tmp_path):
+    # an array sized by a parameter may be empty, and a replaceable component may become a
+    # small class: neither is refused from its declaration
+    text = _doubling_classes(20) + (
+        "model Small\n  Real x;\nequation\n  x = 2;\nend Small;\n"
+        "model Empty\n  parameter Integer n = 0;\n  L0 none[n];\n  Real y;\n"
+        "equation\n  y = 1;\nend Empty;\n"
+        "model Swapped\n  replaceable L0 big constrainedby Small;\nend Swapped;\n"
+        "model UsesSmall\n  Swapped s(redeclare Small big);\nend UsesSmall;\n")
+    assert "y" in flatten_text(tmp_path, text, "Empty").variables
+    assert "s.big.x" in flatten_text(tmp_path, text, "UsesSmall").variables
+
+
 def test_duplicate_declarations(tmp_path):
     text = "model M\n  Real x;\n  parameter Real x = 1;\nequation\n  x = 2;\nend M;\n"
     (d,) = errors_of(tmp_path, text, "M")

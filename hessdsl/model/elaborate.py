@@ -31,7 +31,8 @@ class Elaborator(InstantiateMixin, StructuralMixin):
         self.errors: list[Diagnostic] = []
         self._open: list[tuple[str, ...]] = []  # classes being instantiated, outermost first
         self._instances = 0  # instances made by the current flatten (a budget, see below)
-        self._root_span: Span | None = None
+        self._fewest: dict[tuple[str, ...], dict[str, int]] = {}  # _fewest_elements
+        self._root_span: Span | None = None  # of the outermost class being instantiated
         self._root_partial = False
         # replaceable components left at a partial class (reported once per component)
         self._unreplaced: list[tuple[tuple[str, ...], ClassEntry, ClassEntry,
@@ -55,7 +56,6 @@ class Elaborator(InstantiateMixin, StructuralMixin):
     def flatten(self, entry: ClassEntry, mods: ModTree | None = None,
                 check_values: bool = True) -> FlatModel:
         self._instances = 0
-        self._root_span = entry.node.span if entry.node else None
         self._root_partial = bool(entry.node and entry.node.partial)
         self._unreplaced, self._top_spans = [], {}
         self.structural = set()

@@ -3,6 +3,8 @@ merged outer-first, replaceable components redeclared, array declarations expand
 
 from __future__ import annotations
 
+import math
+
 from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import ATTRIBUTES
@@ -53,19 +55,75 @@ class InstantiateMixin:
             raise HessError(Diagnostic(entry.node.span if entry.node else Span(entry.name),
                                        f"components nest more than 64 deep in '{entry.name}'",
                                        ("does a model contain itself?",)))
-        self._instances += 1
-        if self._instances > MAX_INSTANCES:  # components of components …: exponential growth
+        if not self._open:  # a model, or a function checked on its own: the budget's owner
+            self._root_span = entry.node.span if entry.node else None
+        # components of components …: exponential growth, refused before it is built when
+        # the class's own declarations already guarantee too many instances
+        if self._instances + self._fewest_instances(entry, ()) > MAX_INSTANCES:
             root = self._open[0] if self._open else entry.qname
             raise HessError(Diagnostic(self._root_span or Span(entry.name),
                                        f"'{'.'.join(root)}' has more than {MAX_INSTANCES} "
                                        "component instances",
                                        ("do components contain several components each, many "
                                         "levels deep?",)))
+        self._instances += 1
         self._open.append(entry.qname)
         try:
             return self._instantiate(entry, path, mods, depth)
         finally:
             self._open.pop()
+
+    def _fewest_instances(self, entry: ClassEntry, open_: tuple[tuple[str, ...], ...]) -> int:
+        """A lower bound of the instances one `entry` makes: itself and its elements' (its
+        bases' included), where no modifier can take them away. A replaceable component may
+        become any class and an array sized by a parameter may be empty: they count 1 and 0;
+        what is refused at its own line (a name declared twice, an array over the size
+        limit) counts 0, so that its own error is the one reported."""
+        return 1 + sum(self._fewest_elements(entry, open_).values())
+
+    def _fewest_elements(self, entry: ClassEntry,
+                         open_: tuple[tuple[str, ...], ...]) -> dict[str, int]:
+        """Element name → fewest instances, the first declaration of a name winning as in
+        _instantiate (bases first)."""
+        known = self._fewest.get(entry.qname)
+        if known is not None:
+            return known
+        node = entry.node
+        if node is None or entry.qname in open_ or len(open_) > 64:
+            return {}  # a cycle or a package: reported where it is instantiated
+        open_ = (*open_, entry.qname)
+        elements: dict[str, int] = {}
+        for ext in node.extends:
+            base = self._resolved_or_none(entry, ext.base)
+            if base is not None and base.kind != "type":
+                for name, n in self._fewest_elements(base, open_).items():
+                    elements.setdefault(name, n)
+        for decl in node.declarations:
+            if decl.name in elements:
+                continue
+            declared = self._resolved_or_none(entry, decl.type_name)
+            if declared is None or declared.kind in ("type", "package", "function"):
+                elements[decl.name] = 0
+                continue
+            size = 1
+            for sub in decl.subscripts:
+                literal = (isinstance(sub, ast.Num) and math.isfinite(sub.value)
+                           and sub.value >= 0 and sub.value == int(sub.value))
+                size *= int(sub.value) if literal else 0
+            if size > arrays.MAX_ELEMENTS:
+                size = 0
+            if size and "replaceable" not in decl.prefixes:
+                size *= self._fewest_instances(declared, open_)
+            elements[decl.name] = size
+        self._fewest[entry.qname] = elements
+        return elements
+
+    def _resolved_or_none(self, scope: ClassEntry, name) -> ClassEntry | None:
+        try:
+            found = self.lib.resolve(scope, name, Span(scope.name))
+        except HessError:
+            return None  # reported where the class is instantiated
+        return found if isinstance(found, ClassEntry) else None
 
     def _instantiate(self, entry: ClassEntry, path: tuple[str, ...], mods: ModTree,
                      depth: int) -> Instance:
@@ -220,7 +278,7 @@ class InstantiateMixin:
                 shape.append(value_shape[dim])
                 continue
             n = self.structural_value(sub, owner, scope, {}, "the size of an array")
-            if n != int(n) or n < 0:
+            if not math.isfinite(n) or n != int(n) or n < 0:
                 raise HessError(Diagnostic(sub.span, f"the size of '{decl.name}' must be a "
                                                      f"whole number >= 0, found {n:g}"))
             shape.append(int(n))

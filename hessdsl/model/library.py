@@ -74,6 +74,7 @@ class Library:
         self.texts: dict[str, str] = {}
         self._top: dict[str, ClassEntry | None] = {}
         self._file_entries: dict[tuple[str, str], ClassEntry] = {}
+        self._resolved: dict[tuple, tuple] = {}  # see resolve
         # every file and folder a lookup looked for, and whether it was there: a model built
         # from this library stays valid while the texts and these answers stay the same
         self.probes: dict[tuple[str, str], bool] = {}
@@ -246,6 +247,17 @@ class Library:
         """Resolve a class name as written inside ``scope`` (Modelica-like lexical rules)."""
         if len(name) == 1 and name[0] in BUILTIN_TYPES:
             return BuiltinType(name[0])
+        # every instance of a class resolves the same names again: a found class is kept (a
+        # name not found raises, with the span of each place that wrote it)
+        key = (id(scope), name, id(file))
+        known = self._resolved.get(key)
+        if known is None:  # scope and file are kept with the answer, so their ids stay theirs
+            known = self._resolved[key] = (scope, file, self._resolve_new(scope, name, span,
+                                                                          file))
+        return known[2]
+
+    def _resolve_new(self, scope: ClassEntry | None, name: tuple[str, ...], span: Span,
+                     file: ast.File | None) -> ClassEntry:
         first, candidates = self._resolve_first(scope, name[0], file)
         if first is None:
             # a misspelt section keyword ('equaton') reads as a declaration of that type
