@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import pytest_textual_snapshot
 from textual import events
+from textual.widgets import Input
 
 import hessdsl
 from hessdsl.views.tui.app import HessApp
@@ -237,6 +238,23 @@ async def test_gamma_grid_dialog(tmp_path):
     assert parse_grid("0:0.5:1") == [0.0, 0.5, 1.0]
     with pytest.raises(ValueError):
         parse_grid("1:0.1:0")
+
+
+@sync
+async def test_q_in_a_text_field_types_a_q(tmp_path):
+    """q quits from the table, but where a path or a grid is typed it is a letter."""
+    app = HessApp(None, out_dir=tmp_path, roots=[REPO / "tests" / "data"])
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.pause(0.1)
+        field = app.screen.query_one(Input)
+        field.focus()
+        await pilot.press(*"quick.hess")
+        assert app.is_running
+        assert field.value == "quick.hess"
+        field.blur()
+        await pilot.press("q")
+        await pilot.pause(0.1)
+        assert not app.is_running
 
 
 @sync

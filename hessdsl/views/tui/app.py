@@ -16,6 +16,7 @@ from textual import work
 from textual.app import App
 from textual.binding import Binding
 from textual.reactive import reactive
+from textual.widgets import Input, TextArea
 
 from hessdsl import __version__
 from hessdsl.diagnostics import HessError, SourceCache, render_all
@@ -69,7 +70,9 @@ class HessApp(App):
         Binding("W", "rrd_sweep", ".rrd sweep"),
         Binding("f", "figures", "figures"),
         Binding("s", "source", "source"),
-        Binding("q", "quit", "quit"),
+        # the app handles q itself, before the focused table: a key forwarded to the table
+        # waits behind its updates while a sweep streams (0.25 s on a busy machine)
+        Binding("q", "quit", "quit", priority=True),
     ]
 
     def __init__(self, path: str | None = None, *, gamma: list[float] | None = None,
@@ -197,6 +200,12 @@ class HessApp(App):
             f"{self.objective} · γ {grid_text(grid)} · {s.total_points} designs")
 
     # -- running ------------------------------------------------------------------------------
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """q types a q where text is typed (a path, the γ grid) instead of quitting."""
+        if action == "quit" and isinstance(self.focused, Input | TextArea):
+            return False
+        return True
+
     def action_run(self) -> None:
         if self.study is None:
             if self.path:
