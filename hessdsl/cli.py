@@ -235,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except KeyboardInterrupt:
         print("interrupted; no output files were written", file=sys.stderr)
+        _forget_interrupt()
         return EXIT_INTERRUPTED
     except Exception as err:  # noqa: BLE001 - the one place internal errors are turned into an exit code
         if getattr(args, "debug", False):
@@ -243,6 +244,16 @@ def main(argv: list[str] | None = None) -> int:
               f"--debug for the traceback and report it.", file=sys.stderr)
         return EXIT_INTERNAL
     return 0
+
+
+def _forget_interrupt() -> None:
+    """Exit with 130 although Ctrl-C came while code was executed from a string.
+
+    CPython marks an interrupt as unhandled when it leaves code run by ``exec`` of a string
+    (dataclasses, namedtuple and numba define functions that way), even if it is caught further
+    out; at exit the process then kills itself with SIGINT (exit -2) instead of returning our
+    code. Executing a string that ends normally clears that mark."""
+    exec("pass")  # noqa: S102 - a constant string, run for its side effect above
 
 
 def _rendered(diagnostics, sources: SourceCache) -> str:

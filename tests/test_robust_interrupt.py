@@ -58,3 +58,16 @@ def test_ctrl_c_while_solving(tmp_path):
 
     hessdsl.load(STUDIES, study_name="LongStudy")  # warm the cache: load() ends before solving
     assert_clean_stop(*interrupted_run(tmp_path, 4.0, dict(os.environ)))
+
+
+def test_ctrl_c_inside_code_run_from_a_string_still_exits_130(tmp_path):
+    """Ctrl-C landing in code that Python runs with exec() of a string (dataclasses and numba
+    define functions so) made `python -m hessdsl.cli` die by SIGINT at exit: rc -2, not 130,
+    although the interrupt was caught and reported (seen once in about 20 runs above)."""
+    (tmp_path / "interrupted_in_exec.py").write_text(
+        "import sys\nimport hessdsl.cli as cli\n"
+        "cli._run = lambda args: exec('raise KeyboardInterrupt')\n"
+        f"sys.exit(cli.main(['run', {str(STUDIES)!r}]))\n", encoding="utf-8")
+    proc = subprocess.run([sys.executable, "-m", "interrupted_in_exec"], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path)
+    assert (proc.returncode, proc.stderr) == (130, "interrupted; no output files were written\n")
