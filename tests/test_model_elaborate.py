@@ -517,6 +517,17 @@ def test_a_file_must_define_the_class_it_is_named_after(tmp_path):
     assert err.value.diagnostics[0].message == "file Named.hess must define class 'Named'"
 
 
+def test_a_class_in_a_broken_file_is_that_files_error_at_every_use(tmp_path):
+    # the second lookup of the class used to find the name marked absent: "unknown class"
+    write(tmp_path, {"Broken.hess": "model Broken\n  Real x = ;\nend Broken;\n",
+                     "M.hess": "model M\n  Broken a;\n  Broken b;\nend M;\n"})
+    for _ in range(2):
+        with pytest.raises(HessError) as err:
+            flatten_class(tmp_path, "M")
+        assert {(d.span.path, d.message) for d in err.value.diagnostics} == {
+            (str(tmp_path / "Broken.hess"), "unexpected ';'")}
+
+
 def test_within_a_missing_package(tmp_path):
     write(tmp_path, {"x.hess": "within Nowhere.Pkg;\nmodel X\nend X;\n"})
     lib = library(tmp_path)

@@ -177,11 +177,15 @@ class Library:
     def _top_level(self, name: str) -> ClassEntry | None:
         if name not in self._top:
             self._top[name] = None
-            for root in self.roots:
-                entry = self._entry_in_folder(root, name, (name,), None)
-                if entry is not None:
-                    self._top[name] = entry
-                    break
+            try:
+                for root in self.roots:
+                    entry = self._entry_in_folder(root, name, (name,), None)
+                    if entry is not None:
+                        self._top[name] = entry
+                        break
+            except HessError:
+                del self._top[name]  # a broken file is its error at every lookup, not absent
+                raise
         return self._top[name]
 
     def _entry_in_folder(self, folder: Path, name: str, qname, parent) -> ClassEntry | None:
