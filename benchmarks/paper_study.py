@@ -126,7 +126,10 @@ timing(library, "parsed", "parse")
 timing(cs, "elaborate_study", "elaborate")
 timing(ss, "compile_study", "load")
 timing(ss, "drive_for", "vehicle")
-code = hessdsl.cli.main(["run", sys.argv[1], "--quiet"])
+try:  # the installed command's way out (cli.program), so that the wall time is a user's
+    hessdsl.cli.program(["run", sys.argv[1], "--quiet"])
+except SystemExit as done:
+    code = done.code
 spent["total"] = time.perf_counter() - t0
 spent["compile"] = spent["load"] - spent["elaborate"]
 spent["elaborate"] -= spent["parse"]

@@ -7,6 +7,7 @@ Exit codes: 0 success, 1 user error (rendered diagnostics), 2 bad command line,
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import shlex
@@ -472,5 +473,16 @@ def fit_options(args) -> dict:
                 description=args.description, plot=args.plot, check=args.check, tables=tables)
 
 
+def program(argv: list[str] | None = None) -> None:
+    """`hess …` as a program (the installed command and `python -m hessdsl.cli`): main's exit
+    code, without the collector's passes over every object at interpreter exit. Those walk
+    what numba built to load the kernels: 0.2-0.3 s of a 2 s warm run. Objects are still freed
+    by their reference counts (hess has closed its files by then); only cyclic garbage is left
+    to the operating system. (Tests call main() in-process instead.)"""
+    code = main(argv)
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    program()

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -182,6 +185,21 @@ def test_hess_run_rrd(results, tmp_path, capsys):
     assert len(designs) == len(results.points)
     p = results.optimum(results.pairs()[0])
     check_design(entities, f"/pair/{p.pair[0]}-{p.pair[1]}/gamma_{p.gamma:.2f}", results, p)
+
+
+def test_the_hess_program_leaves_complete_files_at_exit(results, tmp_path):
+    """The installed command exits without the collector's last passes (cli.program): the
+    recording and the JSON it wrote are still complete when the process is gone."""
+    rrd, out = tmp_path / "run.rrd", tmp_path / "run.json"
+    proc = subprocess.run([sys.executable, "-m", "hessdsl.cli", "run", str(SHORT), "--rrd",
+                           str(rrd), "--json", str(out), "--quiet"], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    entities = chunks_by_entity(rrd)
+    assert len({e.rsplit("/", 1)[0] for e in entities if e.endswith("/info")}) == \
+        len(results.points)
+    pairs = json.loads(out.read_text(encoding="utf-8"))["pairs"]
+    assert sum(len(pair["points"]) for pair in pairs) == len(results.points)
 
 
 def test_select_designs(results):
