@@ -118,6 +118,23 @@ def test_completion_in_equations_extends_and_attributes(workspace):
     assert {"Cells", "Real", "Pack"} <= got
 
 
+def test_queries_about_a_class_whose_file_is_broken_say_nothing(tmp_path):
+    """`Broken.` typed where Broken.hess does not define Broken: completion, hover and the
+    outline answer nothing instead of raising, at every ask (a lookup of a broken file raises
+    its error each time)."""
+    (tmp_path / "Broken.hess").write_text("model Other\nend Other;\n", encoding="utf-8")
+    path = tmp_path / "m.hess"
+    saved = "model M\n  Real x;\nequation\n  x = 1;\nend M;\n"
+    path.write_text(saved, encoding="utf-8")
+    typed = saved + "model N\n  extends Broken.\n"  # outside M: looked up from the roots
+    analysis = analysed(Workspace(), path, typed)
+    for _ in range(2):
+        assert complete(analysis, position(typed, "Broken.", 7)) == []
+        hover(analysis, position(typed, "Broken."))
+        definition(analysis, position(typed, "Broken."))
+        symbols(analysis)
+
+
 def test_a_quick_fix_for_a_misspelt_keyword(workspace, tmp_path):
     path = tmp_path / "m.hess"
     path.write_text("model M\n  paramter Real a = 1;\nend M;\n", encoding="utf-8")

@@ -181,6 +181,15 @@ def node_chain(tree: ast.File, pos: Pos) -> list:
 # ---- resolution ----------------------------------------------------------------------------
 
 
+def quietly(lookup, *args):
+    """A library lookup made for a query: a class whose file does not read is no class here
+    (that file's error is its diagnostic), so that a query never raises."""
+    try:
+        return lookup(*args)
+    except HessError:
+        return None
+
+
 class Resolver:
     """Names of one file, resolved against its library and elaborated models."""
 
@@ -200,7 +209,7 @@ class Resolver:
             return None, None
         inner = top
         for c in classes[1:]:
-            inner = self.lib.child(inner, c.name) or inner
+            inner = quietly(self.lib.child, inner, c.name) or inner
         return top, inner
 
     def resolve_class(self, scope: ClassEntry | None, name: list[str]) -> ClassEntry | None:
@@ -250,7 +259,7 @@ class Resolver:
             full = ".".join(path[:i + 1])
             owner = None
             if flat is not None and full in flat.components:  # the class after redeclaration
-                owner = self.lib.find(tuple(flat.components[full].split(".")))
+                owner = quietly(self.lib.find, tuple(flat.components[full].split(".")))
             elif decl.type_name not in [(t,) for t in BUILTIN_TYPES]:
                 owner = self.resolve_class(declaring, list(decl.type_name))
                 if owner is not None and owner.kind == "type":

@@ -6,10 +6,18 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from hessdsl.diagnostics import HessError, source_lines
+from hessdsl.diagnostics import source_lines
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import ATTRIBUTES, BUILTIN_TYPES, FUNCTIONS
-from hessdsl.lsp.analysis import Analysis, Completion, Model, Pos, Resolver, node_chain
+from hessdsl.lsp.analysis import (
+    Analysis,
+    Completion,
+    Model,
+    Pos,
+    Resolver,
+    node_chain,
+    quietly,
+)
 from hessdsl.model import units
 from hessdsl.model.library import ClassEntry, Library
 
@@ -145,7 +153,7 @@ def _classes(r: Resolver, scope: ClassEntry | None, qualifier: list[str], model:
              ) -> list[Completion]:
     if qualifier:
         entry = r.resolve_class(scope, qualifier) if scope is not None else \
-            r.lib.find(tuple(qualifier))
+            quietly(r.lib.find, tuple(qualifier))
         if entry is None:
             return []
         return [_class_item(r.lib, entry, n) for n in dict.fromkeys(r.lib.child_names(entry))]
@@ -178,10 +186,7 @@ def _kind_of(c: ast.ClassDef) -> str:
 
 
 def _class_item(lib: Library, parent: ClassEntry, name: str) -> Completion:
-    try:
-        child = lib.child(parent, name)
-    except HessError:
-        child = None
+    child = quietly(lib.child, parent, name)
     kind = "package" if child is not None and child.kind == "package" else "class"
     detail = child.node.description if child is not None and child.node is not None else ""
     return Completion(name, kind, detail or "")
@@ -192,7 +197,7 @@ def _imported(lib: Library, imports, names: dict[str, Completion]) -> None:
         if imp.alias is not None:
             names.setdefault(imp.alias, Completion(imp.alias, "class", ".".join(imp.path)))
         elif imp.wildcard:
-            pkg = lib.find(imp.path)
+            pkg = quietly(lib.find, imp.path)
             if pkg is not None:
                 for n in lib.child_names(pkg):
                     names.setdefault(n, _class_item(lib, pkg, n))

@@ -13,7 +13,17 @@ from hessdsl.diagnostics import HessError, Span
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import FUNCTIONS
 from hessdsl.lang.printer import modifiers
-from hessdsl.lsp.analysis import Analysis, Hover, Location, Model, Pos, Resolver, Target, target_at
+from hessdsl.lsp.analysis import (
+    Analysis,
+    Hover,
+    Location,
+    Model,
+    Pos,
+    Resolver,
+    Target,
+    quietly,
+    target_at,
+)
 from hessdsl.model import units
 from hessdsl.model.evaluate import evaluate_parameters
 from hessdsl.model.flat import FlatVar
@@ -68,7 +78,7 @@ def _instance_hover(model: Model, r: Resolver, top: ClassEntry, scope: ClassEntr
         return _variable_hover(model, runs[0], flat.variables[name], declared)
     if flat is not None and name in flat.components:
         classes = list(dict.fromkeys(c.flat.components.get(name) for c in runs))
-        entry = model.lib.find(tuple(classes[0].split(".")))
+        entry = quietly(model.lib.find, tuple(classes[0].split(".")))
         head = f"**component** `{name}`: {_kind(entry)} `{classes[0]}`"
         if len(classes) > 1:
             head = (f"**component** `{name}`: one of " + ", ".join(f"`{c}`" for c in classes)

@@ -10,7 +10,7 @@ from pathlib import Path
 from hessdsl.diagnostics import HessError, Span, source_lines
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import KEYWORDS
-from hessdsl.lsp.analysis import IDENT, Analysis, Fix, Resolver, Symbol
+from hessdsl.lsp.analysis import IDENT, Analysis, Fix, Resolver, Symbol, quietly
 from hessdsl.model.library import ClassEntry
 
 
@@ -38,7 +38,7 @@ def _class_symbol(r: Resolver, entry: ClassEntry | None, c: ast.ClassDef) -> Sym
         children.append(Symbol(d.name, kind, Span(d.span.path, start.line, start.column,
                                                    d.span.end_line, d.span.end_column),
                                d.span, ".".join(d.type_name)))
-    children += [_class_symbol(r, r.lib.child(entry, k.name) if entry else None, k)
+    children += [_class_symbol(r, quietly(r.lib.child, entry, k.name) if entry else None, k)
                  for k in c.classes]
     for s in c.sweeps:
         children.append(Symbol(".".join(s.path), "sweep", s.span, s.span, "sweep"))
