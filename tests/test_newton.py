@@ -1,7 +1,8 @@
 """Loops without a closed form (compile/implicit): a user's Butler-Volmer cell
 (tests/data/newton, V = Voc - R0·I - a·asinh(I/I0)) solved per step by the generated damped
-Newton iteration, passively (no control) and behind a converter (inside the numeric
-minimiser), checked against scipy's brentq, a per-step brute force and the energy balance;
+Newton iteration, passively (no control), behind a converter (inside the numeric minimiser)
+and as the third store of two controls (inside the nested minimiser), checked against scipy's
+brentq, a per-step brute force and the energy balance;
 a loop without a root within its limits is an infeasible design named at its step."""
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy as sp
+from nested import nested_brute_force
 from scipy.optimize import brentq
 
 import hessdsl
@@ -64,7 +66,8 @@ def passive():
 def test_check_accepts_the_wirings_and_their_compile_stage(run_cli):
     code, out, err = run_cli("check", "--compile", STUDIES)
     assert code == 0, err
-    for study in ("Passive", "Active", "Overloaded", "FromZero", "FromStart", "OnTheBus"):
+    for study in ("Passive", "Active", "Overloaded", "FromZero", "FromStart", "OnTheBus",
+                  "ThreeStores"):
         assert f"study {study}: " in out
 
 
@@ -132,6 +135,30 @@ def test_newton_inside_the_minimiser_of_one_control():
         i = tr["I_bulk"][:, d] / np_
         residual = voc - BV["R0"] * i - BV["a"] * np.arcsinh(i / BV["I0"]) - tr["V_bulk"][:, d] / ns
         assert np.abs(residual).max() <= 1e-9
+    results = study.run()
+    assert all(p.feasible for p in results.points)
+    assert max(balance_residual(p) for p in results.points) <= 1e-9
+
+
+def test_newton_inside_the_minimiser_of_two_controls():
+    """The three-store wiring with its third store of Butler-Volmer cells: the inner
+    control's rate goes through the Newton block inside the nested minimiser. No point of a
+    dense grid over both controls beats the kernel's pair, the third store's currents
+    satisfy the cell's equation, and the energy balance closes."""
+    study = hessdsl.load(STUDIES, study_name="ThreeStores")
+    assert "energy" not in study.batches()[0].group.split["closed_form"]
+    worse, moved, part, sim = nested_brute_force(study, {"hess.gamma": 0.2, "hess.beta": 0.1},
+                                                 steps=None, inner_span=120e3)
+    assert worse == 0
+    # the Butler-Volmer store carries power at some steps of this gentle cycle; its rate goes
+    # through the Newton block at every candidate of every step
+    assert moved >= 5, moved
+    tr, params = sim.traces, part.kernel_params
+    ns, np_ = (float(np.ravel(params[f"hess.sc.{n}"])[0]) for n in ("Ns", "Np"))
+    voc = BV["V0"] + BV["k_soc"] * (tr["SoC_sc"][:, 0] - 0.5)
+    i = tr["I_sc"][:, 0] / np_
+    residual = voc - BV["R0"] * i - BV["a"] * np.arcsinh(i / BV["I0"]) - tr["V_sc"][:, 0] / ns
+    assert np.abs(residual).max() <= 1e-9
     results = study.run()
     assert all(p.feasible for p in results.points)
     assert max(balance_residual(p) for p in results.points) <= 1e-9

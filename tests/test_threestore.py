@@ -17,12 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from balance import assert_energy_balance
+from nested import nested_brute_force
 
 import hessdsl
 from hessdsl.diagnostics import HessError
-from hessdsl.model.evaluate import evaluate
-from hessdsl.solve.designs import subset
-from hessdsl.solve.pmp import drive_for, limit_arrays, simulate
 from hessdsl.solve.sustaining import CS_TOLERANCE
 
 STUDY = Path(__file__).parent / "data" / "threestore" / "three.hess"
@@ -125,64 +123,8 @@ def test_the_nested_minimiser_equals_a_brute_force_over_both_controls(three):
     """Replay the kernel's controls step by step (gamma 0.2, beta 0.1: all three stores) and
     search the admissible set densely at every step: every limit checked at every grid point
     by the compiled values; no admissible point has a lower rate than the kernel's choice."""
-    batch = three.batches()[0].group
-    at = [i for i, pt in enumerate(batch.value_points)
-          if (pt["hess.gamma"], pt["hess.beta"]) == (0.2, 0.1)]
-    part = subset(batch, np.array(at))
-    drive = drive_for(part, three.cycle.intervals, three.cycle.samples.distance_m)
-    sim = simulate(part, drive, "energy", keep_traces=True)
-    fn, args, outs = part.functions, part.split["args"], part.split["outputs"]
-    outer, inner = part.contract.controls
-    name1, name2 = (c.rsplit(".", 1)[1] for c in part.contract.controls)
-    constraints = part.split["constraints"]
-    env = {k: (float(np.asarray(v)[0]) if isinstance(v, np.ndarray) else v)
-           for k, v in part.params.items()}
-    limits = limit_arrays(part, part.params, constraints, 1)[:, :, 0]
-    for s in part.split["states"]:
-        env[s] = float(evaluate(part.flat.variables[s].start, env))
-
-    def call(name, e):
-        return fn[name](*[e[a] for a in args[name]])
-
-    def rate_where_admissible(u1, u2):
-        e = dict(env)
-        e[outer], e[inner] = u1, u2
-        ok = np.ones(np.broadcast_shapes(np.shape(u1), np.shape(u2)), dtype=bool)
-        for suffix in ("", "_outer"):
-            for c in constraints:
-                e[c["control"]] = u1 if c["outer"] else u2
-            values = dict(zip(outs["values" + suffix], call("values" + suffix, e), strict=True))
-            for i in range(len(constraints)):
-                if f"value#{i}" in values:
-                    y, (b0, b1) = values[f"value#{i}"], limits[i]
-                    slack = 1e-7 * (1 + np.abs(np.where(np.isfinite([b0, b1]), [b0, b1], 0)))
-                    ok &= (y >= b0 - slack[0]) & (y <= b1 + slack[1])
-        with np.errstate(all="ignore"):
-            return np.where(ok, call("rate_energy", e)[0], np.inf)
-
-    worse = moved = 0
-    for k in range(0, 150):
-        env[part.contract.demand], env["dt"] = float(drive.P_em[k, 0]), float(drive.dt[k])
-        env.update(zip(outs["pre"], call("pre", env), strict=True))
-        chosen = sim.traces[name1][k, 0], sim.traces[name2][k, 0]
-        mine = float(rate_where_admissible(np.array(chosen[0]), np.array(chosen[1])))
-        assert np.isfinite(mine), k  # the kernel's choice is admissible
-        lo1, hi1 = sim.traces[name1 + "_min"][k, 0], sim.traces[name1 + "_max"][k, 0]
-        u1 = np.concatenate([np.linspace(lo1, hi1, 121), [0.0]])[:, None]
-        u2 = np.concatenate([np.linspace(-120e3, 120e3, 481), [0.0]])[None, :]
-        grid = rate_where_admissible(u1, u2)
-        i, j = np.unravel_index(np.argmin(grid), grid.shape)
-        # a finer grid around the coarse optimum
-        h1, h2 = (hi1 - lo1) / 120, 500.0
-        f1 = np.clip(u1[i, 0] + np.linspace(-h1, h1, 81), lo1, hi1)[:, None]
-        f2 = (u2[0, j] + np.linspace(-h2, h2, 81))[None, :]
-        best = min(np.min(grid), np.min(rate_where_admissible(f1, f2)))
-        worse += mine > best + 1e-6 * (1 + abs(best))
-        moved += abs(chosen[1]) > 1.0
-        env[outer], env[inner] = chosen
-        env.update(zip(outs["forward"], call("forward", env), strict=True))
-        for s, d in part.split["derivatives"].items():
-            env[s] = env[s] + env["dt"] * env[d]
+    worse, moved, _, _ = nested_brute_force(three, {"hess.gamma": 0.2, "hess.beta": 0.1},
+                                            steps=150, inner_span=120e3)
     assert worse == 0
     assert moved > 10  # the third store takes part: the search is over both controls
 
