@@ -164,6 +164,28 @@ def test_newton_inside_the_minimiser_of_two_controls():
     assert max(balance_residual(p) for p in results.points) <= 1e-9
 
 
+def test_code_with_a_newton_block_in_a_limits_inverse_is_served_from_the_cache(
+        tmp_path, monkeypatch):
+    """The inverses of the bulk pack's limits go through its Newton block: they take the
+    cell's declared current limits as the forward code does, so the judgement recorded with
+    the cached code holds at the next load (it recorded the limits as absent, failed on every
+    load, and each `hess run` derived the code again and added a variant to the entry)."""
+    from hessdsl.compile import study as cs
+
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path / "cache"))
+    misses = []
+    generate = cs._generate
+    monkeypatch.setattr(cs, "_generate", lambda flat, *a: misses.append(flat.name) or
+                        generate(flat, *a))
+    first = cs.compile_study(str(STUDIES), study_name="Active")
+    assert len(misses) == len(first.groups) and first.cache_hits == 0
+    again = cs.compile_study(str(STUDIES), study_name="Active")
+    assert len(misses) == len(first.groups) and again.cache_hits == len(again.groups)
+    [entry] = [json.loads(p.read_text(encoding="utf-8"))
+               for p in (tmp_path / "cache").glob("*.json")]
+    assert len(entry["variants"]) == 1
+
+
 def test_a_limit_whose_other_bound_lies_beyond_the_loops_limits_closes_the_right_side():
     """The hp pack of Butler-Volmer cells on the bus of the paper's wiring: its voltage at
     V_min needs a current beyond I_max, where the Newton loop has no value, so the slope

@@ -139,10 +139,11 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     keep = set(pre_names)
     co_states = {o.key: co_state_stores(o, contract, nominal) for o in objectives}
     rates = _rates(contract, objectives, co_states, post, keep) if control else {}
+    declared = (limits, starts)
     rests = _rests(contract, system, res, spans, forward_nominal, emit,
-                   _depends(assignments, {control})) if control else {}
+                   _depends(assignments, {control}), declared) if control else {}
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
-                               control_dependent, forward_nominal, emit)
+                               control_dependent, forward_nominal, emit, declared)
     opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
                                              pre + post, constraints, nominal, limits, starts,
                                              emit)
@@ -207,7 +208,7 @@ def _rates(contract: Contract, objectives: list[Objective], co_states: dict, pos
 
 
 def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict, emit,
-           inner_dependent: set[str]) -> dict[str, list]:
+           inner_dependent: set[str], declared: tuple) -> dict[str, list]:
     """The control at which each store carries no power: where a store that does not exist
     (strings = 0) holds the control. With two controls, a store whose power depends on the
     inner control holds the inner one (``rest``), any other the outer one (``rest_outer``);
@@ -216,7 +217,7 @@ def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict
     if len(controls) == 1:
         every = list(range(len(stores)))
         _emit_rests(system, res, spans, forward_nominal, emit, "rest", controls,
-                    [[j] for j in every], stores)
+                    [[j] for j in every], stores, declared)
         return {"rest": every}
     outer, inner = controls
     own = [j for j, s in enumerate(stores) if s.var("P") in inner_dependent]
@@ -225,12 +226,13 @@ def _rests(contract: Contract, system: System, res, spans, forward_nominal: dict
     for fname, free, sets in (("rest", [inner], [[j] for j in own]),
                               ("rest_outer", [outer], [[j] for j in rest]),
                               ("rest_pairs", [outer, inner], pairs)):
-        _emit_rests(system, res, spans, forward_nominal, emit, fname, free, sets, stores)
+        _emit_rests(system, res, spans, forward_nominal, emit, fname, free, sets, stores,
+                    declared)
     return {"rest": own, "rest_outer": rest, "rest_pairs": pairs}
 
 
 def _emit_rests(system: System, res, spans, forward_nominal: dict, emit, fname: str,
-                free: list[str], sets: list[list[int]], stores) -> None:
+                free: list[str], sets: list[list[int]], stores, declared: tuple) -> None:
     """``fname``: for each set of stores, the control ``free[0]`` at which all of them carry
     no power, the controls ``free`` unknown (outputs ``<control>#rest<j>[_<k>]``)."""
     control = free[0]
@@ -245,14 +247,15 @@ def _emit_rests(system: System, res, spans, forward_nominal: dict, emit, fname: 
             inv_env.pop(c, None)
         names = " and ".join(stores[j].name for j in group)
         inv = causalize_for(r, spans, unknowns, inv_env, {c: 0.0 for c in free},
-                            f"{system.name} (store {names} at rest)", control)
+                            f"{system.name} (store {names} at rest)", control, declared)
         rename = {symbol(n): symbol(f"{n}#rest{tag}") for n, _ in inv}
         assigns += [(f"{n}#rest{tag}", e.xreplace(rename)) for n, e in inv]
     emit(fname, assigns, [f"{control}#rest{'_'.join(str(j) for j in g)}" for g in sets])
 
 
 def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans, pre, post,
-                 pre_names, control_dependent, forward_nominal: dict, emit) -> list:
+                 pre_names, control_dependent, forward_nominal: dict, emit,
+                 declared: tuple) -> list:
     """Every limited variable of the topology: its value (``values``) and, with a control,
     the control at which it reaches a given bound (``bounds``). With two controls a limit
     that does not depend on the inner control is inverted for the outer one
@@ -311,7 +314,8 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         learn(inv_env, DT, sp.Integer(1))
         inv_env.pop(control, None)
         inv = causalize_for(r, r_spans, unknowns, inv_env,
-                            {control: 0.0}, f"{system.name} (limit on {name})", control)
+                            {control: 0.0}, f"{system.name} (limit on {name})", control,
+                            declared)
         # rename this inverse's intermediate names so all inverses share one function
         rename = {symbol(n): symbol(f"{n}#{i}") for n, _ in inv}
         inverse_assigns[outer] += [(f"{n}#{i}", e.xreplace(rename)) for n, e in inv]
@@ -370,8 +374,11 @@ def _open_stores(contract: Contract, system: System, flat_equations: list, res, 
     return opened
 
 
-def causalize_for(res, spans, unknowns, env, start, model, target):
-    """Like causalize, but only the blocks that ``target`` needs are solved."""
+def causalize_for(res, spans, unknowns, env, start, model, target, declared):
+    """Like causalize, but only the blocks that ``target`` needs are solved. ``declared``:
+    the unknowns' (limits, start values), as the forward code has them, so that a Newton
+    block in an inverse starts and stays where the model says, like the same block forward
+    (and its cached code is judged by the same declarations)."""
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in res]
     blocks = sort_equations(incidence, unknowns, spans, model)
@@ -385,5 +392,6 @@ def causalize_for(res, spans, unknowns, env, start, model, target):
     keep_eqs.sort()
     sub_res = [res[i] for i in keep_eqs]
     sub_unknowns = [u for u in unknowns if u in needed]
-    assigns = causalize(sub_res, [spans[i] for i in keep_eqs], sub_unknowns, env, start, model)
+    assigns = causalize(sub_res, [spans[i] for i in keep_eqs], sub_unknowns, env, start, model,
+                        *declared)
     return prune(assigns, [target])
