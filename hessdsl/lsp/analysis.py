@@ -213,11 +213,8 @@ class Resolver:
         return top, inner
 
     def resolve_class(self, scope: ClassEntry | None, name: list[str]) -> ClassEntry | None:
-        try:
-            found = self.lib.resolve(scope, tuple(name), Span(self.model.tree.path),
-                                     self.model.tree)
-        except HessError:
-            return None
+        found = quietly(self.lib.resolve, scope, tuple(name), Span(self.model.tree.path),
+                        self.model.tree)
         return found if isinstance(found, ClassEntry) else None
 
     def member(self, owner: ClassEntry, name: str, seen=()) -> tuple[ast.Declaration,

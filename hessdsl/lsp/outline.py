@@ -7,7 +7,7 @@ import difflib
 import re
 from pathlib import Path
 
-from hessdsl.diagnostics import HessError, Span, source_lines
+from hessdsl.diagnostics import Span, source_lines
 from hessdsl.lang import ast
 from hessdsl.lang.builtins import KEYWORDS
 from hessdsl.lsp.analysis import IDENT, Analysis, Fix, Resolver, Symbol, quietly
@@ -19,10 +19,7 @@ def symbols(analysis: Analysis) -> list[Symbol]:
     if model is None:
         return []
     r = Resolver(model)
-    try:
-        entries = {id(e.node): e for e in model.lib.entries_of_file(model.tree)}
-    except HessError:
-        entries = {}
+    entries = {id(e.node): e for e in quietly(model.lib.entries_of_file, model.tree) or ()}
     return [_class_symbol(r, entries.get(id(c)), c) for c in model.tree.classes]
 
 
