@@ -1,7 +1,7 @@
 """The on-disk cache of generated code, keyed by structure: a hit skips SymPy (measured in
 fresh processes); a value edit (a comment, a cell's resistance) is a hit that runs with the new
-value and without SymPy or numba compiling; a structural edit of one cell recompiles its pair
-only."""
+value and without SymPy or numba (its native libraries); a structural edit of one cell
+recompiles its pair only."""
 
 from __future__ import annotations
 
@@ -48,7 +48,8 @@ RUN = """
 import json, sys
 from hessdsl.cli import main
 code = main(['run', 'short_study.hess', '--quiet', '--json', 'out.json'])
-print(json.dumps({'code': code, 'sympy': 'sympy' in sys.modules}))
+print(json.dumps({'code': code, 'sympy': 'sympy' in sys.modules,
+                  'numba': 'numba' in sys.modules}))
 """
 
 # Another objective than the loaded one, run: which objectives' functions the cache holds
@@ -151,7 +152,9 @@ def test_a_value_edit_runs_without_sympy_or_numba_compiling(two_loads):
                                           "R25": [0.9 * 0.020, 0.0015]}
         proc = run(RUN, work, cache_dir)
         assert proc.returncode == 0, proc.stderr
-        assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"code": 0, "sympy": False}
+        # the kernel and the vehicle's loop run as the libraries the first run built
+        assert json.loads(proc.stdout.strip().splitlines()[-1]) == {
+            "code": 0, "sympy": False, "numba": False}
         assert kernel_files(cache_dir) == kernels  # nothing written, nothing recompiled
         after = json.loads((work / "out.json").read_text(encoding="utf-8"))
     finally:

@@ -1,21 +1,31 @@
 """Running the generated kernel (hessdsl.compile.kernel_source): its modules imported from
-the cache folder (numba caches its machine code there), the designs in chunks on threads."""
+the cache folder (numba caches its machine code there), the designs in chunks on threads;
+the loops over a whole cycle run as native libraries (hessdsl.solve.native) where they can,
+so that a run whose code is built imports no numba."""
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 import os
 import sys
 import tempfile
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from numba.core.registry import cpu_target
 
 from hessdsl.compile import cache
 from hessdsl.compile.kernel_source import module_name
+from hessdsl.solve.native import NativeFunction
+
+# The generated functions that loop over a whole cycle (compile/kernel_source's kernel, the
+# vehicle's loop of compile/vehicle_source): each call runs long enough to be worth a library.
+NATIVE_ENTRIES = ("kernel", "vehicle_grid")
 
 _LOADED: dict[str, object] = {}
+_GENERATED: dict[str, Generated] = {}
+_IMPORT = threading.Lock()
 
 
 def _start_numba() -> None:
@@ -24,6 +34,9 @@ def _start_numba() -> None:
     np.correlate may use BLAS (0.2 s of every warm run); the generated code never calls it,
     so that import is refused meanwhile: np.correlate then uses numba's own inner product,
     and np.dot and numba's linear algebra still import scipy.linalg when they are used."""
+    # numba only where its modules run: a run of native libraries never imports it
+    from numba.core.registry import cpu_target
+
     if "scipy.linalg" in sys.modules:
         cpu_target.target_context.refresh()
         return
@@ -70,14 +83,45 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
         list(pool.map(lambda ab: part(*ab), zip(edges[:-1], edges[1:], strict=True)))
 
 
-def load_kernel(*sources: str):
-    """Import generated modules from the cache folder (numba caches their machine code
-    there), in order (a kernel's topology module before the kernel that imports it); returns
-    the last."""
-    module = None
-    for source in sources:
-        module = _load(source)
-    return module
+class Generated:
+    """The last of a kernel's generated modules as its callers use it: the constants its
+    source assigns (read from the source), its entry functions as native libraries, and
+    every other name from the modules numba compiles, imported (in order: a kernel's
+    topology module before the kernel that imports it) on first use."""
+
+    def __init__(self, sources: tuple[str, ...]):
+        self._sources, self._module = sources, None
+        name = module_name(sources[-1])
+        for node in ast.parse(sources[-1]).body:
+            if isinstance(node, ast.Assign) and len(node.targets) == 1 and \
+                    isinstance(node.targets[0], ast.Name) and \
+                    isinstance(node.value, (ast.List, ast.Tuple, ast.Constant)):
+                setattr(self, node.targets[0].id, ast.literal_eval(node.value))
+            elif isinstance(node, ast.FunctionDef) and node.name in NATIVE_ENTRIES:
+                setattr(self, node.name, NativeFunction(name, node.name, self.compiled))
+
+    def compiled(self):
+        """The module numba compiles (imported from the cache folder on first use)."""
+        with _IMPORT:
+            if self._module is None:
+                for source in self._sources:
+                    self._module = _load(source)
+        return self._module
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("_"):
+            raise AttributeError(attr)
+        return getattr(self.compiled(), attr)
+
+
+def load_kernel(*sources: str) -> Generated:
+    """The generated modules of ``sources`` (a kernel's topology module, then the kernel that
+    imports it), as the last one's ``Generated``: nothing is compiled or imported before a
+    name of it is used."""
+    key = module_name(sources[-1])
+    if key not in _GENERATED:
+        _GENERATED[key] = Generated(sources)
+    return _GENERATED[key]
 
 
 def _load(source: str):

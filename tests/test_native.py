@@ -1,0 +1,127 @@
+"""The loops over a whole cycle as native libraries (hessdsl.solve.native): the same numbers
+as numba's to the bit, built once per machine, and numba wherever a library cannot be."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hessdsl
+from hessdsl.compile.kernel_source import kernel_sources
+from hessdsl.solve import kernel, native
+from hessdsl.solve.kernel import Generated
+from hessdsl.solve.pmp import kernel_arrays
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / "models" / "paper_study.hess"
+THREE = REPO / "tests" / "data" / "threestore" / "three.hess"
+OUTPUTS = ("S", "TOT", "TR", "FAIL")
+
+
+def kernel_case(study, objective: str, keep: bool = False):
+    """The first batch's kernel (a ``Generated`` of its own: no library loaded yet in this
+    process; its numba modules imported from the cache folder) and a function making its
+    arrays afresh."""
+    [batch, *_] = study.batches(objective)
+    drive = study.drive(batch.group, batch.cycle)
+    group = batch.group
+    module = Generated(kernel_sources(group.split, group.contract, group.objectives[objective]))
+    module.compiled()
+    return module, lambda: kernel_arrays(group, module, drive, keep_traces=keep)
+
+
+def call(function, arrays: dict) -> dict:
+    function(*(arrays[a] for a in ("PAR", "S", "EX", "LIM", "PEM", "DT", "LAM")),
+             bool(arrays["KEEP"]), *(arrays[a] for a in ("TOT", "TR", "FAIL")))
+    return {a: arrays[a] for a in OUTPUTS}
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return hessdsl.load(PAPER)
+
+
+@pytest.fixture(scope="module")
+def three():
+    return hessdsl.load(THREE, study_name="Three")
+
+
+@pytest.mark.parametrize("objective", ["energy", "tco"])
+def test_the_paper_kernel_runs_natively_with_numbas_numbers_to_the_bit(paper, objective):
+    module, arrays = kernel_case(paper, objective, keep=objective == "energy")
+    mine = call(module.kernel, arrays())
+    assert module.kernel._loaded and all(module.kernel._loaded.values())  # the library ran
+    theirs = call(module.compiled().kernel, arrays())
+    for a in OUTPUTS:
+        np.testing.assert_array_equal(mine[a], theirs[a], err_msg=a)
+    assert np.isfinite(mine["TOT"]).all() and mine["TOT"][:, 0].min() > 0
+
+
+def test_the_vehicles_loop_runs_natively_with_numbas_numbers(paper, monkeypatch):
+    [batch, *_] = paper.batches()
+    mine = paper.drive(batch.group, batch.cycle)
+    [vehicle] = [g for g in kernel._GENERATED.values() if "vehicle_grid" in vars(g)]
+    assert vehicle.vehicle_grid._loaded and all(vehicle.vehicle_grid._loaded.values())
+    monkeypatch.setattr(native, "argument_kinds", lambda args: None)  # numba runs every call
+    theirs = paper.drive(batch.group, batch.cycle)
+    for a in ("P_em", "P_shaft", "P_loss_em"):
+        np.testing.assert_array_equal(getattr(mine, a), getattr(theirs, a), err_msg=a)
+    assert np.isfinite(mine.P_em).all() and mine.P_em.shape == (len(mine.dt), batch.group.n)
+
+
+def test_a_kernel_that_allocates_arrays_runs_in_numba_and_says_why(three, tmp_path,
+                                                                   monkeypatch):
+    """The two-control minimiser holds its scan in an array numba's runtime allocates: no
+    library, the reason recorded, and a later load does not try again."""
+    module, arrays = kernel_case(three, "energy")
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))  # no library built yet
+    call(module.kernel, arrays())
+    [about] = (tmp_path / "kernels" / "native").glob("*_kernel_*.json")
+    assert json.loads(about.read_text()) == {
+        "symbol": None, "reason": "the code allocates arrays with numba's runtime"}
+    monkeypatch.setattr(native, "build", lambda *a: pytest.fail("built again"))
+    again = Generated(module._sources)
+    np.testing.assert_array_equal(call(again.kernel, arrays())["TOT"],
+                                  call(module.compiled().kernel, arrays())["TOT"])
+
+
+def test_without_a_c_compiler_numba_runs_the_kernel(paper, tmp_path, monkeypatch):
+    module, arrays = kernel_case(paper, "energy")
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))  # no library built yet
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    out = call(module.kernel, arrays())
+    [about] = (tmp_path / "kernels" / "native").glob("*_kernel_*.json")
+    meta = json.loads(about.read_text())
+    assert meta["symbol"] is None and "no-such-cc" in meta["reason"]
+    assert not list((tmp_path / "kernels" / "native").glob("*.so"))
+    np.testing.assert_array_equal(out["TOT"], call(module.compiled().kernel, arrays())["TOT"])
+
+
+def test_arguments_a_library_cannot_take_go_to_numba(paper):
+    module, arrays = kernel_case(paper, "energy")
+    given = arrays()
+    given["PAR"] = np.asfortranarray(given["PAR"])  # not C-contiguous
+    assert native.argument_kinds([given["PAR"]]) is None
+    readonly = np.zeros(3)
+    readonly.flags.writeable = False
+    assert native.argument_kinds([readonly]) is None
+    assert native.argument_kinds([np.zeros((2, 3)), True, 2, 0.5]) == (
+        ("array", "<f8", 2), ("scalar", "bool"), ("scalar", "int64"), ("scalar", "float64"))
+    np.testing.assert_array_equal(call(module.kernel, given)["TOT"],
+                                  call(module.compiled().kernel, arrays())["TOT"])
+
+
+def test_the_wrapper_reads_each_arrays_shape_in_order():
+    kinds = (("array", "<f8", 2), ("scalar", "bool"), ("array", "|b1", 3))
+    assert native.wrapper_source(kinds) == (
+        "def native(a0, a1, a2, shapes):\n"
+        "    entry(carray(a0, (shapes[0], shapes[1], )), a1, "
+        "carray(a2, (shapes[2], shapes[3], shapes[4], )))\n")
+
+
+def test_the_machine_stamp_names_this_processor():
+    stamp = native.machine()
+    assert stamp == native.machine() and len(stamp) == 40
