@@ -106,7 +106,7 @@ def naive_baseline(study, objective: str, designs: int, steps: int):
 SPLIT = """
 import json, sys, time
 t0 = time.perf_counter()
-import numba, numpy
+import numpy  # numba only where a run needs it (no native library yet): it counts as solve
 import hessdsl.cli, hessdsl.compile.study as cs, hessdsl.model.library as library
 import hessdsl.solve.study as ss
 spent = {"imports": time.perf_counter() - t0, "parse": 0.0, "elaborate": 0.0, "load": 0.0,
@@ -134,7 +134,8 @@ spent["total"] = time.perf_counter() - t0
 spent["compile"] = spent["load"] - spent["elaborate"]
 spent["elaborate"] -= spent["parse"]
 spent["solve"] = spent["total"] - spent["imports"] - spent["load"] - spent["vehicle"]
-print(json.dumps({"code": code, "sympy": "sympy" in sys.modules, **spent}))
+print(json.dumps({"code": code, "sympy": "sympy" in sys.modules, "numba": "numba" in sys.modules,
+                  **spent}))
 """
 
 
@@ -178,11 +179,11 @@ def process_runs(study: Path, naive_total: float) -> None:
     print(f"\nhess run in a fresh process (naive baseline for the whole study: "
           f"{naive_total:,.0f} s)")
     stages = ("imports", "parse", "elaborate", "compile", "vehicle", "solve")
-    print(f"{'run':<28} {'wall s':>7} {'vs naive':>9} {'sympy':>6}  "
+    print(f"{'run':<28} {'wall s':>7} {'vs naive':>9} {'sympy':>6} {'numba':>6}  "
           + " ".join(f"{s:>9}" for s in stages))
     for name, r in runs:
         print(f"{name:<28} {r['wall']:>7.2f} {naive_total / r['wall']:>8,.0f}x "
-              f"{'yes' if r['sympy'] else 'no':>6}  "
+              f"{'yes' if r['sympy'] else 'no':>6} {'yes' if r['numba'] else 'no':>6}  "
               + " ".join(f"{r.get(s, 0.0):>9.3f}" for s in stages))
 
 
