@@ -125,3 +125,16 @@ def test_the_wrapper_reads_each_arrays_shape_in_order():
 def test_the_machine_stamp_names_this_processor():
     stamp = native.machine()
     assert stamp == native.machine() and len(stamp) == 40
+
+
+def test_a_library_removed_from_the_cache_is_built_again(paper, tmp_path, monkeypatch):
+    module, arrays = kernel_case(paper, "energy")
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))
+    first = call(module.kernel, arrays())["TOT"]
+    [library] = (tmp_path / "kernels" / "native").glob("*_kernel_*.so")
+    library.unlink()
+    again = Generated(module._sources)
+    np.testing.assert_array_equal(call(again.kernel, arrays())["TOT"], first)
+    assert all(again.kernel._loaded.values())  # a library ran: built again, under a new name
+    [rebuilt] = (tmp_path / "kernels" / "native").glob("*_kernel_*.so")
+    assert rebuilt != library

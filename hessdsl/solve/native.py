@@ -127,15 +127,17 @@ class NativeFunction:
             return None
         stem = f"{self.module_name}_{self.entry}_" + diskcache.digest(repr(kinds), machine())
         folder = diskcache.cache_dir() / "kernels" / "native"
-        library, about = folder / f"{stem}.so", folder / f"{stem}.json"
         try:
-            meta = json.loads(about.read_text(encoding="utf-8"))
+            meta = json.loads((folder / f"{stem}.json").read_text(encoding="utf-8"))
         except (OSError, ValueError):
+            meta = {"symbol": "", "library": ""}  # never built, or its record unreadable
+        if meta.get("symbol") is not None and \
+                not (folder / meta.get("library", "")).is_file():  # (or since removed)
             meta = build(getattr(self.compiled(), self.entry), kinds, folder, stem)
         if meta.get("symbol") is None:
             return None
         try:
-            function = getattr(ctypes.CDLL(str(library)), meta["symbol"])
+            function = getattr(ctypes.CDLL(str(folder / meta["library"])), meta["symbol"])
         except (OSError, AttributeError):
             return None
         function.restype = None
@@ -143,16 +145,27 @@ class NativeFunction:
 
 
 def build(dispatcher, kinds: tuple, folder: Path, stem: str) -> dict:
-    """Compile ``dispatcher`` (a numba function) for argument ``kinds`` into ``stem``.so in
-    ``folder`` and write ``stem``.json: the library's symbol, or why there is no library
-    (``symbol`` null and ``reason``)."""
-    folder.mkdir(parents=True, exist_ok=True)
+    """Compile ``dispatcher`` (a numba function) for argument ``kinds`` into a library in
+    ``folder`` and write ``stem``.json: the library's file and symbol, or why there is no
+    library (``symbol`` null and ``reason``). Each build's library has a file name of its
+    own: a process that loaded an earlier one (since removed) would be given that one again
+    under its old name."""
     try:
-        symbol = _compile(dispatcher, kinds, folder / f"{stem}.so")
-        meta = {"symbol": symbol}
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=folder, prefix=f"{stem}.", suffix=".so")
+    except OSError as e:  # a cache folder that cannot be written: numba runs the calls
+        return {"symbol": None, "reason": str(e)}
+    os.close(fd)
+    library = Path(name)
+    try:
+        meta = {"symbol": _compile(dispatcher, kinds, library), "library": library.name}
     except (OSError, RuntimeError, subprocess.SubprocessError) as e:
+        library.unlink(missing_ok=True)
         meta = {"symbol": None, "reason": str(e)}
-    _write(folder / f"{stem}.json", json.dumps(meta).encode())
+    try:
+        _write(folder / f"{stem}.json", json.dumps(meta).encode())
+    except OSError:
+        pass  # this process uses the library all the same; a later one builds it again
     return meta
 
 
