@@ -11,7 +11,8 @@ minimisation differs), and the baseline's controls are compared with the product
 
 Then `hess run` as a user meets it, each in a fresh process on a copy of the study and the
 library in a temporary folder (the copy is found before the installed library): the first
-run on an empty cache folder, a warm run with its parse/elaborate/compile/vehicle/solve split,
+run on an empty cache folder (with the generated code the package ships, and once without
+it: HESS_NO_SEED), a warm run with its parse/elaborate/compile/vehicle/solve split,
 a run after a value edit (one cell's R25) and one after a structural edit (an equation added
 to that cell), each also as a ratio to the naive baseline's time for the whole study.
 """
@@ -139,9 +140,9 @@ print(json.dumps({"code": code, "sympy": "sympy" in sys.modules, "numba": "numba
 """
 
 
-def hess_run(folder: Path, cache: Path) -> dict:
+def hess_run(folder: Path, cache: Path, **environment: str) -> dict:
     """`hess run` of the copied study in a fresh process: wall seconds and the stage split."""
-    env = dict(os.environ, HESS_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+    env = dict(os.environ, HESS_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT), **environment)
     env.pop("HESS_NO_CACHE", None)
     # a user's installed package has its bytecode cached; without it every run compiles
     # hessdsl's modules again (0.14 s)
@@ -169,7 +170,8 @@ def process_runs(study: Path, naive_total: float) -> None:
         shutil.copy(study, folder / "paper_study.hess")
         shutil.copytree(stdlib_root() / "HESS", folder / "HESS")
         cell = folder / "HESS" / "Cells" / "NMC_VTC4.hess"
-        runs = [("cold (empty cache folder)", hess_run(folder, cache))]
+        runs = [("cold, no shipped code", hess_run(folder, Path(tmp) / "bare", HESS_NO_SEED="1")),
+                ("cold (empty cache folder)", hess_run(folder, cache))]
         runs.append(("warm", min((hess_run(folder, cache) for _ in range(2)),
                                  key=lambda r: r["wall"])))
         edit(cell, "R25 = 0.020 [Ohm],", "R25 = 0.9*0.020 [Ohm],")

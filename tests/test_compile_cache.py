@@ -71,7 +71,8 @@ print(json.dumps({'loaded': loaded, 'sympy_at_load': sympy, 'after': entries(),
 
 
 def run(code: str, cwd: Path, cache_dir: Path, *args: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ, HESS_CACHE_DIR=str(cache_dir))
+    # the entries the package ships are off: these tests watch the cache folder's own misses
+    env = dict(os.environ, HESS_CACHE_DIR=str(cache_dir), HESS_NO_SEED="1")
     env.pop("HESS_NO_CACHE", None)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     return subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env,

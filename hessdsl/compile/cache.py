@@ -2,6 +2,13 @@
 (compile/structure); the few choices nominal values made are judged again at load.
 
 A hit returns the generated source and its metadata without importing SymPy.
+
+The package ships the entries of its own studies (``seed/``: models/ and examples/, every
+objective they declare), read where the cache folder has none: a new machine's first run of
+a shipped study, or of a user's study with the same structure, derives nothing (the paper
+study's SymPy stage, about 5 s). They are entries like any other, keyed by this generator, so
+an edit of the generator makes them misses until they are written again
+(``python tests/seed.py``; tests/test_seed.py fails meanwhile). HESS_NO_SEED turns them off.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ _GENERATORS = ("causal.py", "codegen.py", "contract.py", "implicit.py", "kernel_
                "objective_code.py", "objectives.py", "power_split.py", "solve.py", "structure.py",
                "study.py", "symbolic.py", "system.py", "wiring.py")
 _FOLDER = Path(__file__).parent
+SEED = _FOLDER / "seed"
 
 
 def _generator_sources() -> dict[str, bytes]:
@@ -56,14 +64,16 @@ def key(*parts: str) -> str:
 
 def load(k: str, kind: str = "") -> dict | None:
     """The entry ``k`` (of the subfolder ``kind``: e.g. each objective's functions apart from
-    the topologies' code), or None."""
+    the topologies' code) from the cache folder, else from the shipped ``SEED``, or None."""
     if os.environ.get("HESS_NO_CACHE"):
         return None
-    path = cache_dir() / kind / f"{k}.json"
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
+    folders = (cache_dir(),) if os.environ.get("HESS_NO_SEED") else (cache_dir(), SEED)
+    for folder in folders:
+        try:
+            return json.loads((folder / kind / f"{k}.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+    return None
 
 
 def store(k: str, payload: dict, kind: str = "") -> None:

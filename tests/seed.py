@@ -1,0 +1,62 @@
+"""Write the generated-code entries the package ships (hessdsl/compile/seed, read by
+hessdsl.compile.cache where the cache folder has none) for every study in models/ and
+examples/ and every objective it declares:
+
+    python tests/seed.py
+
+Run it after an edit of the code generator (tests/test_seed.py says when). It compiles in a
+fresh process on an empty cache folder with the shipped entries turned off, so every entry
+is derived by the generator as it is now, and replaces the folder's contents with them.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SEED = REPO / "hessdsl" / "compile" / "seed"
+
+
+def shipped_studies() -> list[tuple[Path, str]]:
+    """(file, study name) of every study in models/ and examples/."""
+    return [(f, name) for folder in ("models", "examples")
+            for f in sorted((REPO / folder).glob("*.hess"))
+            for name in re.findall(r"^study\s+(\w+)", f.read_text(encoding="utf-8"), re.M)]
+
+
+# In the fresh process: load each study and derive every objective it declares.
+DERIVE = """
+import sys
+import hessdsl
+for path, name in zip(sys.argv[1::2], sys.argv[2::2]):
+    study = hessdsl.load(path, study_name=name)
+    for objective in study.compiled.objectives():
+        study.batches(objective)
+"""
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory(prefix="hess-seed-") as tmp:
+        env = dict(os.environ, HESS_CACHE_DIR=tmp, HESS_NO_SEED="1",
+                   PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+        env.pop("HESS_NO_CACHE", None)
+        args = [str(a) for study in shipped_studies() for a in study]
+        subprocess.run([sys.executable, "-c", DERIVE, *args], env=env, check=True)
+        shutil.rmtree(SEED, ignore_errors=True)
+        for entry in Path(tmp).glob("**/*.json"):
+            relative = entry.relative_to(tmp)
+            if relative.parts[0] in ("kernels",):  # machine code, not the generator's
+                continue
+            (SEED / relative).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(entry, SEED / relative)
+    print(f"{len(list(SEED.glob('**/*.json')))} entries in {SEED.relative_to(REPO)}")
+
+
+if __name__ == "__main__":
+    main()
