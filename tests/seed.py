@@ -1,6 +1,8 @@
-"""Write the generated-code entries the package ships (hessdsl/compile/seed, read by
-hessdsl.compile.cache where the cache folder has none) for every study in models/ and
-examples/ and every objective it declares:
+"""Write what the package ships for its own studies (hessdsl/compile/seed): the generated
+code of every study in models/ and examples/ and of every objective it declares (read by
+hessdsl.compile.cache where the cache folder has none), and the native libraries of each
+study's kernels and vehicle loops for its own objective, built for any processor of this
+platform (``native/``, hessdsl.solve.native.PORTABLE):
 
     python tests/seed.py
 
@@ -30,32 +32,41 @@ def shipped_studies() -> list[tuple[Path, str]]:
             for name in re.findall(r"^study\s+(\w+)", f.read_text(encoding="utf-8"), re.M)]
 
 
-# In the fresh process: load each study and derive every objective it declares.
+# In the fresh process: load each study, derive every objective it declares, and run one
+# design of each batch of its own objective (its kernels' and vehicle's libraries).
 DERIVE = """
 import sys
 import hessdsl
+from hessdsl.solve.designs import subset
+from hessdsl.solve.pmp import simulate
 for path, name in zip(sys.argv[1::2], sys.argv[2::2]):
     study = hessdsl.load(path, study_name=name)
     for objective in study.compiled.objectives():
         study.batches(objective)
+    for batch in study.batches():
+        one = subset(batch.group, [0])
+        simulate(one, study.drive(one, batch.cycle), study.compiled.objective)
 """
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory(prefix="hess-seed-") as tmp:
-        env = dict(os.environ, HESS_CACHE_DIR=tmp, HESS_NO_SEED="1",
+        env = dict(os.environ, HESS_CACHE_DIR=tmp, HESS_NO_SEED="1", HESS_NATIVE_PORTABLE="1",
                    PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
         env.pop("HESS_NO_CACHE", None)
         args = [str(a) for study in shipped_studies() for a in study]
         subprocess.run([sys.executable, "-c", DERIVE, *args], env=env, check=True)
         shutil.rmtree(SEED, ignore_errors=True)
-        for entry in Path(tmp).glob("**/*.json"):
+        for entry in [*Path(tmp).glob("**/*.json"), *Path(tmp).glob("kernels/native/*.so")]:
             relative = entry.relative_to(tmp)
-            if relative.parts[0] in ("kernels",):  # machine code, not the generator's
-                continue
+            if relative.parts[0] == "kernels":  # of the cache's generated modules: their
+                if relative.parts[1] != "native":  # libraries only, not numba's own cache
+                    continue
+                relative = relative.relative_to("kernels")
             (SEED / relative).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(entry, SEED / relative)
-    print(f"{len(list(SEED.glob('**/*.json')))} entries in {SEED.relative_to(REPO)}")
+    print(f"{len(list(SEED.glob('**/*.json')))} entries and "
+          f"{len(list(SEED.glob('native/*.so')))} libraries in {SEED.relative_to(REPO)}")
 
 
 if __name__ == "__main__":

@@ -4,13 +4,21 @@ anything, and the shipped entries are exactly the ones the generator makes today
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import numpy as np
 import pytest
-from seed import SEED, shipped_studies
+from seed import REPO, SEED, shipped_studies
 
 import hessdsl
 from hessdsl.compile import cache, objective_code, study
+from hessdsl.compile.kernel_source import kernel_sources
+from hessdsl.compile.objective_cache import with_objective
+from hessdsl.solve import kernel, native
+from hessdsl.solve.designs import subset
+from hessdsl.solve.kernel import Generated
+from hessdsl.solve.pmp import kernel_arrays
 
 
 @pytest.fixture
@@ -54,4 +62,62 @@ def test_every_shipped_study_loads_every_objective_from_the_seed_and_uses_all_of
             [batch, *_] = loaded.batches(objective)
             assert batch.group.split["objective"] == objective
     assert not list(empty_cache.glob("**/*.json"))  # nothing derived, nothing written
-    assert read == {p.relative_to(SEED) for p in SEED.glob("**/*.json")}
+    assert read == {p.relative_to(SEED) for p in SEED.glob("**/*.json")
+                    if p.parent.name != "native"}  # (the libraries' records: below)
+
+
+ARGUMENTS = ("PAR", "S", "EX", "LIM", "PEM", "DT", "LAM", "KEEP", "TOT", "TR", "FAIL")
+
+
+def run(function, arrays: dict) -> np.ndarray:
+    function(*(bool(arrays[k]) if k == "KEEP" else arrays[k] for k in ARGUMENTS))
+    return arrays["TOT"]
+
+
+def first_design(loaded, batch):
+    """The batch's first design with the study's objective, its drive and its kernel (a
+    ``Generated`` of its own: no library loaded for it in this process)."""
+    objective = loaded.compiled.objective
+    one = with_objective(subset(batch.group, [0]), objective)
+    module = Generated(kernel_sources(one.split, one.contract, objective))
+    return one, loaded.drive(one, batch.cycle), module
+
+
+def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_cache,
+                                                                        monkeypatch):
+    """Every batch of every shipped study runs its own objective with the libraries the
+    package ships (built for any processor: nothing is compiled here), and every shipped
+    library is used by one of them."""
+    monkeypatch.setattr(native, "build", lambda *a: pytest.fail("built a library here"))
+    monkeypatch.setattr(kernel, "_GENERATED", {})  # the vehicles' loops loaded afresh too
+    for path, name in shipped_studies():
+        loaded = hessdsl.load(path, study_name=name)
+        for batch in loaded.batches():
+            one, drive, module = first_design(loaded, batch)
+            arrays = kernel_arrays(one, module, drive)
+            kinds = native.argument_kinds([bool(arrays[k]) if k == "KEEP" else arrays[k]
+                                           for k in ARGUMENTS])
+            if module.kernel._function(kinds) is not None:  # else numba runs it (recorded)
+                assert np.isfinite(run(module.kernel, arrays)).any(), name
+    records = [json.loads(p.read_text(encoding="utf-8"))
+               for p in (empty_cache / "kernels" / "native").glob("*.json")]
+    assert records and all(r.get("seeded") for r in records)
+    assert {r["seeded"] for r in records if r["symbol"]} == \
+        {p.name for p in (SEED / "native").glob("*.so")}
+
+
+def test_the_shipped_paper_kernel_gives_numbas_numbers_to_the_bit(tmp_path, monkeypatch):
+    """Built for any processor, the paper study's library computes what numba compiles
+    for this one, on every design."""
+    loaded = hessdsl.load(REPO / "models" / "paper_study.hess")
+    [batch] = loaded.batches()
+    group, drive = batch.group, loaded.drive(batch.group, batch.cycle)
+    module = Generated(kernel_sources(group.split, group.contract, loaded.compiled.objective))
+    theirs = run(module.compiled().kernel, kernel_arrays(group, module, drive))
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))  # no library: the seed's is copied
+    monkeypatch.delenv("HESS_NO_SEED", raising=False)
+    monkeypatch.setattr(native, "build", lambda *a: pytest.fail("built a library here"))
+    mine = run(module.kernel, kernel_arrays(group, module, drive))
+    [record] = [json.loads(p.read_text()) for p in (tmp_path / "kernels" / "native").glob("*.json")]
+    assert record["seeded"] and all(module.kernel._loaded.values())
+    np.testing.assert_array_equal(mine, theirs)

@@ -14,6 +14,10 @@ runtime (an array allocated inside the loop) or where the arguments are not what
 was built for (an array not C-contiguous, writeable and aligned), the call goes to numba;
 a library that cannot be built is remembered with its reason, so a later run does not try
 again.
+
+The package ships libraries built for any processor of its platform (``PORTABLE``, written
+by tests/seed.py into hessdsl/compile/seed/native) for the kernels of its own studies: a new
+machine's first run copies those into its cache folder instead of compiling them.
 """
 
 from __future__ import annotations
@@ -33,6 +37,12 @@ from pathlib import Path
 import numpy as np
 
 from hessdsl import diskcache
+from hessdsl.compile import cache
+
+# Libraries for any processor of this operating system and architecture, not this machine's:
+# what tests/seed.py builds the package's seed with (compile/seed/native).
+PORTABLE = bool(os.environ.get("HESS_NATIVE_PORTABLE"))
+_PORTABLE_CPU = {"x86_64": "x86-64", "AMD64": "x86-64", "aarch64": "generic", "arm64": "generic"}
 
 # What numba's runtime offers the code only on paths a kernel never takes (an exception
 # raised inside it, an array freed that it allocated): a library whose code reaches one of
@@ -63,6 +73,8 @@ def machine() -> str:
     model and instruction sets: a cache folder shared by two machines keeps one library per
     processor), Python's version (the library refers to its C API on error paths only) and
     the installed numba and llvmlite that compiled it."""
+    if PORTABLE:
+        return portable()
     cpu = platform.processor()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -75,6 +87,17 @@ def machine() -> str:
         pass
     return diskcache.digest(platform.machine(), cpu, sys.version,
                             diskcache.installed("numba"), diskcache.installed("llvmlite"))
+
+
+@functools.cache
+def portable() -> str:
+    """The stamp of a library built for any processor (``PORTABLE``): the operating system,
+    the architecture, Python's minor version and the numba and llvmlite versions."""
+    from importlib.metadata import version  # on a first run only: 10 ms
+
+    return diskcache.digest("portable", platform.system(), platform.machine(),
+                            f"{sys.version_info[0]}.{sys.version_info[1]}",
+                            version("numba"), version("llvmlite"))
 
 
 def argument_kinds(args) -> tuple | None:
@@ -122,26 +145,66 @@ class NativeFunction:
                 self._loaded[kinds] = self._load_or_build(kinds)
         return self._loaded[kinds]
 
+    def _stem(self, kinds: tuple, stamp: str) -> str:
+        return f"{self.module_name}_{self.entry}_" + diskcache.digest(repr(kinds), stamp)
+
     def _load_or_build(self, kinds: tuple):
         if not diskcache.enabled():
             return None
-        stem = f"{self.module_name}_{self.entry}_" + diskcache.digest(repr(kinds), machine())
-        folder = diskcache.cache_dir() / "kernels" / "native"
-        try:
-            meta = json.loads((folder / f"{stem}.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            meta = {"symbol": "", "library": ""}  # never built, or its record unreadable
+        stem, folder = self._stem(kinds, machine()), diskcache.cache_dir() / "kernels" / "native"
+        meta = _record(folder, stem)
         if meta.get("symbol") is not None and \
-                not (folder / meta.get("library", "")).is_file():  # (or since removed)
-            meta = build(getattr(self.compiled(), self.entry), kinds, folder, stem)
-        if meta.get("symbol") is None:
-            return None
-        try:
-            function = getattr(ctypes.CDLL(str(folder / meta["library"])), meta["symbol"])
-        except (OSError, AttributeError):
-            return None
-        function.restype = None
+                not (folder / meta.get("library", "")).is_file():  # never built, or removed
+            meta = self._seeded(kinds, folder, stem) or \
+                build(getattr(self.compiled(), self.entry), kinds, folder, stem)
+        function = _entry_point(folder, meta)
+        if function is None and meta.get("seeded") and meta["symbol"] is not None:
+            # the package's library does not load here (an older C library): build one
+            function = _entry_point(folder, build(getattr(self.compiled(), self.entry), kinds,
+                                               folder, stem))
         return function
+
+    def _seeded(self, kinds: tuple, folder: Path, stem: str) -> dict | None:
+        """The package's library for ``kinds`` (built for any processor), copied into the
+        cache folder as the library of ``stem``; None where the package has none."""
+        if os.environ.get("HESS_NO_SEED"):
+            return None
+        seed = cache.SEED / "native"
+        meta = _record(seed, self._stem(kinds, portable()))
+        if "symbol" not in meta:
+            return None
+        meta["seeded"] = meta.get("library") or True  # the package's file, for the record
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if meta["symbol"] is not None:
+                fd, name = tempfile.mkstemp(dir=folder, prefix=f"{stem}.", suffix=".so")
+                os.close(fd)
+                shutil.copyfile(seed / meta["library"], name)
+                meta["library"] = Path(name).name
+            _write(folder / f"{stem}.json", json.dumps(meta).encode())
+        except OSError:
+            return None
+        return meta
+
+
+def _record(folder: Path, stem: str) -> dict:
+    """What ``stem``.json says of a library (``symbol`` "" where there is none)."""
+    try:
+        return json.loads((folder / f"{stem}.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {"symbol": "", "library": ""}
+
+
+def _entry_point(folder: Path, meta: dict):
+    """The library's entry function, loaded; None where there is none or it does not load."""
+    if meta.get("symbol") is None:
+        return None
+    try:
+        function = getattr(ctypes.CDLL(str(folder / meta["library"])), meta["symbol"])
+    except (OSError, AttributeError):
+        return None
+    function.restype = None
+    return function
 
 
 def build(dispatcher, kinds: tuple, folder: Path, stem: str) -> dict:
@@ -205,9 +268,10 @@ def _compile(dispatcher, kinds: tuple, library: Path) -> str:
     function = numba.cfunc(signature, nogil=True, error_model="numpy")(namespace["native"])
     if "NRT_MemInfo_alloc" in (ir := function.inspect_llvm()):
         raise RuntimeError("the code allocates arrays with numba's runtime")
+    cpu, features = (_PORTABLE_CPU.get(platform.machine(), "generic"), "") if PORTABLE else \
+        (ll.get_host_cpu_name(), ll.get_host_cpu_features().flatten())
     machine = ll.Target.from_default_triple().create_target_machine(
-        cpu=ll.get_host_cpu_name(), features=ll.get_host_cpu_features().flatten(),
-        reloc="pic", codemodel="default", opt=3)
+        cpu=cpu, features=features, reloc="pic", codemodel="default", opt=3)
     with tempfile.TemporaryDirectory(dir=library.parent) as work:
         obj, stubs, out = (Path(work) / n for n in ("kernel.o", "stubs.c", "kernel.so"))
         obj.write_bytes(machine.emit_object(ll.parse_assembly(ir)))
