@@ -4,12 +4,14 @@ as numba's to the bit, built once per machine, and numba wherever a library cann
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import hessdsl
+from hessdsl.compile import cache
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve import kernel, native
 from hessdsl.solve.kernel import Generated
@@ -78,6 +80,7 @@ def test_a_kernel_that_allocates_arrays_runs_in_numba_and_says_why(three, tmp_pa
     library, the reason recorded, and a later load does not try again."""
     module, arrays = kernel_case(three, "energy")
     monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))  # no library built yet
+    monkeypatch.setenv("HESS_NO_SEED", "1")  # nor the package's (tests/test_seed.py)
     call(module.kernel, arrays())
     [about] = (tmp_path / "kernels" / "native").glob("*_kernel_*.json")
     assert json.loads(about.read_text()) == {
@@ -91,6 +94,7 @@ def test_a_kernel_that_allocates_arrays_runs_in_numba_and_says_why(three, tmp_pa
 def test_without_a_c_compiler_numba_runs_the_kernel(paper, tmp_path, monkeypatch):
     module, arrays = kernel_case(paper, "energy")
     monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))  # no library built yet
+    monkeypatch.setenv("HESS_NO_SEED", "1")  # nor the package's (tests/test_seed.py)
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     out = call(module.kernel, arrays())
     [about] = (tmp_path / "kernels" / "native").glob("*_kernel_*.json")
@@ -130,6 +134,7 @@ def test_the_machine_stamp_names_this_processor():
 def test_a_library_removed_from_the_cache_is_built_again(paper, tmp_path, monkeypatch):
     module, arrays = kernel_case(paper, "energy")
     monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("HESS_NO_SEED", "1")  # built here, not copied from the package
     first = call(module.kernel, arrays())["TOT"]
     [library] = (tmp_path / "kernels" / "native").glob("*_kernel_*.so")
     library.unlink()
@@ -138,3 +143,24 @@ def test_a_library_removed_from_the_cache_is_built_again(paper, tmp_path, monkey
     assert all(again.kernel._loaded.values())  # a library ran: built again, under a new name
     [rebuilt] = (tmp_path / "kernels" / "native").glob("*_kernel_*.so")
     assert rebuilt != library
+
+
+def test_a_shipped_library_that_does_not_load_here_is_built_anew(paper, tmp_path, monkeypatch):
+    """The package's library copied into an empty cache folder, but it does not load (as on
+    a machine with an older C library): this machine builds its own, and the numbers are the
+    same."""
+    module, arrays = kernel_case(paper, "energy")
+    seed = tmp_path / "seed"
+    shutil.copytree(cache.SEED, seed)
+    for library in (seed / "native").glob("*.so"):
+        library.write_bytes(b"not a library")
+    monkeypatch.setattr(cache, "SEED", seed)
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("HESS_NO_SEED", raising=False)
+    out = call(module.kernel, arrays())["TOT"]
+    assert all(module.kernel._loaded.values())
+    [record] = [json.loads(p.read_text()) for p in
+                (tmp_path / "cache" / "kernels" / "native").glob("*_kernel_*.json")]
+    assert record["symbol"] and "seeded" not in record
+    assert len(list((tmp_path / "cache" / "kernels" / "native").glob("*.so"))) == 1
+    np.testing.assert_array_equal(out, call(module.compiled().kernel, arrays())["TOT"])

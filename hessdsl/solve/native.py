@@ -160,8 +160,9 @@ class NativeFunction:
         function = _entry_point(folder, meta)
         if function is None and meta.get("seeded") and meta["symbol"] is not None:
             # the package's library does not load here (an older C library): build one
+            (folder / meta["library"]).unlink(missing_ok=True)
             function = _entry_point(folder, build(getattr(self.compiled(), self.entry), kinds,
-                                               folder, stem))
+                                                  folder, stem))
         return function
 
     def _seeded(self, kinds: tuple, folder: Path, stem: str) -> dict | None:
