@@ -15,6 +15,7 @@ from hessdsl.compile import cache
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve import kernel, native
 from hessdsl.solve.kernel import Generated
+from hessdsl.solve.native import NativeFunction
 from hessdsl.solve.pmp import kernel_arrays
 
 REPO = Path(__file__).resolve().parents[1]
@@ -164,3 +165,11 @@ def test_a_shipped_library_that_does_not_load_here_is_built_anew(paper, tmp_path
     assert record["symbol"] and "seeded" not in record
     assert len(list((tmp_path / "cache" / "kernels" / "native").glob("*.so"))) == 1
     np.testing.assert_array_equal(out, call(module.compiled().kernel, arrays())["TOT"])
+
+
+def test_a_library_the_package_does_not_ship_leaves_the_cache_folder_untouched(tmp_path):
+    """No record in the package: nothing is copied or created (a build follows)."""
+    kinds = (("array", "<f8", 2),)
+    function = NativeFunction("hess_kernel_not_shipped", "kernel", compiled=None)
+    assert function._seeded(kinds, tmp_path, "stem") is None
+    assert list(tmp_path.iterdir()) == []

@@ -153,8 +153,8 @@ class NativeFunction:
             return None
         stem, folder = self._stem(kinds, machine()), diskcache.cache_dir() / "kernels" / "native"
         meta = _record(folder, stem)
-        if meta.get("symbol") is not None and \
-                not (folder / meta.get("library", "")).is_file():  # never built, or removed
+        if meta is None or (meta["symbol"] is not None and
+                            not (folder / meta.get("library", "")).is_file()):  # or removed
             meta = self._seeded(kinds, folder, stem) or \
                 build(getattr(self.compiled(), self.entry), kinds, folder, stem)
         function = _entry_point(folder, meta)
@@ -172,7 +172,7 @@ class NativeFunction:
             return None
         seed = cache.SEED / "native"
         meta = _record(seed, self._stem(kinds, portable()))
-        if "symbol" not in meta:
+        if meta is None:
             return None
         meta["seeded"] = meta.get("library") or True  # the package's file, for the record
         try:
@@ -188,12 +188,14 @@ class NativeFunction:
         return meta
 
 
-def _record(folder: Path, stem: str) -> dict:
-    """What ``stem``.json says of a library (``symbol`` "" where there is none)."""
+def _record(folder: Path, stem: str) -> dict | None:
+    """What ``stem``.json says of a library (its ``symbol``: null where none could be
+    built); None where there is no readable record."""
     try:
-        return json.loads((folder / f"{stem}.json").read_text(encoding="utf-8"))
+        meta = json.loads((folder / f"{stem}.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return {"symbol": "", "library": ""}
+        return None
+    return meta if isinstance(meta, dict) and "symbol" in meta else None
 
 
 def _entry_point(folder: Path, meta: dict):
