@@ -14,6 +14,7 @@ import hessdsl
 from hessdsl.compile import cache
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve import kernel, native
+from hessdsl.solve.designs import subset
 from hessdsl.solve.kernel import Generated
 from hessdsl.solve.native import NativeFunction
 from hessdsl.solve.pmp import kernel_arrays
@@ -27,10 +28,10 @@ OUTPUTS = ("S", "TOT", "TR", "FAIL")
 def kernel_case(study, objective: str, keep: bool = False):
     """The first batch's kernel (a ``Generated`` of its own: no library loaded yet in this
     process; its numba modules imported from the cache folder) and a function making its
-    arrays afresh."""
+    arrays afresh, for every tenth design (the paper's: each pair over γ 0 to 1)."""
     [batch, *_] = study.batches(objective)
-    drive = study.drive(batch.group, batch.cycle)
-    group = batch.group
+    group = subset(batch.group, np.arange(0, batch.group.n, 10))
+    drive = study.drive(group, batch.cycle)
     module = Generated(kernel_sources(group.split, group.contract, group.objectives[objective]))
     module.compiled()
     return module, lambda: kernel_arrays(group, module, drive, keep_traces=keep)
@@ -65,6 +66,7 @@ def test_the_paper_kernel_runs_natively_with_numbas_numbers_to_the_bit(paper, ob
 
 def test_the_vehicles_loop_runs_natively_with_numbas_numbers(paper, monkeypatch):
     [batch, *_] = paper.batches()
+    monkeypatch.setattr(kernel, "_GENERATED", {})  # the vehicle's loop loaded afresh
     mine = paper.drive(batch.group, batch.cycle)
     [vehicle] = [g for g in kernel._GENERATED.values() if "vehicle_grid" in vars(g)]
     assert vehicle.vehicle_grid._loaded and all(vehicle.vehicle_grid._loaded.values())

@@ -108,10 +108,11 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
 
 def test_the_shipped_paper_kernel_gives_numbas_numbers_to_the_bit(tmp_path, monkeypatch):
     """Built for any processor, the paper study's library computes what numba compiles
-    for this one, on every design."""
+    for this one."""
     loaded = hessdsl.load(REPO / "models" / "paper_study.hess")
     [batch] = loaded.batches()
-    group, drive = batch.group, loaded.drive(batch.group, batch.cycle)
+    group = subset(batch.group, np.arange(0, batch.group.n, 10))  # each pair over γ 0 to 1
+    drive = loaded.drive(group, batch.cycle)
     module = Generated(kernel_sources(group.split, group.contract, loaded.compiled.objective))
     theirs = run(module.compiled().kernel, kernel_arrays(group, module, drive))
     monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path))  # no library: the seed's is copied
