@@ -475,8 +475,9 @@ def fit_options(args) -> dict:
 
 def program(argv: list[str] | None = None) -> None:
     """`hess …` as a program (the installed command and `python -m hessdsl.cli`): main's exit
-    code, without the collector's passes over every object at interpreter exit. Those walk
-    what numba built to load the kernels: 0.2-0.3 s of a 2 s warm run. Objects are still freed
+    code, without the collector's passes over every object at interpreter exit. Where numba
+    was loaded (a first run, a kernel without a native library) they walk what it built:
+    0.2-0.3 s (of a 2 s run, before the native libraries). Objects are still freed
     by their reference counts (hess has closed its files by then); only cyclic garbage is left
     to the operating system. (Tests call main() in-process instead.)"""
     code = main(argv)

@@ -12,7 +12,7 @@ import pytest
 
 import hessdsl
 from hessdsl.compile import cache
-from hessdsl.compile.kernel_source import kernel_sources
+from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_sources
 from hessdsl.solve import kernel, native
 from hessdsl.solve.designs import subset
 from hessdsl.solve.kernel import Generated
@@ -38,8 +38,8 @@ def kernel_case(study, objective: str, keep: bool = False):
 
 
 def call(function, arrays: dict) -> dict:
-    function(*(arrays[a] for a in ("PAR", "S", "EX", "LIM", "PEM", "DT", "LAM")),
-             bool(arrays["KEEP"]), *(arrays[a] for a in ("TOT", "TR", "FAIL")))
+    """``function`` (a kernel) on ``arrays`` in the kernel's order; its outputs."""
+    function(*(bool(arrays[a]) if a == "KEEP" else arrays[a] for a in KERNEL_ARRAYS))
     return {a: arrays[a] for a in OUTPUTS}
 
 

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from seed import REPO, SEED, shipped_studies
+from test_native import call
 
 import hessdsl
 from hessdsl.compile import cache, objective_code, study
-from hessdsl.compile.kernel_source import kernel_sources
+from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_sources
 from hessdsl.compile.objective_cache import with_objective
 from hessdsl.solve import kernel, native
 from hessdsl.solve.designs import subset
@@ -66,12 +67,8 @@ def test_every_shipped_study_loads_every_objective_from_the_seed_and_uses_all_of
                     if p.parent.name != "native"}  # (the libraries' records: below)
 
 
-ARGUMENTS = ("PAR", "S", "EX", "LIM", "PEM", "DT", "LAM", "KEEP", "TOT", "TR", "FAIL")
-
-
 def run(function, arrays: dict) -> np.ndarray:
-    function(*(bool(arrays[k]) if k == "KEEP" else arrays[k] for k in ARGUMENTS))
-    return arrays["TOT"]
+    return call(function, arrays)["TOT"]
 
 
 def first_design(loaded, batch):
@@ -96,7 +93,7 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
             one, drive, module = first_design(loaded, batch)
             arrays = kernel_arrays(one, module, drive)
             kinds = native.argument_kinds([bool(arrays[k]) if k == "KEEP" else arrays[k]
-                                           for k in ARGUMENTS])
+                                           for k in KERNEL_ARRAYS])
             if module.kernel._function(kinds) is not None:  # else numba runs it (recorded)
                 assert np.isfinite(run(module.kernel, arrays)).any(), name
     records = [json.loads(p.read_text(encoding="utf-8"))

@@ -62,13 +62,19 @@ def key(*parts: str) -> str:
     return h.hexdigest()[:40]
 
 
+def seeds() -> Path | None:
+    """The folder of what the package ships (``SEED``), or None where HESS_NO_SEED is set."""
+    return None if os.environ.get("HESS_NO_SEED") else SEED
+
+
 def load(k: str, kind: str = "") -> dict | None:
     """The entry ``k`` (of the subfolder ``kind``: e.g. each objective's functions apart from
     the topologies' code) from the cache folder, else from the shipped ``SEED``, or None."""
     if os.environ.get("HESS_NO_CACHE"):
         return None
-    folders = (cache_dir(),) if os.environ.get("HESS_NO_SEED") else (cache_dir(), SEED)
-    for folder in folders:
+    for folder in (cache_dir(), seeds()):
+        if folder is None:
+            continue
         try:
             return json.loads((folder / kind / f"{k}.json").read_text(encoding="utf-8"))
         except (OSError, ValueError):

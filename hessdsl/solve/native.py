@@ -155,22 +155,24 @@ class NativeFunction:
         meta = _record(folder, stem)
         if meta is None or (meta["symbol"] is not None and
                             not (folder / meta.get("library", "")).is_file()):  # or removed
-            meta = self._seeded(kinds, folder, stem) or \
-                build(getattr(self.compiled(), self.entry), kinds, folder, stem)
+            meta = self._seeded(kinds, folder, stem) or self._build(kinds, folder, stem)
         function = _entry_point(folder, meta)
         if function is None and meta.get("seeded") and meta["symbol"] is not None:
             # the package's library does not load here (an older C library): build one
             (folder / meta["library"]).unlink(missing_ok=True)
-            function = _entry_point(folder, build(getattr(self.compiled(), self.entry), kinds,
-                                                  folder, stem))
+            function = _entry_point(folder, self._build(kinds, folder, stem))
         return function
+
+    def _build(self, kinds: tuple, folder: Path, stem: str) -> dict:
+        return build(getattr(self.compiled(), self.entry), kinds, folder, stem)
 
     def _seeded(self, kinds: tuple, folder: Path, stem: str) -> dict | None:
         """The package's library for ``kinds`` (built for any processor), copied into the
         cache folder as the library of ``stem``; None where the package has none."""
-        if os.environ.get("HESS_NO_SEED"):
+        shipped = cache.seeds()
+        if shipped is None:
             return None
-        seed = cache.SEED / "native"
+        seed = shipped / "native"
         meta = _record(seed, self._stem(kinds, portable()))
         if meta is None:
             return None

@@ -207,6 +207,7 @@ def kernel_arrays(group, module, drive: Drive, lam: np.ndarray | None = None,
     return {"PAR": par, "S": s0, "EX": store_exists(group),
             "LIM": limit_arrays(group, env, constraints, n),
             "PEM": drive.P_em,
+            # a writeable copy: a native library takes writeable arrays only (solve/native)
             "DT": np.array(drive.dt, dtype=float), "LAM": lam, "KEEP": keep_traces,
             "TOT": np.zeros((n, len(module.TOTALS))),
             "TR": np.zeros((len(module.TRACES), steps, n) if keep_traces else
