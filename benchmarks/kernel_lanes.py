@@ -16,10 +16,13 @@ remarks (``--remarks``):
   vectoriser; slots of one array at constant distances need no run-time alias check);
 - every generated function inlined, the candidates unrolled, every ``if`` as selects (both
   sides computed; a store under a condition stores the old value otherwise), ``and``/``or``
-  as ``&``/``|``; integer powers multiplied out as numba's own int_power does (its loop
-  stops the vectoriser); ``math.sqrt`` as LLVM's intrinsic (numba calls libm's, which may
-  set errno); ``--exp glibc``: glibc's exp without branches (benchmarks/exp_libm.py's
-  algorithm, with glibc's special cases as selects), otherwise libm's, called per lane.
+  as ``&``/``|``, every conditional expression as one LLVM ``select`` (``hsel``: numba
+  lowers ``a if c else b`` to two blocks, and its SSA pass over thousands of them took 22 of
+  the 55 s the kernel compiled in; with selects it compiles in 10 s); integer powers
+  multiplied out as numba's own int_power does (its loop stops the vectoriser);
+  ``math.sqrt`` as LLVM's intrinsic (numba calls libm's, which may set errno);
+  ``--exp glibc``: glibc's exp without branches (benchmarks/exp_libm.py's algorithm, with
+  glibc's special cases as selects), otherwise libm's, called per lane.
 
 It prints both kernels' times on one thread and on every core, and whether the totals,
 states and failures are identical to the bit.
@@ -61,6 +64,21 @@ def hsqrt(typingctx, x):
         f = builder.module.declare_intrinsic("llvm.sqrt", [t], _ir.FunctionType(t, [t]))
         return builder.call(f, args)
     return _types.float64(_types.float64), codegen
+
+
+@_intrinsic
+def hsel(typingctx, c, a, b):
+    """a if c else b as one LLVM select: no branch (numba lowers a conditional expression to
+    two blocks, which its SSA pass and LLVM's vectoriser both pay for)."""
+    t = a if a == b else typingctx.unify_types(a, b)
+
+    def codegen(context, builder, signature, args):
+        cv, av, bv = args
+        cv = context.cast(builder, cv, signature.args[0], _types.boolean)
+        av = context.cast(builder, av, signature.args[1], signature.return_type)
+        bv = context.cast(builder, bv, signature.args[2], signature.return_type)
+        return builder.select(cv, av, bv)
+    return t(c, a, b), codegen
 
 
 @numba.njit(inline="always", error_model="numpy")
@@ -344,6 +362,13 @@ def _assign(s):
     return s
 
 
+class _Selects(ast.NodeTransformer):
+    """``a if c else b`` as ``hsel(c, a, b)``."""
+    def visit_IfExp(self, node):
+        self.generic_visit(node)
+        return ast.Call(ast.Name("hsel", ast.Load()), [node.test, node.body, node.orelse], [])
+
+
 class _Bools(ast.NodeTransformer):
     """``a and b`` / ``a or b`` of flags as ``&`` / ``|``: no branch."""
     def visit_BoolOp(self, node):
@@ -421,7 +446,8 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
               f"            for w in range(numpy.uint64({W})):",
               "                tw = tile + w"]
     known = set(carried) | constant | {"k", "d", "tw", "tile", "t", "w", "N"}
-    step = [_Bools().visit(x) for x in _Flat().run(step, known)]
+    step = [_Selects().visit(_Bools().visit(x)) for x in _Flat().run(step, known)]
+    prelude = [_Selects().visit(x) for x in prelude]
     lines += ["                " + ast.unparse(s).replace("\n", "\n                ")
               for s in loads + fetch + step + store]
     lines += ["            if KEEP:", f"                for w in range({W}):",
