@@ -121,10 +121,13 @@ class Refused(Exception):
 
 
 def _names(node, ctx):
+    """The names ``node`` reads (ctx ast.Load) or assigns (ast.Store)."""
     return {n.id for n in ast.walk(node) if isinstance(n, ast.Name) and isinstance(n.ctx, ctx)}
 
 
 class _Rename(ast.NodeTransformer):
+    """Names renamed by ``mapping``."""
+
     def __init__(self, mapping):
         self.m = mapping
 
@@ -182,6 +185,7 @@ def unroll(stmts):
 
 
 def _guard(body):
+    """A copy of a loop body whose top-level ``if c: continue`` guards the rest instead."""
     body = [ast.parse(ast.unparse(st)).body[0] for st in body]
     for i, st in enumerate(body):
         if isinstance(st, ast.If) and len(st.body) == 1 and isinstance(st.body[0], ast.Continue) \
@@ -224,8 +228,8 @@ def exposed(stmts, defined):
 
 class _Tile(ast.NodeTransformer):
     """Per-design arrays as slots of the workspace WS[t, slot, w] (tile t, lane w)."""
-    def __init__(self, offsets, W, traces):
-        self.offsets, self.W, self.traces = offsets, W, traces
+    def __init__(self, offsets, W):
+        self.offsets, self.W = offsets, W
 
     def visit_Subscript(self, node):
         self.generic_visit(node)
@@ -246,13 +250,10 @@ class _Tile(ast.NodeTransformer):
         elif a == "PEM":
             return ast.parse(f"PEM[numpy.uint64((t * N + {ast.unparse(idx[0])}) * {self.W}) + w]",
                              mode="eval").body
-        elif a == "TR" and self.offsets.get("TRS") is not None:
+        elif a == "TR":  # the step's traces: copied out after the step where KEEP
             slot = self.offsets["TRS"] + const(idx[0])
         elif a == "DT" and ast.unparse(idx[0]) == "k":
             return ast.Name("dt_k", ast.Load())
-        elif a == "TR":
-            return ast.parse(f"TR[numpy.uint64(((t * {self.traces} + {ast.unparse(idx[0])}) * N + "
-                             f"{ast.unparse(idx[1])}) * {self.W}) + w]", mode="eval").body
         else:
             return node
         return ast.parse(f"WS[tw + numpy.uint64({slot * self.W})]", mode="eval").body
@@ -299,8 +300,9 @@ class _Powers(ast.NodeTransformer):
 class _Flat:
     """Branches of the step as selects (if-conversion): both sides of an ``if`` computed, each
     assignment under a fresh name, the names merged by a select after it; a store under a
-    condition becomes a store of the select between the new and the old value. ``if KEEP``
-    (the same for every design) stays a branch."""
+    condition becomes a store of the select between the new and the old value. The body of
+    ``if KEEP`` (the traces) runs always: it writes the workspace's trace slots, which the
+    kernel copies out only where KEEP."""
 
     def __init__(self):
         self.fresh = itertools.count()
@@ -420,7 +422,7 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
     for a in ("PAR", "S", "EX", "LAM", "TOT", "FAIL", "LIM", "CARRY", "TRS"):
         offsets[a] = at
         at += {"CARRY": len(carried), "TRS": sizes["TR"]}.get(a) or sizes[a]
-    T = _Tile(offsets, W, sizes['TR'])
+    T = _Tile(offsets, W)
     loads = [ast.parse(ast.unparse(s)).body[0] for s in loads]
     store = [ast.parse(f"CARRY[d, {j}] = {v}").body[0] for j, v in enumerate(carried)]
     flags = {t.id for s in ast.walk(ast.Module(prelude + step, [])) if isinstance(s, ast.Assign)
