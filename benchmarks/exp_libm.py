@@ -61,22 +61,33 @@ def fma(typingctx, a, b, c):
     return types.float64(types.float64, types.float64, types.float64), codegen
 
 
-@numba.njit(error_model="numpy")
-def glibc_exp(x):
-    """exp(x) as glibc's __ieee754_exp_fma computes it; tiny, huge and special inputs take
-    libm's own path (x86-64 glibc's disassembly gives the order of the fused operations)."""
+@numba.njit(error_model="numpy", inline="always")
+def exp_parts(x):
+    """glibc's reduction and polynomial for exp(x) = scale * (1 + tmp): the top 12 bits of
+    |x| (which decide whether x is special), k in the bits of ki, the bits of scale (sbits,
+    its exponent possibly out of range for |x| >= 512) and tmp (x86-64 glibc's disassembly
+    gives the order of the fused operations)."""
     abstop = (np.float64(x).view(np.uint64) >> np.uint64(52)) & np.uint64(0x7ff)
-    if abstop - np.uint64(0x3c9) >= np.uint64(0x3f):
-        return math.exp(x)
     kd = fma(x, INV_LN2_N, SHIFT)
     ki = np.float64(kd).view(np.uint64)
     kd = kd - SHIFT
     r = fma(kd, NEG_LN2_LO_N, fma(kd, NEG_LN2_HI_N, x))
     idx = np.uint64(2) * (ki & np.uint64(N - 1))
     tail = np.uint64(TAB[idx]).view(np.float64)
-    scale = np.uint64(TAB[idx + np.uint64(1)] + (ki << np.uint64(45))).view(np.float64)
+    sbits = TAB[idx + np.uint64(1)] + (ki << np.uint64(45))
     r2 = r * r
     tmp = fma(r2 * r2, fma(r, C5, C4), fma(fma(r, C3, C2), r2, tail + r))
+    return abstop, ki, sbits, tmp
+
+
+@numba.njit(error_model="numpy")
+def glibc_exp(x):
+    """exp(x) as glibc's __ieee754_exp_fma computes it; tiny, huge and special inputs take
+    libm's own path."""
+    abstop, _, sbits, tmp = exp_parts(x)
+    if abstop - np.uint64(0x3c9) >= np.uint64(0x3f):
+        return math.exp(x)
+    scale = np.uint64(sbits).view(np.float64)
     return fma(scale, tmp, scale)
 
 

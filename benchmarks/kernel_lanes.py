@@ -51,7 +51,7 @@ import llvmlite.ir as _ir
 from numba import types as _types
 from numba.core.extending import intrinsic as _intrinsic
 
-from exp_libm import C2, C3, C4, C5, INV_LN2_N, NEG_LN2_HI_N, NEG_LN2_LO_N, SHIFT, TAB, fma
+from exp_libm import exp_parts, fma
 
 _P1009 = float.fromhex("0x1p1009")
 _PM1022 = float.fromhex("0x1p-1022")
@@ -83,17 +83,7 @@ def hsel(typingctx, c, a, b):
 
 @numba.njit(inline="always", error_model="numpy")
 def hexp(x):
-    u = numpy.float64(x).view(numpy.uint64)
-    abstop = (u >> numpy.uint64(52)) & numpy.uint64(0x7ff)
-    kd = fma(x, INV_LN2_N, SHIFT)
-    ki = numpy.float64(kd).view(numpy.uint64)
-    kd = kd - SHIFT
-    r = fma(kd, NEG_LN2_LO_N, fma(kd, NEG_LN2_HI_N, x))
-    idx = numpy.uint64(2) * (ki & numpy.uint64(127))
-    tail = numpy.uint64(TAB[idx]).view(numpy.float64)
-    sbits = TAB[idx + numpy.uint64(1)] + (ki << numpy.uint64(45))
-    r2 = r * r
-    tmp = fma(r2 * r2, fma(r, C5, C4), fma(fma(r, C3, C2), r2, tail + r))
+    abstop, ki, sbits, tmp = exp_parts(x)
     scale = numpy.uint64(sbits).view(numpy.float64)
     normal = fma(scale, tmp, scale)
     # 512 <= |x| < 1024: glibc's specialcase, k > 0 (fused) and k < 0 (not fused)
@@ -392,7 +382,9 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
     defs = {f.name: f for tree in (tree_t, tree_k) for f in tree.body
             if isinstance(f, ast.FunctionDef) and f.name not in ("kernel",)}
     k = next(f for f in tree_k.body if isinstance(f, ast.FunctionDef) and f.name == "kernel")
-    head = [s for s in k.body if not isinstance(s, ast.For)]
+    # the names the kernel assigns before its design loop
+    head_names = _names(ast.Module([s for s in k.body if not isinstance(s, ast.For)], []),
+                        ast.Store)
     loop_d = next(s for s in k.body if isinstance(s, ast.For))
     i_k = next(i for i, s in enumerate(loop_d.body) if isinstance(s, ast.For))
     prelude, loop_k = loop_d.body[:i_k], loop_d.body[i_k]
@@ -401,13 +393,13 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
     counter = itertools.count()
     prelude = [_Powers().visit(s) for s in unroll(inline(prelude, defs, counter))]
     step = [_Powers().visit(s) for s in unroll(inline(loop_k.body, defs, counter))]
-    pre_defined = exposed(prelude, _names(ast.Module(head, []), ast.Store) | {"d"})[1]
-    reads, _ = exposed(step, {"k", "d"} | _names(ast.Module(head, []), ast.Store))
+    pre_defined = exposed(prelude, head_names | {"d"})[1]
+    reads, _ = exposed(step, head_names | {"k", "d"})
     assigned_in_step = _names(ast.Module(step, []), ast.Store)
     carried = sorted(reads & assigned_in_step)
     constant = (reads - assigned_in_step) & _names(ast.Module(prelude, []), ast.Store)
     everywhere = _names(ast.Module(prelude + step, []), ast.Store)
-    missing = ((reads - pre_defined) & everywhere) - _names(ast.Module(head, []), ast.Store)
+    missing = ((reads - pre_defined) & everywhere) - head_names
     if missing:
         raise Refused(f"read before assigned: {sorted(missing)}")
     # the prelude again inside the step loop, for the values that do not change over the steps
@@ -421,7 +413,8 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
     offsets, at = {}, 0
     for a in ("PAR", "S", "EX", "LAM", "TOT", "FAIL", "LIM", "CARRY", "TRS"):
         offsets[a] = at
-        at += {"CARRY": len(carried), "TRS": sizes["TR"]}.get(a) or sizes[a]
+        at += {"CARRY": len(carried), "TRS": sizes["TR"]}[a] if a in ("CARRY", "TRS") else \
+            sizes[a]
     T = _Tile(offsets, W)
     loads = [ast.parse(ast.unparse(s)).body[0] for s in loads]
     store = [ast.parse(f"CARRY[d, {j}] = {v}").body[0] for j, v in enumerate(carried)]
@@ -437,6 +430,7 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
     step = [T.visit(s) for s in step]
     store = [T.visit(s) for s in store]
     fetch = [T.visit(s) for s in fetch]
+    prelude = [_Selects().visit(x) for x in prelude]
     lines = ["def kernel(WS, PEM, DT, KEEP, TR):",
              "    N = DT.shape[0]",
              f"    for t in range(WS.shape[0] // {at * W}):",
@@ -449,7 +443,6 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
               "                tw = tile + w"]
     known = set(carried) | constant | {"k", "d", "tw", "tile", "t", "w", "N"}
     step = [_Selects().visit(_Bools().visit(x)) for x in _Flat().run(step, known)]
-    prelude = [_Selects().visit(x) for x in prelude]
     lines += ["                " + ast.unparse(s).replace("\n", "\n                ")
               for s in loads + fetch + step + store]
     lines += ["            if KEEP:", f"                for w in range({W}):",
