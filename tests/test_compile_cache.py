@@ -43,13 +43,16 @@ print(json.dumps({'hits': compiled.cache_hits, 'misses': len(misses),
                   'R25': [float(g.params['hess.hp.cell.R25'][0]) for g in compiled.groups]}))
 """
 
-# The whole `hess run`, in the process a user starts, then what it imported.
+# The whole `hess run`, in the process a user starts, then which of the modules a run that
+# finds its code needs none of it imported (SymPy, numba and scipy compile; numpy.ma is
+# 11 ms that np.unique imports; dynamic programming's modules are 14 ms).
 RUN = """
 import json, sys
 from hessdsl.cli import main
 code = main(['run', 'short_study.hess', '--quiet', '--json', 'out.json'])
-print(json.dumps({'code': code, 'sympy': 'sympy' in sys.modules,
-                  'numba': 'numba' in sys.modules}))
+print(json.dumps({'code': code, 'imported': sorted(
+    m for m in ('sympy', 'numba', 'scipy', 'numpy.ma', 'hessdsl.solve.dp')
+    if m in sys.modules)}))
 """
 
 # Another objective than the loaded one, run: which objectives' functions the cache holds
@@ -139,7 +142,7 @@ def test_a_cache_hit_does_not_import_sympy(two_loads):
     assert two_loads["warm"]["sympy"] is False
 
 
-def test_a_value_edit_runs_without_sympy_or_numba_compiling(two_loads):
+def test_a_value_edit_runs_without_compiling_or_importing_a_compiler(two_loads):
     """A comment and a cell's resistance edited: the same code, the new value."""
     work, cache_dir = two_loads["work"], two_loads["cache"]
     cell = work / "HESS" / "Cells" / "NMC_VTC4.hess"
@@ -154,8 +157,7 @@ def test_a_value_edit_runs_without_sympy_or_numba_compiling(two_loads):
         proc = run(RUN, work, cache_dir)
         assert proc.returncode == 0, proc.stderr
         # the kernel and the vehicle's loop run as the libraries the first run built
-        assert json.loads(proc.stdout.strip().splitlines()[-1]) == {
-            "code": 0, "sympy": False, "numba": False}
+        assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"code": 0, "imported": []}
         assert kernel_files(cache_dir) == kernels  # nothing written, nothing recompiled
         after = json.loads((work / "out.json").read_text(encoding="utf-8"))
     finally:

@@ -27,7 +27,6 @@ from hessdsl.solve.designs import (
     load_cycle,
     subset,
 )
-from hessdsl.solve.dp import solve_dp
 from hessdsl.solve.pmp import Drive, Simulation, compiled_objective, drive_for
 from hessdsl.solve.sustaining import solve_group
 
@@ -77,7 +76,7 @@ class Study:
                     count.append(0)
                 ids[d] = known[settings]
             columns = np.empty(group.n, dtype=int)
-            for c in np.unique(ids):
+            for c in sorted(set(ids.tolist())):  # np.unique imports numpy.ma: 11 ms
                 at = np.flatnonzero(ids == c)
                 columns[at] = count[c] + np.arange(len(at))
                 count[c] += len(at)
@@ -245,6 +244,8 @@ class Study:
             if self.minimiser != "auto":
                 raise ValueError(f"dynamic programming has no per-step minimiser: "
                                  f"minimiser '{self.minimiser}' is PMP's")
+            from hessdsl.solve.dp import solve_dp  # DP's modules: 14 ms of every PMP run
+
             results = solve_dp(self, None, objective, keep_traces=keep_traces,
                                on_progress=on_progress)
             for p in results.points if on_point is not None else ():
