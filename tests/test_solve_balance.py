@@ -109,12 +109,13 @@ def test_friction_braking_opens_the_motor_balance(loaded):
 
 
 @pytest.mark.parametrize("steps", [0, 1, 255, 256, 257, 9000])
-def test_time_integral_adds_the_steps_in_order(steps):
+@pytest.mark.parametrize("designs", [1, 7, 300])
+def test_time_integral_adds_the_steps_in_order(steps, designs):
     """The motor's energies are integrated a block of steps at a time: the same bits as the
     whole-cycle product summed (numpy adds the rows of axis 0 in order)."""
     from hessdsl.solve.pmp import time_integral
 
     rng = np.random.default_rng(steps)
-    power = rng.normal(scale=3e4, size=(steps, 7)) * rng.uniform(0, 1e3, size=(1, 7))
+    power = rng.normal(scale=3e4, size=(steps, designs)) * rng.uniform(0, 1e3, size=(1, designs))
     dt = rng.uniform(0.1, 2.0, size=(steps, 1))
     assert np.array_equal(time_integral(power, dt), (power * dt).sum(axis=0))

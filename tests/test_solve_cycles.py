@@ -233,3 +233,13 @@ def test_a_missing_cycle_file_is_reported_where_the_study_names_it(tmp_path):
         hessdsl.load(path)
     assert err.value.diagnostics[0].span.line == 7
     assert err.value.diagnostics[0].message.endswith(f": {tmp_path / 'nope.csv'}")
+
+
+def test_one_point_solved_again_on_its_own_cycle(sweep):
+    """Study.traces of a point of a sweep over cycles: its cycle's traces, as the run kept."""
+    study, results = sweep
+    assert len({p.cycle for p in results.points}) > 1
+    for p in results.points:
+        again = study.traces(p)
+        for name, values in results.trace(p).items():
+            assert np.array_equal(values, again[name], equal_nan=True), (p.cycle, name)

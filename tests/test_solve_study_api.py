@@ -91,3 +91,16 @@ def test_a_reason_that_cites_the_model_is_a_diagnostic():
         assert not p.feasible and p.why.span.line == line
         assert p.reason == f"{p.why.message} ({p.why.span})"  # the contract's text unchanged
         assert pickle.loads(pickle.dumps(p.reason)).diagnostic == p.why  # to executors
+
+
+@pytest.mark.parametrize("objective", ["energy", "energy_cs"])
+def test_the_traces_of_one_point_are_those_a_traced_run_kept(short, objective):
+    """Study.traces solves one design again (the TUI's selected one): the same bits as the
+    traces of a run that kept every design's, co-states shot again included."""
+    traced = short.run(objective=objective, keep_traces=True)
+    assert len(traced.points) >= 4
+    for p in traced.points:
+        kept, again = traced.trace(p), short.traces(p, objective)
+        assert kept.keys() == again.keys()
+        for name, values in kept.items():
+            assert np.array_equal(values, again[name], equal_nan=True), (p.pair, p.gamma, name)

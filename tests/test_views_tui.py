@@ -150,10 +150,12 @@ async def test_selecting_a_row_shows_its_traces_and_breakdown(expected, tmp_path
         np.testing.assert_allclose(power["P_dc"], trace["P_dc"] * 1e-3, rtol=1e-9, atol=1e-12)
         temp = app.query_one("#trace-temp", TracePlot).data
         np.testing.assert_allclose(temp["T_hp"], trace["T_hp"], rtol=1e-12)
-        for p in expected.points:  # every design's traces, as the API gives them
+        # every design's traces, as a run that kept them gives them (the sweep keeps none:
+        # the app solves a design again when it is shown)
+        assert app.results.traces == {}
+        for p in expected.points:
             for key in ("P_hp", "SoC_hp", "T_he"):
-                np.testing.assert_allclose(app.results.trace(p)[key], expected.trace(p)[key],
-                                           rtol=1e-9, atol=1e-9)
+                np.testing.assert_array_equal(app.point_traces(p)[key], expected.trace(p)[key])
         # mouse: click the 8th data row (header is line 0)
         await pilot.click(SweepTable, offset=(3, 8))
         await pilot.pause(0.1)

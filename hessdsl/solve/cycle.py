@@ -13,6 +13,8 @@ a = (v[k+1]-v[k])/dt.
 
 from __future__ import annotations
 
+import functools
+
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +70,7 @@ class CycleSamples:
         """Time from the first to the last sample, in s."""
         return float(self.t[-1] - self.t[0])
 
-    @property
+    @functools.cached_property  # read by every chunk of a sweep
     def distance_m(self) -> float:
         """Distance driven, in m: the trapezoid rule of v over t (exact for the intervals)."""
         with np.errstate(over="ignore"):  # absurd samples: inf, reported where it matters

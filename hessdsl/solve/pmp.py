@@ -250,11 +250,13 @@ def complete_totals(group, tot: dict, drive: Drive) -> dict:
     return totals
 
 
-def time_integral(power: np.ndarray, dt: np.ndarray, rows: int = 256) -> np.ndarray:
+def time_integral(power: np.ndarray, dt: np.ndarray, block: int = 1 << 16) -> np.ndarray:
     """sum over steps of power * dt per design, (steps, designs) -> (designs,): the sum of
     ``(power * dt).sum(axis=0)`` to the bit (numpy adds the rows in order; each block's sum
-    starts from the total so far), a block of rows at a time, so that no product array of the
-    whole cycle is written (25 ms of a warm paper-study run, mostly for fresh memory)."""
+    starts from the total so far), about ``block`` elements at a time, so that no product
+    array of the whole cycle is written (25 ms of a warm paper-study run, mostly for fresh
+    memory)."""
+    rows = max(1, block // max(1, power.shape[1]))
     total = None
     for k in range(0, power.shape[0], rows):
         block = power[k:k + rows] * dt[k:k + rows]

@@ -221,6 +221,19 @@ class Study:
         for k, v in sim.traces.items():
             store[k][:, columns] = v
 
+    def traces(self, point: Point, objective: Objective | str | None = None
+               ) -> dict[str, np.ndarray]:
+        """The time traces of one design point, as :meth:`Results.trace` gives them from a
+        run that kept them: its design solved again alone, on the same code path (with its
+        co-states shot again), so that a sweep need not keep the traces of every design
+        (the TUI shows those of the selected one)."""
+        objective = self.compiled.objective_named(objective)
+        part = with_objective(subset(self.compiled.groups[point.group],
+                                     np.array([point.index])), objective)
+        c = int(self.design_cycle[point.group][point.index])
+        sim, _ = self._solve(part, self.drive(part, c), objective, True)
+        return {k: np.asarray(v[:, 0], dtype=float) for k, v in sim.traces.items()}
+
     def run(self, objective: Objective | str | None = None, keep_traces: bool = False,
             chunk: int | None = None,
             on_progress: Callable[[Progress], None] | None = None,

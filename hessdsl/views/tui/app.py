@@ -8,10 +8,11 @@ or run cancels the one before); their blocking part runs in daemon threads (see
 from __future__ import annotations
 
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
 
+import numpy as np
 from textual import work
 from textual.app import App
 from textual.binding import Binding
@@ -96,13 +97,28 @@ class HessApp(App):
         self.results: Results | None = None
         self.error_text = ""
         self.progress_log: list[tuple[int, int]] = []
-        self.stream_log: list[int] = []  # table rows after each streamed point
         self._watched: dict[str, float | None] = {}
-        self.main = StudyScreen(show_timing)
+        self.main = StudyScreen(self.point_traces, show_timing)
         self.last_output: Path | None = None
+        self._solved_by: Study | None = None  # the study self.results are the run of
+        self._traces: dict[tuple[int, int], dict] = {}  # (group, design) -> its traces
 
     def get_default_screen(self) -> StudyScreen:
         return self.main
+
+    @property
+    def stream_log(self) -> list[int]:
+        """The table's rows after each streamed point of the current run."""
+        return self.main.stream_log
+
+    def point_traces(self, point: Point) -> dict[str, np.ndarray]:
+        """The time traces of a design point of the current run. The sweep keeps none (the
+        paper study's would be 330 MB, written while the table waits): the selected design
+        is solved again alone (Study.traces, a few ms), once per run."""
+        key = (point.group, point.index)
+        if key not in self._traces:
+            self._traces[key] = self._solved_by.traces(point, self.results.objective)
+        return self._traces[key]
 
     def on_ready(self) -> None:  # the study screen is composed: open the study into it
         self.set_interval(self.poll_interval, self._poll_files)
@@ -219,13 +235,14 @@ class HessApp(App):
         """Stream the sweep into the screen; cancelled (quit, new run, reload), it stops
         listening at once and the solver thread stops after its chunk."""
         self.results = results = study.new_results(objective)
-        self.progress_log, self.stream_log = [], []
+        self._solved_by, self._traces = study, {}
+        self.progress_log = []
         self.main.start(results, study.total_points)
         self._update_status()
 
         def produce(emit) -> None:
             try:
-                sweep(study, objective, results, self.chunk, emit)
+                sweep(study, objective, self.chunk, emit)
             except HessError as err:
                 emit(self._diagnose(study.path, err))
 
@@ -235,7 +252,7 @@ class HessApp(App):
                     return
                 if isinstance(item, Point):
                     results.points.append(item)
-                    self.stream_log.append(self.main.add_point(item))
+                    self.main.add_point(item)
                 elif isinstance(item, Progress):
                     self.progress_log.append((item.done, item.total))
                     self.main.progress(item)
@@ -306,21 +323,29 @@ class HessApp(App):
             return
         label = pair_label(point.pair, len(point.stores))
         target = self.out_dir / f"{self._stem()}_{label}_gamma_{point.gamma:g}.rrd"
-        self._write_rrd(self.results, target, [point])
+        # the point alone, with its traces as the only column of its cycle
+        alone = replace(point, column=0)
+        traces = {k: v[:, None] for k, v in self.point_traces(point).items()}
+        self._write_rrd(replace(self.results, points=[alone], traces={point.cycle: traces}),
+                        target, None, [alone])
 
     def action_rrd_sweep(self) -> None:
         results = self._finished_results()
         if results is None:
             return
         self._write_rrd(results, self.out_dir / f"{self._stem()}_{results.objective.key}.rrd",
-                        None)
+                        self._solved_by, None)
 
     @work(thread=True, group="outputs")
-    def _write_rrd(self, results: Results, target: Path, points) -> None:
+    def _write_rrd(self, results: Results, target: Path, again: Study | None, points) -> None:
+        """Record ``points`` (None: all) of ``results``; ``again``: the study to solve once
+        more, keeping every design's traces (the sweep kept none)."""
         from hessdsl.views.rerun_log import write_recording  # rerun: heavy, on demand only
 
         self.call_from_thread(self.notify, f"writing {target} …")
         try:
+            if again is not None:
+                results = again.run(objective=results.objective, keep_traces=True)
             write_recording(results, target, points)
         except Exception as err:  # noqa: BLE001 - reported, the app keeps running
             self.call_from_thread(self.notify, f"could not write {target}: {err}",

@@ -15,10 +15,12 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass
 
-from hessdsl.results.store import Point, Results
+from hessdsl.results.store import Point
 from hessdsl.solve.study import Objective, Study
 
-CHUNK_SECONDS = 0.1  # target solve time of one chunk: the longest a cancelled sweep runs on
+# target solve time of one chunk, the longest a cancelled sweep runs on: each chunk pays for
+# its own vehicle loop and kernel set-up, and at 0.1 s the paper study took 42 chunks
+CHUNK_SECONDS = 0.3
 
 
 class Stopped(Exception):
@@ -81,13 +83,14 @@ class Finished:
     timings: dict[str, float]
 
 
-def sweep(study: Study, objective: Objective, results: Results, chunk: int | None,
+def sweep(study: Study, objective: Objective, chunk: int | None,
           emit: Callable[[object], None]) -> None:
     """Solve every design of ``study``, emitting each :class:`Point`, each
-    :class:`Progress` and, at the end, :class:`Finished` (traces go into ``results``)."""
+    :class:`Progress` and, at the end, :class:`Finished`. No time traces are kept (the app
+    solves the selected design's again: Study.traces)."""
     t0 = time.perf_counter()
     stream: Iterator[Point] = study.points(
-        objective, True, chunk, results, emit,
+        objective, chunk=chunk, on_progress=emit,
         chunk_seconds=None if chunk else CHUNK_SECONDS)
     for point in stream:
         emit(point)

@@ -5,6 +5,10 @@ app's (:mod:`hessdsl.views.tui.app`). Its layout's CSS is in app.tcss."""
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
+import numpy as np
 from textual import on
 from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
@@ -23,18 +27,28 @@ from hessdsl.views.tui.widgets import (
     pair_names,
 )
 
-PLOT_REDRAW_S = 0.25  # streamed points are drawn into the sweep plots at most this often
+PLOT_REDRAW_S = 1.0  # streamed points are drawn into the sweep plots at most this often
+# streamed points reach the table at most this often: each row added redraws the table (40 ms
+# for the paper study's), so a row per point kept a core busy and a value edit's 303 new rows
+# took 7 s to show instead of 1.5
+TABLE_FLUSH_S = 0.5
 
 
 class StudyScreen(Screen):
     """The main screen of `hess tui`."""
 
-    def __init__(self, show_timing: bool = True):
+    def __init__(self, traces_of: Callable[[Point], dict[str, np.ndarray]],
+                 show_timing: bool = True):
         super().__init__()
+        self.traces_of = traces_of  # a design point's time traces (the app solves them)
         self.show_timing = show_timing
         self.results: Results | None = None
         self._best: dict[tuple[str, ...], Point] = {}
         self._plots_dirty = False
+        self._pending: list[Point] = []  # streamed, not in the table yet
+        self._flushed = 0.0  # perf_counter of the last rows added
+        self.stream_log: list[int] = []  # table rows after each streamed point
+        self._traced: tuple | None = None  # (point, results) whose traces are drawn
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -60,6 +74,7 @@ class StudyScreen(Screen):
     def on_mount(self) -> None:
         self.query_one(SweepTable).focus()
         self.set_interval(PLOT_REDRAW_S, self._redraw_if_dirty)
+        self.set_interval(TABLE_FLUSH_S, self.flush)
 
     # -- what the app hands over --------------------------------------------------------------
     def show_status(self, text: str) -> None:
@@ -76,6 +91,7 @@ class StudyScreen(Screen):
         """A new run: an empty table filled by :meth:`add_point`."""
         self.results = results
         self._best = {}
+        self._pending, self.stream_log = [], []
         self.query_one(SweepTable).reset()
         self.query_one("#progress", ProgressBar).update(total=total, progress=0)
         self._set_progress_text(0, total, 0.0)
@@ -86,24 +102,36 @@ class StudyScreen(Screen):
         self.query_one("#progress", ProgressBar).update(total=p.total, progress=p.done)
         self._set_progress_text(p.done, p.total, p.elapsed_s)
 
-    def add_point(self, point: Point) -> int:
-        """Show a point the run has added to the results; returns the table's row count."""
-        results = self.results
+    def add_point(self, point: Point) -> None:
+        """Show a point the run has added to the results: in the table now, if no rows were
+        added for :data:`TABLE_FLUSH_S`, else with the next :meth:`flush`."""
+        self._pending.append(point)
+        self._plots_dirty = True
+        if time.perf_counter() - self._flushed >= TABLE_FLUSH_S:
+            self.flush()
+
+    def flush(self) -> None:
+        """Add the points streamed since the last flush to the table, best marks updated."""
+        if not self._pending:
+            return
+        results, pending, self._pending = self.results, self._pending, []
         table = self.query_one(SweepTable)
         names = pair_names(results, results.pairs())
-        best = results.optimum(point.pair)
-        old = self._best.get(point.pair)
-        table.add_point(point, names[point.pair], best is point)
-        if best is not None and best is not old:
-            if old is not None:
-                table.set_best(old, False)
-            self._best[point.pair] = best
+        for point in pending:
+            best = results.optimum(point.pair)
+            old = self._best.get(point.pair)
+            table.add_point(point, names[point.pair], best is point)
+            if best is not None and best is not old:
+                if old is not None:
+                    table.set_best(old, False)
+                self._best[point.pair] = best
+            self.stream_log.append(table.row_count)
         if self.query_one(PointInfo).point is None:
             self.show_point(table.point_at_cursor())
-        self._plots_dirty = True
-        return table.row_count
+        self._flushed = time.perf_counter()
 
     def finish(self, elapsed: float) -> None:
+        self.flush()
         n = len(self.results.points) if self.results else 0
         self.query_one("#progress", ProgressBar).update(total=max(n, 1), progress=max(n, 1))
         self._set_progress_text(n, n, elapsed, finished=True)
@@ -155,12 +183,12 @@ class StudyScreen(Screen):
         cycle = results.cycle_of(point) if point is not None and results is not None else None
         self.query_one(PointInfo).show_point(point, name, cycle)
         self.query_one(EnergyBar).show_point(point)
+        if self._traced == (point, results):
+            return  # its traces are drawn (rows streaming in move the cursor's row again)
+        self._traced = (point, results)
         traces = None
         if point is not None and results is not None:
-            try:
-                traces = results.trace(point)
-            except KeyError:
-                traces = None
+            traces = self.traces_of(point)
         for plot in self.query(TracePlot):
             plot.draw(results.time_of(point) if traces is not None else None, traces,
                       point.store_names if point is not None else ())

@@ -241,7 +241,7 @@ class SweepPlot(CachedPlot):
         self.changed()
 
 
-def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 1500):
+def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 600):
     """Every k-th sample, for drawing only (a terminal has far fewer columns)."""
     step = max(1, int(math.ceil(len(t) / limit)))
     return (t[::step], *[y[::step] for y in ys])
