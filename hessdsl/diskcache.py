@@ -9,6 +9,7 @@ error. HESS_NO_CACHE turns every cache off.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import os
@@ -41,6 +42,13 @@ def digest(*parts: str | bytes) -> str:
 def source_digest(*files: Path) -> str:
     """A digest of the files' bytes: the code an entry was made by."""
     return digest(*(f.read_bytes() for f in files))
+
+
+@functools.cache
+def package_digest() -> str:
+    """A digest of hessdsl's own code: what every entry that any of it may shape (an
+    elaborated model, a prepared cycle) is made by."""
+    return source_digest(*sorted(Path(__file__).resolve().parent.rglob("*.py")))
 
 
 def installed(package: str) -> str:

@@ -88,3 +88,30 @@ def test_a_syntax_error_is_reported_every_time(work):
     for _ in range(2):
         with pytest.raises(cs.HessError, match="Curve.hess:4"):
             model(work)
+
+
+def test_a_prepared_cycle_is_read_back_until_its_file_changes(tmp_path, monkeypatch):
+    """The cycle a study drives (read, checked, repeated) comes from the cache folder; an
+    edited CSV file is read again."""
+    from hessdsl.solve import designs
+    from hessdsl.solve.study import load
+
+    monkeypatch.delenv("HESS_NO_CACHE", raising=False)  # the user's cache folder: the
+    work = tmp_path / "work"  # code is compiled already; a new folder is a new cycle entry
+    shutil.copytree(Path(__file__).parent / "data" / "solve", work)
+    reads = []
+    read = designs._read_cycle
+    monkeypatch.setattr(designs, "_read_cycle", lambda *a: reads.append(1) or read(*a))
+
+    def speeds():
+        [cycle] = load(work / "cycles.hess", study_name="OnLow300").cycles
+        return cycle.samples.v
+
+    first = speeds()
+    assert (len(reads), float(first.max())) == (1, pytest.approx(56.5 / 3.6, rel=1e-3))
+    assert list(speeds()) == list(first) and len(reads) == 1  # read back
+    csv = work / "wltc_low_300.csv"
+    lines = csv.read_text().splitlines()
+    lines[-1] = lines[-1].split(",")[0] + ",9.5"
+    csv.write_text("\n".join(lines) + "\n")
+    assert speeds()[-1] == 9.5 and len(reads) == 2

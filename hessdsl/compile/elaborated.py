@@ -9,7 +9,6 @@ holds the study file, the study's name, the library roots and hessdsl's code.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 from pathlib import Path
 
@@ -18,14 +17,8 @@ from hessdsl.lang.source import read_source
 from hessdsl.model.library import Library
 
 
-@functools.cache
-def _code_digest() -> str:
-    package = Path(__file__).resolve().parents[1]
-    return diskcache.source_digest(*sorted(package.rglob("*.py")))
-
-
 def _key(path: str, study_name: str | None, lib: Library) -> str:
-    return diskcache.digest(_code_digest(), str(Path(path)), repr(study_name),
+    return diskcache.digest(diskcache.package_digest(), str(Path(path)), repr(study_name),
                             repr([str(r) for r in lib.roots]))
 
 

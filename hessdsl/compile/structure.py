@@ -49,28 +49,45 @@ def _declaration(flat: FlatModel, name: str) -> str:
             f"{v.is_state and v.start is not None}:{v.min is not None}:{v.max is not None}")
 
 
+def _entry(text: str) -> bytes:
+    return text.encode() + b"\0"
+
+
 def structure_key(flat: FlatModel, roles: dict[str, str], contract: Contract,
                   objectives: list[str]) -> str:
     """A digest of what the vehicle's and the topology's code is generated from."""
-    simulated = {(roles["vehicle"],), (roles["topology"],)}
     h = hashlib.sha256()
-
-    def add(text: str) -> None:
-        h.update(text.encode())
-        h.update(b"\0")
-
-    add(repr(sorted(roles.items())))
-    add(repr(objectives))
+    h.update(_entry(repr(sorted(roles.items()))))
+    h.update(_entry(repr(objectives)))
     shape = contract.as_dict()
     shape.pop("cls")
     for store in shape["stores"]:
         store.pop("cls")
-    add(repr(shape))
+    h.update(_entry(repr(shape)))
+    h.update(_equations(flat, roles))
+    return h.hexdigest()
+
+
+# the equations' and declarations' part of the key per (flat model, roles): a load asks for
+# it twice per combination (the wiring's verdict, then the code), 3 ms each for the paper
+# study's; the model is held so that its id is not reused while it is here
+_EQUATIONS: dict[tuple, tuple[FlatModel, bytes]] = {}
+
+
+def _equations(flat: FlatModel, roles: dict[str, str]) -> bytes:
+    """The simulated components' equations and the declarations they use, as key text."""
+    memo = (id(flat), roles["vehicle"], roles["topology"])
+    if memo in _EQUATIONS:
+        return _EQUATIONS[memo][1]
+    simulated = {(roles["vehicle"],), (roles["topology"],)}
+    parts = []
     names = {v.name for v in flat.variables.values() if v.owner[:1] in simulated}
     for eq in flat.equations:
         if eq.owner[:1] in simulated:
-            add(f"{eq.owner}:{_canonical(eq.lhs)}={_canonical(eq.rhs)}")
+            parts.append(_entry(f"{eq.owner}:{_canonical(eq.lhs)}={_canonical(eq.rhs)}"))
             names |= references(eq.lhs) | references(eq.rhs)
-    for name in sorted(names):
-        add(_declaration(flat, name))
-    return h.hexdigest()
+    parts += [_entry(_declaration(flat, name)) for name in sorted(names)]
+    if len(_EQUATIONS) >= 32:  # the models of a few loads (the TUI, the language server)
+        _EQUATIONS.pop(next(iter(_EQUATIONS)))
+    _EQUATIONS[memo] = (flat, b"".join(parts))
+    return _EQUATIONS[memo][1]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl import diskcache
 from hessdsl.compile.study import Group
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.solve import cycle as cycles
@@ -72,7 +73,23 @@ def cycle_settings(group: Group) -> list[tuple]:
 
 
 def load_cycle(settings: tuple, span: Span) -> DriveCycle:
-    """Read and prepare the cycle one :func:`cycle_settings` row describes."""
+    """Read and prepare the cycle one :func:`cycle_settings` row describes: from the cache
+    folder while the file's bytes, the settings and hessdsl's code are unchanged (the CSV
+    reader checks every cell: 9 ms of a warm run for the paper study's cycle)."""
+    folder, file = settings[1], settings[3]
+    try:  # where the study names the cycle (settings[2]) only words errors
+        key = diskcache.digest(diskcache.package_digest(), repr(settings[:2] + settings[3:]),
+                               (Path(folder) / file).read_bytes())
+    except OSError:  # the reader words what is wrong with the file
+        return _read_cycle(settings, span)
+    cycle = diskcache.load_pickle("cycles", key)
+    if not isinstance(cycle, DriveCycle):
+        cycle = _read_cycle(settings, span)
+        diskcache.store_pickle("cycles", key, cycle)
+    return cycle
+
+
+def _read_cycle(settings: tuple, span: Span) -> DriveCycle:
     name, folder, named_at, file, time_col, speed_col, grade_col, scale, grade, n = settings
     path = Path(folder) / file
     try:

@@ -3,6 +3,7 @@ stream finished points, get the result store. The CLI, TUI and recordings all us
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -347,7 +348,9 @@ class Study:
             v = P.get(name)
             if v is None:
                 return default
-            return v if isinstance(v, str) else float(np.asarray(v)[j] if np.ndim(v) else v)
+            if isinstance(v, np.ndarray):
+                return float(v[j] if v.ndim else v)
+            return v if isinstance(v, str) else float(v)
 
         d_c = drive.distance_m
         value = parameter_value(P, j)
@@ -404,8 +407,8 @@ class Study:
         values = dict(part.value_points[j])
         pair = (*[s["cell"] for s in info], *self._sweep_labels(group, values))
         feasible, reason = bool(sim.feasible[j]), sim.reasons[j]
-        bad = [k for k, v in metrics.items() if not np.isfinite(v) and k != "J_TCO_usd"]
-        undefined = [k for k in ("J_TCO_usd", "J") if not np.isfinite(metrics[k])]
+        bad = [k for k, v in metrics.items() if not math.isfinite(v) and k != "J_TCO_usd"]
+        undefined = [k for k in ("J_TCO_usd", "J") if not math.isfinite(metrics[k])]
         if feasible and (bad or (d_c > 0 and undefined)):
             feasible = False
             reason = f"numerical failure: {(bad or undefined)[0]} is not finite"
