@@ -39,8 +39,8 @@ async def until(predicate, timeout: float = 300.0) -> float:
 
 
 async def measure(folder: Path, objective: str, edits: int) -> None:
-    app = HessApp(str(folder / "paper_study.hess"), objective=objective, out_dir=folder,
-                  poll_interval=0.05)
+    # the app's own polling of the watched files, as a user meets it
+    app = HessApp(str(folder / "paper_study.hess"), objective=objective, out_dir=folder)
     cell = folder / CELL
     async with app.run_test(size=(160, 50)):
         await until(lambda: app.state == State.DONE)

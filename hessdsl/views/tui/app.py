@@ -78,7 +78,7 @@ class HessApp(App):
 
     def __init__(self, path: str | None = None, *, gamma: list[float] | None = None,
                  objective: str | None = None, lib_paths=(), out_dir: str | Path = ".",
-                 chunk: int | None = None, auto_run: bool = True, poll_interval: float = 0.25,
+                 chunk: int | None = None, auto_run: bool = True, poll_interval: float = 0.1,
                  show_timing: bool = True, roots: list[Path] | None = None,
                  study_name: str | None = None):
         super().__init__()
