@@ -249,7 +249,7 @@ def test_the_tui_shows_three_stores_and_two_controls(three, runs, tmp_path):
                 ["SoC_he", "SoC_hp", "SoC_sc"]
             point = app.query_one("PointInfo").point
             np.testing.assert_allclose(plot.data["P_sc_bus"],
-                                       app.results.trace(point)["P_sc_bus"] * 1e-3, rtol=1e-9,
+                                       app.point_traces(point)["P_sc_bus"] * 1e-3, rtol=1e-9,
                                        atol=1e-12)
 
     drive()
