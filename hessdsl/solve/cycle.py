@@ -14,7 +14,6 @@ a = (v[k+1]-v[k])/dt.
 from __future__ import annotations
 
 import functools
-
 import os
 from dataclasses import dataclass
 from pathlib import Path
