@@ -183,7 +183,8 @@ class StudyScreen(Screen):
         cycle = results.cycle_of(point) if point is not None and results is not None else None
         self.query_one(PointInfo).show_point(point, name, cycle)
         self.query_one(EnergyBar).show_point(point)
-        if self._traced == (point, results):
+        if self._traced is not None and self._traced[0] is point and \
+                self._traced[1] is results:
             return  # its traces are drawn (rows streaming in move the cursor's row again)
         self._traced = (point, results)
         traces = None
