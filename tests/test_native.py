@@ -67,13 +67,15 @@ def test_the_paper_kernel_runs_natively_with_numbas_numbers_to_the_bit(paper, ob
 def test_the_vehicles_loop_runs_natively_with_numbas_numbers(paper, monkeypatch):
     [batch, *_] = paper.batches()
     monkeypatch.setattr(kernel, "_GENERATED", {})  # the vehicle's loop loaded afresh
-    mine = paper.drive(batch.group, batch.cycle)
+    mine = paper.drive(batch.group, batch.cycle, every_output=True)
     [vehicle] = [g for g in kernel._GENERATED.values() if "vehicle_grid" in vars(g)]
     assert vehicle.vehicle_grid._loaded and all(vehicle.vehicle_grid._loaded.values())
     monkeypatch.setattr(native, "argument_kinds", lambda args: None)  # numba runs every call
-    theirs = paper.drive(batch.group, batch.cycle)
+    theirs = paper.drive(batch.group, batch.cycle, every_output=True)
     for a in ("P_em", "P_shaft", "P_loss_em"):
         np.testing.assert_array_equal(getattr(mine, a), getattr(theirs, a), err_msg=a)
+    for i in range(3):
+        np.testing.assert_array_equal(mine.integrals[i], theirs.integrals[i])
     assert np.isfinite(mine.P_em).all() and mine.P_em.shape == (len(mine.dt), batch.group.n)
 
 

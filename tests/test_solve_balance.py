@@ -119,3 +119,25 @@ def test_time_integral_adds_the_steps_in_order(steps, designs):
     power = rng.normal(scale=3e4, size=(steps, designs)) * rng.uniform(0, 1e3, size=(1, designs))
     dt = rng.uniform(0.1, 2.0, size=(steps, 1))
     assert np.array_equal(time_integral(power, dt), (power * dt).sum(axis=0))
+
+
+@pytest.mark.parametrize("path, name", [(SHORT, None), (STUDIES, "DownhillStudy"),
+                                        (STUDIES, "StandstillStudy"), (STUDIES, "BrakeStudy")])
+def test_a_run_keeps_the_demand_alone_and_every_outputs_integral(loaded, path, name):
+    """A run's vehicle loop keeps the motor power per interval and the integrals of every
+    output (the shaft power and the motor's loss are summed in the loop): the same bits as
+    the per-interval arrays summed by numpy."""
+    from hessdsl.solve.pmp import time_integral
+
+    study = loaded(path, name)
+    for batch in study.batches():
+        lean = study.drive(batch.group, batch.cycle)
+        full = study.drive(batch.group, batch.cycle, every_output=True)
+        assert lean.P_shaft is None and lean.P_loss_em is None
+        assert np.array_equal(lean.P_em, full.P_em)
+        dt = np.asarray(full.dt, dtype=float)[:, None]
+        for i, values in enumerate(full.per_step()):
+            summed = (values * dt).sum(axis=0)
+            assert np.array_equal(lean.integrals[i], summed)
+            assert np.array_equal(np.signbit(lean.integrals[i]), np.signbit(summed))
+            assert np.array_equal(lean.integrals[i], time_integral(values, dt))

@@ -188,7 +188,8 @@ def _tiny_problem(steps=4, k0=30):
     study = hessdsl.load(STUDIES, study_name="PairsStudy", gamma=[0.3])
     batch = study.batches()[0].group
     part = subset(batch, np.array([0]))
-    full = drive_for(part, study.cycle.intervals, study.cycle.samples.distance_m)
+    full = drive_for(part, study.cycle.intervals, study.cycle.samples.distance_m,
+                     every_output=True)
     sl = slice(k0, k0 + steps)
     drive = Drive(full.dt[sl], full.t0[sl], full.v_mean[sl], full.P_em[sl], full.P_shaft[sl],
                   full.P_loss_em[sl], full.distance_m)

@@ -253,7 +253,7 @@ def test_the_compiled_vehicle_loop_is_the_reference_vehicle_at_every_step(runs, 
     checked = 0
     for batch in study.batches():
         group = batch.group
-        drive = study.drive(group, batch.cycle)
+        drive = study.drive(group, batch.cycle, every_output=True)
         masses = np.broadcast_to(group.params[group.contract.mass[0]], (group.n,))
         for d in range(group.n):
             ref = pr.vehicle_power(t, v, float(masses[d]), grade)

@@ -27,15 +27,30 @@ from hessdsl.solve.kernel import load_kernel, run_kernel
 
 @dataclass
 class Drive:
-    """The cycle seen by every design: per-interval arrays (N,) and motor power (N, D)."""
+    """The cycle seen by every design: per-interval arrays (N,), the vehicle's outputs per
+    interval and design (N, D) and their integrals over the cycle (D,). The motor power is
+    always there; the shaft power and the motor's loss only where asked for
+    (``drive_for(every_output=True)``) or limited: a run needs their integrals only
+    (``integrals``, by output; None: integrate the arrays)."""
 
     dt: np.ndarray
     t0: np.ndarray
     v_mean: np.ndarray
     P_em: np.ndarray
-    P_shaft: np.ndarray
-    P_loss_em: np.ndarray
+    P_shaft: np.ndarray | None
+    P_loss_em: np.ndarray | None
     distance_m: float
+    integrals: tuple[np.ndarray, ...] | None = None  # of P_em, P_shaft, P_loss_em
+
+    def per_step(self) -> tuple[np.ndarray | None, ...]:
+        """The vehicle's outputs per interval, in the order of its ``outputs``."""
+        return self.P_em, self.P_shaft, self.P_loss_em
+
+    def integral(self, i: int) -> np.ndarray:
+        """Output ``i`` integrated over the cycle per design (E_em, E_shaft, E_loss_em)."""
+        if self.integrals is not None:
+            return self.integrals[i]
+        return time_integral(self.per_step()[i], np.asarray(self.dt, dtype=float)[:, None])
 
 
 @dataclass
@@ -48,9 +63,12 @@ class Simulation:
     design_failures: np.ndarray | None = None  # True where a parameter min/max is violated
 
 
-def drive_for(group, intervals, distance_m: float) -> Drive:
+def drive_for(group, intervals, distance_m: float, every_output: bool = False) -> Drive:
     """Motor power of every interval for every design (vehicle mass depends on the design),
-    by the vehicle's compiled loop (compile/vehicle_source)."""
+    by the vehicle's compiled loop (compile/vehicle_source), with every output's integral
+    over the cycle; the other outputs per interval only where they have limits (checked
+    step by step) or ``every_output``: a run is spared 2/3 of the vehicle's memory (44 MB
+    for the paper study, fresh pages that cost 10-50 ms to touch)."""
     car, contract, n = group.roles["vehicle"], group.contract, group.n
     step = {f"{car}.v": intervals.v_mean, f"{car}.a": intervals.accel,
             f"{car}.grade": intervals.grade,
@@ -67,11 +85,23 @@ def drive_for(group, intervals, distance_m: float) -> Drive:
         rows[i] = step[a]
     for i, a in enumerate(by_design):
         columns[i] = np.broadcast_to(np.asarray(design[a], dtype=float), (n,))
-    out = np.empty((len(group.vehicle["outputs"]), intervals.n, n))
-    module.vehicle_grid(rows, columns, out)
-    P_em, P_shaft, P_loss = out
-    return Drive(intervals.dt, intervals.t0, intervals.v_mean, P_em, P_shaft, P_loss,
-                 distance_m)
+    outputs = group.vehicle["outputs"]
+    kept = [j for j, name in enumerate(outputs)
+            if j == 0 or every_output or _limited(group.flat.variables[name])]
+    row = np.full(len(outputs), -1, dtype=np.int64)
+    row[kept] = np.arange(len(kept))
+    out = np.empty((len(kept), intervals.n, n))
+    integrals = np.empty((len(outputs), n))
+    # a writeable copy of the interval lengths: the native library takes no read-only array
+    module.vehicle_grid(rows, columns, np.array(intervals.dt, dtype=float), row, out,
+                        integrals)
+    per_step = [out[row[j]] if row[j] >= 0 else None for j in range(len(outputs))]
+    return Drive(intervals.dt, intervals.t0, intervals.v_mean, *per_step, distance_m,
+                 tuple(integrals))
+
+
+def _limited(var) -> bool:
+    return var.min is not None or var.max is not None
 
 
 def design_constraint_failures(group) -> list[str | None]:
@@ -104,8 +134,7 @@ def vehicle_limit_failures(group, drive: Drive, reasons: list[str | None]) -> No
     """min/max on what the vehicle computes per step (P_em(max = motor.P_max "motor power
     limit")): the first step beyond it makes the design infeasible, as FASTSim reports a
     missed trace; the reason is the limit's description."""
-    for name, values in zip(group.vehicle["outputs"], (drive.P_em, drive.P_shaft,
-                                                         drive.P_loss_em), strict=True):
+    for name, values in zip(group.vehicle["outputs"], drive.per_step(), strict=True):
         var = group.flat.variables[name]
         for which, expr in (("min", var.min), ("max", var.max)):
             if expr is None:
@@ -240,11 +269,9 @@ def complete_totals(group, tot: dict, drive: Drive) -> dict:
     """The kernel's totals plus what depends on the drive only (motor energies) and each
     store's SoC swing; shared by every method that fills the kernel's totals."""
     totals = dict(tot)
-    dt = np.asarray(drive.dt, dtype=float)[:, None]
     with np.errstate(all="ignore"):  # non-finite totals make the design a numerical failure
-        totals["E_em"] = time_integral(drive.P_em, dt)
-        totals["E_shaft"] = time_integral(drive.P_shaft, dt)
-        totals["E_loss_em"] = time_integral(drive.P_loss_em, dt)
+        totals["E_em"], totals["E_shaft"], totals["E_loss_em"] = \
+            (drive.integral(i) for i in range(3))
         for st in group.contract.stores:
             totals[f"dSoC_{st.name}"] = totals[f"SoC_{st.name}"] - totals[f"SoC0_{st.name}"]
     return totals

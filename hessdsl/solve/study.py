@@ -185,10 +185,11 @@ class Study:
             if on_progress is not None:
                 on_progress(Progress(done, total, time.perf_counter() - t0))
 
-    def drive(self, part: Group, c: int) -> Drive:
-        """The vehicle's demand for designs ``part`` on cycle ``c``."""
+    def drive(self, part: Group, c: int, every_output: bool = False) -> Drive:
+        """The vehicle's demand for designs ``part`` on cycle ``c`` (``every_output``: each
+        of the vehicle's outputs per interval, not only the demand: see drive_for)."""
         cyc = self.cycles[c]
-        return drive_for(part, cyc.intervals, cyc.samples.distance_m)
+        return drive_for(part, cyc.intervals, cyc.samples.distance_m, every_output)
 
     def _check_trace_memory(self) -> None:
         traces = max(len(g.contract.stores) * 6 + 5 for g in self.compiled.groups)

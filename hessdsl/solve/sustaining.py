@@ -226,5 +226,7 @@ def sustain_several(group: Group, drive: Drive, objective, keep_traces: bool,
 
 
 def _drive_subset(drive: Drive, idx) -> Drive:
-    return replace(drive, P_em=drive.P_em[:, idx], P_shaft=drive.P_shaft[:, idx],
-                   P_loss_em=drive.P_loss_em[:, idx])
+    P_em, P_shaft, P_loss_em = (None if a is None else a[:, idx] for a in drive.per_step())
+    return replace(drive, P_em=P_em, P_shaft=P_shaft, P_loss_em=P_loss_em,
+                   integrals=None if drive.integrals is None else
+                   tuple(e[idx] for e in drive.integrals))
