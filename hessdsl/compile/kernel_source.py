@@ -46,8 +46,11 @@ from hessdsl.compile.kernel_steps import circuit_step, nested_step, split_step
 from hessdsl.compile.names import DT
 
 JIT = "numba.njit(cache=True, error_model='numpy', nogil=True)"
-# the arrays of the kernel and of its step routine (hessdsl.solve.pmp.kernel_arrays fills them)
-KERNEL_ARRAYS = ("PAR", "S", "EX", "LIM", "PEM", "DT", "LAM", "KEEP", "TOT", "TR", "FAIL")
+# the arguments of the kernel and of its step routine (hessdsl.solve.pmp.kernel_arrays fills
+# them): arrays but D0, the column of PEM (the demand, steps x designs) of the first design, so
+# that threads on chunks of designs share one demand array instead of copying theirs out
+KERNEL_ARRAYS = ("PAR", "S", "EX", "LIM", "PEM", "D0", "DT", "LAM", "KEEP", "TOT", "TR",
+                 "FAIL")
 ARRAYS = ", ".join(KERNEL_ARRAYS)
 
 
@@ -105,7 +108,7 @@ class _Source:
         return inputs, args
 
     def step_inputs(self, add, indent: str, k: str) -> None:
-        add(f"{indent}{self.L[self.contract.demand]} = PEM[{k}, d]")
+        add(f"{indent}{self.L[self.contract.demand]} = PEM[{k}, D0 + d]")
         add(f"{indent}{self.L[DT]} = DT[{k}]")
 
 

@@ -50,7 +50,9 @@ def _start_numba() -> None:
 def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None:
     """Run the kernel on chunks of designs in threads (it releases the GIL).
 
-    Every array is passed C-contiguous so that one compiled specialisation serves all."""
+    Every array is passed C-contiguous so that one compiled specialisation serves all; the
+    demand (steps x designs) is shared, each chunk reading its columns from D0 on (a copy
+    of them per thread cost the paper study 7-29 ms of fresh memory)."""
     # HESS_THREADS caps the threads, e.g. at 1 in a Dask worker that is itself one of many
     cap = int(os.environ.get("HESS_THREADS") or os.cpu_count() or 1)
     workers = workers or min(cap, max(1, n // 8))
@@ -68,7 +70,7 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
         module.kernel(np.ascontiguousarray(arrays["PAR"][sl]), s0,
                       np.ascontiguousarray(arrays["EX"][sl]),
                       np.ascontiguousarray(arrays["LIM"][:, :, sl]),
-                      np.ascontiguousarray(arrays["PEM"][:, sl]), arrays["DT"],
+                      arrays["PEM"], int(arrays["D0"]) + int(a), arrays["DT"],
                       np.ascontiguousarray(arrays["LAM"][sl]), keep, tot, tr, fail)
         arrays["S"][sl] = s0
         arrays["TOT"][sl] = tot

@@ -235,7 +235,7 @@ def kernel_arrays(group, module, drive: Drive, lam: np.ndarray | None = None,
         np.ascontiguousarray(np.asarray(lam, dtype=float).reshape(n, -1))
     return {"PAR": par, "S": s0, "EX": store_exists(group),
             "LIM": limit_arrays(group, env, constraints, n),
-            "PEM": drive.P_em,
+            "PEM": np.ascontiguousarray(drive.P_em), "D0": 0,
             # a writeable copy: a native library takes writeable arrays only (solve/native)
             "DT": np.array(drive.dt, dtype=float), "LAM": lam, "KEEP": keep_traces,
             "TOT": np.zeros((n, len(module.TOTALS))),
