@@ -426,6 +426,9 @@ def test_snapshot_main_screen(snap_compare, monkeypatch):
         await wait_done(pilot)
         await pilot.press("down")
         await pilot.pause(0.3)
+        # the rows of the run's end come in one batch: the table measures their columns when
+        # the app is next idle, which a loaded machine may not reach within the pause
+        await pilot.pause()
 
     app = HessApp("tests/data/short_study.hess", show_timing=False, poll_interval=3600)
     assert snap_compare(app, terminal_size=SIZE, run_before=finish_and_select)

@@ -77,7 +77,10 @@ def drive_for(group, intervals, distance_m: float, every_output: bool = False) -
     if contract.mass is not None:  # the topology's mass, fed back to the vehicle
         topology_mass, vehicle_mass = contract.mass
         design[vehicle_mass] = group.params[topology_mass]
-    module = load_kernel(vehicle_grid_source(group.vehicle, list(step)))
+    outputs = group.vehicle["outputs"]
+    kept = [j for j, name in enumerate(outputs)
+            if j == 0 or every_output or _limited(group.flat.variables[name])]
+    module = load_kernel(vehicle_grid_source(group.vehicle, list(step), kept))
     by_step, by_design = split_arguments(group.vehicle, list(step))
     rows = np.empty((len(by_step), intervals.n))
     columns = np.empty((len(by_design), n))
@@ -85,17 +88,11 @@ def drive_for(group, intervals, distance_m: float, every_output: bool = False) -
         rows[i] = step[a]
     for i, a in enumerate(by_design):
         columns[i] = np.broadcast_to(np.asarray(design[a], dtype=float), (n,))
-    outputs = group.vehicle["outputs"]
-    kept = [j for j, name in enumerate(outputs)
-            if j == 0 or every_output or _limited(group.flat.variables[name])]
-    row = np.full(len(outputs), -1, dtype=np.int64)
-    row[kept] = np.arange(len(kept))
     out = np.empty((len(kept), intervals.n, n))
-    integrals = np.empty((len(outputs), n))
+    integrals = np.full((len(outputs), n), -0.0)  # see vehicle_grid_source
     # a writeable copy of the interval lengths: the native library takes no read-only array
-    module.vehicle_grid(rows, columns, np.array(intervals.dt, dtype=float), row, out,
-                        integrals)
-    per_step = [out[row[j]] if row[j] >= 0 else None for j in range(len(outputs))]
+    module.vehicle_grid(rows, columns, np.array(intervals.dt, dtype=float), out, integrals)
+    per_step = [out[kept.index(j)] if j in kept else None for j in range(len(outputs))]
     return Drive(intervals.dt, intervals.t0, intervals.v_mean, *per_step, distance_m,
                  tuple(integrals))
 
