@@ -10,6 +10,7 @@ braking energy (from the independent reference vehicle model)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -108,27 +109,12 @@ def test_friction_braking_opens_the_motor_balance(loaded):
             _balance(m[f"E_ec_{b}_kWh"], m[f"E_t_{b}_kWh"] + m[f"E_loss_{b}_kWh"], scale, b)
 
 
-@pytest.mark.parametrize("steps", [0, 1, 255, 256, 257, 9000])
-@pytest.mark.parametrize("designs", [1, 7, 300])
-def test_time_integral_adds_the_steps_in_order(steps, designs):
-    """The motor's energies are integrated a block of steps at a time: the same bits as the
-    whole-cycle product summed (numpy adds the rows of axis 0 in order)."""
-    from hessdsl.solve.pmp import time_integral
-
-    rng = np.random.default_rng(steps)
-    power = rng.normal(scale=3e4, size=(steps, designs)) * rng.uniform(0, 1e3, size=(1, designs))
-    dt = rng.uniform(0.1, 2.0, size=(steps, 1))
-    assert np.array_equal(time_integral(power, dt), (power * dt).sum(axis=0))
-
-
 @pytest.mark.parametrize("path, name", [(SHORT, None), (STUDIES, "DownhillStudy"),
                                         (STUDIES, "StandstillStudy"), (STUDIES, "BrakeStudy")])
 def test_a_run_keeps_the_demand_alone_and_every_outputs_integral(loaded, path, name):
     """A run's vehicle loop keeps the motor power per interval and the integrals of every
     output (the shaft power and the motor's loss are summed in the loop): the same bits as
     the per-interval arrays summed by numpy."""
-    from hessdsl.solve.pmp import time_integral
-
     study = loaded(path, name)
     for batch in study.batches():
         lean = study.drive(batch.group, batch.cycle)
@@ -140,4 +126,5 @@ def test_a_run_keeps_the_demand_alone_and_every_outputs_integral(loaded, path, n
             summed = (values * dt).sum(axis=0)
             assert np.array_equal(lean.integrals[i], summed)
             assert np.array_equal(np.signbit(lean.integrals[i]), np.signbit(summed))
-            assert np.array_equal(lean.integrals[i], time_integral(values, dt))
+            # a drive without the loop's integrals (built by hand) sums its arrays
+            assert np.array_equal(replace(full, integrals=None).integral(i), summed)

@@ -50,7 +50,7 @@ class Drive:
         """Output ``i`` integrated over the cycle per design (E_em, E_shaft, E_loss_em)."""
         if self.integrals is not None:
             return self.integrals[i]
-        return time_integral(self.per_step()[i], np.asarray(self.dt, dtype=float)[:, None])
+        return (self.per_step()[i] * np.asarray(self.dt, dtype=float)[:, None]).sum(axis=0)
 
 
 @dataclass
@@ -272,21 +272,6 @@ def complete_totals(group, tot: dict, drive: Drive) -> dict:
         for st in group.contract.stores:
             totals[f"dSoC_{st.name}"] = totals[f"SoC_{st.name}"] - totals[f"SoC0_{st.name}"]
     return totals
-
-
-def time_integral(power: np.ndarray, dt: np.ndarray, block: int = 1 << 16) -> np.ndarray:
-    """sum over steps of power * dt per design, (steps, designs) -> (designs,): the sum of
-    ``(power * dt).sum(axis=0)`` to the bit (numpy adds the rows in order; each block's sum
-    starts from the total so far), about ``block`` elements at a time, so that no product
-    array of the whole cycle is written (25 ms of a warm paper-study run, mostly for fresh
-    memory)."""
-    rows = max(1, block // max(1, power.shape[1]))
-    total = None
-    for k in range(0, power.shape[0], rows):
-        block = power[k:k + rows] * dt[k:k + rows]
-        total = np.add.reduce(block if total is None else
-                              np.concatenate([total[None], block]), axis=0)
-    return total if total is not None else np.zeros(power.shape[1])
 
 
 def mark_numerical_failures(reasons: list, totals: dict, drive: Drive, first_bad: list) -> None:
