@@ -7,7 +7,8 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
                        jit: str, outer: bool = False) -> list[str]:
     """``admissible``: [lo, hi] of the control at one point and the limits that set them,
     from every limit of the topology. Each limit's two bounds are inverted (``bounds``) and
-    checked against the variable itself (``values``); a bound the branch never reaches
+    checked against the variable itself (``values``, or ``reached`` where the compiler
+    composed the two: compile/reached); a bound the branch never reaches
     leaves that side open, or closes it when the whole branch violates it. ``admissible_array``
     runs it over flat arrays (the DP's grid of states). ``outer``: ``admissible_outer``, the
     outer control's interval from the limits that do not depend on the inner one."""
@@ -28,10 +29,7 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
     for i in constraints:
         for j in (0, 1):
             add(f"    p{j}_{i} = e{j}_{i} if math.isfinite(e{j}_{i}) else 0.0")
-    for j in (0, 1):
-        add("    " + call("values" + suffix, {c["control"]: f"p{j}_{i}"
-                                              for i, c in constraints.items()},
-                          [f"y{j}_{i}" for i in constraints]))
+    _values(add, call, split, constraints, suffix)
     add("    lo = -numpy.inf")
     add("    hi = numpy.inf")
     add("    lo_by = -1")
@@ -81,3 +79,29 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
         "",
     ]
     return out
+
+
+def _values(add, call, split: dict, constraints: dict, suffix: str) -> None:
+    """``y{j}_{i}``: each limited variable at the control its inverse found for bound j
+    (where it found none, at control 0). From ``reached`` where the compiler composed the
+    inverse with the variable, else from ``values`` at that control, which also serves a
+    composed limit whose inverse found no control."""
+    direct = {int(n.split("#")[1]) for n in split["outputs"].get("reached" + suffix, [])}
+    direct &= set(constraints)
+    for j in (0, 1):
+        if direct:
+            add("    " + call("reached" + suffix,
+                              {constraints[i]["bound"]: f"a{j}_{i}" for i in direct},
+                              [f"y{j}_{i}" for i in sorted(direct)]))
+    if direct == set(constraints):
+        found = " and ".join(f"math.isfinite(e{j}_{i})" for i in sorted(direct) for j in (0, 1))
+        add(f"    if not ({found}):")
+        indent = "        "
+    else:
+        indent = "    "
+    for j in (0, 1):
+        add(indent + call("values" + suffix, {c["control"]: f"p{j}_{i}"
+                                             for i, c in constraints.items()},
+                          [f"w{j}_{i}" if i in direct else f"y{j}_{i}" for i in constraints]))
+        for i in sorted(direct):
+            add(f"{indent}y{j}_{i} = y{j}_{i} if math.isfinite(e{j}_{i}) else w{j}_{i}")

@@ -211,12 +211,12 @@ def _newton_minimiser(add, call, L, control, objective: str, n_pos: int, n_neg: 
 def interval_inputs(split: dict, outer: bool = False) -> list[str]:
     """The knowns the admissible interval depends on (parameters, states, demand, step; with
     two controls the inner interval also on the outer control): the arguments of the
-    compiled ``bounds`` and ``values`` (``_outer``: of the outer control) but the limits and
-    the controls."""
+    compiled ``bounds``, ``values`` and ``reached`` (``_outer``: of the outer control) but
+    the limits and the controls."""
     own = {c["bound"] for c in split["constraints"]} | \
         {c["control"] for c in split["constraints"]}
     suffix = "_outer" if outer else ""
-    names = split["args"].get("bounds" + suffix, []) + split["args"].get("values" + suffix, [])
+    names = [a for f in ("bounds", "values", "reached") for a in split["args"].get(f + suffix, [])]
     return [a for a in dict.fromkeys(names) if a not in own]
 
 

@@ -40,6 +40,7 @@ from hessdsl.compile.names import BOUND, DT, lam_name
 from hessdsl.compile.nominal import start_name, start_value
 from hessdsl.compile.objective_code import Functions, abs_as_piecewise, objective_code, rate_text
 from hessdsl.compile.objectives import Objective, co_state_stores
+from hessdsl.compile.reached import reached_value, unsafe_names
 from hessdsl.compile.solve import causalize, inline, learn, prune
 from hessdsl.compile.symbolic import symbol, to_sympy
 from hessdsl.compile.system import System, der_name
@@ -120,8 +121,9 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
             env[start_name(name)] = start_value(flat, name, env)
             start[name] = symbol(start_name(name))
     limits, starts = declared_limits(flat, system), declared_starts(flat, system)
+    several: set[str] = set()  # unknowns of blocks with more than one solution
     assignments = causalize(res, spans, list(system.unknowns), env, start, system.name, limits,
-                            starts)
+                            starts, several)
     forward_nominal = env.copy()
     inputs = {demand} | set(controls)
     control_dependent = _depends(assignments, inputs)
@@ -143,7 +145,8 @@ def compile_power_split(flat: FlatModel, system: System, contract: Contract,
     rests = _rests(contract, system, res, spans, forward_nominal, emit,
                    _depends(assignments, {control}), declared) if control else {}
     constraints = _constraints(flat, system, contract, res, spans, pre, post, pre_names,
-                               control_dependent, forward_nominal, emit, declared)
+                               control_dependent, forward_nominal, emit, declared,
+                               unsafe_names(assignments, several))
     opened = {} if control else _open_stores(contract, system, flat.equations, res, spans,
                                              pre + post, constraints, nominal, limits, starts,
                                              emit)
@@ -255,16 +258,19 @@ def _emit_rests(system: System, res, spans, forward_nominal: dict, emit, fname: 
 
 def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans, pre, post,
                  pre_names, control_dependent, forward_nominal: dict, emit,
-                 declared: tuple) -> list:
+                 declared: tuple, unsafe: set[str]) -> list:
     """Every limited variable of the topology: its value (``values``) and, with a control,
-    the control at which it reaches a given bound (``bounds``). With two controls a limit
-    that does not depend on the inner control is inverted for the outer one
-    (``bounds_outer``, ``values_outer``)."""
+    the control at which it reaches a given bound (``bounds``) and, where composing the two
+    saves the forward solution's roots, its value there (``reached``: compile/reached;
+    ``unsafe``: the variables that depend on a block with several solutions). With two
+    controls a limit that does not depend on the inner control is inverted for the outer
+    one (``bounds_outer``, ``values_outer``, ``reached_outer``)."""
     controls = contract.controls
     keep = set(pre_names)
     constraints = []
     inverse_assigns: dict[bool, list] = {False: [], True: []}
     value_assigns: dict[bool, list] = {False: [], True: []}
+    reached_assigns: dict[bool, list] = {False: [], True: []}
     state_set = set(system.states)
     names = sorted(v.name for v in flat.variables.values()
                    if (v.min is not None or v.max is not None) and not v.is_parameter
@@ -323,6 +329,9 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         # beyond the solution branch, e.g. a current past the maximum-power point)
         value_assigns[outer].append((f"value#{i}", value.xreplace(
             {symbol(control): symbol(f"{control}#{i}")})))
+        reached = reached_value(checked, post, keep, inv, unsafe)
+        if reached is not None:
+            reached_assigns[outer].append((f"reached#{i}", reached))
         constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}",
                                       owner.name if owner else None, checked, outer))
     for outer, suffix in ((False, ""), (True, "_outer")):
@@ -333,6 +342,9 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
             emit("bounds" + suffix, inverse_assigns[outer], [k.control for k in own])
         emit("values" + suffix, value_assigns[outer],
              [f"value#{i}" for i, k in enumerate(constraints) if k.outer == outer])
+        if reached_assigns[outer]:
+            emit("reached" + suffix, reached_assigns[outer],
+                 [n for n, _ in reached_assigns[outer]])
     return constraints
 
 

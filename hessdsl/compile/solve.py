@@ -182,14 +182,17 @@ def learn(env: dict, name: str, expr) -> None:
 
 def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict,
               start: dict, model: str, limits: dict | None = None,
-              guesses: dict | None = None) -> list[tuple[str, sp.Expr]]:
+              guesses: dict | None = None,
+              several: set | None = None) -> list[tuple[str, sp.Expr]]:
     """Explicit assignments [(name, expr)] solving residual = 0 for the unknowns, in order.
 
     ``env`` holds nominal numeric values of the knowns and is extended with the nominal
     value of each solved unknown (used to pick among several solutions, with ``limits``:
     name -> (min, max) at the nominal point, None where not declared). A block without a
     closed form is solved numerically in the generated code (compile/implicit), started
-    from ``guesses`` (name -> declared start value, an expression of the knowns)."""
+    from ``guesses`` (name -> declared start value, an expression of the knowns).
+    ``several`` receives the unknowns whose block has more than one solution (one was
+    chosen, or Newton finds one): the others are the only values their knowns allow."""
     unknown_set = set(unknowns)
     incidence = [{str(s) for s in r.free_symbols} & unknown_set for r in residuals]
     blocks = sort_equations(incidence, unknowns, spans, model)
@@ -201,8 +204,10 @@ def causalize(residuals: list, spans: list[Span], unknowns: list[str], env: dict
         span = spans[block.equations[0]]
         _refuse_table_arguments(eqs, syms, span)
         explicit = linear_solution(eqs[0], syms[0]) if len(eqs) == 1 else None
-        candidates = [{syms[0]: explicit}] if explicit is not None else \
+        candidates, unique = ([{syms[0]: explicit}], True) if explicit is not None else \
             _closed_forms(eqs, syms, span)
+        if several is not None and not unique:
+            several.update(block.unknowns)
         if candidates is None:  # no closed form: the generated code iterates
             solved = _numeric_block(eqs, syms, span, pending, limits or {}, guesses or {}, env)
             for name, expr in solved:
@@ -224,27 +229,30 @@ _NOT_PRINTABLE = (sp.LambertW, sp.CRootOf, sp.ConditionSet, sp.Integral)
 
 def _closed_forms(eqs, syms, span):
     """SymPy's solutions of a block, or None where it has no closed form (it raises, finds
-    none for a transcendental block, or writes one the generated code cannot evaluate). An
+    none for a transcendental block, or writes one the generated code cannot evaluate), and
+    whether the solution is unique (piecewise solutions merged into one are not). An
     algebraic loop of several equations is tried as a whole; a transcendental one is not
     (SymPy spends a minute failing on a loop of ten): it is torn and iterated."""
     algebraic = not any(_transcendental_in(e, syms) for e in eqs)
     if len(eqs) > 1 and not algebraic:
-        return None
+        return None, False
     try:
         if len(eqs) == 1:
-            sols = _merge_piecewise(sp.solve(eqs[0], syms[0]))
-            candidates = [{syms[0]: s} for s in sols]
+            sols = sp.solve(eqs[0], syms[0])
+            unique = len(sols) == 1
+            candidates = [{syms[0]: s} for s in _merge_piecewise(sols)]
         else:
             candidates = sp.solve(eqs, syms, dict=True)
+            unique = len(candidates) == 1
     except (NotImplementedError, ValueError, TypeError):
-        return None
+        return None, False
     candidates = [c for c in candidates if all(u in c for u in syms)]
     if any(v.has(*_NOT_PRINTABLE) for c in candidates for v in c.values()):
-        return None
+        return None, False
     if not candidates and algebraic:
         raise HessError(Diagnostic(span, f"no solution for {', '.join(map(str, syms))}",
                                    ("check the equation: it may be contradictory",)))
-    return candidates or None
+    return candidates or None, unique
 
 
 _PIECEWISE = (sp.Piecewise, sp.Abs, sp.Min, sp.Max, sp.sign)
