@@ -38,13 +38,15 @@ DERIVE = """
 import sys
 import hessdsl
 from hessdsl.solve.designs import subset
-from hessdsl.solve.pmp import simulate
+from hessdsl.solve.pmp import design_constraint_failures, simulate
 for path, name in zip(sys.argv[1::2], sys.argv[2::2]):
     study = hessdsl.load(path, study_name=name)
     for objective in study.compiled.objectives():
         study.batches(objective)
     for batch in study.batches():
-        one = subset(batch.group, [0])
+        # a design whose sizing holds (the cycle of one that fails is not run)
+        ok = [d for d, r in enumerate(design_constraint_failures(batch.group)) if r is None]
+        one = subset(batch.group, ok[:1] or [0])
         simulate(one, study.drive(one, batch.cycle), study.compiled.objective)
 """
 

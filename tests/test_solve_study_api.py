@@ -17,6 +17,8 @@ from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.library import Library, library_roots
 from hessdsl.resources import stdlib_root
 from hessdsl.solve.dp import solve_dp
+from hessdsl.solve.pmp import design_constraint_failures
+from hessdsl.solve.sustaining import solve_group
 
 HERE = Path(__file__).parent
 SHORT = HERE / "data" / "short_study.hess"
@@ -104,3 +106,24 @@ def test_the_traces_of_one_point_are_those_a_traced_run_kept(short, objective):
         assert kept.keys() == again.keys()
         for name, values in kept.items():
             assert np.array_equal(values, again[name], equal_nan=True), (p.pair, p.gamma, name)
+
+
+@pytest.mark.parametrize("objective", ["energy", "energy_cs"])
+def test_a_sizing_that_fails_its_design_constraints_is_not_run(objective):
+    """A design whose sizing fails (the power constraint at small γ) reports no totals, so
+    its cycle is not run: the other designs' totals are the bits of a run that ran every
+    design (one that keeps traces), and the failing ones have the same reasons."""
+    study = hessdsl.load(SHORT)
+    batch = study.batches()[0]
+    group, drive = batch.group, study.drive(batch.group, batch.cycle)
+    failing = np.array([r is not None for r in design_constraint_failures(group)])
+    assert failing.any() and not failing.all()
+    skipped, _ = solve_group(group, drive, objective, keep_traces=False)
+    every, _ = solve_group(group, drive, objective, keep_traces=True)
+    assert skipped.reasons == every.reasons
+    assert np.array_equal(skipped.feasible, every.feasible)
+    run_by_kernel = [k for k in skipped.totals if np.isnan(skipped.totals[k][failing]).all()]
+    assert "J_energy" in run_by_kernel
+    for k, v in skipped.totals.items():
+        assert np.array_equal(v[~failing], every.totals[k][~failing]), k
+        assert np.isfinite(every.totals[k][failing]).all(), k

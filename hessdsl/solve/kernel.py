@@ -47,17 +47,18 @@ def _start_numba() -> None:
         del sys.modules["scipy.linalg"]
 
 
-def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None:
-    """Run the kernel on chunks of designs in threads (it releases the GIL).
+def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
+               active: np.ndarray | None = None) -> None:
+    """Run the kernel on chunks of designs in threads (it releases the GIL); ``active``
+    (a mask of the n designs, None: all) leaves the others' arrays as they are.
 
     Every array is passed C-contiguous so that one compiled specialisation serves all; the
     demand (steps x designs) is shared, each chunk reading its columns from D0 on (a copy
     of them per thread cost the paper study 7-29 ms of fresh memory)."""
+    chosen = np.arange(n) if active is None else np.flatnonzero(active)
     # HESS_THREADS caps the threads, e.g. at 1 in a Dask worker that is itself one of many
     cap = int(os.environ.get("HESS_THREADS") or os.cpu_count() or 1)
-    workers = workers or min(cap, max(1, n // 8))
-    edges = np.linspace(0, n, workers + 1).astype(int)
-
+    workers = workers or min(cap, max(1, len(chosen) // 8))
     keep = bool(arrays["KEEP"])
     traces = arrays["TR"]
 
@@ -78,11 +79,19 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None) -> None
         if keep:
             traces[:, :, sl] = tr
 
+    def runs(share: np.ndarray) -> None:
+        """The designs ``share`` (ascending), a kernel call per run of consecutive ones."""
+        breaks = np.flatnonzero(np.diff(share) != 1) + 1
+        for r in np.split(share, breaks):
+            if r.size:
+                part(int(r[0]), int(r[-1]) + 1)
+
+    shares = np.array_split(chosen, workers)
     if workers == 1:
-        part(0, n)
+        runs(shares[0])
         return
     with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(lambda ab: part(*ab), zip(edges[:-1], edges[1:], strict=True)))
+        list(pool.map(runs, shares))
 
 
 class Generated:

@@ -177,13 +177,19 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
                                          numeric=minimiser == "numeric"))
     arrays = kernel_arrays(group, module, drive, lam, keep_traces)
     n, steps, constraints = group.n, len(drive.dt), group.split["constraints"]
-    run_kernel(module, arrays, n)
+    reasons = design_constraint_failures(group)
+    design_failures = np.array([r is not None for r in reasons])
+    # a sizing that fails its design constraints reports no totals: its cycle is not run
+    # (unless its traces are kept: they are shown whatever the sizing)
+    skipped = design_failures if design_failures.any() and not keep_traces else None
+    run_kernel(module, arrays, n, active=None if skipped is None else ~skipped)
+    if skipped is not None:
+        arrays["TOT"][skipped] = np.nan
+        arrays["S"][skipped] = np.nan
     fail = arrays["FAIL"]
     tot = arrays["TOT"]
     totals = complete_totals(group, {k: tot[:, i] for i, k in enumerate(module.TOTALS)},
                              drive)
-    reasons = design_constraint_failures(group)
-    design_failures = np.array([r is not None for r in reasons])
     vehicle_limit_failures(group, drive, reasons)  # a step of the cycle, not the sizing
     absent = ~store_exists(group)
     for d in range(n):
