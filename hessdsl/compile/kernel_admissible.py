@@ -29,7 +29,7 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
     for i in constraints:
         for j in (0, 1):
             add(f"    p{j}_{i} = e{j}_{i} if math.isfinite(e{j}_{i}) else 0.0")
-    _values(add, call, split, constraints, suffix)
+    _values(add, call, L, split, constraints, suffix)
     add("    lo = -numpy.inf")
     add("    hi = numpy.inf")
     add("    lo_by = -1")
@@ -81,27 +81,41 @@ def admissible_source(split: dict, L, call, inputs: list[str], interval_args: li
     return out
 
 
-def _values(add, call, split: dict, constraints: dict, suffix: str) -> None:
+def _values(add, call, L, split: dict, constraints: dict, suffix: str) -> None:
     """``y{j}_{i}``: each limited variable at the control its inverse found for bound j
     (where it found none, at control 0). From ``reached`` where the compiler composed the
     inverse with the variable, else from ``values`` at that control, which also serves a
-    composed limit whose inverse found no control."""
+    composed limit where the inverse found no control or a known is not finite (a state
+    that diverged: an infinite resistance the composition cancelled would pass the check,
+    where the forward value is not a number)."""
     direct = {int(n.split("#")[1]) for n in split["outputs"].get("reached" + suffix, [])}
     direct &= set(constraints)
+    if not direct:
+        for j in (0, 1):
+            add("    " + _call_values(call, constraints, suffix, direct, j))
+        return
     for j in (0, 1):
-        if direct:
-            add("    " + call("reached" + suffix,
-                              {constraints[i]["bound"]: f"a{j}_{i}" for i in direct},
-                              [f"y{j}_{i}" for i in sorted(direct)]))
-    if direct == set(constraints):
+        add("    " + call("reached" + suffix,
+                          {constraints[i]["bound"]: f"a{j}_{i}" for i in direct},
+                          [f"y{j}_{i}" for i in sorted(direct)]))
+    own = {c[k] for c in constraints.values() for k in ("bound", "control")}
+    knowns = [L[a] for a in dict.fromkeys(split["args"]["values" + suffix] +
+                                          split["args"]["reached" + suffix]) if a not in own]
+    add(f"    known = {' and '.join(f'math.isfinite({x})' for x in knowns) or 'True'}")
+    every = direct == set(constraints)  # then the forward values only where needed
+    if every:
         found = " and ".join(f"math.isfinite(e{j}_{i})" for i in sorted(direct) for j in (0, 1))
-        add(f"    if not ({found}):")
-        indent = "        "
-    else:
-        indent = "    "
+        add(f"    if not (known and {found}):")
+    indent = "        " if every else "    "
     for j in (0, 1):
-        add(indent + call("values" + suffix, {c["control"]: f"p{j}_{i}"
-                                             for i, c in constraints.items()},
-                          [f"w{j}_{i}" if i in direct else f"y{j}_{i}" for i in constraints]))
+        add(indent + _call_values(call, constraints, suffix, direct, j))
         for i in sorted(direct):
-            add(f"{indent}y{j}_{i} = y{j}_{i} if math.isfinite(e{j}_{i}) else w{j}_{i}")
+            add(f"{indent}y{j}_{i} = y{j}_{i} if known and math.isfinite(e{j}_{i}) "
+                f"else w{j}_{i}")
+
+
+def _call_values(call, constraints: dict, suffix: str, direct: set, j: int) -> str:
+    """``values`` at the controls of bound j: into ``y`` for the limits without a composed
+    check, ``w`` for those with one."""
+    return call("values" + suffix, {c["control"]: f"p{j}_{i}" for i, c in constraints.items()},
+                [f"w{j}_{i}" if i in direct else f"y{j}_{i}" for i in constraints])
