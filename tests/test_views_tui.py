@@ -122,6 +122,22 @@ async def test_sweep_streams_into_the_table(expected, tmp_path):
 
 
 @sync
+async def test_an_infeasible_row_shows_no_energy_breakdown(expected, tmp_path):
+    """A design whose sizing fails is not run: its row says why, and the breakdown that a
+    feasible design shows is absent (no totals), not a bar of NaNs."""
+    app = HessApp(str(SHORT), out_dir=tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_done(pilot)
+        await pilot.press("down", "up")  # back to the first row: γ = 0, below the power limit
+        await pilot.pause(0.1)
+        shown = app.query_one(PointInfo).point
+        assert not shown.feasible and "design constraint" in shown.reason
+        bar = app.query_one(EnergyBar)
+        assert bar.values == {}
+        assert "none for an infeasible design" in str(bar.render())
+
+
+@sync
 async def test_selecting_a_row_shows_its_traces_and_breakdown(expected, tmp_path):
     app = HessApp(str(SHORT), out_dir=tmp_path)
     async with app.run_test(size=SIZE) as pilot:

@@ -312,6 +312,9 @@ class EnergyBar(Static):
         if point is None:
             self.update("")
             return
+        if not point.feasible:  # no totals: a failed sizing is not run (solve/pmp.simulate)
+            self.update(Text("energy breakdown: none for an infeasible design", style="dim"))
+            return
         m = point.metrics
         parts = breakdown(point)
         self.values = {key: float(m[key]) for key, _, _ in parts}
