@@ -1,6 +1,7 @@
 """The compiled kernel alone on a study (default the paper study: 303 designs x 9000 steps):
 its time in ms and in ns per step and design, on one thread and on every core, next to the
-time of the vehicle's demand over the cycle (computed before the kernel runs, best of --repeat).
+time of the vehicle's demand over the cycle (computed before the kernel runs, best of --repeat),
+on every design and on those a run solves (the designs whose sizing holds).
 
     python benchmarks/kernel.py [--study FILE] [--objective energy] [--repeat 5]
 
@@ -17,10 +18,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
+
 import hessdsl
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.kernel import load_kernel, run_kernel
-from hessdsl.solve.pmp import kernel_arrays
+from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,12 +96,18 @@ def print_operations(source: str) -> None:
 
 
 def operations_called(source: str, name: str) -> Counter:
-    """The generated functions ``name`` calls, with their call sites (one level down)."""
+    """The generated functions ``name`` calls, with their call sites (one level down), but
+    those of the admissible interval's fallback: the forward values it computes only where
+    a composed check cannot serve (a known not finite, an inverse without a control: the
+    block under ``if not (known and …)``, compile/kernel_admissible)."""
     tree = ast.parse(source)
     defs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
+    rare = {id(n) for f in ast.walk(defs[name]) if isinstance(f, ast.If) and
+            any(isinstance(x, ast.Name) and x.id == "known" for x in ast.walk(f.test))
+            for stmt in f.body for n in ast.walk(stmt)}
     return Counter(n.func.id for n in ast.walk(defs[name])
                    if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and
-                   n.func.id in defs and n.func.id != name)
+                   n.func.id in defs and n.func.id != name and id(n) not in rare)
 
 
 def main() -> None:
@@ -124,15 +133,18 @@ def main() -> None:
     vehicle = min(demand() for _ in range(opts.repeat))
     cells = sum(g.n * len(d.dt) for g, d, _ in batches)
 
-    def run(workers: int) -> tuple[float, float]:
+    sized = [np.array([r is None for r in design_constraint_failures(g)]) for g, _, _ in batches]
+
+    def run(workers: int, only_sized: bool = False) -> tuple[float, float]:
         """Seconds in the kernel (its arrays made beforehand) over every batch: wall clock
         and CPU time of the process (on a loaded machine the CPU time of one thread is the
-        fairer figure)."""
+        fairer figure). ``only_sized``: the designs whose sizing holds, as a run solves them
+        (solve/pmp.simulate runs no other)."""
         wall = cpu = 0.0
-        for group, drive, module in batches:
+        for (group, drive, module), ok in zip(batches, sized, strict=True):
             arrays = kernel_arrays(group, module, drive)
             t, c = time.perf_counter(), time.process_time()
-            run_kernel(module, arrays, group.n, workers)
+            run_kernel(module, arrays, group.n, workers, ok if only_sized else None)
             wall += time.perf_counter() - t
             cpu += time.process_time() - c
         return wall, cpu
@@ -143,11 +155,15 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"vehicle demand (compiled loop): {vehicle * 1e3:8.1f} ms")
     print_operations("\n".join(sources))
-    for workers in sorted({1, os.cpu_count() or 1}):
-        t, cpu = min(run(workers) for _ in range(opts.repeat))
-        print(f"kernel, {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "
-              f"{t / cells * 1e9:7.1f} ns per step and design (CPU {cpu * 1e3:.1f} ms, "
-              f"{cpu / cells * 1e9:.1f} ns)")
+    for only_sized in (False, True):
+        which = f"the {sum(int(ok.sum()) for ok in sized)} designs whose sizing holds" \
+            if only_sized else "every design"
+        print(f"kernel on {which}:")
+        for workers in sorted({1, os.cpu_count() or 1}):
+            t, cpu = min(run(workers, only_sized) for _ in range(opts.repeat))
+            print(f"  {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "
+                  f"{t / cells * 1e9:7.1f} ns per step and design of the study (CPU "
+                  f"{cpu * 1e3:.1f} ms, {cpu / cells * 1e9:.1f} ns)")
 
 
 if __name__ == "__main__":
