@@ -3,6 +3,7 @@ as numba's to the bit, built once per machine, and numba wherever a library cann
 
 from __future__ import annotations
 
+import ast
 import json
 import shutil
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 import hessdsl
 from hessdsl.compile import cache
 from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_sources
+from hessdsl.compile.vehicle_source import vehicle_grid_source
 from hessdsl.solve import kernel, native
 from hessdsl.solve.designs import subset
 from hessdsl.solve.kernel import Generated
@@ -177,3 +179,29 @@ def test_a_library_the_package_does_not_ship_leaves_the_cache_folder_untouched(t
     function = NativeFunction("hess_kernel_not_shipped", "kernel", compiled=None)
     assert function._seeded(kinds, tmp_path, "stem") is None
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("which", ["paper", "three"])
+def test_a_generated_module_reads_its_constants_and_entries_without_importing(
+        request, which):
+    """``Generated`` reads the constants (PARAMETERS, TOTALS…) and entry functions of a
+    generated module from its lines, without parsing it: what Python's own parser reads
+    from the same source, for the kernel and the vehicle's loop."""
+    study = request.getfixturevalue(which)
+    [batch, *_] = study.batches()
+    group = batch.group
+    car = ["time", *(f"{group.roles['vehicle']}.{x}" for x in ("v", "a", "grade"))]
+    for sources in (kernel_sources(group.split, group.contract, study.compiled.objective),
+                    (vehicle_grid_source(group.vehicle, car, [0]),)):
+        read = Generated(sources)
+        tree = ast.parse(sources[-1]).body
+        constants = {n.targets[0].id: ast.literal_eval(n.value) for n in tree
+                     if isinstance(n, ast.Assign) and len(n.targets) == 1 and
+                     isinstance(n.targets[0], ast.Name) and
+                     isinstance(n.value, (ast.List, ast.Tuple, ast.Constant))}
+        assert all(getattr(read, k) == v for k, v in constants.items())
+        assert ("TOTALS" in constants) == ("kernel" in read.__dict__)  # the vehicle's: none
+        entries = {n.name for n in tree if isinstance(n, ast.FunctionDef)} & \
+            set(kernel.NATIVE_ENTRIES)
+        assert entries and all(isinstance(getattr(read, e), NativeFunction) for e in entries)
+        assert read._module is None  # nothing imported to read them

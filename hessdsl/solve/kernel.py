@@ -8,6 +8,7 @@ from __future__ import annotations
 import ast
 import importlib.util
 import os
+import re
 import sys
 import tempfile
 import threading
@@ -23,6 +24,8 @@ from hessdsl.solve.native import NativeFunction
 # vehicle's loop of compile/vehicle_source): each call runs long enough to be worth a library.
 NATIVE_ENTRIES = ("kernel", "vehicle_grid")
 
+_CONSTANT = re.compile(r"^([A-Za-z_]\w*) = ([\[(\'\"\d-].*|True|False|None)$", re.M)
+_ENTRY = re.compile(r"^def (\w+)\(", re.M)
 _LOADED: dict[str, object] = {}
 _GENERATED: dict[str, Generated] = {}
 _IMPORT = threading.Lock()
@@ -103,13 +106,18 @@ class Generated:
     def __init__(self, sources: tuple[str, ...]):
         self._sources, self._module = sources, None
         name = module_name(sources[-1])
-        for node in ast.parse(sources[-1]).body:
-            if isinstance(node, ast.Assign) and len(node.targets) == 1 and \
-                    isinstance(node.targets[0], ast.Name) and \
-                    isinstance(node.value, (ast.List, ast.Tuple, ast.Constant)):
-                setattr(self, node.targets[0].id, ast.literal_eval(node.value))
-            elif isinstance(node, ast.FunctionDef) and node.name in NATIVE_ENTRIES:
-                setattr(self, node.name, NativeFunction(name, node.name, self.compiled))
+        # the generator writes each constant on one line at the top level (parsing the
+        # whole source took 35-55 ms of every warm run)
+        for found in _CONSTANT.finditer(sources[-1]):
+            try:
+                value = ast.literal_eval(found.group(2))
+            except (ValueError, SyntaxError):  # not a literal: e.g. a table's numpy.array
+                continue
+            setattr(self, found.group(1), value)
+        for found in _ENTRY.finditer(sources[-1]):
+            if found.group(1) in NATIVE_ENTRIES:
+                setattr(self, found.group(1),
+                        NativeFunction(name, found.group(1), self.compiled))
 
     def compiled(self):
         """The module numba compiles (imported from the cache folder on first use)."""
