@@ -500,7 +500,9 @@ def test_quit_during_a_paper_sweep_exits_at_once(objective, tmp_path):
         app = HessApp(str(PAPER), objective=objective, out_dir=tmp_path, poll_interval=3600)
         async with app.run_test(size=SIZE) as pilot:
             await wait_for(pilot, lambda: app.state == "running", timeout=120)
-            await pilot.pause(0.5)  # the solver thread is inside its first chunk (~1-4 s)
+            # the first chunk (one design) streamed: the solver thread is inside the next
+            # (a fixed pause let the whole energy sweep, ~0.5 s, end first under load)
+            await wait_for(pilot, lambda: len(app.stream_log) >= 1, timeout=120)
             assert len(app.stream_log) < app.study.total_points  # still running
             pressed["at"] = time.perf_counter()
             # the key as the terminal sends it (pilot.press would then wait up to 2 s for
