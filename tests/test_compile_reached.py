@@ -106,7 +106,8 @@ def test_a_root_the_forward_solution_chose_is_not_skipped():
     root = (ocv - sp.sqrt(ocv**2 - 4 * r * power)) / (2 * r)  # forward: I from P, one of two
     post = [("I", root), ("V", ocv - r * current)]
     inverse = [("I", b), ("V", ocv - r * b), ("P", b * (ocv - r * b))]
-    reached = reached_value(current, post, set(), inverse, unsafe_names(post, {"I", "V"}))
+    reached = reached_value(current, post, set(), inverse, unsafe_names(post, {"I", "V"}),
+                            root)
     assert reached is not None and calls(reached) == 0
     f = sp.lambdify([b, ocv, r], reached)
     assert f(1.0, 4.0, 0.5) == pytest.approx(1.0)  # on the branch: the bound itself
@@ -117,4 +118,5 @@ def test_no_composition_where_it_saves_nothing():
     """A limit whose forward value costs no call (a linear wiring) keeps the forward check."""
     power, current, b = (symbol(n) for n in ("P", "I", "bound_0"))
     post = [("I", power / 400)]
-    assert reached_value(current, post, set(), [("I", b), ("P", 400 * b)], set()) is None
+    assert reached_value(current, post, set(), [("I", b), ("P", 400 * b)], set(),
+                         power / 400) is None

@@ -329,7 +329,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         # beyond the solution branch, e.g. a current past the maximum-power point)
         value_assigns[outer].append((f"value#{i}", value.xreplace(
             {symbol(control): symbol(f"{control}#{i}")})))
-        reached = reached_value(checked, post, keep, inv, unsafe)
+        reached = reached_value(checked, post, keep, inv, unsafe, value)
         if reached is not None:
             reached_assigns[outer].append((f"reached#{i}", reached))
         constraints.append(Constraint(name, after, var.min, var.max, f"{control}#{i}",

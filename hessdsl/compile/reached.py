@@ -37,11 +37,12 @@ def unsafe_names(assignments, several: set[str]) -> set[str]:
     return unsafe
 
 
-def reached_value(checked, post, keep: set[str], inverse, unsafe: set[str]):
+def reached_value(checked, post, keep: set[str], inverse, unsafe: set[str], forward):
     """The checked variable where the inverse (``inverse``: assignments from the bound to
     the control) reaches its bound, as an expression of the bound and the knowns; None
-    where composing saves no function call (a root, an exponential, a Newton block).
-    ``post``: the forward assignments (``keep`` left as symbols)."""
+    where composing saves no function call (a root, an exponential, a Newton block) over
+    ``forward``, the variable as the forward check computes it. ``post``: the forward
+    assignments (``keep`` left as symbols)."""
     computed = {n for n, _ in inverse}
     stops = keep | {n for n, _ in post if n in computed and n not in unsafe}
     composed: dict = {}
@@ -53,7 +54,7 @@ def reached_value(checked, post, keep: set[str], inverse, unsafe: set[str]):
         reached = _roots_of_squares(reached)
     except (TypeError, ValueError, sp.PolynomialError):  # e.g. a NaN branch in a comparison
         return None
-    return reached if calls(reached) < calls(inline(checked, post, keep)) else None
+    return reached if calls(reached) < calls(forward) else None
 
 
 def _roots_of_squares(expr):
