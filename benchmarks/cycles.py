@@ -13,12 +13,16 @@ exactly.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "examples" / "several_cycles.hess"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -20,6 +21,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "models" / "paper_study.hess"

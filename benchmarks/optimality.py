@@ -13,6 +13,7 @@ a markdown table and writes it into docs/optimality.md (between the table marker
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import time
 from pathlib import Path
@@ -24,6 +25,9 @@ from hessdsl.solve.designs import subset
 from hessdsl.solve.dp import solve_dp
 from hessdsl.solve.pmp import drive_for, simulate
 from hessdsl.solve.sustaining import charge_sustaining
+
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "benchmarks" / "optimality_wltc3b.hess"

@@ -110,6 +110,9 @@ def motor_text() -> str:
 
 import HESS.Units.*;
 
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
+
 model Model3MotorMap "{MOTOR_DESCRIPTION}"
   extends MapMotor(
     P_max = 239 [kW], P_regen_max = 239 [kW],

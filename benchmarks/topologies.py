@@ -9,12 +9,16 @@ printed apart from the solve time."""
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 
 import hessdsl
 from hessdsl.diagnostics import HessError
+
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "topologies.hess"
 STUDIES = ("Semi", "Mirror", "Active", "Passive", "Single", "Three", "Compare")

@@ -15,12 +15,16 @@ The first run compiles each topology (cached on disk afterwards)."""
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 
 import hessdsl
 from hessdsl.solve.verify import balance_residual, brute_force_excess
+
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "topologies.hess"
 STUDIES = ("Semi", "Mirror", "Active", "Passive", "Single")

@@ -9,12 +9,16 @@ gap of J_E, which must stay within 0.5 %, and both ΔSoC of the sustained store.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
 import hessdsl
 from hessdsl.solve.dp import solve_dp
+
+# timed here: every design solved, none read back as solved before (solve/reuse)
+os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "topologies.hess"
 STUDIES = ("Semi", "Mirror", "Active")  # the topologies with one control

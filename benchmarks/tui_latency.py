@@ -1,11 +1,12 @@
 """How fast `hess tui` answers, on the paper study (3 pairs × 101 γ × 9000 steps).
 
-    python benchmarks/tui_latency.py [--objective energy] [--edits 2]
+    python benchmarks/tui_latency.py [--objective energy] [--edits 2] [--solve-all]
 
 * ``q`` pressed during the sweep: seconds until the app has closed (issue 12: ≤ 0.3 s);
 * a value edit of a cell parameter (``R25`` of the copied NMC_VTC4 cell, as an editor saves
   it): seconds from the save to the first refreshed row and to the whole refreshed table
-  (issue 12: ≤ 1.5 s; it depends on the compile cache, which keys on the file text today).
+  (issue 12: ≤ 1.5 s). The designs an edit leaves unchanged (the other pairs') are read back
+  from a store of this run's own (solve/reuse); ``--solve-all`` solves every design.
 
 Runs on a copy of models/ in a temporary folder (the study's folder is searched first, so
 the copied library is the one used and watched).
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import shutil
 import tempfile
 import time
@@ -22,6 +24,7 @@ from pathlib import Path
 
 from textual import events
 
+from hessdsl.solve import reuse
 from hessdsl.views.tui.app import HessApp, State
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +60,7 @@ async def measure(folder: Path, objective: str, edits: int) -> None:
                   f"whole table {done - saved:.2f} s")
             current = value
         await until(lambda: app.state == State.DONE)
+        os.environ["HESS_NO_RESULT_CACHE"] = "1"  # a sweep that solves: none read back
         app.action_run()
         await until(lambda: app.state == State.RUNNING and len(app.results.points) > 10)
         pressed = time.perf_counter()
@@ -69,10 +73,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objective", default="energy")
     parser.add_argument("--edits", type=int, default=2)
+    parser.add_argument("--solve-all", action="store_true",
+                        help="solve every design of each edit (by default the designs an "
+                             "edit leaves unchanged are read back, as a user's TUI does)")
     args = parser.parse_args()
+    if args.solve_all:
+        os.environ["HESS_NO_RESULT_CACHE"] = "1"
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp)
-        shutil.copytree(ROOT / "models", folder, dirs_exist_ok=True)
+        folder = Path(tmp) / "models"
+        shutil.copytree(ROOT / "models", folder)
+        # a store of solved designs of this run's own: only what it solved is read back
+        reuse.database_path = lambda: Path(tmp) / reuse.FILE
         assert R25 in (folder / CELL).read_text()
         asyncio.run(measure(folder, args.objective, args.edits))
 

@@ -16,12 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hessdsl.compile.kernel_parts import FAIL, costates, leaf
-from hessdsl.compile.kernel_source import kernel_sources
+from hessdsl.compile.kernel_source import kernel_sources, module_name
 from hessdsl.compile.objective_cache import with_objective
 from hessdsl.compile.vehicle_source import split_arguments, vehicle_grid_source
 from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
+from hessdsl.solve import reuse
 from hessdsl.solve.kernel import load_kernel, run_kernel
 
 
@@ -61,6 +62,7 @@ class Simulation:
     final: dict[str, np.ndarray]
     traces: dict[str, np.ndarray] = field(default_factory=dict)
     design_failures: np.ndarray | None = None  # True where a parameter min/max is violated
+    reused: int = 0  # designs whose kernel outputs were read back (solve/reuse)
 
 
 def drive_for(group, intervals, distance_m: float, every_output: bool = False) -> Drive:
@@ -173,8 +175,9 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     contract = group.contract
     objective = compiled_objective(group, objective)
     group = with_objective(group, objective)
-    module = load_kernel(*kernel_sources(group.split, contract, objective,
-                                         numeric=minimiser == "numeric"))
+    sources = kernel_sources(group.split, contract, objective,
+                             numeric=minimiser == "numeric")
+    module = load_kernel(*sources)
     arrays = kernel_arrays(group, module, drive, lam, keep_traces)
     n, steps, constraints = group.n, len(drive.dt), group.split["constraints"]
     reasons = design_constraint_failures(group)
@@ -182,7 +185,16 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     # a sizing that fails its design constraints reports no totals: its cycle is not run
     # (unless its traces are kept: they are shown whatever the sizing)
     skipped = design_failures if design_failures.any() and not keep_traces else None
-    run_kernel(module, arrays, n, active=None if skipped is None else ~skipped)
+    todo = np.ones(n, dtype=bool) if skipped is None else ~skipped
+    solved = None if keep_traces or not reuse.enabled() else \
+        reuse.SolvedDesigns(" ".join(module_name(s) for s in sources), arrays)
+    reused = 0
+    if solved is not None:
+        left = solved.restore(arrays, todo)
+        reused, todo = int((todo & ~left).sum()), left
+    run_kernel(module, arrays, n, active=todo)
+    if solved is not None:
+        solved.keep(arrays, todo)
     if skipped is not None:
         arrays["TOT"][skipped] = np.nan
         arrays["S"][skipped] = np.nan
@@ -213,7 +225,8 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
         traces = {k: arrays["TR"][i] for i, k in enumerate(module.TRACES)}
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces[leaf(contract.demand)] = drive.P_em
-    return Simulation(totals, feasible, reasons, final, traces, design_failures)
+    return Simulation(totals, feasible, reasons, final, traces, design_failures,
+                      reused)
 
 
 def kernel_arrays(group, module, drive: Drive, lam: np.ndarray | None = None,

@@ -175,6 +175,8 @@ class Study:
         stream = solved() if executor is None else \
             executor.solve(self, chunks(), objective, keep_traces)
         for part, where, c, drive, sim, lam in stream:
+            if results is not None:
+                results.reused += sim.reused
             if results is not None and keep_traces:
                 self.store_traces(results, sim, where, c)
             for j in range(len(where)):

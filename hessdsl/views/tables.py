@@ -86,7 +86,10 @@ def pair_table(results: Results) -> str:
     t = results.timings
     if t:
         lines += ["", f"timing: parse {t['parse']:.2f} s, compile {t['compile']:.2f} s, "
-                      f"solve {t['solve']:.2f} s"]
+                      f"solve {t['solve']:.2f} s"
+                      + (f" ({results.reused} of {len(results.points)} designs had the "
+                         f"inputs of one solved before: not solved again)"
+                         if results.reused else "")]
     return "\n".join(lines)
 
 
