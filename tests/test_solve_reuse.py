@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import shutil
 import sqlite3
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.resources import stdlib_root
 from hessdsl.solve import pmp, reuse
 from hessdsl.solve.kernel import load_kernel, run_kernel
-from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays
+from hessdsl.solve.pmp import design_constraint_failures, drive_for, kernel_arrays
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = REPO / "tests" / "data" / "short_study.hess"
@@ -195,3 +196,27 @@ def test_hess_run_says_how_many_designs_it_read_back(store, run_cli):
     assert code == 0
     assert "solve " in out and \
         "(8 of 10 designs had the inputs of one solved before: not solved again)" in out
+
+
+def test_a_designs_demand_is_known_by_what_it_was_computed_from(short):
+    """drive_for digests the vehicle's code, the cycle and each design's vehicle parameters
+    (not the 2.7 M values of the paper's demand): equal for equal inputs, another cycle or a
+    heavier car another key."""
+    [batch] = short.batches()
+    group, cycle = batch.group, short.cycles[batch.cycle]
+    drive = drive_for(group, cycle.intervals, cycle.samples.distance_m)
+    again = drive_for(group, cycle.intervals, cycle.samples.distance_m)
+    assert drive.demand_keys == again.demand_keys and len(drive.demand_keys) == group.n
+    for d, e in [(0, 5), (1, 6)]:  # the same γ in the two pairs: other cells, other mass
+        same = np.array_equal(drive.P_em[:, d], drive.P_em[:, e])
+        assert (drive.demand_keys[d] == drive.demand_keys[e]) == same
+    shorter = cycle.intervals.n - 1
+    cut = drive_for(group, replace(cycle.intervals, **{
+        f.name: getattr(cycle.intervals, f.name)[:shorter] for f in fields(cycle.intervals)}),
+        1.0)
+    assert not set(cut.demand_keys) & set(drive.demand_keys)
+    heavier = short.with_overrides({"car.m_glider": [1.1 * float(np.asarray(
+        group.params["car.m_glider"]).flat[0])]})
+    [other] = heavier.batches()
+    more = drive_for(other.group, cycle.intervals, cycle.samples.distance_m)
+    assert not set(more.demand_keys) & set(drive.demand_keys)

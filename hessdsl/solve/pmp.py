@@ -42,6 +42,10 @@ class Drive:
     P_loss_em: np.ndarray | None
     distance_m: float
     integrals: tuple[np.ndarray, ...] | None = None  # of P_em, P_shaft, P_loss_em
+    # per design, a digest of what its demand was computed from (the vehicle's code, the
+    # cycle, the design's vehicle parameters): its identity for solve/reuse, which would
+    # otherwise digest the demand itself (35 ms for the paper study's)
+    demand_keys: tuple[bytes, ...] | None = None
 
     def per_step(self) -> tuple[np.ndarray | None, ...]:
         """The vehicle's outputs per interval, in the order of its ``outputs``."""
@@ -82,7 +86,8 @@ def drive_for(group, intervals, distance_m: float, every_output: bool = False) -
     outputs = group.vehicle["outputs"]
     kept = [j for j, name in enumerate(outputs)
             if j == 0 or every_output or _limited(group.flat.variables[name])]
-    module = load_kernel(vehicle_grid_source(group.vehicle, list(step), kept))
+    source = vehicle_grid_source(group.vehicle, list(step), kept)
+    module = load_kernel(source)
     by_step, by_design = split_arguments(group.vehicle, list(step))
     rows = np.empty((len(by_step), intervals.n))
     columns = np.empty((len(by_design), n))
@@ -93,10 +98,11 @@ def drive_for(group, intervals, distance_m: float, every_output: bool = False) -
     out = np.empty((len(kept), intervals.n, n))
     integrals = np.full((len(outputs), n), -0.0)  # see vehicle_grid_source
     # a writeable copy of the interval lengths: the native library takes no read-only array
-    module.vehicle_grid(rows, columns, np.array(intervals.dt, dtype=float), out, integrals)
+    dt = np.array(intervals.dt, dtype=float)
+    module.vehicle_grid(rows, columns, dt, out, integrals)
     per_step = [out[kept.index(j)] if j in kept else None for j in range(len(outputs))]
     return Drive(intervals.dt, intervals.t0, intervals.v_mean, *per_step, distance_m,
-                 tuple(integrals))
+                 tuple(integrals), reuse.row_keys((module_name(source), rows, dt), columns.T))
 
 
 def _limited(var) -> bool:
@@ -187,7 +193,7 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     skipped = design_failures if design_failures.any() and not keep_traces else None
     todo = np.ones(n, dtype=bool) if skipped is None else ~skipped
     solved = None if keep_traces or not reuse.enabled() else \
-        reuse.SolvedDesigns(" ".join(module_name(s) for s in sources), arrays)
+        reuse.SolvedDesigns(" ".join(module_name(s) for s in sources), arrays, drive.demand_keys)
     reused = 0
     if solved is not None:
         left = solved.restore(arrays, todo)

@@ -40,33 +40,50 @@ def database_path() -> Path:
     return diskcache.cache_dir() / FILE
 
 
-def design_keys(kernel: str, arrays: dict) -> list[bytes]:
+def row_keys(common: tuple, rows: np.ndarray) -> tuple[bytes, ...]:
+    """A digest per row of ``rows`` (one per design) with the ``common`` parts (text or
+    arrays: their kind, shape and bytes) that every row shares."""
+    h = hashlib.sha256()
+    for part in common:
+        if isinstance(part, str):
+            h.update(part.encode() + b"\0")
+        else:
+            part = np.ascontiguousarray(part)
+            h.update(f"{part.dtype.str}{part.shape}\0".encode())
+            h.update(part)
+    rows = np.ascontiguousarray(rows)
+    h.update(f"{rows.dtype.str}{rows.shape[1:]}\0".encode())
+    keys = []
+    for row in rows:
+        one = h.copy()
+        one.update(row)
+        keys.append(one.digest())
+    return tuple(keys)
+
+
+def design_keys(kernel: str, arrays: dict, demand: tuple[bytes, ...] | None = None
+                ) -> tuple[bytes, ...]:
     """A digest per design of ``arrays`` (pmp.kernel_arrays, before the kernel runs: the
     start states are inputs) for the kernel named ``kernel``; numba's and llvmlite's
-    installed code are part of it, as they compile the kernel."""
+    installed code are part of it, as they compile the kernel. ``demand``: a digest per
+    design of what its column of the motor's demand was computed from (pmp.Drive); None
+    digests the column itself."""
     n = arrays["PAR"].shape[0]
-    common = hashlib.sha256()
-    dt = np.ascontiguousarray(arrays["DT"], dtype=float)
-    for part in (kernel, diskcache.installed("numba"), diskcache.installed("llvmlite"),
-                 repr(dt.shape)):
-        common.update(part.encode() + b"\0")
-    common.update(dt.tobytes())
-    rows = [np.ascontiguousarray(arrays["PAR"]), np.ascontiguousarray(arrays["S"]),
-            np.ascontiguousarray(arrays["EX"]),
-            np.ascontiguousarray(np.moveaxis(arrays["LIM"], 2, 0)),  # (designs, limits, 2)
-            np.ascontiguousarray(arrays["LAM"])]
-    for a in rows:
-        common.update(f"{a.dtype.str}{a.shape[1:]}\0".encode())
     d0 = int(arrays["D0"])
-    demand = np.ascontiguousarray(arrays["PEM"][:, d0:d0 + n].T)  # a design's column
-    keys = []
-    for d in range(n):
-        h = common.copy()
-        for a in rows:
-            h.update(a[d].tobytes())
-        h.update(demand[d])
-        keys.append(h.digest())
-    return keys
+    if demand is None:
+        demand = row_keys((), arrays["PEM"][:, d0:d0 + n].T)  # a design's column
+    inputs = [np.ascontiguousarray(arrays["PAR"]).view(np.uint8),
+              np.ascontiguousarray(arrays["S"]).view(np.uint8),
+              np.ascontiguousarray(arrays["EX"]).view(np.uint8),
+              np.ascontiguousarray(np.moveaxis(arrays["LIM"], 2, 0)).reshape(n, -1)
+              .view(np.uint8),  # (designs, limits x 2)
+              np.ascontiguousarray(arrays["LAM"]).view(np.uint8),
+              np.frombuffer(b"".join(demand), dtype=np.uint8).reshape(n, -1)]
+    # each array's kind and its shape per design (not the number of designs of this call)
+    layout = " ".join(f"{arrays[a].dtype.str}{np.delete(arrays[a].shape, axis)}" for a, axis in
+                      (("PAR", 0), ("S", 0), ("EX", 0), ("LIM", 2), ("LAM", 0)))
+    return row_keys((kernel, diskcache.installed("numba"), diskcache.installed("llvmlite"),
+                     layout, arrays["DT"]), np.hstack(inputs))
 
 
 class SolvedDesigns:
@@ -74,8 +91,8 @@ class SolvedDesigns:
     and those solved now (:meth:`keep`). Designs of one call with the same inputs (a sweep's
     neighbouring shares that round to the same cell counts) are solved once."""
 
-    def __init__(self, kernel: str, arrays: dict):
-        self.keys = design_keys(kernel, arrays)
+    def __init__(self, kernel: str, arrays: dict, demand: tuple[bytes, ...] | None = None):
+        self.keys = design_keys(kernel, arrays, demand)
         self.widths = [arrays[a].shape[1] for a in OUTPUTS]
         self.same: dict[bytes, list[int]] = {}
 

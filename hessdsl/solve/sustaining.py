@@ -229,4 +229,6 @@ def _drive_subset(drive: Drive, idx) -> Drive:
     P_em, P_shaft, P_loss_em = (None if a is None else a[:, idx] for a in drive.per_step())
     return replace(drive, P_em=P_em, P_shaft=P_shaft, P_loss_em=P_loss_em,
                    integrals=None if drive.integrals is None else
-                   tuple(e[idx] for e in drive.integrals))
+                   tuple(e[idx] for e in drive.integrals),
+                   demand_keys=None if drive.demand_keys is None else
+                   tuple(drive.demand_keys[i] for i in np.arange(len(drive.demand_keys))[idx]))
