@@ -45,19 +45,23 @@ async def measure(folder: Path, objective: str, edits: int) -> None:
     # the app's own polling of the watched files, as a user meets it
     app = HessApp(str(folder / "paper_study.hess"), objective=objective, out_dir=folder)
     cell = folder / CELL
-    async with app.run_test(size=(160, 50)):
+    async with app.run_test(size=(160, 50)) as pilot:
         await until(lambda: app.state == State.DONE)
         print(f"first run done: {len(app.results.points)} designs")
         current = R25
         for k in range(1, edits + 1):
+            await asyncio.sleep(1.0)  # the screen idle, as when a user saves an edit
             before = app.results
             value = f"R25 = {0.020 * (1 + 0.05 * k):.4f} [Ohm]"
             cell.write_text(cell.read_text().replace(current, value))
             saved = time.perf_counter()
             first = await until(lambda b=before: app.results is not b and app.results.points)
             done = await until(lambda b=before: app.results is not b and app.state == State.DONE)
-            print(f"edit {k} ({value}): first new row {first - saved:.2f} s, "
-                  f"whole table {done - saved:.2f} s")
+            await pilot.pause()  # the messages the run's end sent handled: the table drawn
+            shown = time.perf_counter()
+            print(f"edit {k} ({value}): first new row {first - saved:.2f} s, whole table "
+                  f"{done - saved:.2f} s (drawn {shown - saved:.2f} s), "
+                  f"{app.results.reused} of {len(app.results.points)} designs read back")
             current = value
         await until(lambda: app.state == State.DONE)
         os.environ["HESS_NO_RESULT_CACHE"] = "1"  # a sweep that solves: none read back

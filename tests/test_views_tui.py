@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 import pytest_textual_snapshot
 from textual import events
-from textual.widgets import Input
+from textual.widgets import Input, Label
 
 import hessdsl
+from hessdsl.solve import reuse
 from hessdsl.views.tui.app import HessApp
 from hessdsl.views.tui.screens import SourceView, StudyPicker, parse_grid
 from hessdsl.views.tui.widgets import (
@@ -375,10 +376,12 @@ async def test_reloads_and_reruns_when_the_file_changes(tmp_path):
 
 
 @sync
-async def test_a_value_edit_shows_new_results_at_once(tmp_path):
+async def test_a_value_edit_shows_new_results_at_once(tmp_path, monkeypatch):
     """A cell's resistance edited in an editor (on a copy of the library): the table shows the
     new results within 1.5 s of the save, without recompiling (issue 12), and they are the
-    API's for the edited file."""
+    API's for the edited file; the other pair's designs are read back (solve/reuse)."""
+    monkeypatch.setattr(reuse, "database_path", lambda: tmp_path / "solved.sqlite3")
+    monkeypatch.delenv("HESS_NO_RESULT_CACHE", raising=False)
     work = tmp_path / "work"
     work.mkdir()
     shutil.copy(SHORT, work / "short_study.hess")
@@ -393,6 +396,9 @@ async def test_a_value_edit_shows_new_results_at_once(tmp_path):
         await wait_for(pilot, lambda: app.results is not first and app.state == "done")
         shown = time.perf_counter() - saved
         print(f"\nvalue edit -> table refreshed in {shown:.2f} s")
+        assert first.reused == 0 and app.results.reused == 4  # LTO's γ = 0.25 … 1
+        assert "(4 read back: solved before)" in str(app.main.query_one("#progress-text",
+                                                                           Label).render())
         edited = hessdsl.load(work / "short_study.hess").run()
         assert_table_matches(app.query_one(SweepTable), edited)
         nmc = [p for p in edited.points if "NMC_VTC4" in p.pair and p.feasible]

@@ -16,11 +16,13 @@ from hessdsl.solve import cycle as cycles
 
 @dataclass
 class Progress:
-    """How far a run is: designs done of the total, seconds since it began."""
+    """How far a run is: designs done of the total, seconds since it began, and how many of
+    the done were read back as solved before (solve/reuse)."""
 
     done: int
     total: int
     elapsed_s: float
+    reused: int = 0
 
 
 CYCLE_SETTINGS = ("file", "time_column", "speed_column", "grade_column", "time_scale",

@@ -174,9 +174,11 @@ class Study:
 
         stream = solved() if executor is None else \
             executor.solve(self, chunks(), objective, keep_traces)
+        reused = 0
         for part, where, c, drive, sim, lam in stream:
+            reused += sim.reused
             if results is not None:
-                results.reused += sim.reused
+                results.reused = reused
             if results is not None and keep_traces:
                 self.store_traces(results, sim, where, c)
             for j in range(len(where)):
@@ -185,7 +187,7 @@ class Study:
                                   objective)
             done += len(where)
             if on_progress is not None:
-                on_progress(Progress(done, total, time.perf_counter() - t0))
+                on_progress(Progress(done, total, time.perf_counter() - t0, reused))
 
     def drive(self, part: Group, c: int, every_output: bool = False) -> Drive:
         """The vehicle's demand for designs ``part`` on cycle ``c`` (``every_output``: each

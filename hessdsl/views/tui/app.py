@@ -254,6 +254,7 @@ class HessApp(App):
                     results.points.append(item)
                     self.main.add_point(item)
                 elif isinstance(item, Progress):
+                    results.reused = item.reused
                     self.progress_log.append((item.done, item.total))
                     self.main.progress(item)
                 elif isinstance(item, Failure):

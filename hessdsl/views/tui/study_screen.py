@@ -141,8 +141,10 @@ class StudyScreen(Screen):
                            finished: bool = False) -> None:
         if finished:
             text = f"done: {done} design points"
-            if self.show_timing:
+            if self.show_timing:  # like the time, it depends on the runs before
                 text += f" in {elapsed:.2f} s"
+                if self.results is not None and self.results.reused:
+                    text += f" ({self.results.reused} read back: solved before)"
         else:
             text = f"{done}/{total} design points"
             if self.show_timing:
