@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-# timed here: every design solved, none read back as solved before (solve/reuse)
+# timed here: no design read back as solved before by another run (solve/reuse)
 os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -26,7 +26,7 @@ from hessdsl.solve.dp import solve_dp
 from hessdsl.solve.pmp import drive_for, simulate
 from hessdsl.solve.sustaining import charge_sustaining
 
-# timed here: every design solved, none read back as solved before (solve/reuse)
+# timed here: no design read back as solved before by another run (solve/reuse)
 os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 ROOT = Path(__file__).resolve().parents[1]

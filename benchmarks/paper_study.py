@@ -12,10 +12,10 @@ minimisation differs), and the baseline's controls are compared with the product
 Then `hess run` as a user meets it, each in a fresh process on a copy of the study and the
 library in a temporary folder (the copy is found before the installed library): the first
 run on an empty cache folder (with the generated code the package ships, and once without
-it: HESS_NO_SEED), a warm run with its parse/elaborate/compile/vehicle/solve split (every
-design solved, and once with the designs solved before read back: solve/reuse), a run after
-a value edit (one cell's R25: that cell's pair solved, the others read back; and a second
-edit with every design solved) and one after a structural edit (an equation added to that
+it: HESS_NO_SEED), a warm run with its parse/elaborate/compile/vehicle/solve split (nothing
+read back, and once with the designs solved before read back: solve/reuse), a run after a
+value edit (one cell's R25: that cell's pair solved, the others read back; and a second edit
+with nothing read back) and one after a structural edit (an equation added to that
 cell), each also as a ratio to the naive baseline's time for the whole study. In this
 process no design is read back.
 """
@@ -177,14 +177,14 @@ def process_runs(study: Path, naive_total: float) -> None:
         cell = folder / "HESS" / "Cells" / "NMC_VTC4.hess"
         runs = [("cold, no shipped code", hess_run(folder, Path(tmp) / "bare", HESS_NO_SEED="1")),
                 ("cold (empty cache folder)", hess_run(folder, cache))]
-        solve_all = {"HESS_NO_RESULT_CACHE": "1"}  # every design solved, none read back
-        runs.append(("warm, every design solved", min(
+        solve_all = {"HESS_NO_RESULT_CACHE": "1"}  # none read back from the store
+        runs.append(("warm, none read back", min(
             (hess_run(folder, cache, **solve_all) for _ in range(2)), key=lambda r: r["wall"])))
         runs.append(("warm, designs read back", hess_run(folder, cache)))
         edit(cell, "R25 = 0.020 [Ohm],", "R25 = 0.9*0.020 [Ohm],")
         runs.append(("value edit (NMC_VTC4 R25)", hess_run(folder, cache)))
         edit(cell, "R25 = 0.9*0.020 [Ohm],", "R25 = 0.8*0.020 [Ohm],")
-        runs.append(("value edit, every design", hess_run(folder, cache, **solve_all)))
+        runs.append(("value edit, none read back", hess_run(folder, cache, **solve_all)))
         edit(cell, "end NMC_VTC4;", "  Power heat;\nequation\n  heat = 2*P_loss;\nend NMC_VTC4;")
         runs.append(("structural edit (NMC_VTC4)", hess_run(folder, cache)))
     print(f"\nhess run in a fresh process (naive baseline for the whole study: "

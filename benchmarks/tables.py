@@ -110,7 +110,7 @@ def motor_text() -> str:
 
 import HESS.Units.*;
 
-# timed here: every design solved, none read back as solved before (solve/reuse)
+# timed here: no design read back as solved before by another run (solve/reuse)
 os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 model Model3MotorMap "{MOTOR_DESCRIPTION}"

@@ -23,7 +23,7 @@ from pathlib import Path
 import hessdsl
 from hessdsl.solve.verify import balance_residual, brute_force_excess
 
-# timed here: every design solved, none read back as solved before (solve/reuse)
+# timed here: no design read back as solved before by another run (solve/reuse)
 os.environ["HESS_NO_RESULT_CACHE"] = "1"
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "topologies.hess"

@@ -1,12 +1,12 @@
 """How fast `hess tui` answers, on the paper study (3 pairs × 101 γ × 9000 steps).
 
-    python benchmarks/tui_latency.py [--objective energy] [--edits 2] [--solve-all]
+    python benchmarks/tui_latency.py [--objective energy] [--edits 2] [--none-read-back]
 
 * ``q`` pressed during the sweep: seconds until the app has closed (issue 12: ≤ 0.3 s);
 * a value edit of a cell parameter (``R25`` of the copied NMC_VTC4 cell, as an editor saves
   it): seconds from the save to the first refreshed row and to the whole refreshed table
   (issue 12: ≤ 1.5 s). The designs an edit leaves unchanged (the other pairs') are read back
-  from a store of this run's own (solve/reuse); ``--solve-all`` solves every design.
+  from a store of this run's own (solve/reuse); ``--none-read-back`` turns the store off.
 
 Runs on a copy of models/ in a temporary folder (the study's folder is searched first, so
 the copied library is the one used and watched).
@@ -77,11 +77,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objective", default="energy")
     parser.add_argument("--edits", type=int, default=2)
-    parser.add_argument("--solve-all", action="store_true",
-                        help="solve every design of each edit (by default the designs an "
-                             "edit leaves unchanged are read back, as a user's TUI does)")
+    parser.add_argument("--none-read-back", action="store_true",
+                        help="solve each edit's designs again (by default those an edit "
+                             "leaves unchanged are read back, as a user's TUI does)")
     args = parser.parse_args()
-    if args.solve_all:
+    if args.none_read_back:
         os.environ["HESS_NO_RESULT_CACHE"] = "1"
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "models"

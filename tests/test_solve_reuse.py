@@ -56,7 +56,7 @@ def rows(path: Path) -> int:
 
 
 def solved_afresh(study, objective=None):
-    """The study with every design solved, none read back."""
+    """The study with nothing read back from the store (nor written to it)."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("HESS_NO_RESULT_CACHE", "1")
         return study.run(objective)
@@ -138,7 +138,15 @@ def test_designs_with_the_same_inputs_are_solved_once(store, kernel_runs):
     first = study.run()
     assert first.reused == ok.sum() - distinct and rows(store) == distinct
     assert sum(kernel_runs) == distinct
-    assert without_timing(first) == without_timing(solved_afresh(study))
+    kernel_runs.clear()
+    store.unlink()
+    afresh = solved_afresh(study)  # nothing read back, nothing written: still solved once
+    assert afresh.reused == ok.sum() - distinct and sum(kernel_runs) == distinct
+    assert not store.exists()
+    kernel_runs.clear()
+    traced = study.run(keep_traces=True)  # keeps each design's traces: solves each design
+    assert traced.reused == 0 and sum(kernel_runs) == study.total_points
+    assert without_timing(first) == without_timing(afresh) == without_timing(traced)
 
 
 def test_every_input_of_a_design_is_in_its_key():
@@ -172,7 +180,7 @@ def test_a_damaged_store_is_replaced(short, store):
     assert short.run().reused == sized(short)
 
 
-def test_a_store_that_cannot_be_written_solves_every_design(short, tmp_path, monkeypatch):
+def test_a_store_that_cannot_be_written_reads_nothing_back(short, tmp_path, monkeypatch):
     blocker = tmp_path / "a file"
     blocker.write_text("")
     monkeypatch.setattr(reuse, "database_path", lambda: blocker / reuse.FILE)

@@ -500,7 +500,7 @@ PAPER = REPO / "models" / "paper_study.hess"
 def test_quit_during_a_paper_sweep_exits_at_once(objective, tmp_path, monkeypatch):
     """`q` in the middle of the full paper sweep: the app is gone in 0.3 s, without waiting
     for the solver's running chunk (issue 12: it used to take 2.5 s, 6.6-8.9 s with _cs)."""
-    monkeypatch.setenv("HESS_NO_RESULT_CACHE", "1")  # every design solved, none read back
+    monkeypatch.setenv("HESS_NO_RESULT_CACHE", "1")  # a sweep that solves: none read back
     pressed = {}
 
     async def quit_mid_sweep():

@@ -192,8 +192,8 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     # (unless its traces are kept: they are shown whatever the sizing)
     skipped = design_failures if design_failures.any() and not keep_traces else None
     todo = np.ones(n, dtype=bool) if skipped is None else ~skipped
-    solved = None if keep_traces or not reuse.enabled() else \
-        reuse.SolvedDesigns(" ".join(module_name(s) for s in sources), arrays, drive.demand_keys)
+    solved = None if keep_traces else reuse.SolvedDesigns(
+        " ".join(module_name(s) for s in sources), arrays, drive.demand_keys, reuse.enabled())
     reused = 0
     if solved is not None:
         left = solved.restore(arrays, todo)

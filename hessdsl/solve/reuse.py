@@ -9,9 +9,10 @@ therefore solves that pair's designs again, and a rerun of an unchanged study no
 
 The entries are rows of one SQLite file in the cache folder, shared by every process that
 uses the folder (a `hess run`, the TUI, Dask workers); the MAX_ROWS written last are kept.
-HESS_NO_CACHE (every cache) or HESS_NO_RESULT_CACHE (this one) turns it off, and a file that
-cannot be read or written is a miss. A run that keeps time traces solves every design (the
-traces are not kept)."""
+HESS_NO_CACHE (every cache) or HESS_NO_RESULT_CACHE (this one) turns the store off, and a
+file that cannot be read or written is a miss; designs of one call with the same inputs are
+solved once all the same. A run that keeps time traces solves every design (the traces are
+not kept)."""
 
 from __future__ import annotations
 
@@ -91,8 +92,11 @@ class SolvedDesigns:
     and those solved now (:meth:`keep`). Designs of one call with the same inputs (a sweep's
     neighbouring shares that round to the same cell counts) are solved once."""
 
-    def __init__(self, kernel: str, arrays: dict, demand: tuple[bytes, ...] | None = None):
+    def __init__(self, kernel: str, arrays: dict, demand: tuple[bytes, ...] | None = None,
+                 stored: bool = True):
         self.keys = design_keys(kernel, arrays, demand)
+        self.stored = stored  # read from and written to the store (else only the same
+        # inputs within this call are solved once)
         self.widths = [arrays[a].shape[1] for a in OUTPUTS]
         self.same: dict[bytes, list[int]] = {}
 
@@ -103,7 +107,7 @@ class SolvedDesigns:
         for d in np.flatnonzero(todo):
             self.same.setdefault(self.keys[d], []).append(int(d))
         found = {}
-        with _database() as db:
+        with _database() if self.stored else contextlib.nullcontext() as db:
             if db is not None:
                 keys = list(self.same)
                 for i in range(0, len(keys), _BATCH):
@@ -129,7 +133,7 @@ class SolvedDesigns:
             row = np.concatenate([arrays[a][d] for a in OUTPUTS])
             self._fill(arrays, self.same[self.keys[d]][1:], row)
             rows.append((self.keys[d], row.tobytes()))
-        if not rows:
+        if not rows or not self.stored:
             return
         with _database() as db:
             if db is not None:
