@@ -1,7 +1,8 @@
 """The compiled kernel alone on a study (default the paper study: 303 designs x 9000 steps):
 its time in ms and in ns per step and design, on one thread and on every core, next to the
 time of the vehicle's demand over the cycle (computed before the kernel runs, best of --repeat),
-on every design and on those a run solves (the designs whose sizing holds).
+on every design, on the designs whose sizing holds and on those a run solves (of those, one
+per distinct inputs: solve/reuse).
 
     python benchmarks/kernel.py [--study FILE] [--objective energy] [--repeat 5]
 
@@ -24,6 +25,7 @@ import hessdsl
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.kernel import load_kernel, run_kernel
 from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays
+from hessdsl.solve.reuse import SolvedDesigns
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -134,17 +136,24 @@ def main() -> None:
     cells = sum(g.n * len(d.dt) for g, d, _ in batches)
 
     sized = [np.array([r is None for r in design_constraint_failures(g)]) for g, _, _ in batches]
+    # of those, one per distinct inputs (solve/reuse): the designs a run solves
+    solved = [SolvedDesigns("", kernel_arrays(g, m, d), d.demand_keys, stored=False)
+              .restore(kernel_arrays(g, m, d), ok) for (g, d, m), ok in zip(batches, sized,
+                                                                             strict=True)]
+    shares = {"every design": None,
+              f"the {sum(int(ok.sum()) for ok in sized)} designs whose sizing holds": sized,
+              f"the {sum(int(ok.sum()) for ok in solved)} of them with distinct inputs, "
+              "which a run solves": solved}
 
-    def run(workers: int, only_sized: bool = False) -> tuple[float, float]:
+    def run(workers: int, only=None) -> tuple[float, float]:
         """Seconds in the kernel (its arrays made beforehand) over every batch: wall clock
         and CPU time of the process (on a loaded machine the CPU time of one thread is the
-        fairer figure). ``only_sized``: the designs whose sizing holds, as a run solves them
-        (solve/pmp.simulate runs no other)."""
+        fairer figure). ``only``: a mask of designs per batch to solve (None: all)."""
         wall = cpu = 0.0
-        for (group, drive, module), ok in zip(batches, sized, strict=True):
+        for k, (group, drive, module) in enumerate(batches):
             arrays = kernel_arrays(group, module, drive)
             t, c = time.perf_counter(), time.process_time()
-            run_kernel(module, arrays, group.n, workers, ok if only_sized else None)
+            run_kernel(module, arrays, group.n, workers, None if only is None else only[k])
             wall += time.perf_counter() - t
             cpu += time.process_time() - c
         return wall, cpu
@@ -155,12 +164,10 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"vehicle demand (compiled loop): {vehicle * 1e3:8.1f} ms")
     print_operations("\n".join(sources))
-    for only_sized in (False, True):
-        which = f"the {sum(int(ok.sum()) for ok in sized)} designs whose sizing holds" \
-            if only_sized else "every design"
+    for which, only in shares.items():
         print(f"kernel on {which}:")
         for workers in sorted({1, os.cpu_count() or 1}):
-            t, cpu = min(run(workers, only_sized) for _ in range(opts.repeat))
+            t, cpu = min(run(workers, only) for _ in range(opts.repeat))
             print(f"  {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "
                   f"{t / cells * 1e9:7.1f} ns per step and design of the study (CPU "
                   f"{cpu * 1e3:.1f} ms, {cpu / cells * 1e9:.1f} ns)")
