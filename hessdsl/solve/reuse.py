@@ -26,7 +26,7 @@ import numpy as np
 
 from hessdsl import diskcache
 
-MAX_ROWS = 200_000
+MAX_ROWS = 100_000  # about 420 bytes each with the key's index: at most ~42 MB
 FILE = "solved.sqlite3"
 # the kernel's outputs per design that a design read back gets (its traces are not kept)
 OUTPUTS = ("TOT", "S", "FAIL")
