@@ -250,9 +250,10 @@ class HessApp(App):
             async for item in in_daemon_thread(produce, "hess-sweep"):
                 if not self.is_running:  # the app is closing: its screens go away
                     return
-                if isinstance(item, Point):
-                    results.points.append(item)
-                    self.main.add_point(item)
+                if isinstance(item, list):  # a chunk's points
+                    for point in item:
+                        results.points.append(point)
+                        self.main.add_point(point)
                 elif isinstance(item, Progress):
                     results.reused = item.reused
                     self.progress_log.append((item.done, item.total))
