@@ -10,6 +10,7 @@ import functools
 import json
 import os
 import shutil
+import sys
 import threading
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ from textual.widgets import Input, Label
 import hessdsl
 from hessdsl.solve import reuse
 from hessdsl.views.tui.app import HessApp
+from hessdsl.views.tui.runner import SWITCH_INTERVAL_S
 from hessdsl.views.tui.screens import SourceView, StudyPicker, parse_grid
 from hessdsl.views.tui.widgets import (
     EnergyBar,
@@ -526,3 +528,15 @@ def test_quit_during_a_paper_sweep_exits_at_once(objective, tmp_path, monkeypatc
     print(f"{objective}: app closed {pressed['closed'] - pressed['at']:.3f} s and the event "
           f"loop {gone - pressed['at']:.3f} s after q ({pressed['points']} points in)")
     assert gone - pressed["at"] <= 0.3
+
+
+@sync
+async def test_the_app_shortens_the_interpreters_switch_interval_while_it_runs(tmp_path):
+    """The sweep thread gets the interpreter back from the event loop within 0.2 ms (see
+    runner.SWITCH_INTERVAL_S); the process's own interval is back once the app has exited."""
+    before = sys.getswitchinterval()
+    app = HessApp(str(SHORT), out_dir=tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_done(pilot)
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+    assert sys.getswitchinterval() == before

@@ -7,6 +7,7 @@ or run cancels the one before); their blocking part runs in daemon threads (see
 
 from __future__ import annotations
 
+import sys
 import traceback
 from dataclasses import dataclass, replace
 from enum import StrEnum
@@ -24,7 +25,7 @@ from hessdsl.diagnostics import HessError, SourceCache, render_all
 from hessdsl.results import export
 from hessdsl.results.store import Point, Results, pair_label
 from hessdsl.solve.study import Objective, Progress, Study, load, problems
-from hessdsl.views.tui.runner import Finished, in_daemon_thread, sweep
+from hessdsl.views.tui.runner import SWITCH_INTERVAL_S, Finished, in_daemon_thread, sweep
 from hessdsl.views.tui.screens import (
     GammaDialog,
     SourceView,
@@ -102,6 +103,7 @@ class HessApp(App):
         self.last_output: Path | None = None
         self._solved_by: Study | None = None  # the study self.results are the run of
         self._traces: dict[tuple[int, int], dict] = {}  # (group, design) -> its traces
+        self._switch_interval: float | None = None  # the interpreter's, restored on exit
 
     def get_default_screen(self) -> StudyScreen:
         return self.main
@@ -121,11 +123,17 @@ class HessApp(App):
         return self._traces[key]
 
     def on_ready(self) -> None:  # the study screen is composed: open the study into it
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.set_interval(self.poll_interval, self._poll_files)
         if self.path is None:
             self.push_screen(StudyPicker(self.roots), self.open)
         else:
             self.open(self.path)
+
+    def on_unmount(self) -> None:
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
 
     # -- loading ------------------------------------------------------------------------------
     def open(self, path: str | None) -> None:

@@ -21,6 +21,11 @@ from hessdsl.solve.study import Objective, Study
 # target solve time of one chunk, the longest a cancelled sweep runs on: each chunk pays for
 # its own vehicle loop and kernel set-up, and at 0.1 s the paper study took 42 chunks
 CHUNK_SECONDS = 0.3
+# how long a thread holds the interpreter while another waits for it (Python's default is
+# 5 ms): the sweep thread hands the kernel to native threads and takes the interpreter back
+# many times per chunk, each time waiting for the event loop's rendering to let go; at 0.2 ms
+# a value edit of the paper study's sweep took 0.4-0.8 s in the app instead of 0.5-1.4 s
+SWITCH_INTERVAL_S = 0.0002
 
 
 class Stopped(Exception):
