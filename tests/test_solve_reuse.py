@@ -167,6 +167,9 @@ def test_every_input_of_a_design_is_in_its_key():
     dt = dict(arrays, DT=np.full(steps, 0.5))
     assert not set(reuse.design_keys("kernel", dt)) & set(keys)
     assert not set(reuse.design_keys("another kernel", arrays)) & set(keys)
+    with pytest.MonkeyPatch.context() as mp:  # another version of hessdsl
+        mp.setattr(reuse.diskcache, "package_digest", lambda: "another version")
+        assert not set(reuse.design_keys("kernel", arrays)) & set(keys)
     # a design's column of the demand, wherever the chunk's columns start
     shifted = dict(arrays, PEM=np.hstack([rng.random((steps, 3)), arrays["PEM"]]), D0=3)
     assert reuse.design_keys("kernel", shifted) == keys

@@ -1,10 +1,11 @@
 """Designs solved before, read back instead of solved again.
 
 A design's kernel outputs (its totals, end states and first failure) are kept under a digest
-of the kernel's code and of every input the kernel reads for that design: its parameters,
-start states, which stores exist, its limits, co-states, its column of the motor's demand and
-the steps. The kernel computes each design from those alone, so an entry is found only for
-the same computation and gives the same bits. A value edit of one cell of a three-pair study
+of the kernel's code (and hessdsl's, numba's and llvmlite's) and of every input the kernel
+reads for that design: its parameters, start states, which stores exist, its limits,
+co-states, its column of the motor's demand and the steps. The kernel computes each design
+from those alone, so an entry is found only for the same computation and gives the same
+bits. A value edit of one cell of a three-pair study
 therefore solves that pair's designs again, and a rerun of an unchanged study none.
 
 The entries are rows of one SQLite file in the cache folder, shared by every process that
@@ -65,10 +66,11 @@ def row_keys(common: tuple, rows: np.ndarray) -> tuple[bytes, ...]:
 def design_keys(kernel: str, arrays: dict, demand: tuple[bytes, ...] | None = None
                 ) -> tuple[bytes, ...]:
     """A digest per design of ``arrays`` (pmp.kernel_arrays, before the kernel runs: the
-    start states are inputs) for the kernel named ``kernel``; numba's and llvmlite's
-    installed code are part of it, as they compile the kernel. ``demand``: a digest per
-    design of what its column of the motor's demand was computed from (pmp.Drive); None
-    digests the column itself."""
+    start states are inputs) for the kernel named ``kernel``. hessdsl's own code (which
+    builds and calls the kernel's library) and numba's and llvmlite's installed code (which
+    compile it) are part of it: another version of any of them solves again. ``demand``: a
+    digest per design of what its column of the motor's demand was computed from
+    (pmp.Drive); None digests the column itself."""
     n = arrays["PAR"].shape[0]
     d0 = int(arrays["D0"])
     if demand is None:
@@ -83,8 +85,8 @@ def design_keys(kernel: str, arrays: dict, demand: tuple[bytes, ...] | None = No
     # each array's kind and its shape per design (not the number of designs of this call)
     layout = " ".join(f"{arrays[a].dtype.str}{np.delete(arrays[a].shape, axis)}" for a, axis in
                       (("PAR", 0), ("S", 0), ("EX", 0), ("LIM", 2), ("LAM", 0)))
-    return row_keys((kernel, diskcache.installed("numba"), diskcache.installed("llvmlite"),
-                     layout, arrays["DT"]), np.hstack(inputs))
+    return row_keys((kernel, diskcache.package_digest(), diskcache.installed("numba"),
+                     diskcache.installed("llvmlite"), layout, arrays["DT"]), np.hstack(inputs))
 
 
 class SolvedDesigns:
