@@ -135,7 +135,7 @@ class Results:
     traces: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)  # cycle -> (N, D)
     times: list[np.ndarray] = field(default_factory=list)  # per cycle: start of each interval
     method: str = "pmp"  # how the power split was solved: pmp, or dp (the global reference)
-    reused: int = 0  # designs read back as solved before with the same inputs (solve/reuse)
+    reused: int = 0  # designs not solved again: their inputs were solved before (solve/reuse)
 
     @property
     def cycle(self) -> dict:

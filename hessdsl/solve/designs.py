@@ -17,7 +17,7 @@ from hessdsl.solve import cycle as cycles
 @dataclass
 class Progress:
     """How far a run is: designs done of the total, seconds since it began, and how many of
-    the done were read back as solved before (solve/reuse)."""
+    the done were not solved again, their inputs solved before (solve/reuse)."""
 
     done: int
     total: int

@@ -66,7 +66,7 @@ class Simulation:
     final: dict[str, np.ndarray]
     traces: dict[str, np.ndarray] = field(default_factory=dict)
     design_failures: np.ndarray | None = None  # True where a parameter min/max is violated
-    reused: int = 0  # designs whose kernel outputs were read back (solve/reuse)
+    reused: int = 0  # designs not run: their inputs were solved before (solve/reuse)
 
 
 def drive_for(group, intervals, distance_m: float, every_output: bool = False) -> Drive:
