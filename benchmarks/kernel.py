@@ -137,9 +137,11 @@ def main() -> None:
 
     sized = [np.array([r is None for r in design_constraint_failures(g)]) for g, _, _ in batches]
     # of those, one per distinct inputs (solve/reuse): the designs a run solves
-    solved = [SolvedDesigns("", kernel_arrays(g, m, d), d.demand_keys, stored=False)
-              .restore(kernel_arrays(g, m, d), ok) for (g, d, m), ok in zip(batches, sized,
-                                                                             strict=True)]
+    solved = []
+    for (group, drive, module), ok in zip(batches, sized, strict=True):
+        arrays = kernel_arrays(group, module, drive)
+        solved.append(SolvedDesigns("", arrays, drive.demand_keys, stored=False)
+                      .restore(arrays, ok))
     shares = {"every design": None,
               f"the {sum(int(ok.sum()) for ok in sized)} designs whose sizing holds": sized,
               f"the {sum(int(ok.sum()) for ok in solved)} of them with distinct inputs, "

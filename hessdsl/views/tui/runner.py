@@ -93,7 +93,7 @@ def sweep(study: Study, objective: Objective, chunk: int | None,
     """Solve every design of ``study``, emitting each chunk's :class:`Point` s as one list,
     then its :class:`Progress`, and at the end :class:`Finished`. A list per chunk, not an
     item per point: each item wakes the event loop, which then competes with this thread
-    for the interpreter (the paper study's 303 items stretched a 0.3 s sweep to 0.8 s). No
+    for the interpreter (the paper study's value edit: 303 wake-ups instead of a few). No
     time traces are kept (the app solves the selected design's again: Study.traces)."""
     t0 = time.perf_counter()
     chunk_points: list[Point] = []
