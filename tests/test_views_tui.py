@@ -34,6 +34,7 @@ from hessdsl.views.tui.widgets import (
     SweepTable,
     TracePlot,
     columns,
+    decimate,
     row_key,
 )
 
@@ -425,6 +426,31 @@ async def test_picker_opens_a_study(tmp_path):
         await wait_done(pilot)
         assert app.path == str(SHORT)
         assert app.query_one(SweepTable).row_count == 10
+
+
+def test_decimated_traces_keep_every_peak():
+    """A 9000-step trace drawn in at most 600 samples: each run of samples as its least and
+    largest value in the order they occur (checked run by run), so a one-step spike is drawn;
+    a short trace as it is, a missing pack's NaN as NaN."""
+    n, limit = 9001, 600
+    t = np.arange(n, dtype=float)
+    power = np.sin(t / 50.0)
+    power[4321], power[777] = 7.5, -3.25  # one-step peaks that every 15th sample skips
+    gone = np.full(n, np.nan)
+    times, drawn, none = decimate(t, power, gone, limit=limit)
+    assert len(times) == len(drawn) == len(none) <= limit
+    assert drawn.max() == 7.5 and drawn.min() == -3.25
+    assert np.all(np.diff(times) >= 0) and times[0] == 0.0 and times[-1] == n - 1
+    assert np.isnan(none).all()
+    size = int(np.ceil(n / (limit // 2)))
+    for r, start in enumerate(range(0, n, size)):
+        run = power[start:start + size]
+        order = sorted((int(np.argmin(run)), int(np.argmax(run))))
+        assert list(drawn[2 * r:2 * r + 2]) == [run[order[0]], run[order[1]]]
+        assert list(times[2 * r:2 * r + 2]) == [start, min(start + size, n) - 1]
+    short = np.linspace(0.0, 1.0, limit)
+    kept = decimate(short, short, limit=limit)
+    assert len(kept) == 2 and kept[0] is short and kept[1] is short
 
 
 # -- snapshots ----------------------------------------------------------------------------------

@@ -242,9 +242,38 @@ class SweepPlot(CachedPlot):
 
 
 def decimate(t: np.ndarray, *ys: np.ndarray, limit: int = 600):
-    """Every k-th sample, for drawing only (a terminal has far fewer columns)."""
-    step = max(1, int(math.ceil(len(t) / limit)))
-    return (t[::step], *[y[::step] for y in ys])
+    """At most ``limit`` samples of each trace, for drawing only (a terminal has far fewer
+    columns than a cycle has steps). A longer trace is cut into limit/2 runs of consecutive
+    samples, each drawn as its least and its largest value in the order they occur, at the
+    run's first and last time: a peak shorter than a run (a second of full power in a
+    9000-step cycle) is still drawn, where every k-th sample would skip it. A run without a
+    number (the pack does not exist) stays NaN."""
+    n = len(t)
+    if n <= limit:
+        return (t, *ys)
+    runs = limit // 2
+    size = math.ceil(n / runs)
+    runs = math.ceil(n / size)
+    first = np.arange(runs) * size
+    last = np.minimum(first + size, n) - 1
+    times = np.empty(2 * runs)
+    times[0::2], times[1::2] = t[first], t[last]
+    return (times, *[_envelope(np.asarray(y, dtype=float), runs, size) for y in ys])
+
+
+def _envelope(y: np.ndarray, runs: int, size: int) -> np.ndarray:
+    """Each run of ``size`` samples of y as (least, largest) in the order they occur."""
+    padded = np.full(runs * size, np.nan)
+    padded[:len(y)] = y
+    rows = padded.reshape(runs, size)
+    number = np.isfinite(rows)
+    lo = np.where(number, rows, np.inf).argmin(axis=1)
+    hi = np.where(number, rows, -np.inf).argmax(axis=1)
+    pick = np.empty((runs, 2), dtype=int)
+    pick[:, 0], pick[:, 1] = np.minimum(lo, hi), np.maximum(lo, hi)
+    out = np.take_along_axis(rows, pick, axis=1)
+    out[~number.any(axis=1)] = np.nan
+    return out.ravel()
 
 
 def trace_series(traces: dict, stores: list[str], quantity: str, scale: float,
