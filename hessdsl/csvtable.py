@@ -1,4 +1,4 @@
-"""The one strict CSV reader: drive cycles (solve/cycle.py) and fit data (fit/data.py).
+"""The one strict CSV reader: drive cycles (compile/cycle.py) and fit data (fit/data.py).
 
 A file is UTF-8 (a byte-order mark is fine), with CRLF or LF line ends, a header row, then
 one row per sample; quoted cells are read, blank lines skipped, extra columns ignored. Every

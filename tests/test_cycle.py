@@ -10,9 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hessdsl.diagnostics import HessError, render
-from hessdsl.resources import cycles_dir, stdlib_root
-from hessdsl.solve.cycle import (
+from hessdsl.compile.cycle import (
     CycleSamples,
     intervals,
     read_cycle_csv,
@@ -20,6 +18,8 @@ from hessdsl.solve.cycle import (
     scale_time,
     with_grade,
 )
+from hessdsl.diagnostics import HessError, render
+from hessdsl.resources import cycles_dir, stdlib_root
 
 WLTC = cycles_dir() / "wltc_3b.csv"
 SHIPPED = sorted(cycles_dir().glob("*.csv"))

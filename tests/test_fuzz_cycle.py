@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hessdsl.compile.cycle import intervals, read_cycle_csv
 from hessdsl.diagnostics import HessError, render
-from hessdsl.solve.cycle import intervals, read_cycle_csv
 
 SCALE = float(os.environ.get("HESS_FUZZ_SCALE", "1"))
 RANDOM = bool(os.environ.get("HESS_FUZZ_RANDOM"))

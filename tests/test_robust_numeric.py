@@ -19,10 +19,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import hessdsl
+from hessdsl.compile.cycle import DriveCycle, intervals, read_cycle_csv
 from hessdsl.diagnostics import HessError, render
 from hessdsl.results import export
-from hessdsl.solve.cycle import intervals, read_cycle_csv
-from hessdsl.solve.designs import DriveCycle
 
 STUDIES = Path(__file__).resolve().parent / "data" / "fuzz" / "studies.hess"
 STEP_REASON = re.compile(r"at step \d+ \(t = [-+0-9.e]+ s")

@@ -93,15 +93,15 @@ def test_a_syntax_error_is_reported_every_time(work):
 def test_a_prepared_cycle_is_read_back_until_its_file_changes(tmp_path, monkeypatch):
     """The cycle a study drives (read, checked, repeated) comes from the cache folder; an
     edited CSV file is read again."""
-    from hessdsl.solve import designs
+    from hessdsl.compile import cycle as cycles
     from hessdsl.solve.study import load
 
     monkeypatch.delenv("HESS_NO_CACHE", raising=False)  # the user's cache folder: the
     work = tmp_path / "work"  # code is compiled already; a new folder is a new cycle entry
     shutil.copytree(Path(__file__).parent / "data" / "solve", work)
     reads = []
-    read = designs._read_cycle
-    monkeypatch.setattr(designs, "_read_cycle", lambda *a: reads.append(1) or read(*a))
+    read = cycles._read_cycle
+    monkeypatch.setattr(cycles, "_read_cycle", lambda *a: reads.append(1) or read(*a))
 
     def speeds():
         [cycle] = load(work / "cycles.hess", study_name="OnLow300").cycles

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hessdsl.compile.cycle import cycle_settings, load_cycle, setting_spans
 from hessdsl.compile.objectives import run_objective
 from hessdsl.compile.study import (
     check_sustained,
@@ -111,8 +112,9 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
     out = []
     for labels, flat in flats:
         parameter_order(flat)
-        _, params = design_parameters(study, flat, {})
+        points, params = design_parameters(study, flat, {})
         roles = find_roles(flat, study.entry.node.span)
+        _read_cycles(study, flat, params, roles, len(points))
         contract = study_contract(study, flat, roles)
         check_sustained(study, contract, params)
         objective = run_objective(flat, contract, study, params, None)
@@ -131,3 +133,12 @@ def _check_study(path: str, lib_paths, name: str, lib: Library) -> list[Checked]
                                               f"{objective}",
                            flat, study.sweeps))
     return out
+
+
+def _read_cycles(study, flat: FlatModel, params: dict, roles: dict, n: int) -> None:
+    """Read every distinct cycle of the designs as `hess run` will (from the cache folder
+    where it read them before): a missing or malformed CSV file, a repeat count or time
+    scale it refuses is an error here, at the user's line, not after the run started."""
+    spans = setting_spans(flat, roles, study.sweeps)
+    for settings in dict.fromkeys(cycle_settings(flat, params, roles, n)):
+        load_cycle(settings, spans)

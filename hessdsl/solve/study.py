@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from hessdsl.compile.check import check_file
+from hessdsl.compile.cycle import DriveCycle, cycle_settings, load_cycle, setting_spans
 from hessdsl.compile.kernel_parts import leaf
 from hessdsl.compile.objective_cache import with_objective
 from hessdsl.compile.objectives import Objective, parameter_value
@@ -19,15 +20,7 @@ from hessdsl.compile.study import CompiledStudy, Group, compile_study
 from hessdsl.diagnostics import Diagnostic, HessError, Located
 from hessdsl.lang import ast
 from hessdsl.results.store import KWH, Point, Results, objective_unit
-from hessdsl.solve.designs import (
-    Batch,
-    DriveCycle,
-    Progress,
-    concatenate,
-    cycle_settings,
-    load_cycle,
-    subset,
-)
+from hessdsl.solve.designs import Batch, Progress, concatenate, subset
 from hessdsl.solve.pmp import Drive, Simulation, compiled_objective, drive_for
 from hessdsl.solve.sustaining import solve_group
 
@@ -59,7 +52,6 @@ class Study:
         self.minimiser = "auto"  # or "numeric": every objective minimised numerically
         # per group index: what every point of the group reports alike (_point)
         self._group_facts: dict[int, tuple] = {}
-        span = compiled.study.entry.node.span
         self.name = compiled.name
         self.cycles: list[DriveCycle] = []
         # per group: the index into self.cycles of every design, and its column among the
@@ -70,10 +62,12 @@ class Study:
         count: list[int] = []
         for group in compiled.groups:
             ids = np.empty(group.n, dtype=int)
-            for d, settings in enumerate(cycle_settings(group)):
+            spans = setting_spans(group.flat, group.roles, compiled.study.sweeps)
+            for d, settings in enumerate(cycle_settings(group.flat, group.params, group.roles,
+                                                        group.n)):
                 if settings not in known:
                     known[settings] = len(self.cycles)
-                    self.cycles.append(load_cycle(settings, span))
+                    self.cycles.append(load_cycle(settings, spans))
                     count.append(0)
                 ids[d] = known[settings]
             columns = np.empty(group.n, dtype=int)

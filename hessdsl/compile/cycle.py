@@ -1,4 +1,8 @@
-"""Drive cycles: a strict CSV reader, repetition and time scaling, and discretisation.
+"""Drive cycles: a strict CSV reader, repetition and time scaling, discretisation, and the
+cycle every design of a study drives (its settings read off the elaborated model, each
+distinct one read once, from the cache folder while its file and settings are unchanged).
+`hess check` reads them as `hess run` does, so a cycle the reader refuses is an error before
+any solving, at the line that sets it.
 
 A drive cycle is a speed trace v_k at strictly increasing times t_k, with a road grade
 (rise over run) per sample. :func:`read_cycle_csv` reads one from a CSV file and reports
@@ -20,8 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hessdsl import diskcache
 from hessdsl.csvtable import missing_column, not_increasing, read_table
 from hessdsl.diagnostics import Collector, Diagnostic, HessError, Span, error
+from hessdsl.model.flat import FlatModel
 
 DEFAULT_MAX_SAMPLES = 2_000_000
 """Files with more samples than this are refused (about 23 days at 1 Hz)."""
@@ -274,3 +280,101 @@ def read_cycle_csv(
     if problems:
         raise HessError(problems)
     return CycleSamples(name if name is not None else Path(spath).stem, t, v, grade, spath)
+
+
+# --------------------------------------------------------------------------- a study's cycles
+
+
+CYCLE_SETTINGS = ("file", "time_column", "speed_column", "grade_column", "time_scale",
+                  "grade", "repeat")  # the parameters of HESS.Cycles.Cycle the solver reads
+
+
+@dataclass(frozen=True, eq=False)
+class DriveCycle:
+    """One distinct cycle of a study, as driven (after repeat, time scale and grade)."""
+
+    name: str
+    repeat: int
+    samples: CycleSamples
+    intervals: Intervals
+
+    def info(self) -> dict:
+        return {"name": self.name, "repeat": self.repeat,
+                "distance_km": self.samples.distance_m / 1e3,
+                "duration_s": self.samples.duration_s, "steps": self.intervals.n}
+
+
+def cycle_settings(flat: FlatModel, params: dict, roles: dict, n: int) -> list[tuple]:
+    """The cycle of each of the n designs of a class combination (its elaborated model,
+    parameters over the designs and roles): (class, folder of the .hess file that names the
+    CSV, where it names it, settings...).
+
+    Settings may be swept (e.g. ``sweep cycle.grade in {0, 0.02};``), so they are read per
+    design; designs with equal settings share one loaded cycle."""
+    c = roles["cycle"]
+    var = flat.variables[f"{c}.file"]
+    if var.value is None:
+        raise HessError(Diagnostic(var.span, f"cycle '{c}' has no file",
+                                   ("set file = \"my_cycle.csv\" or use a shipped cycle",)))
+    columns = []
+    for name in CYCLE_SETTINGS:
+        value = params[f"{c}.{name}"]
+        columns.append([value] * n if isinstance(value, str) else
+                       np.broadcast_to(np.asarray(value, dtype=float), (n,)).tolist())
+    head = (flat.components[c].rsplit(".", 1)[-1], str(Path(var.value_file).parent),
+            _value_span(var))
+    return [head + row for row in zip(*columns, strict=True)]
+
+
+def setting_spans(flat: FlatModel, roles: dict, sweeps) -> dict[str, Span]:
+    """Where each cycle setting gets its value (the study's sweep of it, else the modifier
+    or declaration that sets it): what an error in a setting points at."""
+    c = roles["cycle"]
+    swept = {s.path: s.span for s in sweeps}
+    return {name: swept.get(f"{c}.{name}") or _value_span(flat.variables[f"{c}.{name}"])
+            for name in CYCLE_SETTINGS}
+
+
+def _value_span(var) -> Span:
+    return getattr(var.value, "span", None) or var.span
+
+
+def load_cycle(settings: tuple, spans: dict[str, Span]) -> DriveCycle:
+    """Read and prepare the cycle one :func:`cycle_settings` row describes: from the cache
+    folder while the file's bytes, the settings and hessdsl's code are unchanged (the CSV
+    reader checks every cell: 9 ms of a warm run for the paper study's cycle). ``spans``:
+    where each setting is given (:func:`setting_spans`), which its errors point at."""
+    folder, file = settings[1], settings[3]
+    try:  # where the study names the cycle (settings[2]) only words errors
+        key = diskcache.digest(diskcache.package_digest(), repr(settings[:2] + settings[3:]),
+                               (Path(folder) / file).read_bytes())
+    except OSError:  # the reader words what is wrong with the file
+        return _read_cycle(settings, spans)
+    cycle = diskcache.load_pickle("cycles", key)
+    if not isinstance(cycle, DriveCycle):
+        cycle = _read_cycle(settings, spans)
+        diskcache.store_pickle("cycles", key, cycle)
+    return cycle
+
+
+def _read_cycle(settings: tuple, spans: dict[str, Span]) -> DriveCycle:
+    name, folder, named_at, file, time_col, speed_col, grade_col, scale, grade, n = settings
+    path = Path(folder) / file
+    try:
+        samples = read_cycle_csv(path, time_col, speed_col, grade_col or None, name=name)
+    except HessError as err:
+        if any(d.span.line for d in err.diagnostics):
+            raise  # a problem inside the CSV: its own line and column say where
+        # the file itself (missing, empty, unreadable): point at where the study names it
+        raise HessError([Diagnostic(named_at, f"{d.message}: {path}", (
+            *d.hints, f"the path is relative to the folder of {Path(named_at.path).name}"))
+            for d in err.diagnostics]) from None
+    if scale != 1:
+        samples = scale_time(samples, scale, span=spans["time_scale"])
+    if grade:
+        samples = with_grade(samples, grade, span=spans["grade"])
+    if n != int(n):
+        raise HessError(Diagnostic(spans["repeat"], f"repeat must be a whole number, found {n:g}"))
+    if n != 1:
+        samples = repeat(samples, int(n), span=spans["repeat"])
+    return DriveCycle(name, int(n), samples, intervals(samples))
