@@ -114,6 +114,8 @@ MISTAKES = [
     Mistake("time-scale-swept-to-zero", STUDY, "sweep hess.gamma in 0:0.01:1;",
             "sweep hess.gamma in 0:0.01:1; sweep cycle.time_scale in {1, 0};",
             "time scale factor must be a finite number > 0, got 0.0"),
+    Mistake("speed-column-typo", STUDY, "repeat = 5)", 'repeat = 5, speed_column = "cycMpz")',
+            "column 'cycMpz' (speed) not found in the header", hint="did you mean 'cycMps'?"),
     Mistake("cycle-file-missing", STUDY, "Cycles.WLTC3b cycle(repeat = 5)",
             'Cycles.Cycle cycle(file = "wltc3b.csv")', "drive cycle file not found",
             hint="the path is relative to the folder of paper_study.hess"),

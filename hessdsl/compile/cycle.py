@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import functools
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from hessdsl import diskcache
 from hessdsl.csvtable import missing_column, not_increasing, read_table
-from hessdsl.diagnostics import Collector, Diagnostic, HessError, Span, error
+from hessdsl.diagnostics import Collector, Diagnostic, HessError, Note, Span, error
 from hessdsl.model.flat import FlatModel
 
 DEFAULT_MAX_SAMPLES = 2_000_000
@@ -208,6 +208,7 @@ def read_cycle_csv(
     *,
     grade_required: bool = False,
     max_samples: int = DEFAULT_MAX_SAMPLES,
+    named_at: dict[str, Span] | None = None,
 ) -> CycleSamples:
     """Read a drive cycle from a CSV file with a header row (hessdsl/csvtable.py).
 
@@ -220,7 +221,9 @@ def read_cycle_csv(
     an empty file, a missing header, missing columns (with the columns found and a
     did-you-mean), ragged rows, bytes that are not UTF-8, empty or non-numeric cells,
     NaN/inf, negative speeds, times that are not strictly increasing, fewer than 2 samples
-    and more than ``max_samples`` samples.
+    and more than ``max_samples`` samples. ``named_at``: where a model sets a column's name
+    (by role: time, speed, grade); a column the header lacks is an error there, the header
+    its note.
     """
     if max_samples < 2:
         raise ValueError(f"max_samples must be at least 2, got {max_samples}")
@@ -240,9 +243,12 @@ def read_cycle_csv(
             if matches:
                 return matches[0]
             if required:
-                missing.append(missing_column(spath, header_line, header, column,
-                                              f"column '{column}' ({role}) not found in the "
-                                              "header"))
+                found = missing_column(spath, header_line, header, column,
+                                       f"column '{column}' ({role}) not found in the header")
+                if named_at and role in named_at:  # the user's name of it: the mistake
+                    found = replace(found, span=named_at[role], notes=(
+                        Note(found.span, f"the header of {Path(spath).name}"),))
+                missing.append(found)
             return None
 
         i_t = find(time_column, "time", True)
@@ -326,20 +332,40 @@ def cycle_settings(flat: FlatModel, params: dict, roles: dict, n: int) -> list[t
     return [head + row for row in zip(*columns, strict=True)]
 
 
-def setting_spans(flat: FlatModel, roles: dict, sweeps) -> dict[str, Span]:
+@dataclass(frozen=True)
+class SettingSpans:
     """Where each cycle setting gets its value (the study's sweep of it, else the modifier
-    or declaration that sets it): what an error in a setting points at."""
+    or declaration that sets it): what an error in a setting points at. ``given``: the
+    settings a model or a sweep sets, not left at their declaration's default."""
+
+    at: dict[str, Span]
+    given: frozenset[str]
+
+
+def setting_spans(flat: FlatModel, roles: dict, sweeps) -> SettingSpans:
+    """The :class:`SettingSpans` of the cycle of a class combination."""
     c = roles["cycle"]
     swept = {s.path: s.span for s in sweeps}
-    return {name: swept.get(f"{c}.{name}") or _value_span(flat.variables[f"{c}.{name}"])
-            for name in CYCLE_SETTINGS}
+    at, given = {}, set()
+    for name in CYCLE_SETTINGS:
+        var = flat.variables[f"{c}.{name}"]
+        at[name] = swept.get(var.name) or _value_span(var)
+        if var.name in swept or not _within(at[name], var.span):
+            given.add(name)
+    return SettingSpans(at, frozenset(given))
 
 
 def _value_span(var) -> Span:
     return getattr(var.value, "span", None) or var.span
 
 
-def load_cycle(settings: tuple, spans: dict[str, Span]) -> DriveCycle:
+def _within(span: Span, outer: Span) -> bool:
+    end = (outer.end_line, outer.end_column) if outer.end_line else (outer.line, 10**9)
+    return span.path == outer.path and (outer.line, outer.column) <= (span.line, span.column) \
+        <= end
+
+
+def load_cycle(settings: tuple, spans: SettingSpans) -> DriveCycle:
     """Read and prepare the cycle one :func:`cycle_settings` row describes: from the cache
     folder while the file's bytes, the settings and hessdsl's code are unchanged (the CSV
     reader checks every cell: 9 ms of a warm run for the paper study's cycle). ``spans``:
@@ -357,11 +383,14 @@ def load_cycle(settings: tuple, spans: dict[str, Span]) -> DriveCycle:
     return cycle
 
 
-def _read_cycle(settings: tuple, spans: dict[str, Span]) -> DriveCycle:
+def _read_cycle(settings: tuple, spans: SettingSpans) -> DriveCycle:
     name, folder, named_at, file, time_col, speed_col, grade_col, scale, grade, n = settings
     path = Path(folder) / file
     try:
-        samples = read_cycle_csv(path, time_col, speed_col, grade_col or None, name=name)
+        samples = read_cycle_csv(path, time_col, speed_col, grade_col or None, name=name,
+                                 named_at={role: spans.at[f"{role}_column"] for role in
+                                           ("time", "speed", "grade")
+                                           if f"{role}_column" in spans.given})
     except HessError as err:
         if any(d.span.line for d in err.diagnostics):
             raise  # a problem inside the CSV: its own line and column say where
@@ -370,11 +399,12 @@ def _read_cycle(settings: tuple, spans: dict[str, Span]) -> DriveCycle:
             *d.hints, f"the path is relative to the folder of {Path(named_at.path).name}"))
             for d in err.diagnostics]) from None
     if scale != 1:
-        samples = scale_time(samples, scale, span=spans["time_scale"])
+        samples = scale_time(samples, scale, span=spans.at["time_scale"])
     if grade:
-        samples = with_grade(samples, grade, span=spans["grade"])
+        samples = with_grade(samples, grade, span=spans.at["grade"])
     if n != int(n):
-        raise HessError(Diagnostic(spans["repeat"], f"repeat must be a whole number, found {n:g}"))
+        raise HessError(Diagnostic(spans.at["repeat"],
+                                   f"repeat must be a whole number, found {n:g}"))
     if n != 1:
-        samples = repeat(samples, int(n), span=spans["repeat"])
+        samples = repeat(samples, int(n), span=spans.at["repeat"])
     return DriveCycle(name, int(n), samples, intervals(samples))
