@@ -94,6 +94,25 @@ async def test_the_shipped_study_has_no_diagnostics(client):
     assert diagnostics == []
 
 
+async def test_a_cycle_column_the_file_lacks_is_shown_at_the_users_line(client):
+    """The server reads the study's cycle as `hess run` will: the misspelt column name is
+    marked where the unsaved buffer sets it, with the CSV header as its related place (the
+    note `hess check` prints under it)."""
+    text = PAPER.read_text(encoding="utf-8").replace(
+        "cycle(repeat = 5)", 'cycle(repeat = 5, speed_column = "cycMpz")')
+    target = PAPER.parent / "cycle_probe.hess"  # never written: the editor's unsaved buffer
+    (found,), _ = await published(client, target.as_uri(), lambda: open_doc(client, target,
+                                                                            text))
+    line, column = next((n, ln.index('"cycMpz"') + 1)
+                        for n, ln in enumerate(text.splitlines(), 1) if "cycMpz" in ln)
+    assert "column 'cycMpz' (speed) not found in the header" in found.message
+    assert (found.range.start.line + 1, found.range.start.character + 1) == (line, column)
+    (related,) = found.related_information
+    assert related.location.uri.endswith("wltc_3b.csv") and related.location.range.start.line == 0
+    client.text_document_did_close(types.DidCloseTextDocumentParams(
+        types.TextDocumentIdentifier(uri=target.as_uri())))
+
+
 async def test_hover_a_parameter_shows_its_value_in_the_declared_unit(client):
     found = await client.text_document_hover_async(types.HoverParams(
         **at(PAPER, *where(PAPER, "E_tot = 60"))))

@@ -131,12 +131,18 @@ def _pos(position: types.Position) -> an.Pos:
 
 
 def lsp_diagnostic(d: Diagnostic) -> types.Diagnostic:
-    """The message `hess check` prints, with its hints, at the same range."""
+    """The message `hess check` prints, with its hints, at the same range; its notes (the
+    declaration a value breaks, the inherited equation it clashes with, the CSV header a
+    column is missing from) as related places the editor links to."""
     message = "\n".join([d.message, *(f"hint: {h}" for h in d.hints)])
     severity = types.DiagnosticSeverity.Warning if d.severity == "warning" else \
         types.DiagnosticSeverity.Error
+    related = [types.DiagnosticRelatedInformation(
+        location=types.Location(uri=from_fs_path(str(Path(n.span.path).resolve())),
+                                range=_range(n.span)), message=n.message)
+        for n in d.notes if n.span.path]
     return types.Diagnostic(range=_range(d.span), message=message, severity=severity,
-                            source="hess")
+                            source="hess", related_information=related or None)
 
 
 def _symbol(s: an.Symbol) -> types.DocumentSymbol:
