@@ -163,9 +163,12 @@ def test_missing_study_file(tmp_path, run_cli):
 
 
 def test_unknown_objective_is_an_error_at_the_study_with_the_registry():
-    proc = hess("run", SHORT, "--objective", "speed")
+    """The name is the command line's, not a line of the study: the file, no line of it."""
+    proc = hess("run", SHORT, "--objective", "tcoo")
     assert proc.returncode == 1
-    assert "unknown objective 'speed'" in proc.stderr, proc.stderr
+    assert f"{SHORT}: error: unknown objective 'tcoo', asked for instead of the study's" in \
+        proc.stderr, proc.stderr
+    assert "did you mean 'tco'?" in proc.stderr
     assert "objectives: energy, tco, energy_cs" in proc.stderr
     no_traceback(proc)
 

@@ -126,10 +126,14 @@ def study_objective(flat: FlatModel, contract: Contract, study, name: str | None
     if name is None and written.refers_to is None:
         objective = _written(flat, contract, written)
     else:
-        name = name or written.refers_to
+        asked, name = name is not None, name or written.refers_to
         if name not in known:
+            # a name asked for instead of the study's (--objective, Study.run) is not a
+            # mistake of the study's objective line: the file is named, no line of it
             raise HessError(Diagnostic(
-                study.objective_span or where, f"unknown objective '{name}'",
+                Span(where.path) if asked else study.objective_span or where,
+                f"unknown objective '{name}'" + (", asked for instead of the study's"
+                                                  if asked else ""),
                 (did_you_mean(name, list(known)),
                  "objectives: " + (", ".join(known) or f"none in {contract.cls}"))))
         objective = known[name]

@@ -113,9 +113,9 @@ class CompiledStudy:
             return objective
         known = self.objectives()
         if objective not in known:
-            raise HessError(Diagnostic(
-                self.study.objective_span or self.study.entry.node.span,
-                f"unknown objective '{objective}'",
+            raise HessError(Diagnostic(  # asked for by name: no line of the study's file
+                Span(self.study.entry.node.span.path),
+                f"unknown objective '{objective}', asked for instead of the study's",
                 (did_you_mean(objective, list(known)), "objectives: " + ", ".join(known))))
         return known[objective]
 
