@@ -308,6 +308,36 @@ def test_a_study_without_roles_names_each_missing_role(tmp_path, capsys):
     ]
 
 
+def test_a_cycle_file_of_ones_own_is_read_by_check_and_its_columns_named(tmp_path, capsys):
+    """A user's own CSV whose header lacks a column: at the header where the cycle leaves the
+    column's name at its default (with the setting that names it), at the user's setting
+    where the study names it; a well-named file checks clean."""
+    (tmp_path / "mine.csv").write_text("t,v\n0,0\n1,2\n2,0\n", encoding="utf-8")
+    path = tmp_path / "s.hess"
+
+    def check(cycle: str):
+        path.write_text(STUDY.format("").replace("Cycles.WLTC3bLow cycle;", cycle),
+                        encoding="utf-8")
+        return hess_check(capsys, path)
+
+    rc, _, err = check('HESS.Cycles.Cycle cycle(file = "mine.csv", time_column = "t");')
+    (block,) = blocks(err)
+    assert rc == 1 and block[0] == (f"{tmp_path / 'mine.csv'}:1:1: error: column 'cycMps' "
+                                    "(speed) not found in the header")
+    assert "  hint: or name the file's speed column in the cycle: speed_column = \"…\"" in block
+    rc, _, err = check('HESS.Cycles.Cycle cycle(file = "mine.csv", time_column = "t",\n'
+                       '                          speed_column = "V");')
+    (block,) = blocks(err)
+    line, column = next((n, ln.index('"V"') + 1) for n, ln in
+                        enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if '"V"' in ln)
+    assert rc == 1 and block[0] == (f"{path}:{line}:{column}: error: column 'V' (speed) not "
+                                    "found in the header")
+    assert f"  note: {tmp_path / 'mine.csv'}:1:1: the header of mine.csv" in block
+    rc, out, err = check('HESS.Cycles.Cycle cycle(file = "mine.csv", time_column = "t", '
+                         'speed_column = "v");')
+    assert (rc, err) == (0, "") and "study S" in out
+
+
 def test_missing_parameter_in_a_study_points_at_the_library_and_says_how(tmp_path, capsys):
     path = tmp_path / "s.hess"
     path.write_text(STUDY.format("").replace(", P_design = car.motor.P_max", ""),

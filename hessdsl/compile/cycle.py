@@ -209,6 +209,7 @@ def read_cycle_csv(
     grade_required: bool = False,
     max_samples: int = DEFAULT_MAX_SAMPLES,
     named_at: dict[str, Span] | None = None,
+    renamed_by: dict[str, str] | None = None,
 ) -> CycleSamples:
     """Read a drive cycle from a CSV file with a header row (hessdsl/csvtable.py).
 
@@ -223,7 +224,8 @@ def read_cycle_csv(
     NaN/inf, negative speeds, times that are not strictly increasing, fewer than 2 samples
     and more than ``max_samples`` samples. ``named_at``: where a model sets a column's name
     (by role: time, speed, grade); a column the header lacks is an error there, the header
-    its note.
+    its note. ``renamed_by``: the setting that would name a column left at its default (a
+    hint where the header lacks it).
     """
     if max_samples < 2:
         raise ValueError(f"max_samples must be at least 2, got {max_samples}")
@@ -248,6 +250,9 @@ def read_cycle_csv(
                 if named_at and role in named_at:  # the user's name of it: the mistake
                     found = replace(found, span=named_at[role], notes=(
                         Note(found.span, f"the header of {Path(spath).name}"),))
+                elif renamed_by and role in renamed_by:
+                    found = replace(found, hints=(*found.hints, f"or name the file's {role} "
+                                    f"column in the cycle: {renamed_by[role]} = \"…\""))
                 missing.append(found)
             return None
 
@@ -291,6 +296,7 @@ def read_cycle_csv(
 # --------------------------------------------------------------------------- a study's cycles
 
 
+COLUMN_ROLES = ("time", "speed", "grade")  # each named by the setting <role>_column
 CYCLE_SETTINGS = ("file", "time_column", "speed_column", "grade_column", "time_scale",
                   "grade", "repeat")  # the parameters of HESS.Cycles.Cycle the solver reads
 
@@ -389,8 +395,8 @@ def _read_cycle(settings: tuple, spans: SettingSpans) -> DriveCycle:
     try:
         samples = read_cycle_csv(path, time_col, speed_col, grade_col or None, name=name,
                                  named_at={role: spans.at[f"{role}_column"] for role in
-                                           ("time", "speed", "grade")
-                                           if f"{role}_column" in spans.given})
+                                           COLUMN_ROLES if f"{role}_column" in spans.given},
+                                 renamed_by={role: f"{role}_column" for role in COLUMN_ROLES})
     except HessError as err:
         if any(d.span.line for d in err.diagnostics):
             raise  # a problem inside the CSV: its own line and column say where
