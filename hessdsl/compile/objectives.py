@@ -128,16 +128,22 @@ def study_objective(flat: FlatModel, contract: Contract, study, name: str | None
     else:
         asked, name = name is not None, name or written.refers_to
         if name not in known:
-            # a name asked for instead of the study's (--objective, Study.run) is not a
-            # mistake of the study's objective line: the file is named, no line of it
-            raise HessError(Diagnostic(
-                Span(where.path) if asked else study.objective_span or where,
-                f"unknown objective '{name}'" + (", asked for instead of the study's"
-                                                  if asked else ""),
-                (did_you_mean(name, list(known)),
-                 "objectives: " + (", ".join(known) or f"none in {contract.cls}"))))
+            raise unknown_objective(study, name, list(known), contract.cls, asked)
         objective = known[name]
     return _with_sustain(objective, flat, contract)
+
+
+def unknown_objective(study, name: str, known: list[str], topology: str = "",
+                      asked: bool = False) -> HessError:
+    """An objective name the registry ``known`` lacks: at the study's `objective` line, or,
+    ``asked`` for instead of the study's (--objective, Study.run), at the study's file (no
+    line of it holds the mistake); with the did-you-mean and the registry."""
+    where = study.entry.node.span
+    return HessError(Diagnostic(
+        Span(where.path) if asked else study.objective_span or where,
+        f"unknown objective '{name}'" + (", asked for instead of the study's" if asked else ""),
+        (did_you_mean(name, known),
+         "objectives: " + (", ".join(known) or f"none in {topology or 'the topology'}"))))
 
 
 def _written(flat: FlatModel, contract: Contract, o: FlatObjective) -> Objective:

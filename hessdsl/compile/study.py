@@ -29,11 +29,12 @@ from hessdsl.compile.objectives import (
     declared,
     refuse_more_held_than_controls,
     run_objective,
+    unknown_objective,
 )
 from hessdsl.compile.structure import structure_key
 from hessdsl.compile.system import build_system
 from hessdsl.compile.wiring import wiring_problems
-from hessdsl.diagnostics import Diagnostic, HessError, Span, did_you_mean
+from hessdsl.diagnostics import Diagnostic, HessError, Span
 from hessdsl.model import units
 from hessdsl.model.elaborate import (
     Elaborator,
@@ -113,10 +114,7 @@ class CompiledStudy:
             return objective
         known = self.objectives()
         if objective not in known:
-            raise HessError(Diagnostic(  # asked for by name: no line of the study's file
-                Span(self.study.entry.node.span.path),
-                f"unknown objective '{objective}', asked for instead of the study's",
-                (did_you_mean(objective, list(known)), "objectives: " + ", ".join(known))))
+            raise unknown_objective(self.study, objective, list(known), asked=True)
         return known[objective]
 
 
