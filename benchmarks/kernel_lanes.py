@@ -499,9 +499,9 @@ def main() -> None:
     study = hessdsl.load(opts.study)
     b = next(iter(study.batches()))
     drive = study.drive(b.group, b.cycle)
-    topology, kernel = kernel_sources(b.group.split, b.group.contract,
-                                      b.group.objectives["energy"])
-    scalar = load_kernel(topology, kernel)
+    sources = kernel_sources(b.group.split, b.group.contract, b.group.objectives["energy"])
+    topology, kernel = "\n".join(sources[:-1]), sources[-1]  # the functions it inlines
+    scalar = load_kernel(*sources)
     base = kernel_arrays(b.group, scalar, drive)
     W = opts.width
     sizes = {k: base[k].shape[1] for k in ORDER}

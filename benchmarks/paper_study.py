@@ -15,9 +15,10 @@ run on an empty cache folder (with the generated code the package ships, and onc
 it: HESS_NO_SEED), a warm run with its parse/elaborate/compile/vehicle/solve split (nothing
 read back, and once with the designs solved before read back: solve/reuse), a run after a
 value edit (one cell's R25: that cell's pair solved, the others read back; and a second edit
-with nothing read back) and one after a structural edit (an equation added to that
-cell), each also as a ratio to the naive baseline's time for the whole study. In this
-process no design is read back.
+with nothing read back) and two after structural edits (an equation added to that cell,
+then the equation changed: the second finds the admissible interval's and the rate's compiled
+code in numba's cache), each also as a ratio to the naive baseline's time for the whole
+study. In this process no design is read back.
 """
 
 from __future__ import annotations
@@ -187,6 +188,9 @@ def process_runs(study: Path, naive_total: float) -> None:
         runs.append(("value edit, none read back", hess_run(folder, cache, **solve_all)))
         edit(cell, "end NMC_VTC4;", "  Power heat;\nequation\n  heat = 2*P_loss;\nend NMC_VTC4;")
         runs.append(("structural edit (NMC_VTC4)", hess_run(folder, cache)))
+        # the same equation edited again: the interval's and the rate's modules read as before
+        edit(cell, "heat = 2*P_loss;", "heat = 3*P_loss;")
+        runs.append(("structural edit again", hess_run(folder, cache)))
     print(f"\nhess run in a fresh process (naive baseline for the whole study: "
           f"{naive_total:,.0f} s)")
     stages = ("imports", "parse", "elaborate", "compile", "vehicle", "solve")

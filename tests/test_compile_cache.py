@@ -188,6 +188,48 @@ def test_an_objective_is_derived_when_first_run_and_then_cached(two_loads):
     assert again["J"] == first["J"] and len(first["J"]) == 10
 
 
+# A run that says which generated functions numba compiled (a function served from numba's
+# cache is not compiled) and each pair's hottest hp cell at its optimum.
+COMPILED = """
+import json, sys
+from numba.core import event
+compiled = []
+class Recorder(event.Listener):
+    def on_start(self, ev):
+        compiled.append(ev.data['dispatcher'].py_func.__name__)
+    def on_end(self, ev):
+        pass
+event.register('numba:compile', Recorder())
+import hessdsl
+results = hessdsl.load('short_study.hess').run()
+print(json.dumps({'compiled': sorted(set(compiled)), 'T_peak': [
+    results.optimum(pair).metrics['T_peak_hp_K'] for pair in results.pairs()]}))
+"""
+
+
+def test_an_edit_of_the_heat_balance_compiles_neither_the_interval_nor_the_rate(two_loads):
+    """The cells' heat balance edited (a structural edit: their temperature's equation): the
+    limits' inverses and checks, the admissible interval and the rate read the same, so
+    numba's cache serves them and only the topology's functions and the kernel's loop
+    compile; the edit shows in the temperatures."""
+    work, cache_dir = two_loads["work"], two_loads["cache"]
+    before = run(COMPILED, work, cache_dir)
+    assert before.returncode == 0, before.stderr
+    before = json.loads(before.stdout.strip().splitlines()[-1])
+    cell = work / "HESS" / "Cells" / "LumpedCell.hess"
+    original = edited(cell, "mass*cp*der(T) = P_loss -", "mass*cp*der(T) = 1.5*P_loss -")
+    try:
+        after = run(COMPILED, work, cache_dir)
+    finally:
+        cell.write_text(original, encoding="utf-8")
+    assert after.returncode == 0, after.stderr
+    after = json.loads(after.stdout.strip().splitlines()[-1])
+    assert {"forward", "kernel"} <= set(after["compiled"])
+    assert not {"admissible", "bounds", "values", "reached", "rate_energy",
+                "stationary_energy_pos", "stationary_energy_neg"} & set(after["compiled"])
+    assert all(a > b for a, b in zip(after["T_peak"], before["T_peak"], strict=True))
+
+
 def test_a_structural_edit_recompiles_only_its_pair(two_loads):
     work, cache_dir = two_loads["work"], two_loads["cache"]
     cell = work / "HESS" / "Cells" / "NMC_VTC4.hess"

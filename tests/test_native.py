@@ -4,6 +4,7 @@ as numba's to the bit, built once per machine, and numba wherever a library cann
 from __future__ import annotations
 
 import ast
+import builtins
 import json
 import shutil
 from pathlib import Path
@@ -13,7 +14,7 @@ import pytest
 
 import hessdsl
 from hessdsl.compile import cache
-from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_sources
+from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_sources, module_name
 from hessdsl.compile.vehicle_source import vehicle_grid_source
 from hessdsl.solve import kernel, native
 from hessdsl.solve.designs import subset
@@ -205,3 +206,42 @@ def test_a_generated_module_reads_its_constants_and_entries_without_importing(
             set(kernel.NATIVE_ENTRIES)
         assert entries and all(isinstance(getattr(read, e), NativeFunction) for e in entries)
         assert read._module is None  # nothing imported to read them
+
+
+def _undefined_globals(source: str) -> set[str]:
+    """The names a module's functions read that neither they nor the module define."""
+    tree = ast.parse(source)
+    module = {t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets
+              if isinstance(t, ast.Name)} | \
+        {n.name for n in tree.body if isinstance(n, ast.FunctionDef)} | \
+        {a.asname or a.name for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))
+         for a in n.names}
+    missing = set()
+    for f in (n for n in tree.body if isinstance(n, ast.FunctionDef)):
+        local = {a.arg for a in f.args.args} | {n.id for n in ast.walk(f)
+                                                 if isinstance(n, ast.Name) and
+                                                 isinstance(n.ctx, ast.Store)}
+        missing |= {n.id for n in ast.walk(f) if isinstance(n, ast.Name) and
+                    isinstance(n.ctx, ast.Load)} - local - module - set(dir(builtins))
+    return missing
+
+
+def test_the_interval_and_the_rate_are_modules_of_their_own(paper):
+    """A kernel's admissible interval and its objective's rate are modules of their own
+    (named by their sources), each defining what its functions read: a cell given by tables
+    changes the topology's module (its tables and pre) but not the interval's, so numba's
+    cache serves one to both studies."""
+    table = hessdsl.load(REPO / "examples" / "table_cell_map_motor.hess")
+
+    def modules(study):
+        group = study.batches()[0].group
+        return kernel_sources(group.split, group.contract, group.objectives["energy"])
+
+    ours, tabled = modules(paper), modules(table)
+    assert len(ours) == len(tabled) == 4  # interval, topology, rate, kernel
+    assert ours[0] == tabled[0] and ours[1] != tabled[1]
+    assert "tbl_" in tabled[1] and "tbl_" not in tabled[0] + tabled[2]
+    for sources in (ours, tabled):
+        assert all(not _undefined_globals(s) for s in sources)
+        for source in sources[:-1]:
+            assert f"from {module_name(source)} import" in sources[-1]

@@ -18,9 +18,15 @@ steps. Per step, with the states frozen at the step's start (explicit Euler):
    the one step routine of every solver, in the kernel's time loop and in ``advance_array``,
    which the DP's forward pass runs with the controls it chose.
 
-A kernel is two modules: the topology's functions and its admissible interval, which every
-objective of one generated code shares (numba compiles them once: a second objective compiles
-only its own rate, minimiser and loop), and the objective's kernel, which imports them.
+A kernel is up to four modules, each named by its source's digest: the admissible interval
+with the functions it is built on (``interval_source``: the limits' inverses and checks), the
+topology's other functions (``topology_source``: pre, forward, rest…), the objective's rate
+and minimisers (``objective_source``), and the objective's kernel, which imports them. Every
+objective of one generated code shares the first two (numba compiles them once: a second
+objective compiles only its own rate, minimiser and loop), and an edit of a cell's or the
+thermal equations that leaves the limits' inverses and the rate as they were leaves their
+modules as they were: numba's cache serves their compiled code (about half of a kernel's
+compile time), only the topology's functions and the kernel's loop compile again.
 hessdsl.solve.kernel writes each source to the cache folder and imports it from there, so
 numba's own cache makes a second run start without recompiling.
 """
@@ -28,6 +34,7 @@ numba's own cache makes a second run start without recompiling.
 from __future__ import annotations
 
 import hashlib
+import re
 
 from hessdsl.compile.kernel_admissible import admissible_source
 from hessdsl.compile.kernel_parts import (
@@ -50,6 +57,9 @@ JIT = "numba.njit(cache=True, error_model='numpy', nogil=True)"
 # value they share may multiply by its reciprocal (one division for both probes of a limit)
 CHECK_JIT = "numba.njit(cache=True, error_model='numpy', nogil=True, fastmath={'arcp'})"
 CHECKS = ("reached", "reached_outer")
+# the generated functions the admissible interval calls: with it, the interval's own module
+INTERVAL_FUNCTIONS = ("bounds", "values", "reached", "bounds_outer", "values_outer",
+                      "reached_outer")
 # the arguments of the kernel and of its step routine (hessdsl.solve.pmp.kernel_arrays fills
 # them): arrays but D0, the column of PEM (the demand, steps x designs) of the first design, so
 # that threads on chunks of designs share one demand array instead of copying theirs out
@@ -122,13 +132,16 @@ def module_name(source: str) -> str:
     return f"hess_kernel_{hashlib.sha256(source.encode()).hexdigest()[:24]}"
 
 
-def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> tuple[str, str]:
-    """Python sources of the two modules of a kernel (numba-compiled on import), in the order
-    they load: the topology's (``topology_source``: every objective of one code shares it,
-    and numba's cache compiles it once) and the kernel of ``objective``
-    (hessdsl.compile.objectives.Objective), which imports it: each objective compiles only
-    the code it runs. ``numeric`` uses the numeric minimiser even where a closed form exists,
-    started from the middle of each side (a check of the closed forms)."""
+def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> tuple[str, ...]:
+    """Python sources of the modules of a kernel (numba-compiled on import), in the order
+    they load: the admissible interval's (``interval_source``; none without a control), the
+    topology's (``topology_source``; every objective of one code shares both, and numba's
+    cache compiles them once), the objective's functions (``objective_source``; none where
+    it has none) and the kernel of ``objective`` (hessdsl.compile.objectives.Objective),
+    which imports them: each objective compiles only the code it runs. ``numeric`` uses the
+    numeric minimiser even where a closed form exists, started from the middle of each side
+    (a check of the closed forms)."""
+    interval = interval_source(split, contract)
     topology = topology_source(split, contract)
     src = _Source(split, contract)
     L, call, controls = src.L, src.call, contract.controls
@@ -157,16 +170,18 @@ def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> t
     _advance(src, add, [x for c, (lo, hi) in zip(controls, ends, strict=True)
                         for x in (L[c], lo, hi)])
     own = split["objective_functions"]
-    shared = [f for f in split["args"] if f not in own] + _admissible_names(contract) + \
-        ["INTERVAL_INPUTS"]
+    limits = _interval_functions(split, contract)
+    objective_module = objective_source(split)
+    shares = [(interval, [*limits, *_admissible_names(contract), "INTERVAL_INPUTS"]),
+              (topology, [f for f in split["args"] if f not in own and f not in limits]),
+              (objective_module, own)]
+    modules = tuple(source for source, _ in shares if source)
     header = [
         '"""Generated by hessdsl: the power-split kernel of one objective. Do not edit."""',
         *MODULE_IMPORTS,
-        f"from {module_name(topology)} import {', '.join(shared)}",
-        "",
-        split["objective_source"],
+        *(f"from {module_name(source)} import {', '.join(names)}"
+          for source, names in shares if source),
     ]
-    header += [f"{fname} = {JIT}({fname})" for fname in own]
     header.append("")
     header.append(f"PARAMETERS = {src.params!r}")
     header.append(f"STATES = {src.states!r}")
@@ -177,7 +192,7 @@ def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> t
     # no parfor: threads over design chunks (nogil) parallelise at a third of the compile time
     header.append(f"@{JIT}")
     header.append(f"def kernel({ARRAYS}):")
-    return topology, "\n".join(header + body) + "\n"
+    return (*modules, "\n".join(header + body) + "\n")
 
 
 # the imports every generated module starts with (the kernels, the vehicle's loop)
@@ -190,27 +205,97 @@ def _admissible_names(contract) -> list[str]:
         (["admissible_outer"] if len(controls) == 2 else [])
 
 
-def topology_source(split: dict, contract) -> str:
-    """The topology's module: its generated functions (``pre``, ``forward``, ``bounds``,
-    ``values``, ``rest``…: what no objective changes) and the admissible interval built on
-    them, which every objective's kernel imports."""
+def _interval_functions(split: dict, contract) -> list[str]:
+    """The generated functions the admissible interval calls (none without a control: the
+    kernel then checks its limits on the circuit itself, with ``values``)."""
+    return [f for f in INTERVAL_FUNCTIONS if f in split["args"]] if contract.controls else []
+
+
+def interval_source(split: dict, contract) -> str:
+    """The admissible interval's module (empty without a control): the limits' inverses and
+    checks (``bounds``, ``values``, ``reached``, with what of the topology's source they
+    read) and ``admissible`` built on them."""
+    controls = contract.controls
+    if not controls:
+        return ""
     src = _Source(split, contract)
-    L, call, controls = src.L, src.call, contract.controls
     inputs, interval_args = src.interval()
-    own = split["objective_functions"]
-    lines = ['"""Generated by hessdsl: the functions of one topology. Do not edit."""',
-             *MODULE_IMPORTS, split["topology_source"]]
-    lines += [f"{fname} = {CHECK_JIT if fname in CHECKS else JIT}({fname})"
-              for fname in split["args"] if fname not in own]
+    limits = _interval_functions(split, contract)
+    lines = ['"""Generated by hessdsl: the admissible interval of one topology. Do not edit."""',
+             *MODULE_IMPORTS, _needed(split["topology_source"], limits)]
+    lines += [f"{fname} = {CHECK_JIT if fname in CHECKS else JIT}({fname})" for fname in limits]
     lines.append("")
     lines.append(f"INTERVAL_INPUTS = {inputs[False]!r}")
     lines.append("")
-    if controls:
-        lines += admissible_source(split, L, call, inputs[False], interval_args[False], JIT)
+    lines += admissible_source(split, src.L, src.call, inputs[False], interval_args[False], JIT)
     if len(controls) == 2:
-        lines += admissible_source(split, L, call, inputs[True], interval_args[True], JIT,
-                                   outer=True)
+        lines += admissible_source(split, src.L, src.call, inputs[True], interval_args[True],
+                                   JIT, outer=True)
     return "\n".join(lines) + "\n"
+
+
+def topology_source(split: dict, contract) -> str:
+    """The topology's module: its generated functions but the interval's (``pre``,
+    ``forward``, ``rest``…: what no objective changes), which every objective's kernel
+    imports."""
+    own = split["objective_functions"]
+    limits = _interval_functions(split, contract)
+    functions = [f for f in split["args"] if f not in own and f not in limits]
+    lines = ['"""Generated by hessdsl: the functions of one topology. Do not edit."""',
+             *MODULE_IMPORTS, _needed(split["topology_source"], functions)]
+    lines += [f"{fname} = {CHECK_JIT if fname in CHECKS else JIT}({fname})"
+              for fname in functions]
+    return "\n".join(lines) + "\n"
+
+
+def objective_source(split: dict) -> str:
+    """The objective's module (empty where it has no functions of its own): its rate and
+    the rate's minimisers (``rate_*``, ``stationary_*``, ``newton_*``…), which read no other
+    generated function: an edit of the topology that leaves them as they were leaves their
+    compiled code in numba's cache."""
+    own = split["objective_functions"]
+    if not own:
+        return ""
+    return "\n".join(['"""Generated by hessdsl: the rate of one objective. Do not edit."""',
+                      *MODULE_IMPORTS, split["objective_source"], "",
+                      *(f"{fname} = {JIT}({fname})" for fname in own)]) + "\n"
+
+
+def _needed(source: str, roots: list[str]) -> str:
+    """The top-level statements of ``source`` that define ``roots`` and what they read from
+    the module (a table's arrays and its interpolation, a Newton block's function), as
+    written and in their order: a module of some of a source's functions whose text changes
+    only where theirs does. Read as text, not parsed: the generator writes every statement
+    at the top level on its lines from column 0 on and a function's body indented, and this
+    runs on every run (parsing the paper's topology takes 10 ms, twice per pair, against
+    0.4 ms for this; and CPython 3.11's parser is not safe to run in two threads at once, as
+    the TUI's worker and its screen do). A top-level line it does not recognise is kept in
+    every module."""
+    blocks: list[list] = []  # [the name the statement defines (None: not known), its text]
+    for line in source.splitlines(keepends=True):
+        if blocks and line[:1] in (" ", "\t", "\n", "\r"):
+            blocks[-1][1] += line
+        else:
+            found = _DEFINES.match(line)
+            blocks.append([found and (found.group(1) or found.group(2)), line])
+    defining: dict[str, list[int]] = {}
+    for i, (name, _) in enumerate(blocks):
+        defining.setdefault(name, []).append(i)
+    keep = set(defining.get(None, []))
+    todo, seen = list(roots), set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        for i in defining.get(name, []):
+            keep.add(i)
+            todo += [n for n in _IDENTIFIER.findall(blocks[i][1]) if n in defining]
+    return "".join(blocks[i][1] for i in sorted(keep))
+
+
+_DEFINES = re.compile(r"(?:def ([A-Za-z_]\w*)\(|([A-Za-z_]\w*) = )")
+_IDENTIFIER = re.compile(r"[A-Za-z_]\w*")
 
 
 def _advance(src: _Source, add, chosen: list[str]) -> None:
