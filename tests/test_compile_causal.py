@@ -11,9 +11,10 @@ import sympy as sp
 
 from hessdsl.compile.causal import Block, sort_equations
 from hessdsl.compile.solve import causalize
-from hessdsl.compile.symbolic import symbol, to_sympy
+from hessdsl.compile.symbolic import cached_solve, symbol, table_function, to_sympy
 from hessdsl.compile.system import build_system
 from hessdsl.diagnostics import HessError, Span, render
+from hessdsl.lang import ast
 from hessdsl.lang.ast import Ref
 from hessdsl.model.elaborate import Elaborator
 from hessdsl.model.evaluate import evaluate_parameters
@@ -241,3 +242,30 @@ def test_a_root_within_the_declared_limits_is_preferred_to_the_nearest():
     assert chosen(None) == pytest.approx(low, rel=1e-12)
     assert chosen({"V": (300.0, None)}) == pytest.approx(high, rel=1e-12)
     assert chosen({"V": (None, 200.0)}) == pytest.approx(low, rel=1e-12)
+
+
+def test_a_block_solved_once_is_read_back_and_a_table_is_solved_each_time(tmp_path, monkeypatch):
+    """``cached_solve`` keeps SymPy's solutions in the cache folder under the block's exact
+    form: the pack's quadratic solved again is read back without SymPy, the same roots; a
+    block with a table lookup (a function of the study's own) is solved each time."""
+    monkeypatch.setenv("HESS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("HESS_NO_CACHE", raising=False)
+    current, p, voc, r = sp.symbols("I P Voc R", real=True)
+    quadratic = sp.Eq(p, (voc - r * current) * current)
+    first = cached_solve(quadratic, current)
+    assert len(first) == 2 and all(sp.simplify(quadratic.lhs - quadratic.rhs.subs(current, x))
+                                   == 0 for x in first)
+    calls = []
+    solve = sp.solve
+
+    def counted(*args, **kwargs):
+        calls.append(args)
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(sp, "solve", counted)
+    assert cached_solve(quadratic, current) == first and not calls
+    assert cached_solve(quadratic, p) == [(voc - r * current) * current] and len(calls) == 1
+    table = table_function(ast.Table(("interpolate",), grid=((0.0, 1.0),), values=(1.0, 2.0)))
+    with_table = sp.Eq(p, table(current) * current)
+    assert cached_solve(with_table, p) == cached_solve(with_table, p)
+    assert len(calls) == 3  # solved each time

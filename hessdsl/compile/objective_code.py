@@ -23,7 +23,7 @@ from sympy.solvers.solvers import unrad
 
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.implicit import algebraic_in
-from hessdsl.compile.symbolic import symbol, table_function, table_key
+from hessdsl.compile.symbolic import cached_solve, symbol, table_function, table_key
 from hessdsl.lang import ast
 from hessdsl.model.flat import FlatModel
 
@@ -161,7 +161,8 @@ def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
                 try:
                     # no checking: a spurious root of the squared equation is only one more
                     # admissible candidate; the solver keeps the candidate with the least rate
-                    roots = sp.solve(d_side, u, check=False, simplify=False, rational=False)
+                    roots = cached_solve(d_side, u, check=False, simplify=False,
+                                         rational=False)
                 except NotImplementedError:
                     roots = []
                 if any(r.has(sp.I) for r in roots):

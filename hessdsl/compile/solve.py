@@ -18,7 +18,7 @@ from hessdsl.compile.causal import sort_equations
 from hessdsl.compile.codegen import generate_function
 from hessdsl.compile.implicit import MAX_TEARS, Implicit, register, tear
 from hessdsl.compile.nominal import ABSENT, cancels, nearest
-from hessdsl.compile.symbolic import TableLookupBase, linear_solution, symbol
+from hessdsl.compile.symbolic import TableLookupBase, cached_solve, linear_solution, symbol
 from hessdsl.diagnostics import Diagnostic, HessError, Span
 
 
@@ -238,11 +238,11 @@ def _closed_forms(eqs, syms, span):
         return None, False
     try:
         if len(eqs) == 1:
-            sols = sp.solve(eqs[0], syms[0])
+            sols = cached_solve(eqs[0], syms[0])
             unique = len(sols) == 1
             candidates = [{syms[0]: s} for s in _merge_piecewise(sols)]
         else:
-            candidates = sp.solve(eqs, syms, dict=True)
+            candidates = cached_solve(eqs, syms, dict=True)
             unique = len(candidates) == 1
     except (NotImplementedError, ValueError, TypeError):
         return None, False

@@ -6,6 +6,7 @@ import hashlib
 
 import sympy as sp
 
+from hessdsl import diskcache
 from hessdsl.lang import ast
 from hessdsl.model import tables
 
@@ -107,3 +108,26 @@ def linear_solution(residual, u):
         return None
     rest = residual.subs(u, 0)
     return -rest if slope == 1 else (rest if slope == -1 else -rest / slope)
+
+
+def cached_solve(f, symbols, **options):
+    """``sp.solve(f, symbols, **options)``, kept in the cache folder under the exact forms
+    of its arguments: a structural edit leaves most of a model's blocks as they were, and
+    SymPy spends about a second of the paper's topology on the packs' quadratics and as
+    much on the energy rate's stationary points (written with abstract coefficients, the
+    same for many models). What involves a function of the study's own (a table) is solved
+    each time: its pickled form would not be the same function. Raises as ``sp.solve``."""
+    exprs = list(f) if isinstance(f, (list, tuple)) else [f]
+    unknowns = list(symbols) if isinstance(symbols, (list, tuple)) else [symbols]
+    own = any(not type(g).__module__.startswith("sympy")
+              for e in (*exprs, *unknowns) for g in e.atoms(sp.Function))
+    key = None if own or not diskcache.enabled() else diskcache.digest(
+        "solve", diskcache.installed("sympy"), sp.srepr(f), sp.srepr(symbols),
+        repr(sorted(options.items())))
+    found = diskcache.load_pickle("solutions", key) if key else None
+    if found is not None:
+        return found
+    solutions = sp.solve(f, symbols, **options)
+    if key:
+        diskcache.store_pickle("solutions", key, solutions)
+    return solutions
