@@ -27,10 +27,11 @@ FORMAT = 1
 
 
 # The modules whose code decides what is generated.
-_GENERATORS = ("causal.py", "codegen.py", "contract.py", "implicit.py", "kernel_admissible.py",
-               "kernel_parts.py", "kernel_source.py", "kernel_steps.py", "names.py", "nominal.py",
-               "objective_code.py", "objectives.py", "power_split.py", "reached.py", "solve.py",
-               "structure.py", "study.py", "symbolic.py", "system.py", "wiring.py")
+_GENERATORS = ("causal.py", "codegen.py", "contract.py", "convexity.py", "implicit.py",
+               "kernel_admissible.py", "kernel_parts.py", "kernel_source.py", "kernel_steps.py",
+               "names.py", "nominal.py", "objective_code.py", "objectives.py", "power_split.py",
+               "reached.py", "solve.py", "structure.py", "study.py", "symbolic.py", "system.py",
+               "wiring.py")
 _FOLDER = Path(__file__).parent
 SEED = _FOLDER / "seed"
 

@@ -61,6 +61,17 @@ def _printer(scalar: bool):
             def _print_Relational(self, expr):
                 return f"({self._print(expr.lhs)} {expr.rel_op} {self._print(expr.rhs)})"
 
+            # a condition of several comparisons (compile/convexity's) as Python's own
+            # operators: numpy's logical_and.reduce of a tuple does not compile in numba
+            def _print_And(self, expr):
+                return "(" + " and ".join(self._print(a) for a in expr.args) + ")"
+
+            def _print_Or(self, expr):
+                return "(" + " or ".join(self._print(a) for a in expr.args) + ")"
+
+            def _print_Not(self, expr):
+                return f"(not {self._print(expr.args[0])})"
+
         def _print_Max(self, expr):
             return self._nested(maximum, expr.args)
 

@@ -89,6 +89,11 @@ def rest_calls(split: dict, fname: str, sets: list[list[int]]) -> list:
                      for t, g in zip(tags, sets, strict=True)])] if sets else []
 
 
+def single_condition(rests: list) -> str:
+    """When a store of ``rests`` does not exist (then it fixes the control)."""
+    return " or ".join(f"({cond})" for _, outs in rests for _, cond in outs) or "False"
+
+
 def interval_source(add, call, L, contract, fname: str, interval_args: list[str],
                     rests: list, x: str) -> None:
     """lo{x}, hi{x} (and the limits that set them, lo{x}_by, hi{x}_by) from ``fname``; where a
@@ -98,8 +103,7 @@ def interval_source(add, call, L, contract, fname: str, interval_args: list[str]
     fixed, single = f"fixed{x}", f"single{x}"
     add(f"            {lo}, {hi}, {lo_by}, {hi_by} = {fname}({', '.join(interval_args)})")
     add(f"            tol = {INTERVAL_TOLERANCE} * (1.0 + abs({L[contract.demand]}))")
-    conditions = [cond for _, outs in rests for _, cond in outs]
-    add(f"            {single} = " + (" or ".join(f"({c})" for c in conditions) or "False"))
+    add(f"            {single} = {single_condition(rests)}")
     add(f"            {fixed} = 0.0")
     add(f"            if {single}:")
     for rest_fn, outs in rests:
@@ -161,6 +165,56 @@ def minimise(add, call, L, split: dict, control: str, objective: str, numeric: b
     else:
         _newton_minimiser(add, call, L, control, objective, n_pos, n_neg)
     add(f"            {L[control]} = best")
+
+
+def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
+                       single: str) -> bool:
+    """Where the rate is convex (``convex_<objective>``; compile/convexity) and both sides
+    have closed-form minimisers: ``inside``, whether the least rate over the rate's whole
+    domain is at a control that meets every limit, and that control, ``ibest``; then it is
+    the minimum over the admissible interval too, and the step needs neither the interval
+    nor its ends' rates. The candidates are each side's stationary points and the kink; that
+    the least of them is the domain's minimum is checked by the slopes just beside it
+    (convex: falling before, rising after); a candidate at the domain's end (no slope beyond
+    it) or beyond a limit leaves ``inside`` False, and the step takes the general minimiser.
+    False where there is no such minimiser to write."""
+    if f"convex_{objective}" not in split["args"] or objective not in split["closed_form"]:
+        return False
+    n_pos = len(split["outputs"][f"stationary_{objective}_pos"])
+    n_neg = len(split["outputs"][f"stationary_{objective}_neg"])
+    add("            inside = False")
+    add(f"            if not ({single}):")
+    add("                " + call(f"convex_{objective}", None, ["convex"]))
+    add("                if convex > 0.5:")
+    ind = "                    "
+    add(ind + call(f"stationary_{objective}_pos", None, [f"sp{i}" for i in range(n_pos)]))
+    add(ind + call(f"stationary_{objective}_neg", None, [f"sn{i}" for i in range(n_neg)]))
+    cands = [f"max(sp{i}, 0.0)" for i in range(n_pos)] + \
+        [f"min(sn{i}, 0.0)" for i in range(n_neg)] + ["0.0"]
+    add(ind + "ibest = numpy.nan")
+    add(ind + "irate = numpy.inf")
+    add(ind + "last = numpy.nan")
+    add(ind + f"for cand in ({', '.join(cands)},):")
+    add(ind + "    if cand == last or not math.isfinite(cand):")
+    add(ind + "        continue")
+    add(ind + "    last = cand")
+    add(ind + "    " + call(f"rate_{objective}", {control: "cand"}, ["r"]))
+    add(ind + "    if math.isfinite(r) and r < irate:")
+    add(ind + "        irate = r")
+    add(ind + "        ibest = cand")
+    add(ind + "if math.isfinite(ibest):")
+    add(ind + f"    idelta = {NEWTON_TOLERANCE} * (1.0 + abs(ibest))")
+    add(ind + "    " + call(f"drate_{objective}", {control: "ibest - idelta"}, ["ga"]))
+    add(ind + "    " + call(f"drate_{objective}", {control: "ibest + idelta"}, ["gb"]))
+    add(ind + "    if ga <= 0.0 and gb >= 0.0:")
+    limits = split["constraints"]
+    if limits:
+        add(ind + "        " + call("values", {c["control"]: "ibest" for c in limits},
+                                    [f"iy_{i}" for i in range(len(limits))]))
+    meets = " and ".join(f"((not c_on_{i}) or (b0_{i} <= iy_{i} and iy_{i} <= b1_{i}))"
+                         for i in range(len(limits)))
+    add(ind + f"        inside = {meets or 'True'}")
+    return True
 
 
 def _newton_minimiser(add, call, L, control, objective: str, n_pos: int, n_neg: int) -> None:

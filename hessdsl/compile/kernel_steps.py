@@ -10,27 +10,49 @@ from hessdsl.compile.kernel_parts import (
     NEWTON_TOLERANCE,
     OUTER_ITERATIONS,
     OUTER_SCAN,
+    interior_minimiser,
     interval_source,
     minimise,
     record_failure,
     rest_calls,
     rest_sets,
+    single_condition,
 )
 
 
 def split_step(add, call, L, split: dict, contract, objective: str,
                 interval_args: list[str], numeric: bool) -> None:
     """Steps 1 and 2 of one time step with one control: the admissible interval and the
-    minimiser; an empty interval makes the design infeasible at this step."""
-    interval_source(add, call, L, contract, "admissible", interval_args,
-                    rest_calls(split, "rest", [[j] for j in rest_sets(split)["rest"]]), "")
-    record_failure(add, "lo", "hi", "lo_by", "hi_by", 0)
-    add("            if hi < lo:")
-    add("                hi = lo")
-    add("            if single:")
-    add("                lo = fixed")
-    add("                hi = fixed")
-    minimise(add, call, L, split, contract.controls[0], objective, numeric)
+    minimiser; an empty interval makes the design infeasible at this step. Where the rate's
+    minimum over its whole domain meets every limit (kernel_parts.interior_minimiser), that
+    is the step's control and the interval is computed only for the traces."""
+    control = contract.controls[0]
+    rests = rest_calls(split, "rest", [[j] for j in rest_sets(split)["rest"]])
+    single = single_condition(rests)
+    general = add
+    if not numeric and interior_minimiser(add, call, L, split, control, objective, single):
+        add("            if inside:")
+        add(f"                {L[control]} = ibest")
+        add("                if KEEP:")
+        add(f"                    lo, hi, lo_by, hi_by = admissible({', '.join(interval_args)})")
+        add("                    if hi < lo:")
+        add("                        hi = lo")
+        add("                else:")
+        add("                    lo = ibest")
+        add("                    hi = ibest")
+        add("            else:")
+
+        def general(line: str) -> None:
+            add("\n".join("    " + part for part in line.split("\n")))
+
+    interval_source(general, call, L, contract, "admissible", interval_args, rests, "")
+    record_failure(general, "lo", "hi", "lo_by", "hi_by", 0)
+    general("            if hi < lo:")
+    general("                hi = lo")
+    general("            if single:")
+    general("                lo = fixed")
+    general("                hi = fixed")
+    minimise(general, call, L, split, control, objective, numeric)
 
 
 def nested_step(add, call, L, split: dict, contract, objective: str,

@@ -8,7 +8,9 @@ SymPy derives here, for that objective alone:
 - ``rate_<key>``, ``drate_<key>``, ``newton_<key>`` (slope and curvature together);
 - ``stationary_<key>_pos``/``_neg``: the rate's minimisers on each side of the kink at
   control = 0, where SymPy solves the stationarity condition in closed form (an objective
-  without them is minimised numerically by the kernel).
+  without them is minimised numerically by the kernel);
+- ``convex_<key>``: 1 where the rate is convex in the control (compile/convexity: a condition
+  on a step's knowns), with those minimisers only, and where the rules show it at all.
 
 Imported only on a miss (SymPy).
 """
@@ -22,6 +24,7 @@ from sympy.functions.elementary.piecewise import ExprCondPair
 from sympy.solvers.solvers import unrad
 
 from hessdsl.compile.codegen import generate_function
+from hessdsl.compile.convexity import convexity_condition
 from hessdsl.compile.implicit import algebraic_in
 from hessdsl.compile.symbolic import cached_solve, symbol, table_function, table_key
 from hessdsl.lang import ast
@@ -173,5 +176,9 @@ def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
         for side, roots in sides:
             cands = [(f"value_{i}", r) for i, r in enumerate(roots)]
             out.emit(f"stationary_{key}_{side}", cands, [n for n, _ in cands], extra)
+        convex = convexity_condition(rate, c)
+        if convex is not None:
+            out.emit(f"convex_{key}", [("value", sp.Piecewise((1.0, convex), (0.0, True)))],
+                     ["value"], extra)
     return {"source": "\n".join(out.sources), "array_source": "\n".join(out.array_sources),
             "args": out.args, "outputs": out.outputs, "closed": closed}

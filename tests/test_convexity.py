@@ -1,0 +1,105 @@
+"""compile/convexity: the conditions under which a rate is convex in the control, checked
+against second differences of the function itself on a grid of its domain."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from hessdsl.compile.convexity import convexity_condition
+
+u = sp.Symbol("u", real=True)
+a, b, c, eta = sp.symbols("a b c eta", real=True)
+
+
+def _holds(cond, values: dict) -> bool:
+    return bool(cond.subs(values)) if cond is not sp.true else True
+
+
+def _second_differences(expr, values: dict, lo: float, hi: float) -> np.ndarray:
+    """f(x - h) - 2 f(x) + f(x + h) over the points of [lo, hi] where f is finite at all three."""
+    f = sp.lambdify(u, expr.subs(values), "numpy")
+    x = np.linspace(lo, hi, 4001)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y = np.asarray(f(x), dtype=complex) * np.ones_like(x)
+    y = np.where(np.abs(y.imag) > 0, np.nan, y.real)
+    d2 = y[:-2] - 2 * y[1:-1] + y[2:]
+    return d2[np.isfinite(d2)]
+
+
+# the paper's kinds of terms: a converter's kink, a pack's current as a power's root, ageing
+CONVERTER = sp.Piecewise((u / eta, u >= 0), (u * eta, True))
+CURRENT = (a - sp.sqrt(a**2 - 4 * b * CONVERTER)) / (2 * b)
+
+
+@pytest.mark.parametrize("expr, convex", [
+    (u**2 + 3 * u, True),
+    (sp.exp(2 * u), True),
+    (sp.Abs(u - 1), True),
+    (-sp.sqrt(1 + u), True),
+    (sp.sqrt(1 + u), False),
+    (u**3, False),
+    (sp.sin(u), False),
+    (sp.log(1 + u), False),
+    (1 / (1 + u), False),       # convex where 1 + u > 0 only: the rules do not show it
+    (u * sp.exp(u), False),     # a product of two terms in u
+])
+def test_constant_expressions(expr, convex):
+    cond = convexity_condition(expr, u)
+    assert (cond is sp.true) == convex, cond
+    assert convex or cond is None
+
+
+def test_a_factor_of_unknown_sign_is_a_condition_on_it():
+    cond = convexity_condition(c * u**2, u)
+    assert _holds(cond, {c: 2.0}) and not _holds(cond, {c: -2.0})
+    # -sqrt is convex, sqrt concave: c * sqrt(1 + u) is convex where c <= 0
+    cond = convexity_condition(c * sp.sqrt(1 + u), u)
+    assert _holds(cond, {c: -1.0}) and not _holds(cond, {c: 1.0})
+
+
+@pytest.mark.parametrize("eta_value, convex", [(0.95, True), (1.05, False)])
+def test_a_converter_kink_is_convex_where_the_slope_rises(eta_value, convex):
+    """u/eta for u >= 0, u*eta below: the slope rises across 0 where eta <= 1; a pack's current
+    through it, (a - sqrt(a^2 - 4 b P)) / 2b, is convex for b > 0 then, and the grid's second
+    differences say the same (a midpoint above its chord where the condition fails)."""
+    cond = convexity_condition(CURRENT, u)
+    values = {a: 3.7, b: 0.02, eta: eta_value}
+    assert _holds(cond, values) == convex
+    d2 = _second_differences(CURRENT, values, -60.0, 60.0)
+    assert d2.size > 3000
+    if convex:
+        assert d2.min() >= -1e-12
+    else:
+        assert d2.min() < -1e-6
+
+
+def test_a_negative_resistance_breaks_it():
+    cond = convexity_condition(CURRENT, u)
+    assert not _holds(cond, {a: 3.7, b: -0.02, eta: 0.95})
+
+
+def test_a_jump_is_not_a_kink():
+    jump = sp.Piecewise((u + 1, u >= 0), (u, True))
+    assert convexity_condition(jump, u) is None
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_conditions_agree_with_second_differences(seed):
+    """Sums of the paper's terms with random signs and values: wherever the condition holds,
+    no second difference on the domain is negative."""
+    rng = np.random.default_rng(seed)
+    k = sp.symbols("k0:3", real=True)
+    expr = k[0] * CURRENT + k[1] * sp.exp(k[2] * u) + u**2 / 100
+    cond = convexity_condition(expr, u)
+    assert cond is not None
+    held = 0
+    for _ in range(100):
+        values = {a: rng.uniform(2, 5), b: rng.uniform(0.005, 0.05), eta: rng.uniform(0.8, 1.2),
+                  k[0]: rng.normal(), k[1]: rng.normal(), k[2]: rng.normal() / 20}
+        if _holds(cond, values):
+            held += 1
+            d2 = _second_differences(expr, values, -60.0, 60.0)
+            assert d2.min() >= -1e-9, values
+    assert held >= 5

@@ -1,0 +1,101 @@
+"""The interior minimiser (compile/kernel_parts.interior_minimiser): where the rate is convex
+and its least value over the whole domain meets every limit, the kernel takes that control
+without the admissible interval. It must choose what the general minimiser (every
+stationary point, the interval's ends and the kink) chooses, on steps where the limits do
+not bind and where they do."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hessdsl
+from hessdsl.compile import kernel_steps
+from hessdsl.compile.kernel_source import kernel_sources
+from hessdsl.solve.designs import subset
+from hessdsl.solve.kernel import load_kernel, run_kernel
+from hessdsl.solve.pmp import kernel_arrays
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / "models" / "paper_study.hess"
+TIGHT = REPO / "tests" / "data" / "interior" / "tight.hess"
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return hessdsl.load(PAPER)
+
+
+@pytest.fixture(scope="module")
+def tight():
+    return hessdsl.load(TIGHT)
+
+
+def _runs(study, objective: str, every: int, keep: bool):
+    """The first batch (every ``every``-th design) solved by the kernel with the interior
+    minimiser and by the one without: their outputs, and the two sources."""
+    [batch, *_] = study.batches(objective)
+    group = subset(batch.group, np.arange(0, batch.group.n, every))
+    drive = study.drive(group, batch.cycle)
+    with_interior = kernel_sources(group.split, group.contract, group.objectives[objective])
+    mp = pytest.MonkeyPatch()
+    mp.setattr(kernel_steps, "interior_minimiser", lambda *a, **k: False)
+    try:
+        general = kernel_sources(group.split, group.contract, group.objectives[objective])
+    finally:
+        mp.undo()
+    outs = []
+    for sources in (with_interior, general):
+        module = load_kernel(*sources)
+        arrays = kernel_arrays(group, module, drive, keep_traces=keep)
+        run_kernel(module, arrays, group.n, 1)
+        outs.append({a: arrays[a] for a in ("TOT", "S", "FAIL", "TR")})
+    return outs, with_interior[-1], general[-1]
+
+
+def _same(mine: dict, theirs: dict, rel: float = 1e-12) -> None:
+    np.testing.assert_array_equal(mine["FAIL"], theirs["FAIL"])
+    for a in ("TOT", "S"):
+        scale = np.maximum(np.nanmax(np.abs(theirs[a]), axis=0), 1e-300)
+        np.testing.assert_array_less(np.abs(mine[a] - theirs[a]) / scale, rel, err_msg=a)
+
+
+@pytest.mark.parametrize("objective", ["energy", "energy_cs"])
+def test_the_paper_study_chooses_what_the_general_minimiser_chooses(paper, objective):
+    (mine, theirs), source, general = _runs(paper, objective, 10, keep=False)
+    assert f"convex_{objective}(" in source and f"convex_{objective}(" not in general
+    assert np.isfinite(mine["TOT"]).all()
+    _same(mine, theirs)
+
+
+def test_the_traces_keep_the_interval_and_the_control(paper):
+    """With traces the interval is still computed (P_dc_min, P_dc_max), and the control is
+    the one the sweep without traces takes: a focus design's totals are the sweep's."""
+    (mine, theirs), *_ = _runs(paper, "energy", 25, keep=True)
+    _same(mine, theirs)
+    np.testing.assert_array_equal(mine["TR"][1:3], theirs["TR"][1:3])  # P_dc_min, P_dc_max
+    control, lo, hi = mine["TR"][0], mine["TR"][1], mine["TR"][2]
+    scale = 1e-9 * (1 + np.abs(control))
+    assert np.all(control >= lo - scale) and np.all(control <= hi + scale)
+    (sweep, _), *_ = _runs(paper, "energy", 25, keep=False)
+    np.testing.assert_array_equal(sweep["TOT"], mine["TOT"])
+
+
+def test_where_the_limits_bind_the_general_minimiser_takes_over(tight):
+    """tests/data/interior/tight.hess: the packs' currents limited so that many steps' least
+    energy split lies beyond a limit; the interval's end is then the control, as before."""
+    (mine, theirs), *_ = _runs(tight, "energy", 1, keep=True)
+    _same(mine, theirs)
+    control, lo, hi = mine["TR"][0], mine["TR"][1], mine["TR"][2]
+    at_end = (control == lo) | (control == hi)
+    inside = (control > lo) & (control < hi)
+    assert at_end.mean() > 0.1 and inside.mean() > 0.5, (at_end.mean(), inside.mean())
+
+
+def test_the_user_study_checks_and_runs(run_cli):
+    code, out, err = run_cli("check", str(TIGHT))
+    assert code == 0, err
+    code, out, err = run_cli("run", str(TIGHT))
+    assert code == 0 and "NCA_M35A + LFP_ANR26650M1B" in out, err
