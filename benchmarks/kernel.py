@@ -4,7 +4,11 @@ time of the vehicle's demand over the cycle (computed before the kernel runs, be
 on every design, on the designs whose sizing holds and on those a run solves (of those, one
 per distinct inputs: solve/reuse).
 
-    python benchmarks/kernel.py [--study FILE] [--objective energy] [--repeat 5]
+    python benchmarks/kernel.py [--study FILE] [--objective energy] [--repeat 5] [--general]
+
+``--general`` also times, in this process and alternated with it, the kernel without the
+interior minimiser (compile/kernel_parts.interior_minimiser: every step computes the
+admissible interval and the general minimiser), on the designs a run solves.
 
 Each figure is the best of ``--repeat`` runs in this process, after a first run that loads
 (or compiles) the kernel; on a shared machine say how loaded it was.
@@ -22,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 import hessdsl
+from hessdsl.compile import kernel_steps
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.kernel import load_kernel, run_kernel
 from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays
@@ -117,6 +122,8 @@ def main() -> None:
     ap.add_argument("--study", default=str(ROOT / "models" / "paper_study.hess"))
     ap.add_argument("--objective", default="energy")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--general", action="store_true",
+                    help="also time the kernel without the interior minimiser")
     opts = ap.parse_args()
     study = hessdsl.load(opts.study)
     batches = []
@@ -173,6 +180,32 @@ def main() -> None:
             print(f"  {workers} thread{'s' if workers > 1 else ' '}: {t * 1e3:8.1f} ms "
                   f"{t / cells * 1e9:7.1f} ns per step and design of the study (CPU "
                   f"{cpu * 1e3:.1f} ms, {cpu / cells * 1e9:.1f} ns)")
+    if opts.general:
+        interior = [m for _, _, m in batches]
+        general = [load_kernel(*_general_sources(g, opts.objective)) for g, _, _ in batches]
+        print("interior minimiser against the general one, on the designs a run solves "
+              "(alternated, best of each):")
+        for workers in sorted({1, os.cpu_count() or 1}):
+            times = {"interior": [], "general": []}
+            for _ in range(opts.repeat):
+                for name, modules in (("general", general), ("interior", interior)):
+                    batches[:] = [(g, d, m) for (g, d, _), m in zip(batches, modules,
+                                                                     strict=True)]
+                    times[name].append(run(workers, solved)[0])
+            t_int, t_gen = min(times["interior"]), min(times["general"])
+            print(f"  {workers} thread{'s' if workers > 1 else ' '}: interior "
+                  f"{t_int * 1e3:7.1f} ms, general {t_gen * 1e3:7.1f} ms: "
+                  f"{t_gen / t_int:.2f}x")
+
+
+def _general_sources(group, objective: str) -> tuple[str, ...]:
+    """The kernel of ``objective`` without the interior minimiser."""
+    saved = kernel_steps.interior_minimiser
+    kernel_steps.interior_minimiser = lambda *args: False
+    try:
+        return kernel_sources(group.split, group.contract, group.objectives[objective])
+    finally:
+        kernel_steps.interior_minimiser = saved
 
 
 if __name__ == "__main__":
