@@ -160,6 +160,7 @@ def minimise(add, call, L, split: dict, control: str, objective: str, numeric: b
                 [f"min(max(sn{i}, neg_lo), neg_hi)" for i in range(n_neg)] + \
                 ["lo", "hi", "min(max(0.0, lo), hi)"]
         add("            last = numpy.nan")
+        add("            zero = False")
         add(f"            for cand in ({', '.join(cands)},):")
         _rate_check(add, call, f"rate_{objective}", L, control, "                ", True)
     else:
@@ -176,9 +177,11 @@ def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
     nor its ends' rates. The candidates are each side's stationary points and the kink; that
     the least of them is the domain's minimum is checked by the slopes just beside it
     (convex: falling before, rising after); a candidate at the domain's end (no slope beyond
-    it) or beyond a limit leaves ``inside`` False, and the step takes the general minimiser.
+    it) or beyond a limit (``limits``: the limited variables there) leaves ``inside`` False,
+    and the step takes the general minimiser.
     False where there is no such minimiser to write."""
-    if f"convex_{objective}" not in split["args"] or objective not in split["closed_form"]:
+    if f"convex_{objective}" not in split["args"] or objective not in split["closed_form"] or \
+            (split["constraints"] and "limits" not in split["args"]):
         return False
     n_pos = len(split["outputs"][f"stationary_{objective}_pos"])
     n_neg = len(split["outputs"][f"stationary_{objective}_neg"])
@@ -194,10 +197,12 @@ def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
     add(ind + "ibest = numpy.nan")
     add(ind + "irate = numpy.inf")
     add(ind + "last = numpy.nan")
+    add(ind + "zero = False")
     add(ind + f"for cand in ({', '.join(cands)},):")
-    add(ind + "    if cand == last or not math.isfinite(cand):")
+    add(ind + "    if cand == last or not math.isfinite(cand) or (zero and cand == 0.0):")
     add(ind + "        continue")
     add(ind + "    last = cand")
+    add(ind + "    zero = zero or cand == 0.0")
     add(ind + "    " + call(f"rate_{objective}", {control: "cand"}, ["r"]))
     add(ind + "    if math.isfinite(r) and r < irate:")
     add(ind + "        irate = r")
@@ -209,7 +214,7 @@ def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
     add(ind + "    if ga <= 0.0 and gb >= 0.0:")
     limits = split["constraints"]
     if limits:
-        add(ind + "        " + call("values", {c["control"]: "ibest" for c in limits},
+        add(ind + "        " + call("limits", {control: "ibest"},
                                     [f"iy_{i}" for i in range(len(limits))]))
     meets = " and ".join(f"((not c_on_{i}) or (b0_{i} <= iy_{i} and iy_{i} <= b1_{i}))"
                          for i in range(len(limits)))
@@ -276,15 +281,18 @@ def interval_inputs(split: dict, outer: bool = False) -> list[str]:
 
 def _rate_check(add, call, rate_fn, L, control, indent, in_loop: bool = False):
     """Compare the rate at ``cand`` (clipped to [lo, hi]) with the best so far. In a loop
-    over candidates, one equal to the last compared or to the best has the same rate and is
-    skipped (the clipped roots are often the interval's ends)."""
+    over candidates, one equal to the last compared, to the best or to 0 once compared has
+    the same rate and is skipped (the clipped roots are often the interval's ends or 0: the
+    paper study's energy kernel compared 0 about three times a step)."""
     add(f"{indent}if not math.isfinite(cand):")
     add(f"{indent}    cand = lo")
     add(f"{indent}cand = min(max(cand, lo), hi)")
     if in_loop:
-        add(f"{indent}if cand == last or (cand == best and best_rate < numpy.inf):")
+        add(f"{indent}if cand == last or (cand == best and best_rate < numpy.inf) or "
+            "(zero and cand == 0.0):")
         add(f"{indent}    continue")
         add(f"{indent}last = cand")
+        add(f"{indent}zero = zero or cand == 0.0")
     add(indent + call(rate_fn, {control: "cand"}, ["r"]))
     add(f"{indent}if math.isfinite(r) and r < best_rate:")
     add(f"{indent}    best_rate = r")

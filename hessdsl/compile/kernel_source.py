@@ -58,7 +58,7 @@ JIT = "numba.njit(cache=True, error_model='numpy', nogil=True)"
 CHECK_JIT = "numba.njit(cache=True, error_model='numpy', nogil=True, fastmath={'arcp'})"
 CHECKS = ("reached", "reached_outer")
 # the generated functions the admissible interval calls: with it, the interval's own module
-INTERVAL_FUNCTIONS = ("bounds", "values", "reached", "bounds_outer", "values_outer",
+INTERVAL_FUNCTIONS = ("bounds", "values", "reached", "limits", "bounds_outer", "values_outer",
                       "reached_outer")
 # the arguments of the kernel and of its step routine (hessdsl.solve.pmp.kernel_arrays fills
 # them): arrays but D0, the column of PEM (the demand, steps x designs) of the first design, so

@@ -264,10 +264,14 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
     saves the forward solution's roots, its value there (``reached``: compile/reached;
     ``unsafe``: the variables that depend on a block with several solutions). With two
     controls a limit that does not depend on the inner control is inverted for the outer
-    one (``bounds_outer``, ``values_outer``, ``reached_outer``)."""
+    one (``bounds_outer``, ``values_outer``, ``reached_outer``). With one control, also
+    ``limits``: every limited variable at one value of the control, their common
+    subexpressions computed once (a pack's root serves its current, voltage and SoC), for
+    the kernel's interior minimiser (compile/kernel_parts.interior_minimiser)."""
     controls = contract.controls
     keep = set(pre_names)
     constraints = []
+    at_control = []
     inverse_assigns: dict[bool, list] = {False: [], True: []}
     value_assigns: dict[bool, list] = {False: [], True: []}
     reached_assigns: dict[bool, list] = {False: [], True: []}
@@ -329,6 +333,7 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         # beyond the solution branch, e.g. a current past the maximum-power point)
         value_assigns[outer].append((f"value#{i}", value.xreplace(
             {symbol(control): symbol(f"{control}#{i}")})))
+        at_control.append((f"value#{i}", value))
         reached = reached_value(checked, post, keep, inv, unsafe, value)
         if reached is not None:
             reached_assigns[outer].append((f"reached#{i}", reached))
@@ -345,6 +350,12 @@ def _constraints(flat: FlatModel, system: System, contract: Contract, res, spans
         if reached_assigns[outer]:
             emit("reached" + suffix, reached_assigns[outer],
                  [n for n, _ in reached_assigns[outer]])
+    if len(controls) == 1 and at_control:
+        shared, reduced = sp.cse([v for _, v in at_control], order="none",
+                                 symbols=sp.numbered_symbols("shared#", real=True))
+        emit("limits", [(str(x), e) for x, e in shared] +
+             [(n, r) for (n, _), r in zip(at_control, reduced, strict=True)],
+             [n for n, _ in at_control])
     return constraints
 
 
