@@ -99,3 +99,27 @@ def test_the_user_study_checks_and_runs(run_cli):
     assert code == 0, err
     code, out, err = run_cli("run", str(TIGHT))
     assert code == 0 and "NCA_M35A + LFP_ANR26650M1B" in out, err
+
+
+def test_limits_are_the_values_at_one_control(paper):
+    """``limits`` (every limited variable at one control, common subexpressions once) gives
+    what ``values`` gives with every limit's copy of the control at that control, on knowns
+    drawn at random."""
+    [batch, *_] = paper.batches("energy")
+    split, functions = batch.group.split, batch.group.functions
+    rng = np.random.default_rng(7)
+    knowns = {a: rng.uniform(0.5, 2.0, 500) for f in ("limits", "values")
+              for a in split["args"][f]}
+    control = batch.group.contract.controls[0]
+    knowns[control] = rng.uniform(-3.0, 3.0, 500)
+    for c in split["constraints"]:
+        knowns[c["control"]] = knowns[control]
+    with np.errstate(invalid="ignore"):  # a root of a negative power: beyond the domain
+        mine = functions["limits"](*(knowns[a] for a in split["args"]["limits"]))
+        theirs = functions["values"](*(knowns[a] for a in split["args"]["values"]))
+    assert len(mine) == len(theirs) == len(split["constraints"])
+    for m, t in zip(mine, theirs, strict=True):
+        finite = np.isfinite(t)
+        assert finite.mean() > 0.3
+        np.testing.assert_array_equal(np.isfinite(m), finite)
+        np.testing.assert_allclose(m[finite], t[finite], rtol=1e-12, atol=1e-12)
