@@ -522,17 +522,22 @@ def test_hess_tui_command_passes_its_options(monkeypatch, tmp_path):
 # -- the app never blocks -------------------------------------------------------------------------
 
 PAPER = REPO / "models" / "paper_study.hess"
+# the paper study over 20 cycles: its energy sweep (about 0.3 s over 5 cycles since the
+# interior minimiser) would otherwise end before the test sees it running
+LONG_PAPER = REPO / "tests" / "data" / "tui" / "long_paper.hess"
 
 
 @pytest.mark.parametrize("objective", ["energy", "energy_cs"])
 def test_quit_during_a_paper_sweep_exits_at_once(objective, tmp_path, monkeypatch):
-    """`q` in the middle of the full paper sweep: the app is gone in 0.3 s, without waiting
-    for the solver's running chunk (issue 12: it used to take 2.5 s, 6.6-8.9 s with _cs)."""
+    """`q` in the middle of the full paper sweep (over 20 cycles): the app is gone in 0.3 s,
+    without waiting for the solver's running chunk (issue 12: it used to take 2.5 s,
+    6.6-8.9 s with _cs)."""
     monkeypatch.setenv("HESS_NO_RESULT_CACHE", "1")  # a sweep that solves: none read back
     pressed = {}
 
     async def quit_mid_sweep():
-        app = HessApp(str(PAPER), objective=objective, out_dir=tmp_path, poll_interval=3600)
+        app = HessApp(str(LONG_PAPER), objective=objective, out_dir=tmp_path,
+                      poll_interval=3600)
         async with app.run_test(size=SIZE) as pilot:
             await wait_for(pilot, lambda: app.state == "running", timeout=120)
             # the first chunk (one design) streamed: the solver thread is inside the next
