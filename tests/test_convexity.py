@@ -3,6 +3,8 @@ against second differences of the function itself on a grid of its domain."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -103,3 +105,25 @@ def test_random_conditions_agree_with_second_differences(seed):
             d2 = _second_differences(expr, values, -60.0, 60.0)
             assert d2.min() >= -1e-9, values
     assert held >= 5
+
+
+def test_the_ends_of_a_rates_domain_are_told_from_its_stationary_points():
+    """objective_code._domain_ends: of a side's roots, those where a square root's argument
+    vanishes (the slope is infinite there) are the domain's ends; a true stationary point,
+    and a root that is not a rational function (not shown exactly), are not."""
+    from hessdsl.compile.objective_code import _domain_ends
+
+    side = -sp.sqrt(a - b * u) + c * u  # slope b / (2 sqrt(a - b u)) + c
+    stationary = (a - b**2 / (4 * c**2)) / b
+    assert _domain_ends(side, u, [a / b, stationary, sp.sqrt(a) / b]) == [True, False, False]
+
+
+def test_the_paper_studys_energy_rate_has_two_ends_and_one_stationary_point_a_side():
+    import hessdsl
+
+    study = hessdsl.load(Path(__file__).resolve().parents[1] / "models" / "paper_study.hess")
+    [batch, *_] = study.batches("energy")
+    outputs = batch.group.split["outputs"]
+    for side in ("pos", "neg"):
+        names = outputs[f"stationary_energy_{side}"]
+        assert sorted(n.split("_")[0] for n in names) == ["end", "end", "value"], names

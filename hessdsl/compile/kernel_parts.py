@@ -174,7 +174,8 @@ def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
     have closed-form minimisers: ``inside``, whether the least rate over the rate's whole
     domain is at a control that meets every limit, and that control, ``ibest``; then it is
     the minimum over the admissible interval too, and the step needs neither the interval
-    nor its ends' rates. The candidates are each side's stationary points and the kink; that
+    nor its ends' rates. The candidates are each side's stationary points (not those at the
+    rate's domain's ends) and the kink; that
     the least of them is the domain's minimum is checked by the slopes just beside it
     (convex: falling before, rising after); a candidate at the domain's end (no slope beyond
     it) or beyond a limit (``limits``: the limited variables there) leaves ``inside`` False,
@@ -183,17 +184,18 @@ def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
     if f"convex_{objective}" not in split["args"] or objective not in split["closed_form"] or \
             (split["constraints"] and "limits" not in split["args"]):
         return False
-    n_pos = len(split["outputs"][f"stationary_{objective}_pos"])
-    n_neg = len(split["outputs"][f"stationary_{objective}_neg"])
+    pos = split["outputs"][f"stationary_{objective}_pos"]
+    neg = split["outputs"][f"stationary_{objective}_neg"]
     add("            inside = False")
     add(f"            if not ({single}):")
     add("                " + call(f"convex_{objective}", None, ["convex"]))
     add("                if convex > 0.5:")
     ind = "                    "
-    add(ind + call(f"stationary_{objective}_pos", None, [f"sp{i}" for i in range(n_pos)]))
-    add(ind + call(f"stationary_{objective}_neg", None, [f"sn{i}" for i in range(n_neg)]))
-    cands = [f"max(sp{i}, 0.0)" for i in range(n_pos)] + \
-        [f"min(sn{i}, 0.0)" for i in range(n_neg)] + ["0.0"]
+    add(ind + call(f"stationary_{objective}_pos", None, [f"sp{i}" for i in range(len(pos))]))
+    add(ind + call(f"stationary_{objective}_neg", None, [f"sn{i}" for i in range(len(neg))]))
+    # the domain's ends (objective_code: end_<i>) are no interior minimum
+    cands = [f"max(sp{i}, 0.0)" for i, n in enumerate(pos) if not n.startswith("end_")] + \
+        [f"min(sn{i}, 0.0)" for i, n in enumerate(neg) if not n.startswith("end_")] + ["0.0"]
     add(ind + "ibest = numpy.nan")
     add(ind + "irate = numpy.inf")
     add(ind + "last = numpy.nan")

@@ -8,7 +8,8 @@ SymPy derives here, for that objective alone:
 - ``rate_<key>``, ``drate_<key>``, ``newton_<key>`` (slope and curvature together);
 - ``stationary_<key>_pos``/``_neg``: the rate's minimisers on each side of the kink at
   control = 0, where SymPy solves the stationarity condition in closed form (an objective
-  without them is minimised numerically by the kernel);
+  without them is minimised numerically by the kernel), ``end_<i>`` those at an end of the
+  rate's domain, ``value_<i>`` the others;
 - ``convex_<key>``: 1 where the rate is convex in the control (compile/convexity: a condition
   on a step's knowns), with those minimisers only, and where the rules show it at all.
 
@@ -141,6 +142,19 @@ def _quintic_or_more(expr, u) -> bool:
     return poly.degree() >= 5
 
 
+def _domain_ends(rate_side, u, roots) -> list[bool]:
+    """Which of a side's roots (of the squared stationarity condition) are ends of the rate's
+    domain there: where the argument of one of its square roots vanishes, so that the slope
+    is infinite, not 0. The general minimiser compares them all; the interior one skips
+    these (compile/kernel_parts.interior_minimiser: a minimum at the domain's end fails its
+    slopes anyway). Shown exactly (a rational function that cancels to 0), else not an end."""
+    half = (sp.Rational(1, 2), sp.Rational(-1, 2))
+    radicands = [p.base for p in rate_side.atoms(sp.Pow)
+                 if p.exp in half and u in p.base.free_symbols]
+    return [r.is_rational_function() and
+            any(sp.cancel(a.subs(u, r)) == 0 for a in radicands) for r in roots]
+
+
 def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
     """rate/drate/newton of the objective ``key`` (``rate``: a SymPy expression of the
     control ``control``; ``extra``: its co-states), and its closed-form minimisers on each
@@ -170,11 +184,14 @@ def objective_code(key: str, control: str, rate, extra: list[str]) -> dict:
                     roots = []
                 if any(r.has(sp.I) for r in roots):
                     roots = []  # Cardano's complex form of a cubic's real roots: numeric
-        sides.append((side, [sign * r.xreplace(coefficients) for r in roots]))
-    closed = all(roots for _, roots in sides)
+        found = [r.xreplace(coefficients) for r in roots]
+        ends = _domain_ends(rate.subs(c, sign * u), u, found)
+        sides.append((side, [sign * r for r in found], ends))
+    closed = all(roots for _, roots, _ in sides)
     if closed:
-        for side, roots in sides:
-            cands = [(f"value_{i}", r) for i, r in enumerate(roots)]
+        for side, roots, ends in sides:
+            cands = [(f"{'end' if end else 'value'}_{i}", r)
+                     for i, (r, end) in enumerate(zip(roots, ends, strict=True))]
             out.emit(f"stationary_{key}_{side}", cands, [n for n, _ in cands], extra)
         convex = convexity_condition(rate, c)
         if convex is not None:
