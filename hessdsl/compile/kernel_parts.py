@@ -13,6 +13,8 @@ STORE_TRACES = {"P": "P", "I": "I", "V": "V", "SoC": "SoC", "T": "T", "delta": "
 # control it is of (with two controls: 0 the outer, 1 the inner); a state gone non-finite
 FAIL = ("step", "lo", "hi", "lo_by", "hi_by", "nan_step", "nan_state", "control")
 INTERVAL_TOLERANCE = 1e-9
+# how far inside its limits (relative) the interior minimiser's control must be
+LIMIT_MARGIN = 1e-9
 NEWTON_ITERATIONS = 40
 # relative step at which Newton stops: the rate is flat there, so its error is ~1e-14
 NEWTON_TOLERANCE = 1e-7
@@ -218,8 +220,12 @@ def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
     if limits:
         add(ind + "        " + call("limits", {control: "ibest"},
                                     [f"iy_{i}" for i in range(len(limits))]))
-    meets = " and ".join(f"((not c_on_{i}) or (b0_{i} <= iy_{i} and iy_{i} <= b1_{i}))"
-                         for i in range(len(limits)))
+    # inside each limit by a margin: the interval's inverses round otherwise than ``limits``,
+    # so a control within rounding of a bound is left to the general minimiser (which may
+    # clip it to the interval's end)
+    meets = " and ".join(
+        f"((not c_on_{i}) or (b0_{i} + {LIMIT_MARGIN} * (1.0 + abs(b0_{i})) <= iy_{i} and "
+        f"iy_{i} <= b1_{i} - {LIMIT_MARGIN} * (1.0 + abs(b1_{i}))))" for i in range(len(limits)))
     add(ind + f"        inside = {meets or 'True'}")
     return True
 
