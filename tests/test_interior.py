@@ -33,9 +33,10 @@ def tight():
     return hessdsl.load(TIGHT)
 
 
-def _runs(study, objective: str, every: int, keep: bool):
+def _runs(study, objective: str, every: int, keep: bool, lam: float | None = None):
     """The first batch (every ``every``-th design) solved by the kernel with the interior
-    minimiser and by the one without: their outputs, and the two sources."""
+    minimiser and by the one without (``lam``: every co-state): their outputs, and the two
+    sources."""
     [batch, *_] = study.batches(objective)
     group = subset(batch.group, np.arange(0, batch.group.n, every))
     drive = study.drive(group, batch.cycle)
@@ -50,16 +51,18 @@ def _runs(study, objective: str, every: int, keep: bool):
     for sources in (with_interior, general):
         module = load_kernel(*sources)
         arrays = kernel_arrays(group, module, drive, keep_traces=keep)
+        if lam is not None:
+            arrays["LAM"][:] = lam
         run_kernel(module, arrays, group.n, 1)
         outs.append({a: arrays[a] for a in ("TOT", "S", "FAIL", "TR")})
     return outs, with_interior[-1], general[-1]
 
 
-def _same(mine: dict, theirs: dict, rel: float = 1e-12) -> None:
-    np.testing.assert_array_equal(mine["FAIL"], theirs["FAIL"])
-    for a in ("TOT", "S"):
-        scale = np.maximum(np.nanmax(np.abs(theirs[a]), axis=0), 1e-300)
-        np.testing.assert_array_less(np.abs(mine[a] - theirs[a]) / scale, rel, err_msg=a)
+def _same(mine: dict, theirs: dict) -> None:
+    """The same totals, states and failures, to the bit: the interior minimiser chooses the
+    control the general one chooses, computed the same way."""
+    for a in ("FAIL", "TOT", "S"):
+        np.testing.assert_array_equal(mine[a], theirs[a], err_msg=a)
 
 
 @pytest.mark.parametrize("objective", ["energy", "energy_cs"])
@@ -67,6 +70,15 @@ def test_the_paper_study_chooses_what_the_general_minimiser_chooses(paper, objec
     (mine, theirs), source, general = _runs(paper, objective, 10, keep=False)
     assert f"convex_{objective}(" in source and f"convex_{objective}(" not in general
     assert np.isfinite(mine["TOT"]).all()
+    _same(mine, theirs)
+
+
+@pytest.mark.parametrize("lam", [-20.0, 14.2, 60.0])
+def test_with_a_co_state_it_chooses_what_the_general_minimiser_chooses(paper, lam):
+    """energy_cs with a co-state on the hp pack's current, as its shooting sets one (about
+    14 V at the paper's optima; a negative one makes the rate's convexity unprovable, and
+    every step takes the general minimiser)."""
+    (mine, theirs), *_ = _runs(paper, "energy_cs", 10, keep=False, lam=lam)
     _same(mine, theirs)
 
 
