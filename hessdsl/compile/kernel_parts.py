@@ -170,7 +170,7 @@ def minimise(add, call, L, split: dict, control: str, objective: str, numeric: b
     add(f"            {L[control]} = best")
 
 
-def interior_minimiser(add, call, L, split: dict, control: str, objective: str,
+def interior_minimiser(add, call, split: dict, control: str, objective: str,
                        single: str) -> bool:
     """Where the rate is convex (``convex_<objective>``; compile/convexity) and both sides
     have closed-form minimisers: ``inside``, whether the least rate over the rate's whole

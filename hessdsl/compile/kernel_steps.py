@@ -30,7 +30,7 @@ def split_step(add, call, L, split: dict, contract, objective: str,
     rests = rest_calls(split, "rest", [[j] for j in rest_sets(split)["rest"]])
     single = single_condition(rests)
     general = add
-    if not numeric and interior_minimiser(add, call, L, split, control, objective, single):
+    if not numeric and interior_minimiser(add, call, split, control, objective, single):
         add("            if inside:")
         add(f"                {L[control]} = ibest")
         add("                if KEEP:")
