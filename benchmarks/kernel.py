@@ -38,10 +38,18 @@ ROOT = Path(__file__).resolve().parents[1]
 TRANSCENDENTAL = ("exp", "log", "sqrt", "pow")
 
 
-def operations(source: str) -> tuple[dict[str, Counter], Counter]:
+# the two ways through a step where the kernel has an interior minimiser
+# (compile/kernel_parts.interior_minimiser): its own, and the admissible interval's
+PATHS = ("interior", "general")
+
+
+def operations(source: str, path: str | None = None) -> tuple[dict[str, Counter], Counter]:
     """What the generated source writes: per function its exp, log, sqrt, pow (a power with a
     non-integer exponent) and divisions, and how often the kernel's time loop may call each
-    function per step (a call site once, in the minimiser's loop once per candidate)."""
+    function per step (a call site once, in the minimiser's loop once per candidate).
+    ``path``: only the calls of a sweep's step (no traces) that takes the interior minimiser
+    (``interior``: its checks, then ``if inside``) or that does not (``general``: its
+    checks, then the interval); None: every call site."""
     tree = ast.parse(source)
     defs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
     ops: dict[str, Counter] = {}
@@ -67,7 +75,13 @@ def operations(source: str) -> tuple[dict[str, Counter], Counter]:
             sites[node.func.id] += times
         if isinstance(node, ast.For) and node is not loop and isinstance(node.iter, ast.Tuple):
             times *= len(node.iter.elts)  # the minimiser's loop over its candidates
-        for child in ast.iter_child_nodes(node):
+        children = list(ast.iter_child_nodes(node))
+        if path and isinstance(node, ast.If) and isinstance(node.test, ast.Name):
+            if node.test.id == "inside":
+                children = node.body if path == "interior" else node.orelse
+            elif node.test.id == "KEEP":
+                children = node.orelse  # a sweep's step: no traces
+        for child in children:
             visit(child, times)
 
     visit(loop, 1)
@@ -80,6 +94,20 @@ def _integer(node) -> bool:
         node = node.operand
     return isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and \
         float(node.value).is_integer()
+
+
+def step_totals(source: str, path: str | None = None) -> Counter:
+    """The operations a step writes per design, at most (every call site and candidate)."""
+    ops, sites = operations(source, path)
+    total = Counter()
+    for name, n in sites.items():
+        inner = Counter(ops[name])
+        for callee, k in operations_called(source, name).items():
+            for o, m in ops[callee].items():
+                inner[o] += k * m
+        for o, m in inner.items():
+            total[o] += n * m
+    return total
 
 
 def print_operations(source: str) -> None:
@@ -100,6 +128,11 @@ def print_operations(source: str) -> None:
                                                 (*TRANSCENDENTAL, "div")))
     print(f"  {'per step and design, at most':<28} {'':>5} " + " ".join(f"{total[o]:>5}" for o in
                                                             (*TRANSCENDENTAL, "div")))
+    if "inside = False" in source:
+        for path in PATHS:
+            t = step_totals(source, path)
+            print(f"  {'  a sweep, ' + path + ' path':<28} {'':>5} " +
+                  " ".join(f"{t[o]:>5}" for o in (*TRANSCENDENTAL, "div")))
 
 
 def operations_called(source: str, name: str) -> Counter:
