@@ -215,7 +215,7 @@ def main() -> None:
                   f"{cpu * 1e3:.1f} ms, {cpu / cells * 1e9:.1f} ns)")
     if opts.general:
         interior = [m for _, _, m in batches]
-        general = [load_kernel(*_general_sources(g, opts.objective)) for g, _, _ in batches]
+        general = [load_kernel(*general_sources(g, opts.objective)) for g, _, _ in batches]
         print("interior minimiser against the general one, on the designs a run solves "
               "(alternated, best of each):")
         for workers in sorted({1, os.cpu_count() or 1}):
@@ -231,7 +231,7 @@ def main() -> None:
                   f"{t_gen / t_int:.2f}x")
 
 
-def _general_sources(group, objective: str) -> tuple[str, ...]:
+def general_sources(group, objective: str) -> tuple[str, ...]:
     """The kernel of ``objective`` without the interior minimiser."""
     saved = kernel_steps.interior_minimiser
     kernel_steps.interior_minimiser = lambda *args: False

@@ -4,7 +4,8 @@ against the generated scalar kernel, in one process.
     python benchmarks/kernel_lanes.py [--width 16] [--exp libm|glibc] [--repeat 5]
 
 A probe of the shape issue 12 asks for, not the product's kernel: the generated scalar kernel
-(compile/kernel_source) is rewritten as source, so it follows any topology whose step has no
+(compile/kernel_source; the general minimiser's, without the interior minimiser of
+compile/kernel_parts) is rewritten as source, so it follows any topology whose step has no
 loop of its own (one control with closed-form candidates; the TCO's Newton iterations and
 two nested controls are refused). What LLVM's loop vectoriser needs, each found from its
 remarks (``--remarks``):
@@ -491,15 +492,18 @@ def main() -> None:
         import llvmlite.binding as llvm
         for kind in ("", "-missed", "-analysis"):
             llvm.set_option("", f"--pass-remarks{kind}=loop-vectorize")
+    from kernel import general_sources  # benchmarks/kernel.py
+
     import hessdsl
-    from hessdsl.compile.kernel_source import kernel_sources
     from hessdsl.solve.kernel import load_kernel, run_kernel
     from hessdsl.solve.pmp import kernel_arrays
 
     study = hessdsl.load(opts.study)
     b = next(iter(study.batches()))
     drive = study.drive(b.group, b.cycle)
-    sources = kernel_sources(b.group.split, b.group.contract, b.group.objectives["energy"])
+    # the general minimiser's kernel: the interior one's checks assign their control on one
+    # branch only, which the rewrite cannot turn into selects
+    sources = general_sources(b.group, "energy")
     topology, kernel = "\n".join(sources[:-1]), sources[-1]  # the functions it inlines
     scalar = load_kernel(*sources)
     base = kernel_arrays(b.group, scalar, drive)
