@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import hessdsl
-from hessdsl.compile import kernel_steps
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.designs import subset
 from hessdsl.solve.kernel import load_kernel, run_kernel
@@ -41,12 +40,8 @@ def _runs(study, objective: str, every: int, keep: bool, lam: float | None = Non
     group = subset(batch.group, np.arange(0, batch.group.n, every))
     drive = study.drive(group, batch.cycle)
     with_interior = kernel_sources(group.split, group.contract, group.objectives[objective])
-    mp = pytest.MonkeyPatch()
-    mp.setattr(kernel_steps, "interior_minimiser", lambda *a, **k: False)
-    try:
-        general = kernel_sources(group.split, group.contract, group.objectives[objective])
-    finally:
-        mp.undo()
+    general = kernel_sources(group.split, group.contract, group.objectives[objective],
+                             interior=False)
     outs = []
     for sources in (with_interior, general):
         module = load_kernel(*sources)

@@ -203,14 +203,8 @@ def interior_minimiser(add, call, split: dict, control: str, objective: str,
     add(ind + "last = numpy.nan")
     add(ind + "zero = False")
     add(ind + f"for cand in ({', '.join(cands)},):")
-    add(ind + "    if cand == last or not math.isfinite(cand) or (zero and cand == 0.0):")
-    add(ind + "        continue")
-    add(ind + "    last = cand")
-    add(ind + "    zero = zero or cand == 0.0")
-    add(ind + "    " + call(f"rate_{objective}", {control: "cand"}, ["r"]))
-    add(ind + "    if math.isfinite(r) and r < irate:")
-    add(ind + "        irate = r")
-    add(ind + "        ibest = cand")
+    _skip_compared(add, ind + "    ", "not math.isfinite(cand)")
+    _keep_least(add, call, f"rate_{objective}", control, ind + "    ", "ibest", "irate")
     add(ind + "if math.isfinite(ibest):")
     add(ind + f"    idelta = {NEWTON_TOLERANCE} * (1.0 + abs(ibest))")
     add(ind + "    " + call(f"drate_{objective}", {control: "ibest - idelta"}, ["ga"]))
@@ -296,12 +290,23 @@ def _rate_check(add, call, rate_fn, L, control, indent, in_loop: bool = False):
     add(f"{indent}    cand = lo")
     add(f"{indent}cand = min(max(cand, lo), hi)")
     if in_loop:
-        add(f"{indent}if cand == last or (cand == best and best_rate < numpy.inf) or "
-            "(zero and cand == 0.0):")
-        add(f"{indent}    continue")
-        add(f"{indent}last = cand")
-        add(f"{indent}zero = zero or cand == 0.0")
+        _skip_compared(add, indent, "(cand == best and best_rate < numpy.inf)")
+    _keep_least(add, call, rate_fn, control, indent, "best", "best_rate")
+
+
+def _skip_compared(add, indent: str, also: str) -> None:
+    """In a loop over candidates: skip ``cand`` where it equals the last one compared or 0
+    once compared (the same control has the same rate), or where ``also`` holds."""
+    add(f"{indent}if cand == last or {also} or (zero and cand == 0.0):")
+    add(f"{indent}    continue")
+    add(f"{indent}last = cand")
+    add(f"{indent}zero = zero or cand == 0.0")
+
+
+def _keep_least(add, call, rate_fn: str, control: str, indent: str, best: str,
+                best_rate: str) -> None:
+    """The rate at ``cand``; ``cand`` becomes ``best`` where its rate is finite and less."""
     add(indent + call(rate_fn, {control: "cand"}, ["r"]))
-    add(f"{indent}if math.isfinite(r) and r < best_rate:")
-    add(f"{indent}    best_rate = r")
-    add(f"{indent}    best = cand")
+    add(f"{indent}if math.isfinite(r) and r < {best_rate}:")
+    add(f"{indent}    {best_rate} = r")
+    add(f"{indent}    {best} = cand")

@@ -132,7 +132,8 @@ def module_name(source: str) -> str:
     return f"hess_kernel_{hashlib.sha256(source.encode()).hexdigest()[:24]}"
 
 
-def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> tuple[str, ...]:
+def kernel_sources(split: dict, contract, objective, numeric: bool = False,
+                   interior: bool = True) -> tuple[str, ...]:
     """Python sources of the modules of a kernel (numba-compiled on import), in the order
     they load: the admissible interval's (``interval_source``; none without a control), the
     topology's (``topology_source``; every objective of one code shares both, and numba's
@@ -140,7 +141,8 @@ def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> t
     it has none) and the kernel of ``objective`` (hessdsl.compile.objectives.Objective),
     which imports them: each objective compiles only the code it runs. ``numeric`` uses the
     numeric minimiser even where a closed form exists, started from the middle of each side
-    (a check of the closed forms)."""
+    (a check of the closed forms); ``interior`` False leaves out the interior minimiser
+    (kernel_steps.split_step: a check of it, and the baseline of its benchmark)."""
     interval = interval_source(split, contract)
     topology = topology_source(split, contract)
     src = _Source(split, contract)
@@ -163,7 +165,8 @@ def kernel_sources(split: dict, contract, objective, numeric: bool = False) -> t
     if src.pre_reads_step:
         add("            " + call("pre"))
     if len(controls) == 1:
-        split_step(add, call, L, split, contract, objective.key, interval_args[False], numeric)
+        split_step(add, call, L, split, contract, objective.key, interval_args[False], numeric,
+                   interior)
     elif len(controls) == 2:
         nested_step(add, call, L, split, contract, objective.key, interval_args, numeric)
     ends = (("lo1", "hi1"), ("lo", "hi"))[-len(controls):] if controls else ()

@@ -21,16 +21,18 @@ from hessdsl.compile.kernel_parts import (
 
 
 def split_step(add, call, L, split: dict, contract, objective: str,
-                interval_args: list[str], numeric: bool) -> None:
+                interval_args: list[str], numeric: bool, interior: bool = True) -> None:
     """Steps 1 and 2 of one time step with one control: the admissible interval and the
     minimiser; an empty interval makes the design infeasible at this step. Where the rate's
     minimum over its whole domain meets every limit (kernel_parts.interior_minimiser), that
-    is the step's control and the interval is computed only for the traces."""
+    is the step's control and the interval is computed only for the traces (``interior``
+    False: every step computes the interval, as a check and a baseline of that shortcut)."""
     control = contract.controls[0]
     rests = rest_calls(split, "rest", [[j] for j in rest_sets(split)["rest"]])
     single = single_condition(rests)
     general = add
-    if not numeric and interior_minimiser(add, call, split, control, objective, single):
+    if interior and not numeric and \
+            interior_minimiser(add, call, split, control, objective, single):
         add("            if inside:")
         add(f"                {L[control]} = ibest")
         add("                if KEEP:")
