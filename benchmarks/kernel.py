@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 import hessdsl
-from hessdsl.compile import kernel_steps
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.kernel import load_kernel, run_kernel
 from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays
@@ -96,18 +95,28 @@ def _integer(node) -> bool:
         float(node.value).is_integer()
 
 
+def per_call(source: str, ops: dict[str, Counter], name: str) -> Counter:
+    """The operations one call of ``name`` writes, those of the functions it calls included."""
+    inner = Counter(ops[name])
+    for callee, k in operations_called(source, name).items():
+        for o, m in ops[callee].items():
+            inner[o] += k * m
+    return inner
+
+
 def step_totals(source: str, path: str | None = None) -> Counter:
     """The operations a step writes per design, at most (every call site and candidate)."""
     ops, sites = operations(source, path)
     total = Counter()
     for name, n in sites.items():
-        inner = Counter(ops[name])
-        for callee, k in operations_called(source, name).items():
-            for o, m in ops[callee].items():
-                inner[o] += k * m
-        for o, m in inner.items():
+        for o, m in per_call(source, ops, name).items():
             total[o] += n * m
     return total
+
+
+def _row(label: str, calls, counts: Counter) -> None:
+    print(f"  {label:<28} {calls:>5} " + " ".join(f"{counts[o]:>5}" for o in
+                                                 (*TRANSCENDENTAL, "div")))
 
 
 def print_operations(source: str) -> None:
@@ -116,23 +125,12 @@ def print_operations(source: str) -> None:
           "the time loop may call it per step, at most):")
     print(f"  {'function':<28} {'calls':>5} " + " ".join(f"{o:>5}" for o in
                                                       (*TRANSCENDENTAL, "div")))
-    total = Counter()
     for name, n in sorted(sites.items()):
-        inner = Counter(ops[name])
-        for callee, k in operations_called(source, name).items():
-            for o, m in ops[callee].items():
-                inner[o] += k * m
-        for o, m in inner.items():
-            total[o] += n * m
-        print(f"  {name:<28} {n:>5} " + " ".join(f"{inner[o]:>5}" for o in
-                                                (*TRANSCENDENTAL, "div")))
-    print(f"  {'per step and design, at most':<28} {'':>5} " + " ".join(f"{total[o]:>5}" for o in
-                                                            (*TRANSCENDENTAL, "div")))
+        _row(name, n, per_call(source, ops, name))
+    _row("per step and design, at most", "", step_totals(source))
     if "inside = False" in source:
         for path in PATHS:
-            t = step_totals(source, path)
-            print(f"  {'  a sweep, ' + path + ' path':<28} {'':>5} " +
-                  " ".join(f"{t[o]:>5}" for o in (*TRANSCENDENTAL, "div")))
+            _row(f"  a sweep, {path} path", "", step_totals(source, path))
 
 
 def operations_called(source: str, name: str) -> Counter:
@@ -233,12 +231,8 @@ def main() -> None:
 
 def general_sources(group, objective: str) -> tuple[str, ...]:
     """The kernel of ``objective`` without the interior minimiser."""
-    saved = kernel_steps.interior_minimiser
-    kernel_steps.interior_minimiser = lambda *args: False
-    try:
-        return kernel_sources(group.split, group.contract, group.objectives[objective])
-    finally:
-        kernel_steps.interior_minimiser = saved
+    return kernel_sources(group.split, group.contract, group.objectives[objective],
+                          interior=False)
 
 
 if __name__ == "__main__":
