@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import sympy as sp
 
+from hessdsl.compile.symbolic import linear_solution
+
 CONVEX, CONCAVE = 1, -1
 
 
@@ -102,11 +104,10 @@ def _kink(e, var, want: int):
         g = -g  # a holds where g >= 0
     if not _affine(g, var) or var not in g.free_symbols:
         return None
-    slope = sp.diff(g, var)
-    at = sp.solve(g, var)
-    if len(at) != 1:
+    u0 = linear_solution(g, var)  # where g changes sign
+    if u0 is None:
         return None
-    u0 = at[0]
+    slope = sp.diff(g, var)
     if sp.simplify((a - b).subs(var, u0)) != 0:
         return None  # the pieces do not meet: a jump, not a kink
     rise = (sp.diff(a, var) - sp.diff(b, var)).subs(var, u0)  # a's slope less b's, at u0

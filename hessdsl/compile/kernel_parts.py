@@ -177,11 +177,10 @@ def interior_minimiser(add, call, split: dict, control: str, objective: str,
     domain is at a control that meets every limit, and that control, ``ibest``; then it is
     the minimum over the admissible interval too, and the step needs neither the interval
     nor its ends' rates. The candidates are each side's stationary points (not those at the
-    rate's domain's ends) and the kink; that
-    the least of them is the domain's minimum is checked by the slopes just beside it
-    (convex: falling before, rising after); a candidate at the domain's end (no slope beyond
-    it) or beyond a limit (``limits``: the limited variables there) leaves ``inside`` False,
-    and the step takes the general minimiser.
+    rate's domain's ends) and the kink; that the least of them is the domain's minimum is
+    checked by the slopes just beside it (convex: falling before, rising after); a candidate
+    at the domain's end (no slope beyond it) or beyond a limit (``limits``: the limited
+    variables there) leaves ``inside`` False, and the step takes the general minimiser.
     False where there is no such minimiser to write."""
     if f"convex_{objective}" not in split["args"] or objective not in split["closed_form"] or \
             (split["constraints"] and "limits" not in split["args"]):
