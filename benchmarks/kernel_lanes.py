@@ -456,24 +456,42 @@ def lanes(topology: str, kernel: str, sizes: dict, W: int) -> tuple[str, list, d
 ORDER = ("PAR", "S", "EX", "LAM", "TOT", "FAIL")
 
 
-def pack(a: dict, W: int, carried: list, traces: int) -> tuple[np.ndarray, np.ndarray]:
-    """The workspace (tile, slot, lane) and the demand (tile, step, lane), flat; the last
-    design repeated to fill the last tile."""
-    D = a["PAR"].shape[0]
+def tiled(M: np.ndarray, PEM: np.ndarray, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """Designs' rows ``M`` (design, slot) as the flat workspace (tile, slot, lane) and the
+    demand (steps x designs) as (tile, step, lane), flat; the last design repeated to fill
+    the last tile."""
+    D, N = M.shape[0], PEM.shape[0]
     tiles = -(-D // W)
+    M = np.concatenate([M, np.repeat(M[-1:], tiles * W - D, axis=0)])
+    P = np.concatenate([PEM, np.repeat(PEM[:, -1:], tiles * W - D, axis=1)], axis=1)
+    return (M.reshape(tiles, W, -1).transpose(0, 2, 1).ravel(),
+            np.ascontiguousarray(P.T.reshape(tiles, W, N).transpose(0, 2, 1).ravel()))
+
+
+def untiled(WS: np.ndarray, D: int, W: int) -> np.ndarray:
+    """The workspace's rows (design, slot) of its first D designs."""
+    slots = WS.size // (-(-D // W) * W)
+    return WS.reshape(-1, slots, W).transpose(0, 2, 1).reshape(-1, slots)[:D]
+
+
+def in_threads(workers: int, n: int, part) -> None:
+    """``part(a, b)`` on ``workers`` threads, over consecutive shares [a, b) of range(n)."""
+    edges = np.linspace(0, n, workers + 1).astype(int)
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(lambda e: part(*e), zip(edges[:-1], edges[1:], strict=True)))
+
+
+def pack(a: dict, W: int, carried: list, traces: int) -> tuple[np.ndarray, np.ndarray]:
+    """The workspace (tile, slot, lane) and the demand (tile, step, lane) of the kernel's
+    arrays ``a``."""
+    D = a["PAR"].shape[0]
     cols = [a[k] for k in ORDER] + [a["LIM"].transpose(2, 0, 1).reshape(D, -1),
                                     np.zeros((D, len(carried) + traces))]
-    M = np.concatenate([c.astype(float) for c in cols], axis=1)
-    M = np.concatenate([M, np.repeat(M[-1:], tiles * W - D, axis=0)])
-    WS = M.reshape(tiles, W, -1).transpose(0, 2, 1).ravel()
-    P = np.concatenate([a["PEM"], np.repeat(a["PEM"][:, -1:], tiles * W - D, axis=1)], axis=1)
-    return WS, P.T.reshape(tiles, W, -1).transpose(0, 2, 1).ravel()
+    return tiled(np.concatenate([c.astype(float) for c in cols], axis=1), a["PEM"], W)
 
 
 def unpack(WS: np.ndarray, a: dict, W: int, offsets: dict) -> None:
-    D = a["PAR"].shape[0]
-    slots = WS.size // (-(-D // W) * W)
-    M = WS.reshape(-1, slots, W).transpose(0, 2, 1).reshape(-1, slots)[:D]
+    M = untiled(WS, a["PAR"].shape[0], W)
     for k in ("S", "TOT", "FAIL"):
         a[k][:] = M[:, offsets[k]:offsets[k] + a[k].shape[1]]
 
@@ -535,7 +553,6 @@ def main() -> None:
         WS, PEM = pack(a, W, carried, sizes["TR"])
         tiles, N = -(-a["PAR"].shape[0] // W), a["DT"].shape[0]
         per = WS.size // tiles
-        edges = np.linspace(0, tiles, workers + 1).astype(int)
         TR = np.zeros(tiles * sizes["TR"] * W)  # KEEP is off: never written
 
         def part(t0: int, t1: int) -> None:
@@ -543,8 +560,7 @@ def main() -> None:
                           a["KEEP"], TR[t0 * sizes["TR"] * W:t1 * sizes["TR"] * W])
 
         t = time.perf_counter()
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(lambda ab: part(*ab), zip(edges[:-1], edges[1:], strict=True)))
+        in_threads(workers, tiles, part)
         dt = time.perf_counter() - t
         unpack(WS, a, W, offsets)
         return dt, a

@@ -38,13 +38,15 @@ import os
 import sys
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
+import kernel_lanes  # noqa: E402 - benchmarks/kernel_lanes.py: its helpers and tiling
+from kernel_lanes import in_threads, tiled, untiled  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # what the step reads of one pack: design-only values computed once per design (derived)
 PACK = ("Ns", "Np", "n", "inv_n", "inv_Np", "A", "B", "K", "inv_Q", "R25", "Tref", "inv_Tref",
@@ -246,8 +248,6 @@ def load(W: int):
     """The step's module (the scalar twin and the vectorised loop), written to a temporary
     folder with kernel_lanes.py's helpers (hsel, hsqrt: one LLVM select, LLVM's sqrt) as a
     module of their own."""
-    import kernel_lanes  # benchmarks/kernel_lanes.py: its helpers' source
-
     folder = Path(tempfile.mkdtemp(prefix="hess_limit_"))
     (folder / f"{HELPERS}.py").write_text("import math\nimport numba\nimport numpy\n" +
                                           kernel_lanes.HELPERS, encoding="utf-8")
@@ -292,33 +292,22 @@ def main() -> None:
 
     def run_scalar(workers: int) -> tuple[float, np.ndarray, np.ndarray]:
         S, OUT = S0.copy(), np.zeros((D, 2))
-        edges = np.linspace(0, D, workers + 1).astype(int)
         t = time.perf_counter()
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(lambda e: module.scalar(PAR[e[0]:e[1]], S[e[0]:e[1]],
-                                                  PEM[:, e[0]:e[1]], DT, OUT[e[0]:e[1]]),
-                          zip(edges[:-1], edges[1:], strict=True)))
+        in_threads(workers, D, lambda a, b: module.scalar(PAR[a:b], S[a:b], PEM[:, a:b], DT,
+                                                          OUT[a:b]))
         return time.perf_counter() - t, S, OUT
 
     tiles = -(-D // W)
-    pad = tiles * W - D  # the last design repeated to fill the last tile
-    M = np.concatenate([PAR, S0, np.zeros((D, 2))], axis=1)
-    M = np.concatenate([M, np.repeat(M[-1:], pad, axis=0)])
-    P = np.concatenate([PEM, np.repeat(PEM[:, -1:], pad, axis=1)], axis=1)
-    P = np.ascontiguousarray(P.T.reshape(tiles, W, N).transpose(0, 2, 1).ravel())
+    M, P = tiled(np.concatenate([PAR, S0, np.zeros((D, 2))], axis=1), PEM, W)
 
     def run_lanes(workers: int) -> tuple[float, np.ndarray, np.ndarray]:
-        WS = M.reshape(tiles, W, SLOTS).transpose(0, 2, 1).ravel().copy()
-        edges = np.linspace(0, tiles, workers + 1).astype(int)
+        WS = M.copy()
         t = time.perf_counter()
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(lambda e: module.lanes(WS[e[0] * SLOTS * W:e[1] * SLOTS * W],
-                                                 P[e[0] * N * W:e[1] * N * W], DT),
-                          zip(edges[:-1], edges[1:], strict=True)))
+        in_threads(workers, tiles, lambda a, b: module.lanes(WS[a * SLOTS * W:b * SLOTS * W],
+                                                             P[a * N * W:b * N * W], DT))
         dt = time.perf_counter() - t
-        out = WS.reshape(tiles, SLOTS, W).transpose(0, 2, 1).reshape(-1, SLOTS)[:D]
-        at = INPUTS
-        return dt, out[:, at:at + len(STATES)], out[:, at + len(STATES):]
+        out = untiled(WS, D, W)
+        return dt, out[:, INPUTS:INPUTS + len(STATES)], out[:, INPUTS + len(STATES):]
 
     def run_generated(workers: int) -> tuple[float, np.ndarray, np.ndarray]:
         a = kernel_arrays(group, generated, drive)
