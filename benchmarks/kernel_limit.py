@@ -2,9 +2,12 @@
 split written by hand for this one model, once with the design loop innermost (vectorised by
 LLVM) and once as its scalar twin, next to the generated kernel in one process.
 
-    python benchmarks/kernel_limit.py [--repeat 5] [--width 16]
+    python benchmarks/kernel_limit.py [--repeat 5]
 
-Not the product: the physics of models/paper_study.hess (Tremblay cell with temperature, the
+The generated kernel runs as a run runs it (hessdsl.solve.kernel.run_kernel: the vectorised
+kernel of hessdsl.solve.lanes where this processor has it, with the designs it marks solved
+again by the scalar kernel; ``HESS_NO_LANES=1``: the scalar kernel alone). Not the product:
+the physics of models/paper_study.hess (Tremblay cell with temperature, the
 DC-DC converter, the paper's limits) is typed in here by its parameters' names, and only the
 designs with both packs whose sizing holds are solved (the generated kernel too, for its
 times: every one of them, none skipped as a repeat of another's inputs). What is computed
@@ -42,9 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-import kernel_lanes  # noqa: E402 - benchmarks/kernel_lanes.py: its helpers and tiling
-from kernel_lanes import in_threads, tiled, untiled  # noqa: E402
+from hessdsl.solve.lanes import WIDTH, in_threads, tiled, untiled  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,7 +90,7 @@ STEP = '''
 import numba
 import numpy
 
-from kernel_lanes_helpers import hsel, hsqrt
+from hessdsl.compile.lanes_math import hsel, hsqrt
 
 LN2_HI = float.fromhex("0x1.62e42fee00000p-1")
 LN2_LO = float.fromhex("0x1.a39ef35793c76p-33")
@@ -241,16 +242,10 @@ def loops_source(W: int) -> str:
     ]) + "\n"
 
 
-HELPERS = "kernel_lanes_helpers"
-
-
 def load(W: int):
     """The step's module (the scalar twin and the vectorised loop), written to a temporary
-    folder with kernel_lanes.py's helpers (hsel, hsqrt: one LLVM select, LLVM's sqrt) as a
-    module of their own."""
+    folder (hsel, hsqrt: hessdsl.compile.lanes_math's select and square root)."""
     folder = Path(tempfile.mkdtemp(prefix="hess_limit_"))
-    (folder / f"{HELPERS}.py").write_text("import math\nimport numba\nimport numpy\n" +
-                                          kernel_lanes.HELPERS, encoding="utf-8")
     path = folder / "hess_limit_kernel.py"
     path.write_text(STEP + "\n\n" + loops_source(W), encoding="utf-8")
     sys.path.insert(0, str(folder))
@@ -263,7 +258,6 @@ def load(W: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--width", type=int, default=16)
     opts = ap.parse_args()
     import hessdsl
     from hessdsl.compile.kernel_source import kernel_sources
@@ -286,7 +280,7 @@ def main() -> None:
     PAR = derived(par, base["LIM"][:, :, both].transpose(2, 0, 1).reshape(D, -1))
     PEM = np.ascontiguousarray(base["PEM"][:, both])
     S0, DT = base["S"][both].copy(), base["DT"]
-    W = opts.width
+    W = WIDTH
     t = time.perf_counter()
     module = load(W)
 
@@ -298,7 +292,9 @@ def main() -> None:
         return time.perf_counter() - t, S, OUT
 
     tiles = -(-D // W)
-    M, P = tiled(np.concatenate([PAR, S0, np.zeros((D, 2))], axis=1), PEM, W)
+    M = tiled(np.concatenate([PAR, S0, np.zeros((D, 2))], axis=1))
+    P = np.concatenate([PEM, np.repeat(PEM[:, -1:], tiles * W - D, axis=1)], axis=1)
+    P = np.ascontiguousarray(P.T.reshape(tiles, W, N).transpose(0, 2, 1)).ravel()
 
     def run_lanes(workers: int) -> tuple[float, np.ndarray, np.ndarray]:
         WS = M.copy()
@@ -306,7 +302,7 @@ def main() -> None:
         in_threads(workers, tiles, lambda a, b: module.lanes(WS[a * SLOTS * W:b * SLOTS * W],
                                                              P[a * N * W:b * N * W], DT))
         dt = time.perf_counter() - t
-        out = untiled(WS, D, W)
+        out = untiled(WS, D)
         return dt, out[:, INPUTS:INPUTS + len(STATES)], out[:, INPUTS + len(STATES):]
 
     def run_generated(workers: int) -> tuple[float, np.ndarray, np.ndarray]:

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# The kernel with the design loop innermost (hessdsl.solve.lanes) only where a test asks for it
+# (tests/test_lanes.py): elsewhere a sweep of a structure of a test's own would start a build
+# of its library in a process of its own, which competes with the tests for the two cores.
+os.environ.setdefault("HESS_NO_LANES", "1")
 
 
 @pytest.fixture

@@ -2,7 +2,8 @@
 code of every study in models/ and examples/ and of every objective it declares (read by
 hessdsl.compile.cache where the cache folder has none), and the native libraries of each
 study's kernels and vehicle loops for its own objective, built for any processor of this
-platform (``native/``, hessdsl.solve.native.PORTABLE):
+platform (``native/``, hessdsl.solve.native.PORTABLE), and of its kernel with the design loop
+innermost (hessdsl.solve.lanes), for any x86-64-v3 and any x86-64-v4 processor:
 
     python tests/seed.py
 
@@ -38,7 +39,8 @@ DERIVE = """
 import sys
 import hessdsl
 from hessdsl.solve.designs import subset
-from hessdsl.solve.pmp import design_constraint_failures, simulate
+from hessdsl.solve.lanes import lanes_kernel
+from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays, objective_kernel, simulate
 for path, name in zip(sys.argv[1::2], sys.argv[2::2]):
     study = hessdsl.load(path, study_name=name)
     for objective in study.compiled.objectives():
@@ -47,7 +49,13 @@ for path, name in zip(sys.argv[1::2], sys.argv[2::2]):
         # a design whose sizing holds (the cycle of one that fails is not run)
         ok = [d for d, r in enumerate(design_constraint_failures(batch.group)) if r is None]
         one = subset(batch.group, ok[:1] or [0])
-        simulate(one, study.drive(one, batch.cycle), study.compiled.objective)
+        drive = study.drive(one, batch.cycle)
+        simulate(one, drive, study.compiled.objective)
+        # the kernel with the design loop innermost, which a sweep runs (hessdsl.solve.lanes)
+        group, kernel = objective_kernel(one, study.compiled.objective)
+        lanes = lanes_kernel(kernel, kernel_arrays(group, kernel, drive), build=True)
+        if lanes is not None:
+            lanes.build_every_level()
 """
 
 

@@ -16,7 +16,7 @@ import hessdsl
 from hessdsl.compile import cache, objective_code, study
 from hessdsl.compile.kernel_source import KERNEL_ARRAYS, kernel_sources
 from hessdsl.compile.objective_cache import with_objective
-from hessdsl.solve import kernel, native
+from hessdsl.solve import kernel, lanes, native
 from hessdsl.solve.designs import subset
 from hessdsl.solve.kernel import Generated
 from hessdsl.solve.pmp import kernel_arrays
@@ -87,6 +87,10 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
     library is used by one of them."""
     monkeypatch.setattr(native, "build", lambda *a: pytest.fail("built a library here"))
     monkeypatch.setattr(kernel, "_GENERATED", {})  # the vehicles' loops loaded afresh too
+    monkeypatch.setattr(lanes, "_build_apart", lambda *a: pytest.fail("started a build"))
+    monkeypatch.delenv("HESS_NO_LANES", raising=False)
+    lanes.usable.cache_clear()
+    other_levels = set()  # the vectorised kernels' libraries for the other processor levels
     for path, name in shipped_studies():
         loaded = hessdsl.load(path, study_name=name)
         for batch in loaded.batches():
@@ -96,10 +100,26 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
                                            for k in KERNEL_ARRAYS])
             if module.kernel._function(kinds) is not None:  # else numba runs it (recorded)
                 assert np.isfinite(run(module.kernel, arrays)).any(), name
+            try:
+                rewritten = lanes.lanes_source(module.sources, lanes.sizes(arrays))[0]
+            except lanes.Refused:
+                continue
+            for level, _ in lanes.LEVELS:  # the package has the library for each level
+                stem = lanes._library((*module.sources, rewritten), level)._stem(
+                    lanes.KINDS, native.portable(level))
+                record = json.loads((SEED / "native" / f"{stem}.json").read_text())
+                if level != lanes.level() or not lanes.usable():
+                    other_levels.add(record["library"])
+            if lanes.usable():
+                vectorised = lanes.lanes_kernel(module, arrays)
+                left = vectorised.run(arrays, np.arange(1), 1)  # the shipped library ran
+                assert vectorised.native._loaded and all(vectorised.native._loaded.values())
+                assert left[0] or np.isfinite(arrays["TOT"][0]).any(), name
+    lanes.usable.cache_clear()
     records = [json.loads(p.read_text(encoding="utf-8"))
                for p in (empty_cache / "kernels" / "native").glob("*.json")]
     assert records and all(r.get("seeded") for r in records)
-    assert {r["seeded"] for r in records if r["symbol"]} == \
+    assert {r["seeded"] for r in records if r["symbol"]} | other_levels == \
         {p.name for p in (SEED / "native").glob("*.so")}
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from hessdsl.compile import cache
 from hessdsl.compile.kernel_source import module_name
+from hessdsl.solve import lanes
 from hessdsl.solve.native import NativeFunction
 
 # The generated functions that loop over a whole cycle (compile/kernel_source's kernel, the
@@ -53,7 +54,9 @@ def _start_numba() -> None:
 def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
                active: np.ndarray | None = None) -> None:
     """Run the kernel on chunks of designs in threads (it releases the GIL); ``active``
-    (a mask of the n designs, None: all) leaves the others' arrays as they are.
+    (a mask of the n designs, None: all) leaves the others' arrays as they are. A batch of
+    many designs without traces runs in the kernel with the design loop innermost where this
+    processor has the vector units for it (hessdsl.solve.lanes), the same results.
 
     Every array is passed C-contiguous so that one compiled specialisation serves all; the
     demand (steps x designs) is shared, each chunk reading its columns from D0 on (a copy
@@ -64,6 +67,13 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
     workers = workers or min(cap, max(1, len(chosen) // 8))
     keep = bool(arrays["KEEP"])
     traces = arrays["TR"]
+    if not keep and len(chosen) >= lanes.LANES_MIN and lanes.usable() and \
+            (vectorised := lanes.lanes_kernel(module, arrays)) is not None:
+        # the design loop innermost; the designs it marks, again in the scalar kernel below
+        chosen = chosen[vectorised.run(arrays, chosen, workers)]
+        if not chosen.size:
+            return
+        workers = min(workers, max(1, len(chosen) // 8))
 
     def part(a, b):
         sl = slice(a, b)
@@ -118,6 +128,11 @@ class Generated:
             if found.group(1) in NATIVE_ENTRIES:
                 setattr(self, found.group(1),
                         NativeFunction(name, found.group(1), self.compiled))
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        """The modules' sources, in the order they load."""
+        return self._sources
 
     def compiled(self):
         """The module numba compiles (imported from the cache folder on first use)."""

@@ -73,8 +73,6 @@ def machine() -> str:
     model and instruction sets: a cache folder shared by two machines keeps one library per
     processor), Python's version (the library refers to its C API on error paths only) and
     the installed numba and llvmlite that compiled it."""
-    if PORTABLE:
-        return portable()
     cpu = platform.processor()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -90,14 +88,15 @@ def machine() -> str:
 
 
 @functools.cache
-def portable() -> str:
-    """The stamp of a library built for any processor (``PORTABLE``): the operating system,
-    the architecture, Python's minor version and the numba and llvmlite versions."""
+def portable(cpu: str | None = None) -> str:
+    """The stamp of a library built for any processor (``PORTABLE``), or for any of the
+    processor level ``cpu`` (e.g. x86-64-v3): the operating system, the architecture,
+    Python's minor version and the numba and llvmlite versions."""
     from importlib.metadata import version  # on a first run only: 10 ms
 
     return diskcache.digest("portable", platform.system(), platform.machine(),
                             f"{sys.version_info[0]}.{sys.version_info[1]}",
-                            version("numba"), version("llvmlite"))
+                            version("numba"), version("llvmlite"), *([cpu] if cpu else []))
 
 
 def argument_kinds(args) -> tuple | None:
@@ -120,10 +119,13 @@ def argument_kinds(args) -> tuple | None:
 
 class NativeFunction:
     """One entry function of a generated module: the shared library built for the kinds of
-    arguments it is called with, else the numba function ``compiled()`` returns."""
+    arguments it is called with, else the numba function ``compiled()`` returns. A library
+    the package ships is built for any processor of the platform, or of the processor level
+    ``portable_cpu`` where the code needs more (the vectorised kernel: x86-64-v3)."""
 
-    def __init__(self, module_name: str, entry: str, compiled):
+    def __init__(self, module_name: str, entry: str, compiled, portable_cpu: str | None = None):
         self.module_name, self.entry, self.compiled = module_name, entry, compiled
+        self.portable_cpu = portable_cpu
         self._loaded: dict[tuple, object] = {}  # argument kinds -> ctypes function or None
 
     def __call__(self, *args):
@@ -137,6 +139,10 @@ class NativeFunction:
                    _SCALARS[type(a)][1](a) for a in args), ctypes.c_void_p(shapes.ctypes.data))
         return None
 
+    def loads(self, kinds: tuple) -> bool:
+        """Whether a library for ``kinds`` loads here (built now where there is none)."""
+        return self._function(kinds) is not None
+
     def _function(self, kinds: tuple):
         if kinds in self._loaded:
             return self._loaded[kinds]
@@ -148,10 +154,29 @@ class NativeFunction:
     def _stem(self, kinds: tuple, stamp: str) -> str:
         return f"{self.module_name}_{self.entry}_" + diskcache.digest(repr(kinds), stamp)
 
+    def _stamp(self) -> str:
+        return portable(self.portable_cpu) if PORTABLE else machine()
+
+    def built(self, kinds: tuple) -> bool | None:
+        """Whether a library for ``kinds`` is there to load, in the cache folder or in the
+        package (False: a build found that there can be none), without building one; None
+        where none was built yet."""
+        if not diskcache.enabled():
+            return False
+        folder = diskcache.cache_dir() / "kernels" / "native"
+        meta = _record(folder, self._stem(kinds, self._stamp()))
+        if meta is not None and (meta["symbol"] is None or (folder / meta["library"]).is_file()):
+            return meta["symbol"] is not None
+        shipped = cache.seeds()
+        meta = None if shipped is None else \
+            _record(shipped / "native", self._stem(kinds, portable(self.portable_cpu)))
+        return None if meta is None else meta["symbol"] is not None
+
     def _load_or_build(self, kinds: tuple):
         if not diskcache.enabled():
             return None
-        stem, folder = self._stem(kinds, machine()), diskcache.cache_dir() / "kernels" / "native"
+        stem = self._stem(kinds, self._stamp())
+        folder = diskcache.cache_dir() / "kernels" / "native"
         meta = _record(folder, stem)
         if meta is None or (meta["symbol"] is not None and
                             not (folder / meta.get("library", "")).is_file()):  # or removed
@@ -164,7 +189,8 @@ class NativeFunction:
         return function
 
     def _build(self, kinds: tuple, folder: Path, stem: str) -> dict:
-        return build(getattr(self.compiled(), self.entry), kinds, folder, stem)
+        return build(getattr(self.compiled(), self.entry), kinds, folder, stem,
+                     self.portable_cpu)
 
     def _seeded(self, kinds: tuple, folder: Path, stem: str) -> dict | None:
         """The package's library for ``kinds`` (built for any processor), copied into the
@@ -173,7 +199,7 @@ class NativeFunction:
         if shipped is None:
             return None
         seed = shipped / "native"
-        meta = _record(seed, self._stem(kinds, portable()))
+        meta = _record(seed, self._stem(kinds, portable(self.portable_cpu)))
         if meta is None:
             return None
         meta["seeded"] = meta.get("library") or True  # the package's file, for the record
@@ -212,10 +238,12 @@ def _entry_point(folder: Path, meta: dict):
     return function
 
 
-def build(dispatcher, kinds: tuple, folder: Path, stem: str) -> dict:
+def build(dispatcher, kinds: tuple, folder: Path, stem: str,
+          portable_cpu: str | None = None) -> dict:
     """Compile ``dispatcher`` (a numba function) for argument ``kinds`` into a library in
     ``folder`` and write ``stem``.json: the library's file and symbol, or why there is no
-    library (``symbol`` null and ``reason``). Each build's library has a file name of its
+    library (``symbol`` null and ``reason``); ``PORTABLE``, for any processor of the level
+    ``portable_cpu`` (None: of the platform). Each build's library has a file name of its
     own: a process that loaded an earlier one (since removed) would be given that one again
     under its old name."""
     try:
@@ -226,7 +254,8 @@ def build(dispatcher, kinds: tuple, folder: Path, stem: str) -> dict:
     os.close(fd)
     library = Path(name)
     try:
-        meta = {"symbol": _compile(dispatcher, kinds, library), "library": library.name}
+        meta = {"symbol": _compile(dispatcher, kinds, library, portable_cpu),
+                "library": library.name}
     except (OSError, RuntimeError, subprocess.SubprocessError) as e:
         library.unlink(missing_ok=True)
         meta = {"symbol": None, "reason": str(e)}
@@ -253,7 +282,7 @@ def wrapper_source(kinds: tuple) -> str:
             f"    entry({', '.join(call)})\n")
 
 
-def _compile(dispatcher, kinds: tuple, library: Path) -> str:
+def _compile(dispatcher, kinds: tuple, library: Path, portable_cpu: str | None) -> str:
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
         raise RuntimeError("no C compiler (cc) to link a native kernel with")
@@ -273,7 +302,8 @@ def _compile(dispatcher, kinds: tuple, library: Path) -> str:
     function = numba.cfunc(signature, nogil=True, error_model="numpy")(namespace["native"])
     if "NRT_MemInfo_alloc" in (ir := function.inspect_llvm()):
         raise RuntimeError("the code allocates arrays with numba's runtime")
-    cpu, features = (_PORTABLE_CPU.get(platform.machine(), "generic"), "") if PORTABLE else \
+    cpu, features = (portable_cpu or _PORTABLE_CPU.get(platform.machine(), "generic"), "") \
+        if PORTABLE else \
         (ll.get_host_cpu_name(), ll.get_host_cpu_features().flatten())
     machine = ll.Target.from_default_triple().create_target_machine(
         cpu=cpu, features=features, reloc="pic", codemodel="default", opt=3)

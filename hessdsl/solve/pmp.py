@@ -174,16 +174,22 @@ def compiled_objective(group, objective):
     return group.objectives[objective] if isinstance(objective, str) else objective
 
 
+def objective_kernel(group, objective, minimiser: str = "auto"):
+    """``group`` with ``objective`` (an Objective, or a key of ``group.objectives``) as its
+    own, and the kernel that minimises it (hessdsl.solve.kernel.Generated)."""
+    objective = compiled_objective(group, objective)
+    group = with_objective(group, objective)
+    return group, load_kernel(*kernel_sources(group.split, group.contract, objective,
+                                              numeric=minimiser == "numeric"))
+
+
 def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
              keep_traces: bool = False, minimiser: str = "auto") -> Simulation:
     """Run the power split over the whole drive for every design of ``group``, minimising
     ``objective`` (an Objective, or a key of ``group.objectives``) with co-states ``lam``."""
     contract = group.contract
-    objective = compiled_objective(group, objective)
-    group = with_objective(group, objective)
-    sources = kernel_sources(group.split, contract, objective,
-                             numeric=minimiser == "numeric")
-    module = load_kernel(*sources)
+    group, module = objective_kernel(group, objective, minimiser)
+    sources = module.sources
     arrays = kernel_arrays(group, module, drive, lam, keep_traces)
     n, steps, constraints = group.n, len(drive.dt), group.split["constraints"]
     reasons = design_constraint_failures(group)
