@@ -107,7 +107,10 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
             for level, _ in lanes.LEVELS:  # the package has the library for each level
                 stem = lanes._library((*module.sources, rewritten), level)._stem(
                     lanes.KINDS, native.portable(level))
-                record = json.loads((SEED / "native" / f"{stem}.json").read_text())
+                shipped = SEED / "native" / f"{stem}.json"
+                assert shipped.exists(), f"{name}: no vectorised kernel for {level} in the " \
+                    "seed (compile/kernel_lanes or lanes_math changed?): run python tests/seed.py"
+                record = json.loads(shipped.read_text())
                 if level != lanes.level() or not lanes.usable():
                     other_levels.add(record["library"])
             if lanes.usable():
