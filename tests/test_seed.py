@@ -87,6 +87,7 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
     library is used by one of them."""
     monkeypatch.setattr(native, "build", lambda *a: pytest.fail("built a library here"))
     monkeypatch.setattr(kernel, "_GENERATED", {})  # the vehicles' loops loaded afresh too
+    monkeypatch.setattr(lanes, "_KERNELS", {})  # the vectorised kernels' libraries too
     monkeypatch.setattr(lanes, "_build_apart", lambda *a: pytest.fail("started a build"))
     monkeypatch.delenv("HESS_NO_LANES", raising=False)
     lanes.usable.cache_clear()
