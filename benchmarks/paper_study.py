@@ -18,7 +18,9 @@ value edit (one cell's R25: that cell's pair solved, the others read back; and a
 with nothing read back) and two after structural edits (an equation added to that cell,
 then the equation changed: the second finds the admissible interval's and the rate's compiled
 code in numba's cache), each also as a ratio to the naive baseline's time for the whole
-study. In this process no design is read back.
+study, and how long the vectorised kernel's build that a run started apart went on after it
+(hessdsl.solve.lanes; waited for before the next run). In this process no design is read
+back.
 """
 
 from __future__ import annotations
@@ -159,7 +161,18 @@ def hess_run(folder: Path, cache: Path, **environment: str) -> dict:
     wall = time.perf_counter() - t
     if proc.returncode != 0:
         raise SystemExit(proc.stderr)
-    return {"wall": wall, **json.loads(proc.stdout.strip().splitlines()[-1])}
+    return {"wall": wall, "apart": built_apart(cache),
+            **json.loads(proc.stdout.strip().splitlines()[-1])}
+
+
+def built_apart(cache: Path) -> float:
+    """Seconds waited after a run for the vectorised kernel's build it started in a process
+    of its own (hessdsl.solve.lanes: a lock file while it runs), so that it does not share
+    the cores with the next run."""
+    t = time.perf_counter()
+    while list((cache / "lanes-build").glob("*.lock")) and time.perf_counter() - t < 600:
+        time.sleep(0.2)
+    return time.perf_counter() - t
 
 
 def edit(path: Path, old: str, new: str) -> None:
@@ -195,11 +208,13 @@ def process_runs(study: Path, naive_total: float) -> None:
           f"{naive_total:,.0f} s)")
     stages = ("imports", "parse", "elaborate", "compile", "vehicle", "solve")
     print(f"{'run':<28} {'wall s':>7} {'vs naive':>9} {'sympy':>6} {'numba':>6}  "
-          + " ".join(f"{s:>9}" for s in stages))
+          + " ".join(f"{s:>9}" for s in stages) + f" {'then apart':>10}")
     for name, r in runs:
         print(f"{name:<28} {r['wall']:>7.2f} {naive_total / r['wall']:>8,.0f}x "
               f"{'yes' if r['sympy'] else 'no':>6} {'yes' if r['numba'] else 'no':>6}  "
-              + " ".join(f"{r.get(s, 0.0):>9.3f}" for s in stages))
+              + " ".join(f"{r.get(s, 0.0):>9.3f}" for s in stages) + f" {r['apart']:>10.1f}")
+    print("then apart: seconds the vectorised kernel's build, started by the run in a process "
+          "of its own, went on after it (waited for before the next run)")
 
 
 def main() -> None:
