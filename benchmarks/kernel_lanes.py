@@ -3,9 +3,9 @@ sweep runs, hessdsl.solve.lanes) against the scalar kernel, in one process.
 
     python benchmarks/kernel_lanes.py [--study FILE] [--general] [--repeat 5] [--remarks]
 
-The product's path: the interior minimiser's steps vectorised, the designs the kernel marks
-(a step whose minimum is not inside every limit) solved again by the scalar kernel, their
-time included and shown apart. ``--general`` rewrites the kernel without the interior
+The product's path: the interior minimiser's steps vectorised, the general minimiser called
+lane by lane for the steps whose interior minimum is not inside every limit. ``--general``
+rewrites the kernel without the interior
 minimiser instead (every step's admissible interval and general minimiser as selects: a probe
 of that shape, not what a run does). Each figure is the best of ``--repeat`` runs on one
 thread and on every core, on the designs whose sizing holds (those a run solves, before
@@ -67,7 +67,6 @@ def main() -> None:
         sys.exit("the rewrite does not take this kernel (a loop in its step)")
     print(f"vectorised kernel rewritten and built in {time.perf_counter() - t:.1f} s "
           f"(tiles of {lanes.WIDTH}; its library cached: a second run finds it)")
-    run = lanes.Lanes.run
 
     def scalar(workers: int) -> tuple[float, dict]:
         a = fresh()
@@ -75,25 +74,11 @@ def main() -> None:
         run_kernel(module, a, a["PAR"].shape[0], workers, np.isin(np.arange(group.n), sized))
         return time.perf_counter() - t, a
 
-    def product(workers: int) -> tuple[float, float, int, dict]:
-        """Whole time, the vectorised kernel's share, the designs it marked, the arrays."""
-        a, split = fresh(), {}
-
-        def timed(self, arrays, chosen, w):
-            t = time.perf_counter()
-            left = run(self, arrays, chosen, w)
-            split.update(time=time.perf_counter() - t, marked=int(left.sum()))
-            return left
-
-        lanes.Lanes.run = timed
-        try:
-            t = time.perf_counter()
-            run_kernel(module, a, a["PAR"].shape[0], workers,
-                       np.isin(np.arange(group.n), sized))
-            whole = time.perf_counter() - t
-        finally:
-            lanes.Lanes.run = run
-        return whole, split["time"], split["marked"], a
+    def product(workers: int) -> tuple[float, dict]:
+        a = fresh()
+        t = time.perf_counter()
+        run_kernel(module, a, a["PAR"].shape[0], workers, np.isin(np.arange(group.n), sized))
+        return time.perf_counter() - t, a
 
     def off(fn, *args):
         os.environ["HESS_NO_LANES"] = "1"
@@ -111,15 +96,13 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     for workers in sorted({1, os.cpu_count() or 1}):
         ts, a0 = min((off(scalar, workers) for _ in range(opts.repeat)), key=lambda r: r[0])
-        tl, tv, marked, a1 = min((product(workers) for _ in range(opts.repeat)),
-                                 key=lambda r: r[0])
+        tl, a1 = min((product(workers) for _ in range(opts.repeat)), key=lambda r: r[0])
         same = all(np.array_equal(a0[k].view(np.uint64), a1[k].view(np.uint64))
                    for k in ("TOT", "S", "FAIL"))
         print(f"{workers} thread{'s' if workers > 1 else ' '}: scalar {ts * 1e3:7.1f} ms "
               f"({ts / cells * 1e9:5.1f} ns per step and design), vectorised {tl * 1e3:7.1f} ms "
-              f"({tl / cells * 1e9:5.1f} ns; its kernel {tv * 1e3:.1f} ms, then {marked} marked "
-              f"designs in the scalar kernel {(tl - tv) * 1e3:.1f} ms), {ts / tl:.2f}x; "
-              f"totals, states and failures {'identical to the bit' if same else 'DIFFER'}")
+              f"({tl / cells * 1e9:5.1f} ns), {ts / tl:.2f}x; totals, states and failures "
+              f"{'identical to the bit' if same else 'DIFFER'}")
 
 
 if __name__ == "__main__":

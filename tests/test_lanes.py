@@ -1,7 +1,8 @@
 """The kernel with the design loop innermost (hessdsl.compile.kernel_lanes, hessdsl.solve.lanes):
-the scalar kernel's totals, states and failures to the bit, the designs it marks solved again
-by the scalar kernel, its library built in a process of its own while a run takes the scalar
-kernel, and no rewrite where the step has a loop of its own."""
+the scalar kernel's totals, states and failures to the bit (its general minimiser, for the
+steps whose interior minimum is not inside every limit, called lane by lane), its library
+built in a process of its own while a run takes the scalar kernel, and no rewrite where the
+step has a loop of its own."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pytest
 import hessdsl
 from hessdsl.solve import lanes
 from hessdsl.solve.kernel import run_kernel
-from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays, objective_kernel
+from hessdsl.solve.pmp import kernel_arrays, objective_kernel
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "models" / "paper_study.hess"
@@ -37,13 +38,12 @@ def lanes_on(monkeypatch):
 
 @pytest.fixture
 def spied(monkeypatch):
-    """Each Lanes.run of this process: (designs given, designs it marked)."""
+    """Each Lanes.run of this process: the designs it was given."""
     calls, run = [], lanes.Lanes.run
 
     def spy(self, arrays, chosen, workers):
-        left = run(self, arrays, chosen, workers)
-        calls.append((len(chosen), int(left.sum())))
-        return left
+        run(self, arrays, chosen, workers)
+        calls.append(len(chosen))
 
     monkeypatch.setattr(lanes.Lanes, "run", spy)
     return calls
@@ -75,10 +75,9 @@ def scalar_bits(module, fresh, n: int, monkeypatch) -> dict:
 
 
 def test_every_paper_design_gets_the_scalar_kernels_bits(lanes_on, spied, monkeypatch):
-    """All 303 designs of the paper study (one-pack designs and sizings that fail included):
-    the vectorised kernel marks the designs whose steps leave the interior minimiser, the
-    scalar kernel solves those again, and every total, state and failure is the scalar
-    kernel's to the bit, on one thread and on two."""
+    """All 303 designs of the paper study (one-pack designs, whose every step takes the
+    general minimiser, and sizings that fail included): every total, state and failure is
+    the scalar kernel's to the bit, on one thread and on two."""
     group, module, fresh = case(PAPER)
     theirs = scalar_bits(module, fresh, group.n, monkeypatch)
     assert lanes.lanes_kernel(module, fresh(), build=True) is not None
@@ -88,19 +87,15 @@ def test_every_paper_design_gets_the_scalar_kernels_bits(lanes_on, spied, monkey
         mine = bits(arrays)
         for k in RESULTS:
             np.testing.assert_array_equal(mine[k], theirs[k], err_msg=k)
-    assert [n for n, _ in spied] == [group.n, group.n]
-    marked = spied[0][1]
-    assert 0 < marked < group.n // 4, marked  # γ = 0 and 1 (one pack) at least, not most
-    # the designs that fail their sizing are marked too (their cycle is not run by a study)
-    failing = sum(r is not None for r in design_constraint_failures(group))
-    assert marked >= failing
+    assert spied == [group.n, group.n]
+    assert not fresh()["EX"].all()  # one-pack designs among them: the general minimiser ran
 
 
 def test_a_sweep_whose_limits_bind_is_the_scalar_kernels_to_the_bit(lanes_on, spied,
                                                                   monkeypatch):
-    """tests/data/interior/tight.hess over 91 values of γ: its current limits bind on some
-    step of every design, so the vectorised kernel marks them all and the scalar kernel
-    solves each again; the results are the scalar kernel's."""
+    """tests/data/interior/tight.hess over 91 values of γ: its current limits bind on many
+    steps of every design, whose control the general minimiser sets; the results are the
+    scalar kernel's."""
     study = hessdsl.load(TIGHT, gamma=[round(0.05 + 0.01 * i, 12) for i in range(91)])
     [batch] = study.batches()
     group, module = objective_kernel(batch.group, "energy")
@@ -113,8 +108,7 @@ def test_a_sweep_whose_limits_bind_is_the_scalar_kernels_to_the_bit(lanes_on, sp
     run_kernel(module, mine, group.n, 2)
     for k in RESULTS:
         np.testing.assert_array_equal(bits(mine)[k], theirs[k], err_msg=k)
-    [(n, marked)] = spied
-    assert n == marked == group.n == 91
+    assert spied == [group.n] == [91]
 
 
 def test_hexp_rounds_as_libm_does():
@@ -187,7 +181,7 @@ def test_a_users_own_structure_builds_its_vectorised_kernel_apart(lanes_on, spie
     assert not list(builds.iterdir()), "the vectorised kernel's build did not end"
     code, out, err = run_cli("run", OWN, "--json", second)
     assert code == 0, err
-    [(n, marked)] = spied
-    assert n >= lanes.LANES_MIN and marked < n
+    [n] = spied
+    assert n >= lanes.LANES_MIN
     assert without_timing(json.loads(first.read_text())) == \
         without_timing(json.loads(second.read_text()))

@@ -116,9 +116,9 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
                     other_levels.add(record["library"])
             if lanes.usable():
                 vectorised = lanes.lanes_kernel(module, arrays)
-                left = vectorised.run(arrays, np.arange(1), 1)  # the shipped library ran
+                vectorised.run(arrays, np.arange(1), 1)  # the shipped library ran
                 assert vectorised.native._loaded and all(vectorised.native._loaded.values())
-                assert left[0] or np.isfinite(arrays["TOT"][0]).any(), name
+                assert np.isfinite(arrays["TOT"][0]).any(), name
     lanes.usable.cache_clear()
     records = [json.loads(p.read_text(encoding="utf-8"))
                for p in (empty_cache / "kernels" / "native").glob("*.json")]

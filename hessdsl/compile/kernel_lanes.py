@@ -4,11 +4,13 @@ whose step has no loop of its own (one control with closed-form candidates; the 
 iterations and two nested controls are refused, and run in the scalar kernel).
 
 Where the scalar kernel has the interior minimiser (compile/kernel_parts.interior_minimiser),
-only that path is kept: a step whose minimum is not inside every limit marks the design
-(``LEFT``) instead of taking the general minimiser, and hessdsl.solve.lanes solves the designs
-so marked again with the scalar kernel. Every other design's totals, states and failures are
-the scalar kernel's to the bit: the same operations in the same order, ``exp`` as libm rounds
-it (compile/lanes_math.hexp). What LLVM's loop vectoriser needs, each found from its remarks
+each step runs in three loops over a tile's lanes (``_phases``): up to the interior minimum,
+vectorised; the general minimiser for each lane whose interior minimum is not inside every
+limit, one lane at a time, calling the scalar kernel's own functions (the admissible
+interval, the candidates' rates); the rest of the step, vectorised. The values one loop hands
+the next are slots of the workspace. Every design's totals, states and failures are the
+scalar kernel's to the bit: the same operations in the same order, ``exp`` as libm rounds it
+(compile/lanes_math.hexp). What LLVM's loop vectoriser needs, each found from its remarks
 (benchmarks/kernel_lanes.py ``--remarks``):
 
 - the designs in tiles of a width known when compiling (``WIDTH``, >= 16: a shorter loop
@@ -41,7 +43,8 @@ from hessdsl.compile.kernel_source import module_name
 # designs per tile: the lanes of the vectorised loop (8 doubles a vector with AVX-512) twice
 WIDTH = 16
 # the per-design arrays of the scalar kernel in the workspace, in this order, then each limit's
-# two bounds (LIM), the design's mark (LEFT) and the values carried from step to step (CARRY)
+# two bounds (LIM), the step's demand (DEM) and the values carried from step to step and from
+# one loop over the lanes to the next (CARRY)
 ROWS = ("PAR", "S", "EX", "LAM", "TOT", "FAIL")
 _HELPERS = Path(__file__).with_name("lanes_math.py")
 
@@ -151,7 +154,10 @@ def exposed(stmts, defined):
             for t in targets:
                 defined |= {n.id for n in ast.walk(t) if isinstance(n, ast.Name) and
                             isinstance(n.ctx, ast.Store)}
-        else:
+        elif isinstance(s, ast.For):  # its body may not run: it defines nothing after it
+            reads |= _names(s.iter, ast.Load) - defined
+            reads |= exposed(s.body, defined | _names(s.target, ast.Store))[0]
+        elif not isinstance(s, (ast.Continue, ast.Break)):
             raise Refused(f"a statement the rewrite does not know: {ast.unparse(s)[:60]}")
     return reads, defined
 
@@ -171,7 +177,7 @@ class _Tile(ast.NodeTransformer):
             if not isinstance(e, ast.Constant):
                 raise Refused(f"a slot that is not a constant: {ast.unparse(node)}")
             return e.value
-        if a in ("PAR", "S", "EX", "LAM", "TOT", "FAIL", "LEFT", "CARRY"):
+        if a in ("PAR", "S", "EX", "LAM", "TOT", "FAIL", "CARRY"):
             if ast.unparse(idx[0]) != "d":
                 raise Refused(ast.unparse(node))
             slot = self.offsets[a] + const(idx[1])
@@ -321,32 +327,32 @@ def _without_traces(stmts):
     return out
 
 
-def _interior_only(step):
-    """The step with the general minimiser replaced by the design's mark: ``if inside: u =
-    ibest ... else: <general>`` becomes ``if inside: u = ibest else: u = 0.0; LEFT[d, 0] =
-    1.0`` (the design is solved again by the scalar kernel); ``ibest`` given a value on every
-    path. The step as it is where it has no interior minimiser."""
+def _phases(step):
+    """The step as the loops over a tile's lanes that run it in turn, each (statements,
+    vectorised): where the step has the interior minimiser (``if inside: u = ibest ... else:
+    <general minimiser>``), the step up to the interior minimum (every lane), the general
+    minimiser for each lane whose minimum is not inside every limit (one lane at a time, its
+    functions called as the scalar kernel calls them) and the rest of the step (every lane);
+    else the whole step, vectorised."""
     for i, s in enumerate(step):
         if isinstance(s, ast.If) and isinstance(s.test, ast.Name) and s.test.id == "inside":
-            first = s.body[0]
-            if not (isinstance(first, ast.Assign) and ast.unparse(first.value) == "ibest"):
+            if not all(isinstance(x, ast.Assign) and ast.unparse(x.value) == "ibest"
+                       for x in s.body):
                 raise Refused("an interior minimiser the rewrite does not know")
-            control = ast.unparse(first.targets[0])
-            s.body = [first]
-            s.orelse = ast.parse(f"{control} = 0.0\nLEFT[d, 0] = 1.0").body
             start = next(j for j, x in enumerate(step) if isinstance(x, ast.Assign) and
                          ast.unparse(x) == "inside = False")
-            return step[:start + 1] + ast.parse("ibest = 0.0").body + step[start + 1:i] + \
-                [s] + step[i + 1:]
-    return step
+            first = step[:start + 1] + ast.parse("ibest = 0.0").body + step[start + 1:i]
+            return [(first + s.body, True), (s.orelse, False), (step[i + 1:], True)]
+    return [(step, True)]
 
 
 def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, list, dict]:
     """The module of the kernel ``sources`` (a kernel's modules, the kernel last) with the
     design loop innermost, in tiles of WIDTH designs, for the per-design arrays' ``sizes``
-    (ROWS and LIM: each array's columns): its source, the names carried from step to step and
-    each array's first slot (``offsets``; ``slots``: the workspace's slots per design).
-    Refused where the step has a loop of its own."""
+    (ROWS and LIM: each array's columns): its source, the names kept in the workspace from
+    one loop over the lanes to the next (``carried``: from step to step and from phase to
+    phase, see _phases) and each array's first slot (``offsets``; ``slots``: the workspace's
+    slots per design). Refused where the vectorised step has a loop of its own."""
     W = WIDTH
     trees = [ast.parse(source) for source in sources]
     defs = {f.name: f for tree in trees for f in tree.body
@@ -363,18 +369,26 @@ def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, list, dict
         raise Refused("statements after the time loop")
     counter = itertools.count()
     prelude = [_Powers().visit(s) for s in unroll(inline(prelude, defs, counter))]
-    step = [_Powers().visit(s) for s in
-            unroll(inline(_interior_only(loop_k.body), defs, counter))]
+    phases = [([_Powers().visit(s) for s in unroll(inline(p, defs, counter))] if vector else p,
+               vector) for p, vector in _phases(loop_k.body)]
     pre_defined = exposed(prelude, head_names | {"d"})[1]
-    reads, _ = exposed(step, head_names | {"k", "d"})
-    assigned_in_step = _names(ast.Module(step, []), ast.Store)
-    carried = sorted(reads & assigned_in_step)
-    constant = (reads - assigned_in_step) & _names(ast.Module(prelude, []), ast.Store)
-    everywhere = _names(ast.Module(prelude + step, []), ast.Store)
-    missing = ((reads - pre_defined) & everywhere) - head_names
+    assigned = set().union(*(_names(ast.Module(p, []), ast.Store) for p, _ in phases))
+    # read before assigned: in the step as one (from the step before), in each phase's loop
+    defined, step_reads = head_names | {"k", "d"}, set()
+    for p, _ in phases:
+        r, defined = exposed(p, defined)
+        step_reads |= r
+    # (the general minimiser's loop reads ``inside``: which lanes it runs for)
+    phase_reads = [exposed(p, head_names | {"k", "d"})[0] | (set() if vector else {"inside"})
+                   for p, vector in phases]
+    carried = sorted(set().union(*phase_reads) & assigned)
+    constant = (set().union(*phase_reads) - assigned) & _names(ast.Module(prelude, []),
+                                                               ast.Store)
+    everywhere = _names(ast.Module(prelude, []), ast.Store) | assigned
+    missing = ((step_reads - pre_defined) & everywhere) - head_names
     if missing:
         raise Refused(f"read before assigned: {sorted(missing)}")
-    # the prelude again inside the step loop, for the values that do not change over the steps
+    # the prelude again inside each loop over the lanes, for the values constant over the steps
     loads = []
     for s in prelude:
         tgt = _names(s, ast.Store) if isinstance(s, ast.Assign) else set()
@@ -383,25 +397,32 @@ def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, list, dict
                 raise Refused("a constant computed from a carried value")
             loads.append(s)
     offsets, at = {}, 0
-    for a in (*ROWS, "LIM", "LEFT", "DEM", "CARRY"):
+    for a in (*ROWS, "LIM", "DEM", "CARRY"):
         offsets[a] = at
-        at += {"LEFT": 1, "DEM": 1, "CARRY": len(carried)}.get(a) or sizes[a]
+        at += {"DEM": 1, "CARRY": len(carried)}.get(a) or sizes[a]
     offsets["slots"] = at
     T = _Tile(offsets, W)
-    loads = [ast.parse(ast.unparse(s)).body[0] for s in loads]
-    store = [ast.parse(f"CARRY[d, {j}] = {v}").body[0] for j, v in enumerate(carried)]
-    flags = {t.id for s in ast.walk(ast.Module(prelude + step, [])) if isinstance(s, ast.Assign)
-             and isinstance(s.value, ast.Constant) and isinstance(s.value.value, bool)
-             for t in s.targets if isinstance(t, ast.Name)}
-    fetch = [ast.parse(f"{v} = CARRY[d, {j}] != 0.0" if v in flags else f"{v} = CARRY[d, {j}]"
-                       ).body[0] for j, v in enumerate(carried)]
+    slot = {v: j for j, v in enumerate(carried)}
+    flags = {t.id for s in ast.walk(ast.Module(prelude + [x for p, _ in phases for x in p], []))
+             if isinstance(s, ast.Assign) and isinstance(s.value, ast.Constant)
+             and isinstance(s.value.value, bool) for t in s.targets if isinstance(t, ast.Name)}
+
+    def fetch(names) -> list:
+        return [T.visit(ast.parse(f"{v} = CARRY[d, {slot[v]}] != 0.0" if v in flags else
+                                  f"{v} = CARRY[d, {slot[v]}]").body[0]) for v in sorted(names)]
+
+    def store(names) -> list:
+        return [T.visit(ast.parse(f"CARRY[d, {slot[v]}] = {v}").body[0]) for v in sorted(names)]
+
+    def text(stmts, indent: str) -> list[str]:
+        return [indent + ast.unparse(s).replace("\n", "\n" + indent) for s in stmts]
+
     ex = [ast.parse(f"{v} = {v} != 0.0").body[0] for s in prelude if isinstance(s, ast.Assign)
           and ast.unparse(s.value).startswith("EX[") for v in _names(s, ast.Store)]
+    loads = [T.visit(ast.parse(ast.unparse(s)).body[0]) for s in _with(loads, ex)]
+    pre_store = store(pre_defined & set(carried))
     prelude = [_Selects().visit(T.visit(s)) for s in _with(prelude, ex)]
-    loads = [T.visit(s) for s in _with(loads, ex)]
-    step = [T.visit(s) for s in step]
-    store = [T.visit(s) for s in store]
-    fetch = [T.visit(s) for s in fetch]
+
     def gather(indent: str, row: str) -> list[str]:
         """The tile's demand at step ``row`` into its slot, from each lane's column."""
         return [f"{indent}for w in range(numpy.uint64({W})):",
@@ -413,16 +434,23 @@ def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, list, dict
              "    NC = numpy.uint64(PEM.shape[0] // N)",
              f"    for t in range(WS.shape[0] // {at * W}):",
              f"        tile = numpy.uint64(t * {at * W})", *gather("        ", "0"),
-             f"        for w in range(numpy.uint64({W})):", "            tw = tile + w"]
-    lines += ["            " + ast.unparse(s).replace("\n", "\n            ")
-              for s in prelude + store]
-    lines += ["        for k in range(N):", "            dt_k = DT[k]",
-              *gather("            ", "k"), f"            for w in range(numpy.uint64({W})):",
-              "                tw = tile + w"]
+             f"        for w in range(numpy.uint64({W})):", "            tw = tile + w",
+             *text(prelude + pre_store, "            "),
+             "        for k in range(N):", "            dt_k = DT[k]", *gather("            ", "k")]
     known = set(carried) | constant | {"k", "d", "tw", "tile", "t", "w", "N"}
-    step = [_Selects().visit(_Bools().visit(x)) for x in _Flat().run(step, known)]
-    lines += ["                " + ast.unparse(s).replace("\n", "\n                ")
-              for s in loads + fetch + step + store]
+    for (p, vector), reads in zip(phases, phase_reads, strict=True):
+        mine = _names(ast.Module(p, []), ast.Store) & set(carried)
+        lines += [f"            for w in range(numpy.uint64({W})):",
+                  "                tw = tile + w"]
+        p = [T.visit(s) for s in p]
+        if vector:
+            p = [_Selects().visit(_Bools().visit(x)) for x in _Flat().run(p, known)]
+            lines += text(loads + fetch(reads & set(carried)) + p + store(mine), "                ")
+        else:  # the lanes whose interior minimum is not inside every limit, one at a time
+            lines += text(fetch({"inside"}), "                ")
+            lines += ["                if not inside:"]
+            lines += text(loads + fetch(reads & set(carried) - {"inside"}) + p + store(mine),
+                          "                    ")
     code = "\n".join(lines).replace("math.sqrt(", "hsqrt(").replace("math.exp(", "hexp(")
     helpers = hashlib.sha256(_HELPERS.read_bytes()).hexdigest()[:16]
     source = "\n".join([

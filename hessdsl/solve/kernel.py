@@ -69,11 +69,8 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
     traces = arrays["TR"]
     if not keep and len(chosen) >= lanes.LANES_MIN and lanes.usable() and \
             (vectorised := lanes.lanes_kernel(module, arrays)) is not None:
-        # the design loop innermost; the designs it marks, again in the scalar kernel below
-        chosen = chosen[vectorised.run(arrays, chosen, workers)]
-        if not chosen.size:
-            return
-        workers = min(workers, max(1, len(chosen) // 8))
+        vectorised.run(arrays, chosen, workers)  # the design loop innermost
+        return
 
     def part(a, b):
         sl = slice(a, b)

@@ -3,10 +3,7 @@ batch of many designs, no traces kept, a processor whose vector units it was bui
 
 The designs are packed into the flat workspace the rewritten kernel reads (tiles of WIDTH
 designs, one slot per value and lane), the tiles shared out to threads, and the results
-unpacked into the scalar kernel's arrays. A design the kernel marks (a step whose minimum
-is not inside every limit: the scalar kernel's general minimiser, which this kernel does not
-have) is solved again, from its inputs, by the scalar kernel; every other design's results
-are the scalar kernel's to the bit (tests/test_lanes.py).
+unpacked into the scalar kernel's arrays: the scalar kernel's to the bit (tests/test_lanes.py).
 
 Its first compile takes numba 10-20 s, more than the scalar kernel's whole sweep, so a run
 never waits for it: where its library is not built yet (in the cache folder, or shipped with
@@ -125,9 +122,8 @@ class Lanes:
         for name, _ in LEVELS:
             _library(self.sources, name).loads(KINDS)
 
-    def run(self, arrays: dict, chosen: np.ndarray, workers: int) -> np.ndarray:
-        """Solve the designs ``chosen`` in place; which of them the kernel marked (their
-        results are not written: they are solved again by the scalar kernel)."""
+    def run(self, arrays: dict, chosen: np.ndarray, workers: int) -> None:
+        """Solve the designs ``chosen`` in place."""
         off, slots = self.offsets, self.offsets["slots"]
         rows = np.zeros((len(chosen), slots))
         for k in ROWS:
@@ -146,10 +142,8 @@ class Lanes:
         in_threads(workers, tiles, lambda a, b: self.native(
             ws[a * per:b * per], pem, col[a * WIDTH:b * WIDTH], dt))
         done = untiled(ws, len(chosen))
-        left = done[:, off["LEFT"]] != 0.0
         for k in RESULTS:
-            arrays[k][chosen[~left]] = done[~left, off[k]:off[k] + arrays[k].shape[1]]
-        return left
+            arrays[k][chosen] = done[:, off[k]:off[k] + arrays[k].shape[1]]
 
 
 def tiled(rows: np.ndarray) -> np.ndarray:
