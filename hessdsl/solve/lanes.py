@@ -85,6 +85,8 @@ def lanes_kernel(module, arrays: dict, build: bool = False):
     where the rewrite refuses the kernel, where no library can be built (no C compiler), and
     while a process of its own builds it. The rewrite (0.1-0.4 s) is kept in the cache
     folder, keyed by the kernel's sources, the sizes and the rewrite's own code."""
+    if not diskcache.enabled():  # no cache folder for its library: numba on every run
+        return None
     key = diskcache.digest(*module.sources, repr(sorted(sizes(arrays).items())), _CODE)
     if key not in _KERNELS:
         made = diskcache.load_pickle("lanes", key)
@@ -97,7 +99,7 @@ def lanes_kernel(module, arrays: dict, build: bool = False):
         _KERNELS[key] = None if isinstance(made, str) else \
             Lanes((*module.sources, made[0]), made[2])
     lanes = _KERNELS[key]
-    if lanes is None or not diskcache.enabled():  # without a cache folder, numba every run
+    if lanes is None:
         return None
     if build:
         return lanes if lanes.native.loads(KINDS) else None
