@@ -28,7 +28,7 @@ import numpy as np
 import hessdsl
 from hessdsl.compile.kernel_source import kernel_sources
 from hessdsl.solve.kernel import load_kernel, run_kernel
-from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays
+from hessdsl.solve.pmp import design_constraint_failures, kernel_arrays, objective_kernel
 from hessdsl.solve.reuse import SolvedDesigns
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -158,11 +158,10 @@ def main() -> None:
     opts = ap.parse_args()
     study = hessdsl.load(opts.study)
     batches = []
-    for b in study.batches():
-        drive = study.drive(b.group, b.cycle)  # loads (or compiles) the vehicle's loop
-        sources = kernel_sources(b.group.split, b.group.contract,
-                                 b.group.objectives[opts.objective])
-        batches.append((b.group, drive, load_kernel(*sources)))
+    for b in study.batches(opts.objective):  # each group with that objective's functions
+        group, module = objective_kernel(b.group, opts.objective)
+        drive = study.drive(group, b.cycle)  # loads (or compiles) the vehicle's loop
+        batches.append((group, drive, module))
 
     def demand() -> float:
         t = time.perf_counter()
@@ -203,7 +202,7 @@ def main() -> None:
     print(f"{designs} designs x {cells // designs} steps, objective {opts.objective}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"vehicle demand (compiled loop): {vehicle * 1e3:8.1f} ms")
-    print_operations("\n".join(sources))
+    print_operations("\n".join(batches[-1][2].sources))
     for which, only in shares.items():
         print(f"kernel on {which}:")
         for workers in sorted({1, os.cpu_count() or 1}):
