@@ -344,15 +344,24 @@ def _advance(src: _Source, add, chosen: list[str]) -> None:
             trace_src[f"{t}_{st.name}"] = f"{L[st.var(member)]} if on_{j} else {absent}"
     for t, name in enumerate(trace_names(contract)):
         add(f"                TR[{t}, k, d] = {trace_src[name]}")
+    gates = []
     for j, s in enumerate(src.states):
         owner = contract.store_of(s)
-        gate = f"on_{src.index[owner.name]}" if owner else "True"
-        add(f"            if {gate}:")
+        gates.append(f"on_{src.index[owner.name]}" if owner else "True")
+        add(f"            if {gates[j]}:")
         add(f"                {L[s]} = {L[s]} + dt * {L['der(' + s + ')']}")
-        add(f"                if FAIL[d, 5] < 0 and not math.isfinite({L[s]}):")
-        add("                    FAIL[d, 5] = k")
-        add(f"                    FAIL[d, 6] = {j}")
         add(f"            S[d, {j}] = {L[s]}")
+    # the first state (in order) that is no longer finite, at the first step one is not: one
+    # check per step, not one conditional store per state (a tenth of the vectorised kernel)
+    if src.states:
+        add("            bad = -1")
+    for j in reversed(range(len(src.states))):
+        add(f"            if {gates[j]} and not math.isfinite({L[src.states[j]]}):")
+        add(f"                bad = {j}")
+    if src.states:
+        add("            if FAIL[d, 5] < 0 and bad >= 0:")
+        add("                FAIL[d, 5] = k")
+        add("                FAIL[d, 6] = bad")
     add("            " + call("pre"))
     for j, st in enumerate(stores):
         peak = tot("T_peak_" + st.name)
