@@ -346,13 +346,13 @@ def _phases(step):
     return [(step, True)]
 
 
-def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, list, dict]:
+def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, dict]:
     """The module of the kernel ``sources`` (a kernel's modules, the kernel last) with the
     design loop innermost, in tiles of WIDTH designs, for the per-design arrays' ``sizes``
-    (ROWS and LIM: each array's columns): its source, the names kept in the workspace from
-    one loop over the lanes to the next (``carried``: from step to step and from phase to
-    phase, see _phases) and each array's first slot (``offsets``; ``slots``: the workspace's
-    slots per design). Refused where the vectorised step has a loop of its own."""
+    (ROWS and LIM: each array's columns): its source and each array's first slot
+    (``offsets``; ``slots``: the workspace's slots per design; CARRY: the values kept from
+    step to step and from one loop over the lanes to the next, see _phases). Refused where
+    the vectorised step has a loop of its own."""
     W = WIDTH
     trees = [ast.parse(source) for source in sources]
     defs = {f.name: f for tree in trees for f in tree.body
@@ -460,4 +460,4 @@ def lanes_source(sources: tuple[str, ...], sizes: dict) -> tuple[str, list, dict
         *(f"from {module_name(s)} import *  # noqa: F403" for s in sources),
         f"from hessdsl.compile.lanes_math import hexp, hsel, hsqrt  # lanes_math {helpers}",
         "", "", "@numba.njit(cache=True, error_model='numpy', nogil=True)", code, ""])
-    return source, carried, offsets
+    return source, offsets

@@ -27,15 +27,13 @@ import numpy as np
 from hessdsl import diskcache
 from hessdsl.compile.kernel_lanes import ROWS, WIDTH, Refused, lanes_source
 from hessdsl.compile.kernel_source import module_name
-from hessdsl.solve.native import NativeFunction
+from hessdsl.solve.native import NativeFunction, processor
 
 # fewer designs than this run in the scalar kernel: a few tiles gain little over the packing,
 # and a study that small need not start a build of the rewritten kernel (15-20 s of a core)
 LANES_MIN = 64
 # the results kept in place of the inputs
 RESULTS = ("S", "TOT", "FAIL")
-_CODE = diskcache.source_digest(*(Path(__file__).parents[1] / "compile" / name
-                                  for name in ("kernel_lanes.py", "lanes_math.py")))
 _KERNELS: dict[str, object] = {}
 # the rewritten kernel's arguments: the workspace, the demand (flat), each lane's column of
 # it, the steps
@@ -57,13 +55,15 @@ def level() -> str | None:
     """The best of LEVELS this processor has, None where it has none (or is no x86-64)."""
     if platform.machine() not in ("x86_64", "AMD64"):
         return None
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            flags = set(next((line.split(":", 1)[1].split() for line in f
-                              if line.startswith("flags")), []))
-    except OSError:
-        return None
+    flags = set(processor().get("flags", ":").split(":", 1)[1].split())
     return next((name for name, needs in LEVELS if flags.issuperset(needs)), None)
+
+
+@functools.cache
+def _code() -> str:
+    """The rewrite's own code, which its cached output is keyed by."""
+    return diskcache.source_digest(*(Path(__file__).parents[1] / "compile" / name
+                                     for name in ("kernel_lanes.py", "lanes_math.py")))
 
 
 @functools.cache
@@ -87,17 +87,18 @@ def lanes_kernel(module, arrays: dict, build: bool = False):
     folder, keyed by the kernel's sources, the sizes and the rewrite's own code."""
     if not diskcache.enabled():  # no cache folder for its library: numba on every run
         return None
-    key = diskcache.digest(*module.sources, repr(sorted(sizes(arrays).items())), _CODE)
+    columns = sizes(arrays)
+    key = diskcache.digest(*module.sources, repr(sorted(columns.items())), _code())
     if key not in _KERNELS:
         made = diskcache.load_pickle("lanes", key)
         if made is None:
             try:
-                made = lanes_source(module.sources, sizes(arrays))
+                made = lanes_source(module.sources, columns)
             except Refused as e:
                 made = str(e)
             diskcache.store_pickle("lanes", key, made)
         _KERNELS[key] = None if isinstance(made, str) else \
-            Lanes((*module.sources, made[0]), made[2])
+            Lanes((*module.sources, made[0]), made[1])
     lanes = _KERNELS[key]
     if lanes is None:
         return None

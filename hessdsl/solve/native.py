@@ -68,21 +68,28 @@ _BUILD = threading.Lock()
 
 
 @functools.cache
+def processor() -> dict[str, str]:
+    """The lines of /proc/cpuinfo that describe the first processor (every processor's
+    description), by field ("model name", "flags", ...); none where there is no such file."""
+    lines: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if not line.strip():
+                    break
+                lines.setdefault(line.split(":", 1)[0].strip(), line)
+    except OSError:
+        pass
+    return lines
+
+
+@functools.cache
 def machine() -> str:
     """What a library's machine code depends on besides its source: this processor (its
     model and instruction sets: a cache folder shared by two machines keeps one library per
     processor), Python's version (the library refers to its C API on error paths only) and
     the installed numba and llvmlite that compiled it."""
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith(("model name", "flags")):
-                    cpu += line
-                elif not line.strip():
-                    break  # the first processor is every processor's description
-    except OSError:
-        pass
+    cpu = platform.processor() + "".join(processor().get(k, "") for k in ("model name", "flags"))
     return diskcache.digest(platform.machine(), cpu, sys.version,
                             diskcache.installed("numba"), diskcache.installed("llvmlite"))
 
@@ -164,12 +171,7 @@ class NativeFunction:
         if not diskcache.enabled():
             return False
         folder = diskcache.cache_dir() / "kernels" / "native"
-        meta = _record(folder, self._stem(kinds, self._stamp()))
-        if meta is not None and (meta["symbol"] is None or (folder / meta["library"]).is_file()):
-            return meta["symbol"] is not None
-        shipped = cache.seeds()
-        meta = None if shipped is None else \
-            _record(shipped / "native", self._stem(kinds, portable(self.portable_cpu)))
+        meta = _current(folder, self._stem(kinds, self._stamp())) or self._shipped(kinds)
         return None if meta is None else meta["symbol"] is not None
 
     def _load_or_build(self, kinds: tuple):
@@ -177,9 +179,8 @@ class NativeFunction:
             return None
         stem = self._stem(kinds, self._stamp())
         folder = diskcache.cache_dir() / "kernels" / "native"
-        meta = _record(folder, stem)
-        if meta is None or (meta["symbol"] is not None and
-                            not (folder / meta.get("library", "")).is_file()):  # or removed
+        meta = _current(folder, stem)
+        if meta is None:
             meta = self._seeded(kinds, folder, stem) or self._build(kinds, folder, stem)
         function = _entry_point(folder, meta)
         if function is None and meta.get("seeded") and meta["symbol"] is not None:
@@ -192,16 +193,20 @@ class NativeFunction:
         return build(getattr(self.compiled(), self.entry), kinds, folder, stem,
                      self.portable_cpu)
 
-    def _seeded(self, kinds: tuple, folder: Path, stem: str) -> dict | None:
-        """The package's library for ``kinds`` (built for any processor), copied into the
-        cache folder as the library of ``stem``; None where the package has none."""
+    def _shipped(self, kinds: tuple) -> dict | None:
+        """The package's record of its library for ``kinds`` (built for any processor, or
+        any of the level ``portable_cpu``); None where the package has none."""
         shipped = cache.seeds()
-        if shipped is None:
-            return None
-        seed = shipped / "native"
-        meta = _record(seed, self._stem(kinds, portable(self.portable_cpu)))
+        return None if shipped is None else \
+            _record(shipped / "native", self._stem(kinds, portable(self.portable_cpu)))
+
+    def _seeded(self, kinds: tuple, folder: Path, stem: str) -> dict | None:
+        """The package's library for ``kinds``, copied into the cache folder as the library
+        of ``stem``; None where the package has none."""
+        meta = self._shipped(kinds)
         if meta is None:
             return None
+        seed = cache.seeds() / "native"
         meta["seeded"] = meta.get("library") or True  # the package's file, for the record
         try:
             folder.mkdir(parents=True, exist_ok=True)
@@ -224,6 +229,16 @@ def _record(folder: Path, stem: str) -> dict | None:
     except (OSError, ValueError):
         return None
     return meta if isinstance(meta, dict) and "symbol" in meta else None
+
+
+def _current(folder: Path, stem: str) -> dict | None:
+    """The record of ``stem`` where it still holds: no library possible, or its library's
+    file is there (a record whose file was removed is none)."""
+    meta = _record(folder, stem)
+    if meta is None or (meta["symbol"] is not None and
+                        not (folder / meta.get("library", "")).is_file()):
+        return None
+    return meta
 
 
 def _entry_point(folder: Path, meta: dict):
