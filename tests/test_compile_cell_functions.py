@@ -103,3 +103,22 @@ def test_generated_source_is_plain_numpy(library):
     assert float(R) == pytest.approx(0.040, rel=1e-13)
     assert float(V) == float(Voc)
     assert (float(dIt), float(dT), float(ddelta)) == (0.0, 0.0, 0.0)
+
+
+def test_scalar_code_divides_for_negative_integer_powers():
+    """Scalar code (the kernel's) writes x**-n as a division: no libm pow, which the
+    vectorised kernel could only call lane by lane, and no exception at x = 0 where numba's
+    x**-n raises; the values are the divisions' to the bit."""
+    import numba
+    import sympy as sp
+
+    x, y = sp.symbols("x y", real=True)
+    source = generate_function("f", ["x", "y"], [("a", 1 / x), ("b", (x + y)**-3),
+                                                 ("c", sp.exp(x**-2))], ["a", "b", "c"],
+                               scalar=True)
+    assert "**(-" not in source.replace(" ", "") and "(1/v0_x)" in source
+    f = numba.njit(error_model="numpy")(load_functions(source)["f"])
+    for u, v in ((0.7, 1.3), (3.0, -0.25), (1e-3, 2.0)):
+        w = u + v
+        assert f(u, v) == (1.0 / u, 1.0 / (w * w * w), np.exp(1.0 / (u * u)))
+    assert f(0.0, 1.0) == (np.inf, 1.0, np.inf)

@@ -42,6 +42,7 @@ def _printer(scalar: bool):
     # SymPy (~0.5 s to import): only when code is generated, never on cached code
     import sympy as sp
     from sympy.printing.numpy import NumPyPrinter
+    from sympy.printing.precedence import PRECEDENCE
 
     maximum, minimum = ("max", "min") if scalar else ("numpy.maximum", "numpy.minimum")
     # scalar code calls the math module and writes comparisons as operators: numba types a
@@ -53,9 +54,15 @@ def _printer(scalar: bool):
         if scalar:
             _kf = {**NumPyPrinter._kf, **math_names}
 
+            # a negative integer exponent as a division, (1/x**n): x**-n.0 (NumPyPrinter's float
+            # exponent, for numpy's integer arrays) calls libm's pow, which the vectorised
+            # kernel (compile/kernel_lanes) can only call lane by lane (a third of the paper
+            # study's kernel time), and numba's x**-n raises at x = 0 where 1/x is inf
             def _print_Pow(self, expr, rational=False):
                 if expr.exp.is_integer and expr.exp.is_negative:
-                    expr = sp.Pow(expr.base, expr.exp.evalf(), evaluate=False)
+                    positive = expr.base if expr.exp == -1 else \
+                        sp.Pow(expr.base, -expr.exp, evaluate=False)
+                    return f"(1/{self.parenthesize(positive, PRECEDENCE['Mul'], strict=True)})"
                 return self._hprint_Pow(expr, rational=rational, sqrt="math.sqrt")
 
             def _print_Relational(self, expr):
