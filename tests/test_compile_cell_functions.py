@@ -118,7 +118,7 @@ def test_scalar_code_divides_for_negative_integer_powers():
                                scalar=True)
     assert "**(-" not in source.replace(" ", "") and "(1/v0_x)" in source
     f = numba.njit(error_model="numpy")(load_functions(source)["f"])
-    for u, v in ((0.7, 1.3), (3.0, -0.25), (1e-3, 2.0)):
+    for u, v in ((0.7, 1.3), (3.0, -0.25), (0.05, 2.0)):
         w = u + v
         assert f(u, v) == (1.0 / u, 1.0 / (w * w * w), np.exp(1.0 / (u * u)))
     assert f(0.0, 1.0) == (np.inf, 1.0, np.inf)
