@@ -15,7 +15,7 @@ import pytest
 
 import hessdsl
 from hessdsl.solve import lanes
-from hessdsl.solve.kernel import run_kernel
+from hessdsl.solve.kernel import KernelUse, run_kernel
 from hessdsl.solve.pmp import kernel_arrays, objective_kernel
 
 REPO = Path(__file__).resolve().parents[1]
@@ -140,20 +140,25 @@ def test_a_kernel_with_a_loop_in_its_step_is_not_rewritten(lanes_on, spied):
     group, module, fresh = case(PAPER, "tco")
     assert lanes.lanes_kernel(module, fresh(), build=True) is None
     arrays = fresh()
-    run_kernel(module, arrays, 70, active=np.arange(group.n) < 70)
+    used = run_kernel(module, arrays, 70, active=np.arange(group.n) < 70)
     assert spied == [] and np.isfinite(arrays["TOT"][:70, 0]).any()
+    assert (used.kernel, used.designs) == ("scalar", 70)
+    assert used.why == "the rewrite does not take this kernel: a loop inside the step"
 
 
 def test_a_few_designs_or_kept_traces_take_the_scalar_kernel(lanes_on, spied):
     group, module, fresh = case(PAPER)
     arrays = fresh()
-    run_kernel(module, arrays, group.n, active=np.arange(group.n) < lanes.LANES_MIN - 1)
+    used = run_kernel(module, arrays, group.n, active=np.arange(group.n) < lanes.LANES_MIN - 1)
     assert spied == []
+    assert used == KernelUse("scalar", lanes.LANES_MIN - 1, "fewer than 64 designs in a call")
 
 
 def without_timing(document):
+    """A JSON document without what differs between runs of the same results."""
     if isinstance(document, dict):
-        return {k: without_timing(v) for k, v in document.items() if k != "timing_s"}
+        return {k: without_timing(v) for k, v in document.items()
+                if k not in ("timing_s", "kernels")}
     if isinstance(document, list):
         return [without_timing(v) for v in document]
     return document
@@ -183,5 +188,10 @@ def test_a_users_own_structure_builds_its_vectorised_kernel_apart(lanes_on, spie
     assert code == 0, err
     [n] = spied
     assert n >= lanes.LANES_MIN
-    assert without_timing(json.loads(first.read_text())) == \
-        without_timing(json.loads(second.read_text()))
+    assert f"kernel: vectorised ({lanes.level()}) for {n} designs" in out
+    before, after = json.loads(first.read_text()), json.loads(second.read_text())
+    assert before["kernels"] == [{"kernel": "scalar", "designs": n, "why": "its library is "
+                                  "being built in a process of its own, for the runs after this"}]
+    assert after["kernels"] == [{"kernel": f"vectorised ({lanes.level()})", "designs": n,
+                                 "why": None}]
+    assert without_timing(before) == without_timing(after)

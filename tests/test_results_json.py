@@ -200,6 +200,12 @@ def test_json_numbers_are_the_api_numbers(data):
 def test_two_runs_give_identical_json_except_timing(outputs):
     a, b = (strict_loads(t) for t in outputs)
     assert a.pop("timing_s").keys() == b.pop("timing_s").keys()
+    # which kernel solved the designs: none for those a run read back (solved before)
+    for run in (a, b):
+        points = sum(len(pair["points"]) for pair in run["pairs"])
+        for use in run.pop("kernels"):
+            assert use["kernel"] == "scalar" and 0 < use["designs"] <= points
+            assert use["why"] == "fewer than 64 designs in a call"
     assert a == b
     # byte for byte, too, once timing is removed
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)

@@ -29,6 +29,7 @@ print(json.dumps([export.json_text(study.run(objective=o), hessdsl.__version__)
 def without_timing(text: str) -> str:
     data = json.loads(text)
     assert set(data.pop("timing_s")) >= {"parse", "compile", "solve"}
+    data.pop("kernels")  # which kernel solved what: a design read back is solved by none
     return json.dumps(data, indent=1, allow_nan=False)  # floats round-trip exactly
 
 

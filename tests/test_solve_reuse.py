@@ -40,8 +40,11 @@ def short():
 
 
 def without_timing(results) -> str:
+    """The results' JSON without how the run went: its times and which kernel solved the
+    designs it did not read back."""
     data = results.to_json("test")
     data.pop("timing_s")
+    data.pop("kernels")
     return json.dumps(data)
 
 
@@ -203,10 +206,13 @@ def test_only_the_rows_written_last_are_kept(short, store, monkeypatch):
 def test_hess_run_says_how_many_designs_it_read_back(store, run_cli):
     code, out, _ = run_cli("run", SHORT)
     assert code == 0 and "not solved again" not in out
+    # and which kernel solved them
+    assert "kernel: scalar for 8 designs (fewer than 64 designs in a call)" in out
     code, out, _ = run_cli("run", SHORT)
     assert code == 0
     assert "solve " in out and \
         "(8 of 10 designs had the inputs of one solved before: not solved again)" in out
+    assert "kernel: " not in out  # none ran
 
 
 def test_a_designs_demand_is_known_by_what_it_was_computed_from(short):

@@ -13,6 +13,7 @@ import sys
 import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,12 +52,23 @@ def _start_numba() -> None:
         del sys.modules["scipy.linalg"]
 
 
+@dataclass(frozen=True)
+class KernelUse:
+    """Which kernel solved a call's designs, and why not the vectorised one where the scalar
+    one did: what a run reports (the scalar kernel may be 3x slower)."""
+
+    kernel: str  # "vectorised (x86-64-v4)", "scalar"
+    designs: int
+    why: str | None = None
+
+
 def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
-               active: np.ndarray | None = None) -> None:
+               active: np.ndarray | None = None) -> KernelUse | None:
     """Run the kernel on chunks of designs in threads (it releases the GIL); ``active``
     (a mask of the n designs, None: all) leaves the others' arrays as they are. A batch of
     many designs without traces runs in the kernel with the design loop innermost where this
-    processor has the vector units for it (hessdsl.solve.lanes), the same results.
+    processor has the vector units for it (hessdsl.solve.lanes), the same results. Returns
+    which kernel ran (None: no design to run).
 
     Every array is passed C-contiguous so that one compiled specialisation serves all; the
     demand (steps x designs) is shared, each chunk reading its columns from D0 on (a copy
@@ -67,10 +79,12 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
     workers = workers or min(cap, max(1, len(chosen) // 8))
     keep = bool(arrays["KEEP"])
     traces = arrays["TR"]
-    if not keep and len(chosen) >= lanes.LANES_MIN and lanes.usable() and \
-            (vectorised := lanes.lanes_kernel(module, arrays)) is not None:
+    if not len(chosen):
+        return None
+    vectorised = lanes.choose(module, arrays, len(chosen))
+    if not isinstance(vectorised, str):
         vectorised.run(arrays, chosen, workers)  # the design loop innermost
-        return
+        return KernelUse(f"vectorised ({lanes.level()})", len(chosen))
 
     def part(a, b):
         sl = slice(a, b)
@@ -99,9 +113,10 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
     shares = np.array_split(chosen, workers)
     if workers == 1:
         runs(shares[0])
-        return
-    with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(runs, shares))
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(runs, shares))
+    return KernelUse("scalar", len(chosen), vectorised)
 
 
 class Generated:

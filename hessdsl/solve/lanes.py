@@ -34,7 +34,7 @@ from hessdsl.solve.native import NativeFunction, processor
 LANES_MIN = 64
 # the results kept in place of the inputs
 RESULTS = ("S", "TOT", "FAIL")
-_KERNELS: dict[str, object] = {}
+_KERNELS: dict[str, object] = {}  # Lanes, or why there is none
 # the rewritten kernel's arguments: the workspace, the demand (flat), each lane's column of
 # it, the steps
 KINDS = (("array", "<f8", 1), ("array", "<f8", 1), ("array", "<u8", 1), ("array", "<f8", 1))
@@ -79,14 +79,35 @@ def sizes(arrays: dict) -> dict:
     return {**{k: arrays[k].shape[1] for k in ROWS}, "LIM": 2 * arrays["LIM"].shape[0]}
 
 
+def choose(module, arrays: dict, designs: int):
+    """The rewritten kernel for a call of the kernel ``module`` on ``designs`` designs, or
+    why the scalar kernel runs them instead (a run's report says which ran, and why)."""
+    if arrays["KEEP"]:
+        return "time traces are kept"
+    if designs < LANES_MIN:
+        return f"fewer than {LANES_MIN} designs in a call"
+    if os.environ.get("HESS_NO_LANES"):
+        return "turned off by HESS_NO_LANES"
+    if level() is None:
+        return "the processor is not x86-64-v3 (AVX2 and FMA)"
+    return attempt(module, arrays)
+
+
 def lanes_kernel(module, arrays: dict, build: bool = False):
     """The rewritten kernel of ``module`` (hessdsl.solve.kernel.Generated) for the arrays'
-    sizes where its library is built (``build``: built now where it is not), else None:
-    where the rewrite refuses the kernel, where no library can be built (no C compiler), and
-    while a process of its own builds it. The rewrite (0.1-0.4 s) is kept in the cache
-    folder, keyed by the kernel's sources, the sizes and the rewrite's own code."""
+    sizes where its library is built (``build``: built now where it is not), else None
+    (:func:`attempt` says why)."""
+    made = attempt(module, arrays, build)
+    return None if isinstance(made, str) else made
+
+
+def attempt(module, arrays: dict, build: bool = False):
+    """:func:`lanes_kernel`'s Lanes, or why there is none: the rewrite refuses the kernel, no
+    library can be built (no C compiler), a process of its own is building it. The rewrite
+    (0.1-0.4 s) is kept in the cache folder, keyed by the kernel's sources, the sizes and
+    the rewrite's own code."""
     if not diskcache.enabled():  # no cache folder for its library: numba on every run
-        return None
+        return "no cache folder to keep its library in"
     columns = sizes(arrays)
     key = diskcache.digest(*module.sources, repr(sorted(columns.items())), _code())
     if key not in _KERNELS:
@@ -97,19 +118,20 @@ def lanes_kernel(module, arrays: dict, build: bool = False):
             except Refused as e:
                 made = str(e)
             diskcache.store_pickle("lanes", key, made)
-        _KERNELS[key] = None if isinstance(made, str) else \
-            Lanes((*module.sources, made[0]), made[1])
+        _KERNELS[key] = f"the rewrite does not take this kernel: {made}" \
+            if isinstance(made, str) else Lanes((*module.sources, made[0]), made[1])
     lanes = _KERNELS[key]
-    if lanes is None:
-        return None
+    if isinstance(lanes, str):
+        return lanes
     if build:
-        return lanes if lanes.native.loads(KINDS) else None
+        return lanes if lanes.native.loads(KINDS) else "its library could not be built"
     built = lanes.native.built(KINDS)
     if built:
         return lanes
     if built is None:
         _build_apart(lanes.sources)
-    return None
+        return "its library is being built in a process of its own, for the runs after this"
+    return "its library could not be built"
 
 
 class Lanes:

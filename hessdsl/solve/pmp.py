@@ -23,7 +23,7 @@ from hessdsl.diagnostics import Located
 from hessdsl.model import units
 from hessdsl.model.evaluate import breaks, broken_assertions, evaluate
 from hessdsl.solve import reuse
-from hessdsl.solve.kernel import load_kernel, run_kernel
+from hessdsl.solve.kernel import KernelUse, load_kernel, run_kernel
 
 
 @dataclass
@@ -67,6 +67,7 @@ class Simulation:
     traces: dict[str, np.ndarray] = field(default_factory=dict)
     design_failures: np.ndarray | None = None  # True where a parameter min/max is violated
     reused: int = 0  # designs not run: their inputs were solved before (solve/reuse)
+    kernel: KernelUse | None = None  # which kernel ran the others (None: no design ran)
 
 
 def drive_for(group, intervals, distance_m: float, every_output: bool = False) -> Drive:
@@ -204,7 +205,7 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
     if solved is not None:
         left = solved.restore(arrays, todo)
         reused, todo = int((todo & ~left).sum()), left
-    run_kernel(module, arrays, n, active=todo)
+    kernel = run_kernel(module, arrays, n, active=todo)
     if solved is not None:
         solved.keep(arrays, todo)
     if skipped is not None:
@@ -238,7 +239,7 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces[leaf(contract.demand)] = drive.P_em
     return Simulation(totals, feasible, reasons, final, traces, design_failures,
-                      reused)
+                      reused, kernel)
 
 
 def kernel_arrays(group, module, drive: Drive, lam: np.ndarray | None = None,
