@@ -66,12 +66,22 @@ def _code() -> str:
                                      for name in ("kernel_lanes.py", "lanes_math.py")))
 
 
+def unusable() -> str | None:
+    """Why this process does not run the rewritten kernel, None where it does: it is
+    turned off (``HESS_NO_LANES=1``), or the processor is not an x86-64-v3 one at least (with
+    FMA, glibc's ``exp`` is the variant with fused operations that lanes_math.hexp
+    computes)."""
+    if os.environ.get("HESS_NO_LANES"):
+        return "turned off by HESS_NO_LANES"
+    if level() is None:
+        return "the processor is not x86-64-v3 (AVX2 and FMA)"
+    return None
+
+
 @functools.cache
 def usable() -> bool:
-    """Whether this processor runs the rewritten kernel as it is meant to: an x86-64-v3 one
-    at least (with FMA, glibc's ``exp`` is the variant with fused operations that
-    lanes_math.hexp computes); and not turned off (``HESS_NO_LANES=1``)."""
-    return not os.environ.get("HESS_NO_LANES") and level() is not None
+    """Whether this processor runs the rewritten kernel (:func:`unusable`)."""
+    return unusable() is None
 
 
 def sizes(arrays: dict) -> dict:
@@ -86,11 +96,7 @@ def choose(module, arrays: dict, designs: int):
         return "time traces are kept"
     if designs < LANES_MIN:
         return f"fewer than {LANES_MIN} designs in a call"
-    if os.environ.get("HESS_NO_LANES"):
-        return "turned off by HESS_NO_LANES"
-    if level() is None:
-        return "the processor is not x86-64-v3 (AVX2 and FMA)"
-    return attempt(module, arrays)
+    return unusable() or attempt(module, arrays)
 
 
 def lanes_kernel(module, arrays: dict, build: bool = False):
