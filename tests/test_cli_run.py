@@ -203,3 +203,16 @@ def test_gamma_outside_the_unit_interval_is_reported(run_cli):
         assert "gamma" in stdout
     else:
         assert code in (1, 2) and "gamma" in err
+
+
+def test_run_says_which_kernel_solved_every_simulation_of_a_shooting(run_cli, monkeypatch):
+    """A charge-sustaining run solves a design once per co-state it tries: its 'kernel:'
+    line counts every one of those runs (more than the designs), not only the last
+    simulation's; the short study's 10 designs are too few for the vectorised kernel."""
+    monkeypatch.setenv("HESS_NO_RESULT_CACHE", "1")
+    code, out, err = run_cli("run", SHORT, "--objective", "energy_cs")
+    assert code == 0, err
+    [line] = [x for x in out.splitlines() if x.startswith("kernel: ")]
+    runs = int(re.fullmatch(r"kernel: scalar for (\d+) design runs \(fewer than 64 designs "
+                            r"in a call\)", line).group(1))
+    assert runs > len(GAMMAS) * len(PAIRS)

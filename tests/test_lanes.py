@@ -188,10 +188,10 @@ def test_a_users_own_structure_builds_its_vectorised_kernel_apart(lanes_on, spie
     assert code == 0, err
     [n] = spied
     assert n >= lanes.LANES_MIN
-    assert f"kernel: vectorised ({lanes.level()}) for {n} designs" in out
+    assert f"kernel: vectorised ({lanes.level()}) for {n} design runs" in out
     before, after = json.loads(first.read_text()), json.loads(second.read_text())
-    assert before["kernels"] == [{"kernel": "scalar", "designs": n, "why": "its library is "
+    assert before["kernels"] == [{"kernel": "scalar", "design_runs": n, "why": "its library is "
                                   "being built in a process of its own, for the runs after this"}]
-    assert after["kernels"] == [{"kernel": f"vectorised ({lanes.level()})", "designs": n,
+    assert after["kernels"] == [{"kernel": f"vectorised ({lanes.level()})", "design_runs": n,
                                  "why": None}]
     assert without_timing(before) == without_timing(after)

@@ -204,7 +204,7 @@ def test_two_runs_give_identical_json_except_timing(outputs):
     for run in (a, b):
         points = sum(len(pair["points"]) for pair in run["pairs"])
         for use in run.pop("kernels"):
-            assert use["kernel"] == "scalar" and 0 < use["designs"] <= points
+            assert use["kernel"] == "scalar" and 0 < use["design_runs"] <= points
             assert use["why"] == "fewer than 64 designs in a call"
     assert a == b
     # byte for byte, too, once timing is removed

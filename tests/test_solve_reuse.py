@@ -207,7 +207,7 @@ def test_hess_run_says_how_many_designs_it_read_back(store, run_cli):
     code, out, _ = run_cli("run", SHORT)
     assert code == 0 and "not solved again" not in out
     # and which kernel solved them
-    assert "kernel: scalar for 8 designs (fewer than 64 designs in a call)" in out
+    assert "kernel: scalar for 8 design runs (fewer than 64 designs in a call)" in out
     code, out, _ = run_cli("run", SHORT)
     assert code == 0
     assert "solve " in out and \

@@ -136,8 +136,8 @@ class Results:
     times: list[np.ndarray] = field(default_factory=list)  # per cycle: start of each interval
     method: str = "pmp"  # how the power split was solved: pmp, or dp (the global reference)
     reused: int = 0  # designs not solved again: their inputs were solved before (solve/reuse)
-    # designs solved by each kernel: (kernel, why not the vectorised one) -> count
-    # (solve/kernel.KernelUse: the scalar kernel may be 3x slower, a run says why it ran)
+    # designs each kernel ran: (kernel, why not the vectorised one) -> count, a design once
+    # per kernel call (solve/kernel.KernelUse: the scalar kernel may be 3x slower)
     kernels: dict[tuple[str, str | None], int] = field(default_factory=dict)
 
     def count_kernel(self, use) -> None:
@@ -267,6 +267,6 @@ class Results:
             **({"cycles": [_cycle_json(c) for c in self.cycles]} if len(self.cycles) > 1 else {}),
             "pairs": pairs,
             "timing_s": {k: round(v, 6) for k, v in self.timings.items()},
-            "kernels": [{"kernel": k, "designs": n, "why": why}
+            "kernels": [{"kernel": k, "design_runs": n, "why": why}
                         for (k, why), n in self.kernels.items()],
         }

@@ -58,7 +58,7 @@ class KernelUse:
     one did: what a run reports (the scalar kernel may be 3x slower)."""
 
     kernel: str  # "vectorised (x86-64-v4)", "scalar"
-    designs: int
+    designs: int  # the call's designs (a shooting objective runs a design once per trial)
     why: str | None = None
 
 

@@ -67,7 +67,8 @@ class Simulation:
     traces: dict[str, np.ndarray] = field(default_factory=dict)
     design_failures: np.ndarray | None = None  # True where a parameter min/max is violated
     reused: int = 0  # designs not run: their inputs were solved before (solve/reuse)
-    kernel: KernelUse | None = None  # which kernel ran the others (None: no design ran)
+    # which kernel ran the others, per kernel call (a shooting objective's calls too)
+    kernels: list[KernelUse] = field(default_factory=list)
 
 
 def drive_for(group, intervals, distance_m: float, every_output: bool = False) -> Drive:
@@ -239,7 +240,7 @@ def simulate(group, drive: Drive, objective, lam: np.ndarray | None = None,
         traces["v"] = np.broadcast_to(drive.v_mean[:, None], (steps, n))
         traces[leaf(contract.demand)] = drive.P_em
     return Simulation(totals, feasible, reasons, final, traces, design_failures,
-                      reused, kernel)
+                      reused, [kernel] if kernel else [])
 
 
 def kernel_arrays(group, module, drive: Drive, lam: np.ndarray | None = None,

@@ -173,8 +173,8 @@ class Study:
             reused += sim.reused
             if results is not None:
                 results.reused = reused
-                if sim.kernel is not None:
-                    results.count_kernel(sim.kernel)
+                for use in sim.kernels:
+                    results.count_kernel(use)
             if results is not None and keep_traces:
                 self.store_traces(results, sim, where, c)
             for j in range(len(where)):

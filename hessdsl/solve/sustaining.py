@@ -51,17 +51,20 @@ def charge_sustaining(group: Group, drive: Drive, objective, keep_traces: bool,
     swing = f"dSoC_{held.name}"
     both = np.all(store_exists(group), axis=1)
 
+    uses = []
+
     def dsoc(lam, idx):
-        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
-                       minimiser=minimiser)
+        sim = counted(uses, subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
+                      minimiser=minimiser)
         return np.nan_to_num(sim.totals[swing], nan=1.0)
 
-    first = simulate(group, drive, objective, np.zeros(n), minimiser=minimiser)
+    first = counted(uses, group, drive, objective, np.zeros(n), minimiser=minimiser)
     both &= ~first.design_failures  # the sizing fails whatever λ is: nothing to shoot
     scale = CS_LAMBDA_PER_CELL * np.asarray(group.params[held.var("series")], dtype=float)
     lam, unbracketed = shoot_costate(dsoc, np.zeros(n),
                                      np.nan_to_num(first.totals[swing], nan=1.0), scale, both)
-    sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
+    sim = counted(uses, group, drive, objective, lam, keep_traces, minimiser)
+    sim.kernels = uses
     end = sim.totals[swing]
     for d in range(n):
         if not sim.feasible[d]:
@@ -151,9 +154,11 @@ def sustain_several(group: Group, drive: Drive, objective, keep_traces: bool,
     index = [group.contract.stores.index(s) for s in held]
     free = np.delete(exists, index, axis=1).any(axis=1)  # a store left to carry the demand
 
+    uses = []
+
     def swing(lam, idx):
-        sim = simulate(subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
-                       minimiser=minimiser)
+        sim = counted(uses, subset(group, idx), _drive_subset(drive, idx), objective, lam[idx],
+                      minimiser=minimiser)
         return np.column_stack([np.nan_to_num(sim.totals[f"dSoC_{m}"], nan=1.0)
                                 for m in names]), sim
 
@@ -209,7 +214,8 @@ def sustain_several(group: Group, drive: Drive, objective, keep_traces: bool,
             lam[:, j] = shoot_costate(own, lam[:, j], r[:, j], scale[:, j], rest, False)[0]
             r[rest] = swing(lam, np.flatnonzero(rest))[0]
     lam = np.where(shoot[:, None], lam, 0.0)
-    sim = simulate(group, drive, objective, lam, keep_traces, minimiser)
+    sim = counted(uses, group, drive, objective, lam, keep_traces, minimiser)
+    sim.kernels = uses
     for d in np.flatnonzero(sim.feasible):
         ends = {m: float(sim.totals[f"dSoC_{m}"][d]) for m in names}
         missed = {m: v for m, v in ends.items() if abs(v) > CS_TOLERANCE}
@@ -223,6 +229,14 @@ def sustain_several(group: Group, drive: Drive, objective, keep_traces: bool,
                           f"{', '.join(names)} exists to carry the cycle ({got})")
         sim.feasible[d] = False
     return sim, lam
+
+
+def counted(uses: list, *args, **kwargs):
+    """simulate(*args, **kwargs), its kernel calls added to ``uses``: a shooting objective's
+    run reports every simulation it ran, not only its last."""
+    sim = simulate(*args, **kwargs)
+    uses.extend(sim.kernels)
+    return sim
 
 
 def _drive_subset(drive: Drive, idx) -> Drive:

@@ -90,7 +90,7 @@ def pair_table(results: Results) -> str:
                       + (f" ({results.reused} of {len(results.points)} designs had the "
                          f"inputs of one solved before: not solved again)"
                          if results.reused else "")]
-    lines += [f"kernel: {kernel} for {n} design{'s' if n != 1 else ''}"
+    lines += [f"kernel: {kernel} for {n} design run{'s' if n != 1 else ''}"
               + (f" ({why})" if why else "") for (kernel, why), n in results.kernels.items()]
     return "\n".join(lines)
 
