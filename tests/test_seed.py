@@ -56,7 +56,7 @@ def test_every_shipped_study_loads_every_objective_from_the_seed_and_uses_all_of
         return load(k, kind)
 
     monkeypatch.setattr(cache, "load", reading)
-    for path, name in shipped_studies():
+    for path, name, _ in shipped_studies():
         loaded = hessdsl.load(path, study_name=name)
         assert loaded.compiled.cache_hits == len(loaded.compiled.groups), name
         for objective in loaded.compiled.objectives():
@@ -71,10 +71,10 @@ def run(function, arrays: dict) -> np.ndarray:
     return call(function, arrays)["TOT"]
 
 
-def first_design(loaded, batch):
-    """The batch's first design with the study's objective, its drive and its kernel (a
-    ``Generated`` of its own: no library loaded for it in this process)."""
-    objective = loaded.compiled.objective
+def first_design(loaded, batch, objective=None):
+    """The batch's first design with ``objective`` (None: the study's), its drive and its
+    kernel (a ``Generated`` of its own: no library loaded for it in this process)."""
+    objective = objective or loaded.compiled.objective
     one = with_objective(subset(batch.group, [0]), objective)
     module = Generated(kernel_sources(one.split, one.contract, objective))
     return one, loaded.drive(one, batch.cycle), module
@@ -82,9 +82,10 @@ def first_design(loaded, batch):
 
 def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_cache,
                                                                         monkeypatch):
-    """Every batch of every shipped study runs its own objective with the libraries the
-    package ships (built for any processor: nothing is compiled here), and every shipped
-    library is used by one of them."""
+    """Every batch of every shipped study runs its own objective (every objective it declares,
+    for the studies in models/) with the libraries the package ships (built for any
+    processor: nothing is compiled here), and every shipped library is used by one of
+    them."""
     monkeypatch.setattr(native, "build", lambda *a: pytest.fail("built a library here"))
     monkeypatch.setattr(kernel, "_GENERATED", {})  # the vehicles' loops loaded afresh too
     monkeypatch.setattr(lanes, "_KERNELS", {})  # the vectorised kernels' libraries too
@@ -92,10 +93,12 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
     monkeypatch.delenv("HESS_NO_LANES", raising=False)
     lanes.usable.cache_clear()
     other_levels = set()  # the vectorised kernels' libraries for the other processor levels
-    for path, name in shipped_studies():
+    for path, name, which in shipped_studies():
         loaded = hessdsl.load(path, study_name=name)
-        for batch in loaded.batches():
-            one, drive, module = first_design(loaded, batch)
+        objectives = list(loaded.compiled.objectives().values()) if which == "every" else \
+            [loaded.compiled.objective]
+        for objective, batch in ((o, b) for o in objectives for b in loaded.batches(o)):
+            one, drive, module = first_design(loaded, batch, objective)
             arrays = kernel_arrays(one, module, drive)
             kinds = native.argument_kinds([bool(arrays[k]) if k == "KEEP" else arrays[k]
                                            for k in KERNEL_ARRAYS])
