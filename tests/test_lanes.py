@@ -190,8 +190,8 @@ def test_a_users_own_structure_builds_its_vectorised_kernel_apart(lanes_on, spie
     assert n >= lanes.LANES_MIN
     assert f"kernel: vectorised ({lanes.level()}) for {n} design runs" in out
     before, after = json.loads(first.read_text()), json.loads(second.read_text())
-    assert before["kernels"] == [{"kernel": "scalar", "design_runs": n, "why": "its library is "
-                                  "being built in a process of its own, for the runs after this"}]
+    building = "its library is being built in a process of its own, for the runs after this one"
+    assert before["kernels"] == [{"kernel": "scalar", "design_runs": n, "why": building}]
     assert after["kernels"] == [{"kernel": f"vectorised ({lanes.level()})", "design_runs": n,
                                  "why": None}]
     assert without_timing(before) == without_timing(after)

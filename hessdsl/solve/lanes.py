@@ -136,7 +136,7 @@ def attempt(module, arrays: dict, build: bool = False):
         return lanes
     if built is None:
         _build_apart(lanes.sources)
-        return "its library is being built in a process of its own, for the runs after this"
+        return "its library is being built in a process of its own, for the runs after this one"
     return "its library could not be built"
 
 
