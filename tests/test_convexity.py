@@ -127,3 +127,18 @@ def test_the_paper_studys_energy_rate_has_two_ends_and_one_stationary_point_a_si
     for side in ("pos", "neg"):
         names = outputs[f"stationary_energy_{side}"]
         assert sorted(n.split("_")[0] for n in names) == ["end", "end", "value"], names
+
+
+def test_terms_with_the_same_part_in_the_control_are_one_term():
+    """A charge-sustaining rate prices the held pack's current at V + lam (lam the co-state,
+    often negative): (V + lam) * I(u) is convex where V + lam >= 0, whatever lam's sign, and
+    the condition says so (each term alone would need lam >= 0)."""
+    V, lam = sp.symbols("V lam", real=True)
+    current = (a - sp.sqrt(a**2 - 4 * b * u)) / (2 * b)  # convex in u for b > 0
+    rate = sp.expand(V * current + lam * current)
+    cond = convexity_condition(rate, u)
+    for lam_value, convex in ((-0.5, True), (0.3, True), (-1.5, False)):
+        values = {V: 1.0, lam: lam_value, a: 2.0, b: 0.5}
+        assert _holds(cond, values) == convex
+        d2 = _second_differences(rate, values, -5.0, 1.9)
+        assert d2.size > 3000 and ((d2 >= -1e-12).all() if convex else (d2 < 0).any())

@@ -60,12 +60,24 @@ def _either(*conds):
     return sp.Or(*found) if found else None
 
 
+def _collected(e, var) -> list:
+    """The terms of the sum ``e`` with the same part in ``var`` as one, their factors free of
+    ``var`` added: ``V*f(u) + lam*f(u)`` is ``(V + lam)*f(u)``, convex where V + lam >= 0 (a
+    charge-sustaining rate's co-state term, negative where V, positive, outweighs it), where
+    the terms one by one need V >= 0 and lam >= 0."""
+    factors: dict = {}
+    for term in e.args:
+        free, part = term.as_independent(var, as_Add=False)
+        factors[part] = factors.get(part, 0) + free
+    return [sp.Mul(f, part, evaluate=False) if part != 1 else f for part, f in factors.items()]
+
+
 def _need(e, var, want: int):
     """The condition for ``e`` to have curvature ``want`` in ``var``; None: not shown."""
     if _affine(e, var):
         return sp.true
     if e.is_Add:
-        return _both(*(_need(a, var, want) for a in e.args))
+        return _both(*(_need(a, var, want) for a in _collected(e, var)))
     if e.is_Mul:
         dep = [a for a in e.args if var in a.free_symbols]
         if len(dep) != 1:
