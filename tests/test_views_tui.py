@@ -400,8 +400,10 @@ async def test_a_value_edit_shows_new_results_at_once(tmp_path, monkeypatch):
         shown = time.perf_counter() - saved
         print(f"\nvalue edit -> table refreshed in {shown:.2f} s")
         assert first.reused == 0 and app.results.reused == 4  # LTO's γ = 0.25 … 1
-        assert "(4 read back: solved before)" in str(app.main.query_one("#progress-text",
-                                                                           Label).render())
+        text = str(app.main.query_one("#progress-text", Label).render())
+        assert "(4 read back: solved before)" in text
+        # which kernel solved the other 4 (HESS_NO_LANES in tests: a chunk is small anyway)
+        assert text.endswith(" · kernel: scalar 4 design runs"), text
         edited = hessdsl.load(work / "short_study.hess").run()
         assert_table_matches(app.query_one(SweepTable), edited)
         nmc = [p for p in edited.points if "NMC_VTC4" in p.pair and p.feasible]

@@ -269,7 +269,7 @@ class HessApp(App):
                 elif isinstance(item, Failure):
                     self._show_failure(item)
                 elif isinstance(item, Finished):
-                    results.timings = item.timings
+                    results.timings, results.kernels = item.timings, item.kernels
                     self.state = State.DONE
                     self.main.finish(item.timings["solve"])
         except Exception as err:  # noqa: BLE001 - shown in the error panel, not a crash

@@ -83,9 +83,11 @@ async def in_daemon_thread(produce: Callable[[Callable[[object], None]], None],
 
 @dataclass(frozen=True)
 class Finished:
-    """The sweep's last item: its timings (from the Study)."""
+    """The sweep's last item: its timings (from the Study) and the designs each kernel ran
+    (Results.kernels)."""
 
     timings: dict[str, float]
+    kernels: dict
 
 
 def sweep(study: Study, objective: Objective, chunk: int | None,
@@ -103,9 +105,10 @@ def sweep(study: Study, objective: Objective, chunk: int | None,
         chunk_points.clear()
         emit(p)
 
+    tally = study.new_results(objective)  # what the run says of itself (its kernels)
     stream: Iterator[Point] = study.points(
-        objective, chunk=chunk, on_progress=progress,
+        objective, chunk=chunk, results=tally, on_progress=progress,
         chunk_seconds=None if chunk else CHUNK_SECONDS)
     chunk_points.extend(stream)
-    emit(Finished(study.timings(time.perf_counter() - t0)))
+    emit(Finished(study.timings(time.perf_counter() - t0), tally.kernels))
 

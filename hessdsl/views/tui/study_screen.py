@@ -145,6 +145,12 @@ class StudyScreen(Screen):
                 text += f" in {elapsed:.2f} s"
                 if self.results is not None and self.results.reused:
                     text += f" ({self.results.reused} read back: solved before)"
+                if self.results is not None and self.results.kernels:
+                    runs: dict[str, int] = {}  # by kind (the scalar kernel's reasons apart)
+                    for (kernel, _), n in self.results.kernels.items():
+                        runs[kernel.split()[0]] = runs.get(kernel.split()[0], 0) + n
+                    text += " · kernel: " + ", ".join(f"{k} {n}" for k, n in runs.items()) + \
+                        " design runs"
         else:
             text = f"{done}/{total} design points"
             if self.show_timing:
