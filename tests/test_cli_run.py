@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import re
 import subprocess
@@ -55,6 +56,21 @@ def test_run_ok_prints_the_pair_table(full_run):
     for pair in PAIRS:
         rows = [ln for ln in out.splitlines() if ln.startswith(pair) and "0.25" in ln]
         assert rows, out  # the optimum γ* = 0.25 of both pairs (see test_results_json)
+    assert "†" not in out  # both packs discharged: Table IV's net-energy ratios
+
+
+def test_a_store_that_gains_energy_shows_its_throughput_efficiency(run_cli, tmp_path):
+    """TightLimits' high-energy pack may barely discharge and ends net charged: the
+    contract's E_t/E_ec is above 1 there (kept so in the JSON); the table shows the
+    store's throughput efficiency in its place, marked, and says what it is."""
+    written = tmp_path / "tight.json"
+    code, out, err = run_cli("run", HERE / "data" / "interior" / "tight.hess", "--json", written)
+    assert code == 0, err
+    best = json.loads(written.read_text())["pairs"][0]["optimum"]
+    assert best["eff_he"] > 1 and 0 < best["eff_through_he"] < 1 and 0 < best["eff_hp"] < 1
+    [row] = [ln for ln in out.splitlines() if ln.startswith("NCA_M35A + LFP_ANR26650M1B")]
+    assert f" {best['eff_through_he']:6.4f}† {best['eff_hp']:7.4f} " in row
+    assert "† throughput efficiency" in out
 
 
 def test_all_prints_a_row_per_gamma(full_run):

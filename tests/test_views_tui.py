@@ -22,6 +22,7 @@ from textual import events
 from textual.widgets import Input, Label
 
 import hessdsl
+from hessdsl.results.store import efficiencies
 from hessdsl.solve import reuse
 from hessdsl.views.tui.app import HessApp
 from hessdsl.views.tui.runner import SWITCH_INTERVAL_S
@@ -573,3 +574,24 @@ async def test_the_app_shortens_the_interpreters_switch_interval_while_it_runs(t
         await wait_done(pilot)
         assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
     assert sys.getswitchinterval() == before
+
+
+@sync
+async def test_a_store_that_gains_energy_shows_its_throughput_efficiency(tmp_path):
+    """TightLimits' high-energy pack ends net charged at γ* = 0.1: the sweep table shows its
+    throughput efficiency, marked, where Table IV's ratio E_t/E_ec is above 1 (as the CLI's
+    table does), and the ratio where it is one."""
+    tight = REPO / "tests" / "data" / "interior" / "tight.hess"
+    app = HessApp(str(tight), out_dir=tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_done(pilot)
+        table = app.query_one(SweepTable)
+        marked = 0
+        for p in (p for p in app.results.points if p.feasible):
+            row, e = cells(table, p), efficiencies(p)
+            for s in ("he", "hp"):
+                through = not 0 < e[f"eff_{s}"] <= 1
+                value = e[f"eff_through_{s}"] if through else e[f"eff_{s}"]
+                assert str(row[f"eff_{s}"]) == f"{value:.4f}" + ("†" if through else "")
+                marked += through
+        assert marked  # γ* = 0.1 at least

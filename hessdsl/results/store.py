@@ -124,6 +124,18 @@ def efficiencies(p: Point) -> dict[str, float | None]:
     return out
 
 
+def store_efficiency(e: dict, store: str) -> tuple[float | None, bool]:
+    """What a table shows as ``store``'s efficiency, from :func:`efficiencies` ``e``: the
+    paper's net-energy ratio E_t/E_ec (Table IV) where it is one, in (0, 1] (the store gave
+    out more than it took in), else (its throughput efficiency, True): the ratio of a store
+    that ends where it began (charge-sustaining, E_ec near 0: -129) or gains energy (1.10)
+    is no efficiency."""
+    net = e.get(f"eff_{store}")
+    if net is not None and 0 < net <= 1:
+        return net, False
+    return e.get(f"eff_through_{store}"), True
+
+
 @dataclass
 class Results:
     study: str

@@ -4,12 +4,25 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from hessdsl.results.store import Results, efficiencies, objective_unit
+from hessdsl.results.store import Results, efficiencies, objective_unit, store_efficiency
 
 
 def _fmt(x, spec: str) -> str:
     """``format(x, spec)``, or '-' in the same width when there is no value."""
     return format(x, spec) if x is not None else format("-", f">{spec.split('.')[0]}")
+
+
+# marks a store's throughput efficiency in the table's place of its net-energy ratio
+THROUGH = "†"
+
+
+def _store_efficiency(e: dict, store: str) -> str:
+    """A store's efficiency in the table (results.store.store_efficiency), its throughput
+    efficiency marked THROUGH."""
+    value, through = store_efficiency(e, store)
+    if value is None:
+        return _fmt(None, "7.4f")
+    return f"{value:6.4f}{THROUGH}" if through else f"{value:7.4f}"
 
 
 def gamma_decimals(gammas: Iterable[float]) -> int:
@@ -77,9 +90,14 @@ def pair_table(results: Results) -> str:
             f"{name:<{width}} {_gamma(best.gamma, '5.2f')} {m['J_E_kWh']:>9.4f} "
             f"{m['J_TCO_usd']:>10.0f} {m['mass_cells_kg']:>8.1f} {counts:<9} "
             + " ".join(f"{m[f'dSoC_{s}']:>8.3f}" for s in stores) + " "
-            + " ".join(_fmt(e[f"eff_{s}"], "7.4f") for s in stores)
+            + " ".join(_store_efficiency(e, s) for s in stores)
             + f" {_fmt(e['eff_dc'], '7.4f')} {_fmt(e['eff_em'], '7.4f')} {span:>12}"
             + (f" {m['J']:>12.6g}" if own else ""))
+    if any(THROUGH in line for line in lines):
+        lines += ["", f"{THROUGH} throughput efficiency (1 - losses / energy through the "
+                      "open-circuit voltage, both ways), where the",
+                  "  net-energy ratio E_t/E_ec of Table IV is none: the store ends where it "
+                  "began (charge-sustaining) or gains energy"]
     matrix = optimum_matrix(results)
     if matrix:
         lines += ["", matrix]

@@ -12,7 +12,8 @@ from textual_plotext import PlotextPlot
 
 from hessdsl.diagnostics import render
 from hessdsl.lang.highlight import rich_text
-from hessdsl.results.store import Point, Results, efficiencies
+from hessdsl.results.store import Point, Results, efficiencies, store_efficiency
+from hessdsl.views.tables import THROUGH
 
 PLOT_COLORS = ("cyan", "orange", "green", "magenta", "red", "blue")
 BREAKDOWN = (("E_shaft_kWh", "E_shaft", "blue"), ("E_loss_em_kWh", "E_loss_em", "dark_orange"),
@@ -104,6 +105,10 @@ def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
         v = eff.get(key)
         return Cell(v, _num(v, ".4f"), style)
 
+    def store(name):  # marked where it is the throughput efficiency (store_efficiency)
+        v, through = store_efficiency(eff, name) if ok else (None, False)
+        return Cell(v, _num(v, ".4f") + (THROUGH if through and v is not None else ""), style)
+
     feasible = Cell("★ best" if best else ("yes" if ok else "no"), "★ best" if best else
                     ("yes" if ok else "no"), "bold yellow" if best else style)
     gamma = "-" if point.gamma is None else f"{point.gamma:g}"
@@ -111,7 +116,7 @@ def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
     return [Cell(pair_name, pair_name, style), Cell(point.gamma, gamma, style),
             feasible, metric("J_E_kWh", ".5f"), metric("J_TCO_usd", ".1f"),
             Cell(m["mass_cells_kg"], _num(m["mass_cells_kg"], ".1f"), style),
-            *[metric(f"dSoC_{s}", ".4f") for s in stores], *[ratio(f"eff_{s}") for s in stores],
+            *[metric(f"dSoC_{s}", ".4f") for s in stores], *[store(s) for s in stores],
             ratio("eff_dc"), ratio("eff_em"),
             Cell(short_reason(point), short_reason(point), style)]
 
