@@ -14,10 +14,11 @@ SHORT = Path(__file__).parent / "data" / "short_study.hess"
 
 def test_missing_efficiencies_keep_the_columns_aligned():
     results = hessdsl.load(SHORT, gamma=[0.25, 0.5]).run()
-    # the first pair's designs as if the he pack carried nothing (eff_he, eff_dc undefined)
+    # the first pair's designs as if the he pack carried nothing (eff_he, its throughput
+    # efficiency and eff_dc undefined)
     first = results.pairs()[0]
     results.points = [replace(p, metrics={**p.metrics, "E_ec_he_kWh": 0.0},
-                              extra={**p.extra, "E_conv_abs_kWh": 0.0})
+                              extra={**p.extra, "E_conv_abs_kWh": 0.0, "E_abs_he_kWh": 0.0})
                       if p.pair == first else p for p in results.points]
     best = results.optimum(first)
     assert efficiencies(best)["eff_he"] is None and efficiencies(best)["eff_dc"] is None
