@@ -82,12 +82,10 @@ def main() -> None:
 
     def off(fn, *args):
         os.environ["HESS_NO_LANES"] = "1"
-        lanes.usable.cache_clear()
         try:
             return fn(*args)
         finally:
             del os.environ["HESS_NO_LANES"]
-            lanes.usable.cache_clear()
 
     off(scalar, 1), product(1)
     cells = len(sized) * base["DT"].shape[0]

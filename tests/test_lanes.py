@@ -29,11 +29,8 @@ RESULTS = ("S", "TOT", "FAIL")
 def lanes_on(monkeypatch):
     """The vectorised kernel allowed (tests/conftest.py turns it off elsewhere)."""
     monkeypatch.delenv("HESS_NO_LANES", raising=False)
-    lanes.usable.cache_clear()
     if not lanes.usable():
         pytest.skip("the vectorised kernel needs an x86-64-v3 processor")
-    yield
-    lanes.usable.cache_clear()
 
 
 @pytest.fixture
@@ -66,11 +63,9 @@ def bits(arrays: dict) -> dict:
 
 def scalar_bits(module, fresh, n: int, monkeypatch) -> dict:
     monkeypatch.setenv("HESS_NO_LANES", "1")
-    lanes.usable.cache_clear()
     arrays = fresh()
     run_kernel(module, arrays, n)
     monkeypatch.delenv("HESS_NO_LANES")
-    lanes.usable.cache_clear()
     return bits(arrays)
 
 

@@ -91,7 +91,6 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
     monkeypatch.setattr(lanes, "_KERNELS", {})  # the vectorised kernels' libraries too
     monkeypatch.setattr(lanes, "_build_apart", lambda *a: pytest.fail("started a build"))
     monkeypatch.delenv("HESS_NO_LANES", raising=False)
-    lanes.usable.cache_clear()
     other_levels = set()  # the vectorised kernels' libraries for the other processor levels
     for path, name, which in shipped_studies():
         loaded = hessdsl.load(path, study_name=name)
@@ -122,7 +121,6 @@ def test_a_new_machine_runs_the_shipped_kernels_from_the_seeds_libraries(empty_c
                 vectorised.run(arrays, np.arange(1), 1)  # the shipped library ran
                 assert vectorised.native._loaded and all(vectorised.native._loaded.values())
                 assert np.isfinite(arrays["TOT"][0]).any(), name
-    lanes.usable.cache_clear()
     records = [json.loads(p.read_text(encoding="utf-8"))
                for p in (empty_cache / "kernels" / "native").glob("*.json")]
     assert records and all(r.get("seeded") for r in records)

@@ -78,9 +78,9 @@ def unusable() -> str | None:
     return None
 
 
-@functools.cache
 def usable() -> bool:
-    """Whether this processor runs the rewritten kernel (:func:`unusable`)."""
+    """Whether this process runs the rewritten kernel (:func:`unusable`: read afresh, as a
+    run reads it, so a change of ``HESS_NO_LANES`` holds at once)."""
     return unusable() is None
 
 
