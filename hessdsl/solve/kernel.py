@@ -74,16 +74,16 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
     demand (steps x designs) is shared, each chunk reading its columns from D0 on (a copy
     of them per thread cost the paper study 7-29 ms of fresh memory)."""
     chosen = np.arange(n) if active is None else np.flatnonzero(active)
+    if not len(chosen):
+        return None
     # HESS_THREADS caps the threads, e.g. at 1 in a Dask worker that is itself one of many
     cap = int(os.environ.get("HESS_THREADS") or os.cpu_count() or 1)
     workers = workers or min(cap, max(1, len(chosen) // 8))
     keep = bool(arrays["KEEP"])
     traces = arrays["TR"]
-    if not len(chosen):
-        return None
-    vectorised = lanes.choose(module, arrays, len(chosen))
-    if not isinstance(vectorised, str):
-        vectorised.run(arrays, chosen, workers)  # the design loop innermost
+    picked = lanes.choose(module, arrays, len(chosen))  # the vectorised kernel, or why not
+    if not isinstance(picked, str):
+        picked.run(arrays, chosen, workers)  # the design loop innermost
         return KernelUse(f"vectorised ({lanes.level()})", len(chosen))
 
     def part(a, b):
@@ -116,7 +116,7 @@ def run_kernel(module, arrays: dict, n: int, workers: int | None = None,
     else:
         with ThreadPoolExecutor(workers) as pool:
             list(pool.map(runs, shares))
-    return KernelUse("scalar", len(chosen), vectorised)
+    return KernelUse("scalar", len(chosen), picked)
 
 
 class Generated:
