@@ -161,8 +161,10 @@ class NativeFunction:
     def _stem(self, kinds: tuple, stamp: str) -> str:
         return f"{self.module_name}_{self.entry}_" + diskcache.digest(repr(kinds), stamp)
 
-    def _stamp(self) -> str:
-        return portable(self.portable_cpu) if PORTABLE else machine()
+    def _place(self, kinds: tuple) -> tuple[Path, str]:
+        """The cache folder's library folder and the name of the record for ``kinds``."""
+        stamp = portable(self.portable_cpu) if PORTABLE else machine()
+        return diskcache.cache_dir() / "kernels" / "native", self._stem(kinds, stamp)
 
     def built(self, kinds: tuple) -> bool | None:
         """Whether a library for ``kinds`` is there to load, in the cache folder or in the
@@ -170,15 +172,13 @@ class NativeFunction:
         where none was built yet."""
         if not diskcache.enabled():
             return False
-        folder = diskcache.cache_dir() / "kernels" / "native"
-        meta = _current(folder, self._stem(kinds, self._stamp())) or self._shipped(kinds)
+        meta = _current(*self._place(kinds)) or self._shipped(kinds)
         return None if meta is None else meta["symbol"] is not None
 
     def _load_or_build(self, kinds: tuple):
         if not diskcache.enabled():
             return None
-        stem = self._stem(kinds, self._stamp())
-        folder = diskcache.cache_dir() / "kernels" / "native"
+        folder, stem = self._place(kinds)
         meta = _current(folder, stem)
         if meta is None:
             meta = self._seeded(kinds, folder, stem) or self._build(kinds, folder, stem)
