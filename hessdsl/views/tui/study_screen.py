@@ -146,9 +146,9 @@ class StudyScreen(Screen):
                 if self.results is not None and self.results.reused:
                     text += f" ({self.results.reused} read back: solved before)"
                 if self.results is not None and self.results.kernels:
-                    runs: dict[str, int] = {}  # by kind (the scalar kernel's reasons apart)
+                    runs: dict[str, int] = {}  # by kernel, whatever the scalar one's reason
                     for (kernel, _), n in self.results.kernels.items():
-                        runs[kernel.split()[0]] = runs.get(kernel.split()[0], 0) + n
+                        runs[kernel] = runs.get(kernel, 0) + n
                     text += " · kernel: " + ", ".join(f"{k} {n}" for k, n in runs.items()) + \
                         " design runs"
         else:

@@ -106,7 +106,7 @@ def row_cells(point: Point, pair_name: str, best: bool) -> list[Cell]:
         return Cell(v, _num(v, ".4f"), style)
 
     def store(name):  # marked where it is the throughput efficiency (store_efficiency)
-        v, through = store_efficiency(eff, name) if ok else (None, False)
+        v, through = store_efficiency(eff, name)  # none where infeasible (eff is empty)
         return Cell(v, _num(v, ".4f") + (THROUGH if through and v is not None else ""), style)
 
     feasible = Cell("★ best" if best else ("yes" if ok else "no"), "★ best" if best else
