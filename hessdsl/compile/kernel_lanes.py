@@ -177,7 +177,7 @@ class _Tile(ast.NodeTransformer):
             if not isinstance(e, ast.Constant):
                 raise Refused(f"a slot that is not a constant: {ast.unparse(node)}")
             return e.value
-        if a in ("PAR", "S", "EX", "LAM", "TOT", "FAIL", "CARRY"):
+        if a in (*ROWS, "CARRY"):
             if ast.unparse(idx[0]) != "d":
                 raise Refused(ast.unparse(node))
             slot = self.offsets[a] + const(idx[1])
